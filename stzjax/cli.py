@@ -1,0 +1,160 @@
+"""Command line: a thin layer over the library.
+
+    stzjax predict --wave S --p-MPa 0.141 --f 1e-6 1e-5 1e-4 [--model closed] [--json]
+    stzjax scene softening|compaction|hysteresis|resonance [--data DIR] [--out PNG]
+    stzjax fit [DATASET] [--model closed|nonlinear|auto]
+    stzjax calibrate [DATASET] [--model closed|nonlinear|auto] [--out DIR]
+    stzjax bench [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+SCENES = ("softening", "compaction", "hysteresis", "resonance")
+
+
+def _param_overrides(items):
+    """--param chi0=0.07 log10_p0=31 -> dict; names checked against STZParams fields."""
+    import dataclasses
+
+    from .params import STZParams
+
+    names = {f.name for f in dataclasses.fields(STZParams)}
+    out = {}
+    for item in items or ():
+        key, sep, val = item.partition("=")
+        if not sep or key not in names:
+            raise SystemExit(f"--param {item!r}: expected NAME=VALUE with NAME one of {', '.join(sorted(names))}")
+        try:
+            out[key] = float(val)
+        except ValueError:
+            raise SystemExit(f"--param {item!r}: {val!r} is not a number") from None
+    return out
+
+
+def cmd_predict(args) -> int:
+    import jax
+    import numpy as np
+
+    from . import forward
+    from .params import STZParams, make_condition, reconstructed_alpha, reconstructed_v0
+
+    if args.p_MPa <= 0:
+        raise SystemExit(f"--p-MPa must be > 0, got {args.p_MPa}")
+    if args.p_MPa > 1e3:
+        raise SystemExit(f"--p-MPa {args.p_MPa} looks like Pa: give the pressure in MPa")
+    f = np.asarray(args.f, dtype=float)
+    if np.any(~np.isfinite(f)) or np.any(f < 0):
+        raise SystemExit(f"--f values must be finite and >= 0, got {args.f}")
+    p = args.p_MPa * 1e6
+    L = args.L_mm * 1e-3
+    v0 = args.v0 if args.v0 is not None else float(reconstructed_v0(args.wave, p))
+    alpha = args.alpha if args.alpha is not None else float(reconstructed_alpha(p))
+    omega = 2 * np.pi * args.f_drive_Hz if args.f_drive_Hz is not None else None
+    try:
+        cond = make_condition(args.wave, p, alpha, v0=v0, omega=omega, rho=args.rho, L=L)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+    params = STZParams(**_param_overrides(args.param))
+    run = jax.jit(forward.observables, static_argnames="model")
+    obs = run(params, cond, f, model=args.model)
+    failed = np.asarray(obs.result) != 0
+    columns = ("chi", "x_hat", "modulus_ratio", "softening", "m_hat", "compaction")
+    table = {c: np.asarray(getattr(obs, c)).tolist() for c in columns}
+    if args.json:
+        doc = {
+            "model": args.model,
+            "condition": {"wave": args.wave, "p_Pa": p, "v0_m_per_s": v0, "alpha_per_s": alpha,
+                          "omega_rad_per_s": float(cond.omega), "L_m": L, "rho_kg_per_m3": args.rho},
+            "params": {k: float(getattr(params, k)) for k in ("eps0", "epsZ", "chi0", "chi1_S", "chi1_P",
+                                                               "log10_p0", "epsM", "s0_over_p")},
+            "f_hat": f.tolist(),
+            **table,
+            "result": np.asarray(obs.result).tolist(),
+        }
+        json.dump(doc, sys.stdout, indent=2)
+        print()
+    else:
+        print(f"# model={args.model} wave={args.wave} p={args.p_MPa:g} MPa v0={v0:.6g} m/s "
+              f"alpha={alpha:.6g} 1/s omega={float(cond.omega):.6g} rad/s (alpha/omega={alpha / float(cond.omega):.3g})")
+        print(f"{'f_hat':>12s} " + " ".join(f"{c:>14s}" for c in columns))
+        for i, fi in enumerate(f):
+            print(f"{fi:12.4e} " + " ".join(f"{table[c][i]:14.6e}" for c in columns)
+                  + ("   FAILED" if failed[i] else ""))
+    if np.any(failed):
+        from .solve import describe_result
+
+        codes = sorted(set(np.asarray(obs.result)[failed].tolist()))
+        print("solve failed at " + ", ".join(f"f={x:g}" for x in f[failed]) + ": "
+              + "; ".join(describe_result(c) for c in codes), file=sys.stderr)
+        return 3
+    return 0
+
+
+def cmd_scene(args) -> int:
+    from .data import DataError, load_dataset, reconstructed_path
+
+    out = Path(args.out) if args.out else Path("results") / f"{args.name}.png"
+    try:
+        ds = load_dataset(args.data) if args.data else load_dataset(reconstructed_path())
+    except DataError as e:
+        raise SystemExit(f"error: {e}") from None
+    if args.name == "softening":
+        from .scenes import softening as scene
+
+        path = scene.render(out, ds)
+    elif args.name == "compaction":
+        from .scenes import compaction as scene
+
+        path = scene.render(out, ds)
+    elif args.name == "hysteresis":
+        from .scenes import hysteresis as scene
+
+        path = scene.render(out)
+    else:
+        from .scenes import resonance as scene
+
+        path = scene.render(out)
+    print(f"wrote {path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .forward import MODELS
+
+    ap = argparse.ArgumentParser(prog="stzjax", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    pr = sub.add_parser("predict", help="evaluate the observables at given conditions and drive amplitudes")
+    pr.add_argument("--wave", choices=("S", "P"), required=True)
+    pr.add_argument("--p-MPa", dest="p_MPa", type=float, required=True, help="confining pressure, MPa")
+    pr.add_argument("--f", type=float, nargs="+", required=True, help="normalized drive amplitudes f-hat")
+    pr.add_argument("--v0", type=float, help="unperturbed wave speed, m/s (default: reconstruction's v0(p))")
+    pr.add_argument("--alpha", type=float, help="STZ rate alpha, 1/s (default: reconstruction's alpha(p))")
+    pr.add_argument("--f-drive-Hz", dest="f_drive_Hz", type=float, help="drive frequency, Hz (default v0/(2L))")
+    pr.add_argument("--L-mm", dest="L_mm", type=float, default=18.5, help="pack height, mm")
+    pr.add_argument("--rho", type=float, default=2400.0, help="density in modulus = rho v^2, kg/m^3")
+    pr.add_argument("--model", choices=MODELS, default="closed")
+    pr.add_argument("--param", nargs="*", metavar="NAME=VALUE", help="override STZ parameters, e.g. chi0=0.07")
+    pr.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    pr.set_defaults(func=cmd_predict)
+
+    sc = sub.add_parser("scene", help="render one figure of the paper to PNG")
+    sc.add_argument("name", choices=SCENES)
+    sc.add_argument("--data", help="dataset folder (default: the shipped data/reconstructed)")
+    sc.add_argument("--out", help="output PNG (default results/NAME.png)")
+    sc.set_defaults(func=cmd_scene)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,86 @@
+"""Forward models sharing one signature: `(params, cond, f) -> Observables`.
+
+`closed` is the paper's closed form; `linear-ode` and `nonlinear-ode` integrate the driven
+element to its periodic steady state (stzjax.solve). Calibration, scenes and the fidelity
+map swap them through `observables(..., model=...)`.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jax import Array
+
+from . import closed_form as cf
+from .params import Condition, STZParams
+
+MODELS = ("closed", "linear-ode", "nonlinear-ode")
+
+
+class Observables(eqx.Module):
+    """Observables at drive f (dimensionless unless stated); shapes broadcast of (cond, f).
+
+    chi: compactivity; x_hat: amplitude of Omega s / chi; modulus_ratio: mu/mu0;
+    softening: mu(f)/mu(0) - 1; m_hat: amplitude of m; compaction: V(f)/V(0) - 1;
+    result: 0 where the model evaluated cleanly (always 0 for the closed form), else a
+    stzjax.solve result code.
+    """
+
+    chi: Array
+    x_hat: Array
+    modulus_ratio: Array
+    softening: Array
+    m_hat: Array
+    compaction: Array
+    result: Array
+
+
+def check_model(model: str) -> str:
+    if model not in MODELS:
+        raise ValueError(f"unknown model {model!r}: choose one of {', '.join(MODELS)}")
+    return model
+
+
+def closed_observables(params: STZParams, cond: Condition, f) -> Observables:
+    f = jnp.asarray(f, dtype=float)
+    m_hat = cf.m_hat_linear(params, cond, f)
+    ratio = cf.modulus_ratio(params, cond, f)
+    return Observables(
+        chi=cf.chi(params, cond, f),
+        x_hat=cf.x_hat(params, cond, f),
+        modulus_ratio=ratio,
+        softening=cf.softening(params, cond, f),
+        m_hat=m_hat,
+        compaction=cf.compaction_from_m_hat(params, cond, f, m_hat),
+        result=jnp.zeros(jnp.shape(ratio), dtype=jnp.int32),
+    )
+
+
+def observables(params: STZParams, cond: Condition, f, model: str = "closed") -> Observables:
+    """Evaluate `model` at (params, cond, f). jit with `model` static."""
+    check_model(model)
+    if model == "closed":
+        return closed_observables(params, cond, f)
+    return element_observables(params, cond, f, model="linear" if model == "linear-ode" else "nonlinear")
+
+
+def element_observables(params: STZParams, cond: Condition, f, model: str = "nonlinear", **solve_kw) -> Observables:
+    """Observables from the driven element's periodic steady state (stress drive).
+
+    The reference state f -> 0 is the closed form at f = 0, which every element model reaches
+    in that limit (tested), so softening = ratio(f) / ratio_closed(0) - 1.
+    """
+    from .solve import steady_state
+
+    f = jnp.asarray(f, dtype=float)
+    ss = steady_state(params, cond, f, model=model, drive="stress", **solve_kw)
+    ratio0 = cf.modulus_ratio(params, cond, 0.0)
+    return Observables(
+        chi=cf.chi(params, cond, f),
+        x_hat=cf.x_hat(params, cond, f),
+        modulus_ratio=ss.modulus_ratio,
+        softening=ss.modulus_ratio / ratio0 - 1.0,
+        m_hat=ss.m_hat,
+        compaction=cf.compaction_from_m_hat(params, cond, f, ss.m_hat),
+        result=ss.result,
+    )

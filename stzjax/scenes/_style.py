@@ -1,0 +1,28 @@
+"""Shared figure helpers for the scenes (Agg backend: figures are files, not windows)."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def pressure_colors(pressures_mpa):
+    """One colour per pressure, dark (low p) to light (high p)."""
+    cmap = plt.get_cmap("viridis")
+    n = max(len(pressures_mpa) - 1, 1)
+    return {p: cmap(0.9 * i / n) for i, p in enumerate(sorted(pressures_mpa))}
+
+
+def save(fig, out_path):
+    """Write fig as a PNG (dpi 150) and close it; returns the path."""
+    from pathlib import Path
+
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=150, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+__all__ = ["np", "plt", "pressure_colors", "save"]
