@@ -52,4 +52,4 @@ def test_predict_rejects_bad_arguments(capsys, argv, message):
 
 def test_predict_rejects_negative_f():
     with pytest.raises(SystemExit, match="--f values"):
-        cli.main(["predict", "--wave", "S", "--p-MPa", "0.1", "--f", "-1e-5"])
+        cli.main(["predict", "--wave", "S", "--p-MPa", "0.1", "--f=-1e-5"])
