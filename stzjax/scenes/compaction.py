@@ -1,0 +1,113 @@
+"""Compaction scene (Fig. 3 for S waves, S-Fig. 2 for P waves): dV/V against f-hat at 0.141 MPa.
+
+The closed form uses the linear m_hat, which exceeds 1 at large drive (the linearization
+failing); the nonlinear element's m_hat stays below 1. Both are drawn, with the data points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import forward
+from ..data import Dataset, load_dataset, reconstructed_path
+from ..params import STZParams, reconstructed_alpha
+
+
+@dataclasses.dataclass(frozen=True)
+class CompactionScene:
+    """rows: condition rows of the dataset that carry compaction data; arrays (n_rows, n_f)."""
+
+    dataset: Dataset
+    rows: np.ndarray
+    f_grid: np.ndarray
+    closed: dict
+    nonlinear: dict | None
+
+
+@jax.jit
+def _closed(params, conds, f):
+    return jax.vmap(jax.vmap(forward.closed_observables, (None, None, 0)), (None, 0, None))(params, conds, f)
+
+
+@jax.jit
+def _nonlinear(params, conds, f):
+    obs = jax.vmap(jax.vmap(forward.element_observables, (None, None, 0)), (None, 0, None))
+    return obs(params, conds, f)
+
+
+def _pick(obs):
+    return {k: np.asarray(getattr(obs, k)) for k in ("compaction", "m_hat", "softening", "result")}
+
+
+def compute(dataset: Dataset | None = None, params: STZParams | None = None, alpha_of_p=reconstructed_alpha,
+            f_grid=None, nonlinear: bool = True) -> CompactionScene:
+    ds = dataset if dataset is not None else load_dataset(reconstructed_path())
+    params = params if params is not None else STZParams()
+    f_grid = np.logspace(-6, -4, 41) if f_grid is None else np.asarray(f_grid, dtype=float)
+    rows = np.unique(ds.compaction.cond_idx) if len(ds.compaction) else np.arange(len(ds.conditions.p))
+    conds = ds.make_conditions(jnp.asarray(alpha_of_p(ds.pressures), dtype=float))
+    conds = jax.tree_util.tree_map(lambda x: x[rows], conds)
+    closed = _pick(_closed(params, conds, jnp.asarray(f_grid)))
+    nl = None
+    if nonlinear:
+        nl = _pick(_nonlinear(params, conds, jnp.asarray(f_grid)))
+        if np.any(nl["result"] != 0):
+            from ..solve import describe_result
+
+            bad = sorted(set(nl["result"][nl["result"] != 0].tolist()))
+            raise RuntimeError("nonlinear element failed in the compaction scene: "
+                               + "; ".join(describe_result(c) for c in bad))
+    return CompactionScene(ds, rows, f_grid, closed, nl)
+
+
+def plot(scene: CompactionScene):
+    from ._style import plt
+
+    ds = scene.dataset
+    fig, axes = plt.subplots(2, len(scene.rows), figsize=(5.0 * len(scene.rows), 7.0), squeeze=False,
+                             sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    for j, k in enumerate(scene.rows):
+        wave = str(ds.conditions.wave[k])
+        p_mpa = float(ds.conditions.p[k]) / 1e6
+        ax, axm = axes[0, j], axes[1, j]
+        ax.plot(scene.f_grid, 1e6 * scene.closed["compaction"][j], color="C0", lw=1.8,
+                label=r"closed form (linear $\hat m$)")
+        axm.plot(scene.f_grid, scene.closed["m_hat"][j], color="C0", lw=1.8, label="linear")
+        if scene.nonlinear is not None:
+            ax.plot(scene.f_grid, 1e6 * scene.nonlinear["compaction"][j], color="C3", lw=1.6, ls="--",
+                    label=r"nonlinear element $\hat m$")
+            axm.plot(scene.f_grid, scene.nonlinear["m_hat"][j], color="C3", lw=1.6, ls="--", label="nonlinear")
+        sel = ds.compaction.cond_idx == k
+        if np.any(sel):
+            sig = ds.compaction.sigma[sel]
+            ax.errorbar(ds.compaction.f_hat[sel], 1e6 * ds.compaction.value[sel],
+                        yerr=None if np.all(np.isnan(sig)) else 1e6 * np.nan_to_num(sig), fmt="o", ms=4,
+                        color="k", mfc="white", capsize=2, lw=0.8, label="data")
+        ax.set_xscale("log")
+        ax.set_ylabel(r"$\Delta V/V(\hat f\to 0)$ ($10^{-6}$)")
+        ax.set_title(f"{'shear (S)' if wave == 'S' else 'compressional (P)'} waves, p = {p_mpa:g} MPa"
+                     f" — {'Fig. 3' if wave == 'S' else 'S-Fig. 2'}", fontsize=10)
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.grid(True, which="both", alpha=0.25)
+        ax.legend(fontsize=8, loc="lower left")
+        axm.axhline(1.0, color="0.4", lw=0.8, ls=":")
+        axm.set_xlabel(r"normalized drive amplitude $\hat f$ (dimensionless)")
+        axm.set_ylabel(r"$\hat m$ (amplitude of $m$)")
+        axm.set_xscale("log")
+        axm.set_yscale("log")
+        axm.grid(True, which="both", alpha=0.25)
+        axm.legend(fontsize=8, loc="upper left")
+    fig.suptitle("Compaction from Eq. 11; |m| <= 1 in the nonlinear element, the linear m_hat exceeds it",
+                 fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def render(out_path, dataset: Dataset | None = None, params: STZParams | None = None):
+    from ._style import save
+
+    return save(plot(compute(dataset, params)), out_path)
