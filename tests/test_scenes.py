@@ -1,0 +1,38 @@
+"""Scenes: the curves drawn are the model at the dataset's conditions, and the PNG is written."""
+
+import numpy as np
+import pytest
+
+from stzjax import closed_form as cf
+from stzjax.data import load_dataset, reconstructed_path
+from stzjax.params import STZParams, reconstructed_alpha
+from stzjax.scenes import softening
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return load_dataset(reconstructed_path())
+
+
+def test_softening_scene_curves_match_data_within_noise(dataset, tmp_path):
+    scene = softening.compute(dataset, f_grid=np.unique(dataset.softening.f_hat))
+    soft = dataset.softening
+    grid_col = np.searchsorted(scene.f_grid, soft.f_hat)
+    model = scene.curves[soft.cond_idx, grid_col]
+    z = (soft.value - model) / soft.sigma
+    # The shipped points are the same model plus N(0, sigma): chi^2 / n must be ~1.
+    assert 0.7 < np.mean(z**2) < 1.4
+    # The scene uses the reconstruction's alpha(p) at each condition's pressure.
+    np.testing.assert_allclose(scene.alpha, reconstructed_alpha(dataset.conditions.p), rtol=1e-12)
+    path = softening.render(tmp_path / "soft.png", dataset)
+    assert path.stat().st_size > 20_000
+
+
+def test_softening_scene_follows_given_parameters(dataset):
+    params = STZParams(chi1_S=0.03, chi1_P=0.01)
+    f = np.array([1e-5, 1e-4])
+    scene = softening.compute(dataset, params, f_grid=f)
+    conds = dataset.make_conditions(reconstructed_alpha(dataset.pressures))
+    for k in range(len(dataset.conditions.p)):
+        one = type(conds)(**{n: getattr(conds, n)[k] for n in ("is_p", "p", "modulus0", "omega", "alpha", "rho", "L")})
+        np.testing.assert_allclose(scene.curves[k], cf.softening(params, one, f), rtol=1e-12)
