@@ -1,0 +1,147 @@
+"""Fidelity map: the closed form's error against the nonlinear element, and the rule's table.
+
+    python benchmarks/fidelity_map.py [--quick] [--write-table] [--out results/bench]
+
+1. Table: at log-spaced alpha/w nodes, the maxima over S and P, p in [0.05, 3] MPa and
+   x_hat <= 1 of G_s = err_softening / (kappa x_hat^2) and G_m = |m_n/m_l - 1| / x_hat^2.
+   --write-table stores them in stzjax/fidelity_table.json (what choose_model uses).
+2. Heat maps (PNG): closed-form error over f in [1e-7, 1e-4] and p in [0.05, 3] MPa at the
+   reconstruction's alpha(p), for softening, m_hat and compaction, with the noise level of the
+   shipped data (0.002 softening, 2e-6 compaction) drawn as a contour, and the rule's boundary.
+Everything measured is written to fidelity.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import stzjax
+from stzjax import fidelity
+from stzjax.params import Condition, STZParams, reconstructed_alpha, reconstructed_v0, fundamental_omega
+
+NOISE = {"softening": 2e-3, "compaction": 2e-6}
+
+
+def batch_conditions(waves, p, alpha_over_omega=None, alpha=None):
+    """Flat batched Condition from arrays (reconstruction's v0(p), fundamental drive)."""
+    waves = np.asarray(waves)
+    v0 = np.where(waves == "P", np.asarray(reconstructed_v0("P", p)), np.asarray(reconstructed_v0("S", p)))
+    omega = np.asarray(fundamental_omega(v0))
+    a = alpha if alpha is not None else alpha_over_omega * omega
+    n = len(p)
+    return Condition(is_p=jnp.asarray((waves == "P").astype(float)), p=jnp.asarray(p, dtype=float),
+                     modulus0=jnp.asarray(2400.0 * v0**2), omega=jnp.asarray(omega), alpha=jnp.asarray(a, dtype=float),
+                     rho=jnp.full(n, 2400.0), L=jnp.full(n, 0.0185))
+
+
+_errors = jax.jit(jax.vmap(fidelity.closed_form_errors, (None, 0, 0)))
+
+
+def table(params, quick):
+    nodes = np.linspace(np.log10(0.02), np.log10(100.0), 9 if quick else 17)
+    pressures = np.geomspace(0.05e6, 3e6, 2 if quick else 4)
+    rows = [(w, p, a) for w in ("S", "P") for p in pressures for a in nodes]
+    n_f = 5 if quick else 8
+    waves, ps, las, fs = [], [], [], []
+    for w, p, la in rows:
+        # f chosen so that x_hat spans 1e-3..1 at this condition (x_hat is ~linear in f).
+        c = batch_conditions(np.array([w]), np.array([p]), alpha_over_omega=np.array([10**la]))
+        c1 = jax.tree_util.tree_map(lambda x: x[0], c)
+        x_per_f = float(stzjax.closed_form.x_hat(params, c1, 1e-9)) / 1e-9
+        for x in np.geomspace(1e-3, 1.0, n_f):
+            waves.append(w); ps.append(p); las.append(la); fs.append(x / x_per_f)
+    c = batch_conditions(np.array(waves), np.array(ps), alpha_over_omega=10 ** np.array(las))
+    t = time.perf_counter()
+    err = {k: np.asarray(v) for k, v in _errors(params, c, jnp.asarray(fs)).items()}
+    elapsed = time.perf_counter() - t
+    ok = err["result"] == 0
+    x = err["x_hat"]
+    g_s = np.where(ok & (x <= 1.0), err["softening"] / (err["kappa"] * x**2), 0.0)
+    g_m = np.where(ok & (x <= 1.0), err["m_hat_rel"] / x**2, 0.0)
+    las = np.asarray(las)
+    tab = {
+        "log10_alpha_over_omega": nodes.tolist(),
+        "g_softening": [float(g_s[las == la].max()) for la in nodes],
+        "g_m_hat": [float(g_m[las == la].max()) for la in nodes],
+        "pressures_Pa": pressures.tolist(),
+        "x_hat_max": 1.0,
+        "n_points": int(len(fs)),
+        "n_failed": int((~ok).sum()),
+        "generated_by": "benchmarks/fidelity_map.py" + (" --quick" if quick else ""),
+        "stzjax_version": stzjax.__version__,
+    }
+    return tab, elapsed
+
+
+def heat_maps(params, quick, out_dir):
+    from stzjax.scenes._style import plt, save
+
+    f = np.geomspace(1e-7, 1e-4, 12 if quick else 31)
+    p = np.geomspace(0.05e6, 3e6, 6 if quick else 21)
+    result = {}
+    for wave in ("S", "P"):
+        F, Pm = np.meshgrid(f, p)
+        c = batch_conditions(np.full(F.size, wave), Pm.ravel(), alpha=np.asarray(reconstructed_alpha(Pm.ravel())))
+        err = {k: np.asarray(v).reshape(F.shape) for k, v in _errors(params, c, jnp.asarray(F.ravel())).items()}
+        mask = np.asarray(fidelity.needs_nonlinear(params, c, jnp.asarray(F.ravel()), NOISE)).reshape(F.shape)
+        result[wave] = {"f": f.tolist(), "p_Pa": p.tolist(), "needs_nonlinear": mask.tolist(),
+                        **{k: err[k].tolist() for k in ("softening", "m_hat_rel", "compaction", "x_hat", "result")}}
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4.3))
+        panels = [("softening", r"$|\Delta\mu/\mu|$ error (absolute)", NOISE["softening"]),
+                  ("m_hat_rel", r"$|\hat m_{nl}/\hat m_{lin}-1|$", None),
+                  ("compaction", r"$|\Delta V/V|$ error (absolute)", NOISE["compaction"])]
+        for ax, (key, label, noise) in zip(axes, panels):
+            z = np.log10(np.maximum(err[key], 1e-16))
+            im = ax.pcolormesh(f, p / 1e6, z, shading="auto", cmap="magma")
+            fig.colorbar(im, ax=ax, label="log10 " + label)
+            if noise is not None:
+                cs = ax.contour(f, p / 1e6, z, levels=[np.log10(noise)], colors="cyan", linewidths=1.5)
+                ax.clabel(cs, fmt={cs.levels[0]: f"noise {noise:g}"}, fontsize=7)
+            ax.contour(f, p / 1e6, mask.astype(float), levels=[0.5], colors="white", linestyles="--", linewidths=1.2)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_xlabel(r"drive amplitude $\hat f$ (dimensionless)")
+            ax.set_ylabel("pressure p (MPa)")
+            ax.set_title(f"{wave} waves: closed-form error, {key}", fontsize=10)
+        fig.suptitle(r"Closed form vs nonlinear element at the reconstruction's $\alpha(p)$; cyan: data noise level;"
+                     " white dashed: choose_model boundary (nonlinear to the right)", fontsize=10)
+        fig.tight_layout()
+        save(fig, out_dir / f"fidelity_map_{wave}.png")
+    return result
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--write-table", action="store_true", help="store the table in stzjax/fidelity_table.json")
+    ap.add_argument("--out", default="results/bench")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    params = STZParams()
+    tab, t_tab = table(params, args.quick)
+    print(f"fidelity table: {tab['n_points']} nonlinear solves in {t_tab:.1f} s, {tab['n_failed']} failed")
+    for la, gs, gm in zip(tab["log10_alpha_over_omega"], tab["g_softening"], tab["g_m_hat"]):
+        print(f"  alpha/w = {10**la:9.3g}   G_s = {gs:.4e}   G_m = {gm:.4f}")
+    if args.write_table:
+        fidelity.TABLE_PATH.write_text(json.dumps(tab, indent=1) + "\n")
+        print(f"wrote {fidelity.TABLE_PATH}")
+    maps = None
+    if fidelity.TABLE_PATH.exists():
+        maps = heat_maps(params, args.quick, out)
+        print(f"wrote {out}/fidelity_map_S.png, fidelity_map_P.png")
+    (out / "fidelity.json").write_text(json.dumps({"table": tab, "maps": maps}) + "\n")
+    print(f"wrote {out / 'fidelity.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,138 @@
+"""Model fidelity: when is the closed form good enough, and `choose_model`.
+
+The closed form linearizes sinh, cosh and tanh in x = Omega s / chi and drops m s / s0. The
+fidelity map (benchmarks/fidelity_map.py) measures its error against the nonlinear element
+and finds that, for x_hat = Omega s_hat / chi <= 1, the errors collapse onto
+
+    |softening_closed - softening_nonlinear| <= G_s(alpha/w) * kappa(f) * x_hat^2
+    |m_hat_nonlinear / m_hat_closed - 1|     <= G_m(alpha/w) * x_hat^2
+
+with G_s, G_m functions of alpha/w alone (G_m -> 1/3 in the quasi-static limit alpha >> w,
+where m follows tanh x). The table of G (fidelity_table.json) holds the map's maxima over both
+waves, p in [0.05, 3] MPa and x_hat <= 1, at log-spaced alpha/w nodes; between nodes the
+largest of the four nearest node values is used, times a safety factor. The compaction error follows from the m_hat
+error through Eq. 11. Past x_hat = 1 the expansion is not trusted: the rule picks the
+nonlinear element.
+
+The promise -- the chosen model's error is at most `tol` against the nonlinear reference --
+is tested at random points (tests/test_fidelity.py).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import closed_form as cf
+from .params import Condition, STZParams
+
+TABLE_PATH = Path(__file__).with_name("fidelity_table.json")
+OBSERVABLES = ("softening", "m_hat", "compaction")
+SAFETY = 1.25
+X_HAT_MAX = 1.0
+
+
+def load_table(path=TABLE_PATH) -> dict:
+    """{'log10_alpha_over_omega': (n,), 'g_softening': (n,), 'g_m_hat': (n,), ...}."""
+    with open(path) as fh:
+        doc = json.load(fh)
+    return {k: np.asarray(v, dtype=float) if isinstance(v, list) else v for k, v in doc.items()}
+
+
+_TABLE = None
+
+
+def _table():
+    global _TABLE
+    if _TABLE is None:
+        _TABLE = load_table()
+    return _TABLE
+
+
+def _envelope(nodes, values, log_aw):
+    """Largest node value among the two bracketing nodes and one more on each side (G has a
+    local peak and a dip near alpha/w ~ 0.5 that a two-node bracket could undercut), clamped at
+    the ends, times SAFETY."""
+    vals = jnp.asarray(values)
+    n = len(nodes)
+    idx = jnp.clip(jnp.searchsorted(jnp.asarray(nodes), log_aw), 1, n - 1)
+    near = jnp.stack([vals[jnp.clip(idx + k, 0, n - 1)] for k in (-2, -1, 0, 1)])
+    return SAFETY * jnp.max(near, axis=0)
+
+
+def error_bounds(params: STZParams, cond: Condition, f) -> dict:
+    """Bounds on the closed form's errors at (cond, f), from the fidelity table (jit-able).
+
+    Returns {'softening': absolute, 'm_hat': absolute, 'compaction': absolute, 'x_hat': x_hat};
+    bounds are +inf where x_hat > X_HAT_MAX (the closed form is not trusted there).
+    """
+    tab = _table()
+    f = jnp.asarray(f, dtype=float)
+    log_aw = jnp.log10(cond.alpha / cond.omega)
+    x = cf.x_hat(params, cond, f)
+    g_s = _envelope(tab["log10_alpha_over_omega"], tab["g_softening"], log_aw)
+    g_m = _envelope(tab["log10_alpha_over_omega"], tab["g_m_hat"], log_aw)
+    e_soft = g_s * cf.kappa(params, cond, f) * x**2
+    rel_m = g_m * x**2
+    m_lin = cf.m_hat_linear(params, cond, f)
+    # Eq. 11: dV depends on m_hat^2 through (Lambda^2/2) epsM; |m_n/m_l - 1| <= e gives
+    # |m_l^2 - m_n^2| <= m_l^2 ((1 + e)^2 - 1).
+    lam = cf.stz_density(cf.chi(params, cond, f))
+    ex0 = cf.volume_excess(params, cf.chi(params, cond, 0.0), 0.0)
+    dm2 = m_lin**2 * (2 * rel_m + rel_m**2)
+    e_comp = 0.5 * lam**2 * params.epsM * dm2 / (1.0 + ex0)
+    bad = x > X_HAT_MAX
+    inf = jnp.inf
+    return {
+        "softening": jnp.where(bad, inf, e_soft),
+        "m_hat": jnp.where(bad, inf, rel_m * m_lin),
+        "compaction": jnp.where(bad, inf, e_comp),
+        "x_hat": x,
+    }
+
+
+def needs_nonlinear(params: STZParams, cond: Condition, f, tol, observables=("softening", "compaction")):
+    """Boolean mask (broadcast of cond, f): True where the closed form's bound exceeds `tol`.
+
+    tol: absolute tolerance, a scalar or a dict {observable: tol} (e.g. the data's noise sd per
+    family). jit-able; the calibration's `auto` model uses it per data point.
+    """
+    bounds = error_bounds(params, cond, f)
+    mask = jnp.zeros(jnp.shape(bounds["x_hat"]), dtype=bool)
+    for name in observables:
+        if name not in OBSERVABLES:
+            raise ValueError(f"unknown observable {name!r}: choose from {', '.join(OBSERVABLES)}")
+        t = tol[name] if isinstance(tol, dict) else tol
+        mask = mask | (bounds[name] > t)
+    return mask
+
+
+def choose_model(params: STZParams, cond: Condition, f, tol, observables=("softening", "compaction")) -> str:
+    """The cheapest model meeting `tol` at every point of (cond, f): 'closed' or 'nonlinear-ode'.
+
+    For a scene pass its whole grid; for per-point choices use `needs_nonlinear`.
+    """
+    mask = np.asarray(needs_nonlinear(params, cond, f, tol, observables))
+    return "nonlinear-ode" if bool(mask.any()) else "closed"
+
+
+def closed_form_errors(params: STZParams, cond: Condition, f) -> dict:
+    """Measured errors of the closed form against the nonlinear element at scalar (cond, f);
+    vmap for batches. {'softening', 'm_hat', 'compaction': absolute; 'm_hat_rel':
+    |m_n / m_l - 1|; 'kappa', 'x_hat'; 'result': the element's code (0 ok)}."""
+    from .forward import closed_observables, element_observables
+
+    nl = element_observables(params, cond, f)
+    cl = closed_observables(params, cond, f)
+    return {
+        "softening": jnp.abs(nl.softening - cl.softening),
+        "m_hat": jnp.abs(nl.m_hat - cl.m_hat),
+        "m_hat_rel": jnp.abs(nl.m_hat / cl.m_hat - 1.0),
+        "compaction": jnp.abs(nl.compaction - cl.compaction),
+        "kappa": cf.kappa(params, cond, f),
+        "x_hat": cl.x_hat,
+        "result": nl.result,
+    }
