@@ -14,6 +14,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 SCENES = ("softening", "compaction", "hysteresis", "resonance")
 
 
@@ -38,7 +40,6 @@ def _param_overrides(items):
 
 def cmd_predict(args) -> int:
     import jax
-    import numpy as np
 
     from . import forward
     from .params import STZParams, make_condition, reconstructed_alpha, reconstructed_v0
@@ -96,13 +97,8 @@ def cmd_predict(args) -> int:
 
 
 def cmd_scene(args) -> int:
-    from .data import DataError, load_dataset, reconstructed_path
-
     out = Path(args.out) if args.out else Path("results") / f"{args.name}.png"
-    try:
-        ds = load_dataset(args.data) if args.data else load_dataset(reconstructed_path())
-    except DataError as e:
-        raise SystemExit(f"error: {e}") from None
+    ds = _dataset_arg(args.data)
     if args.name == "softening":
         from .scenes import softening as scene
 
@@ -120,6 +116,70 @@ def cmd_scene(args) -> int:
 
         path = scene.render(out)
     print(f"wrote {path}")
+    return 0
+
+
+CALIBRATION_MODELS = ("closed", "nonlinear", "auto")
+
+
+def _dataset_arg(path):
+    """A dataset folder (default: the shipped reconstruction), loaded and validated."""
+    from .data import DataError, load_dataset, reconstructed_path
+
+    try:
+        return load_dataset(path if path else reconstructed_path())
+    except DataError as e:
+        raise SystemExit(f"error: {e}") from None
+
+
+def _check_calibration_args(args, ds):
+    if args.alpha_law == "power" and len(ds.pressures) < 2:
+        raise SystemExit(f"error: dataset {ds.path} has one pressure only ({ds.pressures[0] / 1e6:g} MPa): the "
+                         "alpha(p) power law is not estimable; use --alpha-law free (one alpha per pressure)")
+
+
+def cmd_fit(args) -> int:
+    from .calibration import build_spec, fit_map
+
+    ds = _dataset_arg(args.dataset)
+    _check_calibration_args(args, ds)
+    spec = build_spec(ds, args.model, alpha_law=args.alpha_law)
+    res = fit_map(spec, n_restarts=args.restarts, seed=args.seed)
+    print(res.table())
+    if args.json:
+        doc = {k: np.asarray(v).tolist() for k, v in res.values.items()}
+        print(json.dumps({"model": args.model, "alpha_law": args.alpha_law, "log_density": res.log_density,
+                          "values": doc}, indent=2))
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from .calibration import run_calibration
+
+    ds = _dataset_arg(args.dataset)
+    _check_calibration_args(args, ds)
+    res = run_calibration(ds.path, model=args.model, out_dir=args.out, num_warmup=args.warmup,
+                          num_samples=args.samples, num_chains=args.chains, seed=args.seed,
+                          alpha_law=args.alpha_law, progress_bar=args.progress)
+    print(f"report: {Path(args.out) / 'report.md'}")
+    if not res.diagnostics.ok:
+        print("WARNING: sampler diagnostics failed (see the report); the posterior may not be trustworthy",
+              file=sys.stderr)
+        return 4 if args.strict else 0
+    return 0
+
+
+def cmd_bench(args) -> int:
+    import runpy
+
+    root = Path(__file__).resolve().parent.parent / "benchmarks"
+    if not root.is_dir():
+        raise SystemExit(f"error: benchmarks/ not found next to the package ({root}); run from a source checkout")
+    flags = ["--quick"] if args.quick else []
+    for script in ("work_precision.py", "fidelity_map.py"):
+        print(f"== benchmarks/{script} {' '.join(flags)}", flush=True)
+        sys.argv = [str(root / script), *flags, "--out", args.out]
+        runpy.run_path(str(root / script), run_name="__main__")
     return 0
 
 
@@ -148,6 +208,32 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--data", help="dataset folder (default: the shipped data/reconstructed)")
     sc.add_argument("--out", help="output PNG (default results/NAME.png)")
     sc.set_defaults(func=cmd_scene)
+
+    for name, func, text in (("fit", cmd_fit, "MAP fit (optax, multiple restarts) of the STZ parameters"),
+                             ("calibrate", cmd_calibrate, "MAP + NUTS posterior + arviz report")):
+        c = sub.add_parser(name, help=text)
+        c.add_argument("dataset", nargs="?", help="dataset folder (default: the shipped data/reconstructed)")
+        c.add_argument("--model", choices=CALIBRATION_MODELS, default="closed",
+                       help="forward model: closed form, nonlinear element, or auto (fidelity rule per point)")
+        c.add_argument("--alpha-law", dest="alpha_law", choices=("power", "free"), default="power",
+                       help="alpha(p): hierarchical power law with per-pressure scatter, or free per pressure")
+        c.add_argument("--seed", type=int, default=0)
+        c.set_defaults(func=func)
+        if name == "fit":
+            c.add_argument("--restarts", type=int, default=32, help="optimizer restarts from prior draws")
+            c.add_argument("--json", action="store_true", help="also print the MAP as JSON")
+        else:
+            c.add_argument("--out", default="results/calibration", help="report folder")
+            c.add_argument("--warmup", type=int, default=1000)
+            c.add_argument("--samples", type=int, default=1000)
+            c.add_argument("--chains", type=int, default=4)
+            c.add_argument("--progress", action="store_true", help="show the NUTS progress bar")
+            c.add_argument("--strict", action="store_true", help="exit 4 when R-hat/ESS/divergence checks fail")
+
+    be = sub.add_parser("bench", help="speed/accuracy studies: work-precision charts and the fidelity map")
+    be.add_argument("--quick", action="store_true", help="small grids (<= 5 min)")
+    be.add_argument("--out", default="results/bench")
+    be.set_defaults(func=cmd_bench)
     return ap
 
 

@@ -53,3 +53,56 @@ def test_predict_rejects_bad_arguments(capsys, argv, message):
 def test_predict_rejects_negative_f():
     with pytest.raises(SystemExit, match="--f values"):
         cli.main(["predict", "--wave", "S", "--p-MPa", "0.1", "--f=-1e-5"])
+
+
+# ---- calibrate / fit: bad input fails before any sampling ------------------------------------
+
+def _write_one_pressure(tmp_path):
+    from stzjax.data import load_dataset, reconstructed_path, write_dataset
+    import dataclasses
+
+    ds = load_dataset(reconstructed_path())
+    keep = np.isclose(ds.conditions.p, 0.141e6)
+    cond_rows = np.flatnonzero(keep)
+
+    def sub(curves):
+        sel = np.isin(curves.cond_idx, cond_rows)
+        remap = {int(k): i for i, k in enumerate(cond_rows)}
+        return dataclasses.replace(curves, **{f.name: getattr(curves, f.name)[sel] for f in dataclasses.fields(curves)
+                                              if f.name != "cond_idx"},
+                                   cond_idx=np.array([remap[int(k)] for k in curves.cond_idx[sel]], dtype=int))
+
+    table = ds.conditions
+    cond = dataclasses.replace(table, **{f.name: getattr(table, f.name)[keep] for f in dataclasses.fields(table)
+                                         if f.name != "pressure_idx"},
+                               pressure_idx=np.zeros(keep.sum(), dtype=int))
+    one = dataclasses.replace(ds, conditions=cond, softening=sub(ds.softening), compaction=sub(ds.compaction),
+                              pressures=ds.pressures[np.isclose(ds.pressures, 0.141e6)])
+    write_dataset(tmp_path / "one", one)
+    return tmp_path / "one"
+
+
+def test_calibrate_one_pressure_power_law_is_refused(tmp_path):
+    path = _write_one_pressure(tmp_path)
+    with pytest.raises(SystemExit, match="one pressure only .*--alpha-law free"):
+        cli.main(["calibrate", str(path), "--out", str(tmp_path / "out")])
+
+
+def test_calibrate_invalid_dataset_names_the_file(tmp_path):
+    import shutil
+
+    from stzjax.data import reconstructed_path
+
+    bad = tmp_path / "bad"
+    shutil.copytree(reconstructed_path(), bad)
+    text = (bad / "softening.csv").read_text().splitlines()
+    text[3] = text[3].replace("0.071", "-0.071", 1)
+    (bad / "softening.csv").write_text("\n".join(text) + "\n")
+    with pytest.raises(SystemExit, match="softening.csv"):
+        cli.main(["calibrate", str(bad)])
+
+
+def test_calibrate_unknown_model_lists_choices(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["calibrate", "--model", "quantum"])
+    assert "invalid choice: 'quantum'" in capsys.readouterr().err

@@ -1,0 +1,188 @@
+"""Gradient fit: the maximum a posteriori point, by optax, from many prior draws at once.
+
+The optimizer works in numpyro's unconstrained space (bounded priors become logits, positive
+ones logs), but the objective is the log posterior density in the model's own parameterization
+(no Jacobian): a genuine MAP. Restarts are prior draws (plus, by default, the paper's values),
+vmapped through one compiled Adam run that is polished by L-BFGS. The best restart is the MAP,
+reported on its own and used as the start of NUTS.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.flatten_util import ravel_pytree
+from numpyro.infer import Predictive
+from numpyro.infer.util import constrain_fn, log_density, unconstrain_fn
+
+from ..params import reconstructed_alpha
+from .model import GLOBAL_SITES, PAPER_VALUES, ModelSpec, build_spec, latent_sites, stz_params_from
+
+
+@dataclass
+class MAPResult:
+    """Best restart of the gradient fit.
+
+    values: constrained values of every latent and deterministic site (numpy), e.g. chi0,
+        log10_alpha (n_p,); unconstrained: the same point in numpyro's unconstrained space
+        (the NUTS start); log_density: log posterior density (up to the evidence) at the MAP;
+    restart_log_density: final log density of every restart (-inf where it never became finite).
+    """
+
+    spec: ModelSpec
+    values: dict
+    unconstrained: dict
+    log_density: float
+    restart_log_density: np.ndarray
+    n_restarts: int
+    wall_s: float
+
+    def stz_params(self):
+        return stz_params_from(self.values)
+
+    @property
+    def n_converged(self) -> int:
+        """Restarts that ended within 1 nat of the best."""
+        return int(np.sum(self.restart_log_density > self.log_density - 1.0))
+
+    def table(self) -> str:
+        lines = [f"MAP ({self.spec.forward.name} model, alpha law {self.spec.alpha_law}): log density "
+                 f"{self.log_density:.3f}; {self.n_converged}/{self.n_restarts} restarts within 1 nat; "
+                 f"{self.wall_s:.1f} s"]
+        for k in GLOBAL_SITES:
+            lines.append(f"  {k:>12s} = {float(self.values[k]):.6g}")
+        for k in ("sigma_soft", "sigma_comp", "log10_alpha_ref", "alpha_n", "alpha_scatter"):
+            if k in self.values:
+                lines.append(f"  {k:>12s} = {float(self.values[k]):.6g}")
+        for p, a in zip(self.spec.data.pressures, np.atleast_1d(self.values["log10_alpha"])):
+            lines.append(f"  log10_alpha @ {p / 1e6:.3f} MPa = {float(a):.4f}")
+        return "\n".join(lines)
+
+
+def paper_start(spec: ModelSpec) -> dict:
+    """The paper's values (MODEL.md 4) with the reconstruction's alpha law, as a start point."""
+    d = dict(PAPER_VALUES)
+    la = np.log10(np.asarray(reconstructed_alpha(spec.data.pressures)))
+    if spec.alpha_law == "free":
+        d["log10_alpha"] = la
+    else:
+        x = np.log10(spec.data.pressures / spec.data.p_ref)
+        d["log10_alpha_ref"] = float(np.log10(reconstructed_alpha(spec.data.p_ref)))
+        d["alpha_n"] = 0.5
+        d["alpha_scatter"] = 0.05
+        d["alpha_z"] = np.zeros_like(x)
+    if spec.fit_sigma_soft:
+        d["sigma_soft"] = 0.5 * spec.priors.sigma_soft_scale
+    if spec.fit_sigma_comp:
+        d["sigma_comp"] = 0.5 * spec.priors.sigma_comp_scale
+    return d
+
+
+def _objective(spec: ModelSpec):
+    kw = spec.observed
+
+    def neg_log_density_unconstrained(u):
+        c = constrain_fn(spec.model, (), kw, u)
+        return -log_density(spec.model, (), kw, c)[0]
+
+    return neg_log_density_unconstrained
+
+
+def fit_map(
+    dataset,
+    model: str = "closed",
+    *,
+    alpha_law: str = "free",
+    priors=None,
+    n_restarts: int = 32,
+    num_steps: int = 6000,
+    lbfgs_steps: int = 0,
+    learning_rate: float = 0.1,
+    seed: int = 0,
+    use_nonlinear=None,
+    include_paper_start: bool = True,
+) -> MAPResult:
+    """MAP by Adam (cosine-decayed learning rate) from `n_restarts` prior draws, vmapped in one compiled
+    run; restart 0 is the paper's values. `lbfgs_steps` > 0 adds an optax L-BFGS polish (costs ~6 s of
+    compilation; Adam alone reaches the MAP to < 1e-3 nats on the shipped data).
+
+    dataset: a Dataset, a path to one, or a ready ModelSpec (then model/alpha_law/priors are ignored).
+    """
+    t0 = time.perf_counter()
+    spec = dataset if isinstance(dataset, ModelSpec) else build_spec(
+        dataset, model, alpha_law=alpha_law, priors=priors, use_nonlinear=use_nonlinear)
+    if n_restarts < 1:
+        raise ValueError(f"n_restarts must be >= 1, got {n_restarts}")
+    sites = latent_sites(spec)
+    draws = Predictive(spec.model, num_samples=n_restarts, return_sites=sites)(jax.random.PRNGKey(seed))
+    draws = {k: np.array(v) for k, v in draws.items()}
+    if include_paper_start:
+        for k, v in paper_start(spec).items():
+            if k in draws:
+                draws[k][0] = v
+    kw = spec.observed
+    u0 = jax.jit(jax.vmap(lambda p: unconstrain_fn(spec.model, (), kw, p)))({k: jnp.asarray(v) for k, v in draws.items()})
+    _, unravel = ravel_pytree(jax.tree_util.tree_map(lambda x: x[0], u0))
+    x0 = jax.vmap(lambda u: ravel_pytree(u)[0])(u0)
+
+    result = _optimize(spec, unravel, num_steps, lbfgs_steps, learning_rate)(x0)
+    xs, losses = (np.asarray(r) for r in jax.device_get(result))
+    losses = np.where(np.isfinite(losses), losses, np.inf)
+    best = int(np.argmin(losses))
+    u_best = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(xs[best])))
+    values = constrain_fn(spec.model, (), kw, u_best, return_deterministic=True)
+    values = {k: np.asarray(v) for k, v in values.items() if not k.startswith("mu_")}
+    return MAPResult(spec=spec, values=values, unconstrained=u_best, log_density=float(-losses[best]),
+                     restart_log_density=-losses, n_restarts=n_restarts, wall_s=time.perf_counter() - t0)
+
+
+def _optimize(spec: ModelSpec, unravel, num_steps: int, lbfgs_steps: int, learning_rate: float):
+    """Compiled, vmapped (over restarts) Adam then L-BFGS on the flat unconstrained vector."""
+    loss_u = _objective(spec)
+
+    def loss(x):
+        v = loss_u(unravel(x))
+        return jnp.where(jnp.isfinite(v), v, jnp.inf)
+
+    adam = optax.apply_if_finite(
+        optax.adam(optax.cosine_decay_schedule(learning_rate, max(num_steps, 1), alpha=1e-2)), 1_000_000)
+    lbfgs = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=20, store_grad=True))
+    vg = optax.value_and_grad_from_state(loss)
+
+    def one(x0):
+        def adam_step(carry, _):
+            x, st, bx, bl = carry
+            v, g = jax.value_and_grad(loss)(x)
+            better = v < bl
+            bx, bl = jnp.where(better, x, bx), jnp.where(better, v, bl)
+            g = jnp.where(jnp.isfinite(g), g, 0.0)
+            upd, st = adam.update(g, st, x)
+            return (optax.apply_updates(x, upd), st, bx, bl), None
+
+        init = (x0, adam.init(x0), x0, loss(x0))
+        (x, _, bx, bl), _ = jax.lax.scan(adam_step, init, None, length=num_steps)
+        v = loss(x)
+        bx, bl = jnp.where(v < bl, x, bx), jnp.minimum(v, bl)
+
+        def lbfgs_step(carry, _):
+            x, st, bx, bl = carry
+            v, g = vg(x, state=st)
+            upd, st2 = lbfgs.update(g, st, x, value=v, grad=g, value_fn=loss)
+            x2 = optax.apply_updates(x, upd)
+            good = jnp.all(jnp.isfinite(x2))
+            x2 = jnp.where(good, x2, x)
+            better = v < bl
+            return (x2, st2, jnp.where(better, x, bx), jnp.where(better, v, bl)), None
+
+        if lbfgs_steps > 0:
+            (x, _, bx, bl), _ = jax.lax.scan(lbfgs_step, (bx, lbfgs.init(bx), bx, bl), None, length=lbfgs_steps)
+            v = loss(x)
+            bx, bl = jnp.where(v < bl, x, bx), jnp.minimum(v, bl)
+        return bx, bl
+
+    return jax.jit(jax.vmap(one))

@@ -1,0 +1,476 @@
+"""The numpyro model of the calibration: priors, swappable forward model, likelihood.
+
+The model is composed of short functions, one per block (numpyro-examples style):
+
+    global_parameters  -> STZParams (chi0, chi1_S, chi1_P, log10 p0, log10 epsM)
+    alpha_per_pressure -> log10 alpha at every pressure ("free" or hierarchical "power" law)
+    forward model      -> (softening, compaction, ok) at every observed point, one batched call
+    softening_likelihood / compaction_likelihood -> one Normal per observed point
+
+Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Priors`):
+
+* chi0 ~ TruncatedNormal(0.1, 0.04) on [0.03, 0.2]. The Supplementary gives chi0 ~ O(0.1).
+  chi0 enters through exp(-1/chi0): below 0.03 the STZ density Lambda = 2 exp(-1/chi) < 1e-14 and
+  no softening could be seen at all; above 0.2, kappa(0) is O(100), i.e. the unperturbed modulus
+  would already be reduced a hundredfold (a fluid, not a jammed pack). The bounds keep exp(-1/chi)
+  finite and the gradients tame, which an unbounded prior does not.
+* chi1_S, chi1_P ~ TruncatedNormal(0.015, 0.015) on [0, 0.1]: chi1 ~ O(0.01) (Supplementary);
+  zero (no acoustic lubrication) is allowed; chi1 > 0.1 would more than double chi.
+* log10(p0 / Pa) ~ Normal(31, 3). The drive enters as tanh[(p0/p)^(1/6) f / c_f]; the paper's
+  critical drive f_crit ~ 1e-5 lies inside the measured drive range 1e-6..1e-4, i.e.
+  (p0/p)^(1/6) in 1e4..1e6 and log10 p0 in ~ 29..41 at p ~ 0.1..2 MPa: +-3 covers that.
+* log10 epsM ~ Normal(7, 1.5): compaction ~ Lambda^2 epsM with Lambda ~ 1e-7..1e-6 and a measured
+  dV/V ~ 1e-6..1e-4 gives epsM ~ 1e5..1e9.
+* log10(alpha / s^-1) ~ Uniform(2, 7) at every pressure ("free"): alpha = 2 R0 / tau is positive and
+  only its order of magnitude is known, so log-uniform over five decades. 1/tau ~ 1e4 1/s for 0.7 mm
+  glass beads at 0.1 MPa; alpha = 1e7 would be ~500 STZ transitions per grain inertial time, and
+  alpha = 1e2 (alpha/w ~ 1e-2) would suppress the softening by 1e-4, i.e. no visible softening.
+  alpha is shared by S and P at one pressure. Where alpha >> w the softening no longer depends on
+  alpha: the posterior is then only a lower bound plus this prior's upper end (the report says so);
+  the bounded prior keeps that plateau finite, which an unbounded one does not (divergences).
+* "power": log10 alpha_i = log10 alpha_ref - n log10(p_i / p_ref) + scatter * z_i, with p_ref the
+  geometric mean of the pressures (decorrelates alpha_ref and n), log10 alpha_ref ~ Normal(4.5, 1),
+  n ~ Normal(0.5, 0.5), scatter ~ HalfNormal(0.1) decades and z_i ~ Normal(0, 1) (non-centred).
+* noise: the file's sigma where given; otherwise one sd per observable family,
+  sigma_soft ~ HalfNormal(0.01) (a resonance-frequency resolution of ~0.1-0.5 % in modulus),
+  sigma_comp ~ HalfNormal(1e-5) (sub-micrometre height resolution over an 18.5 mm pack).
+
+A failed solve (nonlinear element, result != 0) sets the log density to -inf, so that NUTS rejects
+the proposal; the number of failed points is recorded in the deterministic site `n_failed`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+
+from .. import closed_form as cf
+from ..params import STZParams
+
+MODELS = ("closed", "nonlinear", "auto")
+ALPHA_LAWS = ("free", "power")
+#: The global (pressure-independent) parameters, in the order tables and plots use.
+GLOBAL_SITES = ("chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM")
+#: Paper values (MODEL.md section 4) in the sampled parameterization.
+PAPER_VALUES = {"chi0": 0.065, "chi1_S": 0.02, "chi1_P": 0.013, "log10_p0": float(np.log10(2.2e31)),
+                "log10_epsM": float(np.log10(1.9e7))}
+LABELS = {
+    "chi0": r"$\chi_0$",
+    "chi1_S": r"$\chi_{1,S}$",
+    "chi1_P": r"$\chi_{1,P}$",
+    "log10_p0": r"$\log_{10}(p_0/\mathrm{Pa})$",
+    "log10_epsM": r"$\log_{10}\epsilon_M$",
+}
+
+
+def check_model_name(model: str) -> str:
+    if model not in MODELS:
+        raise ValueError(f"unknown forward model {model!r}: choose one of {', '.join(MODELS)}")
+    return model
+
+
+def check_alpha_law(alpha_law: str) -> str:
+    if alpha_law not in ALPHA_LAWS:
+        raise ValueError(f"unknown alpha law {alpha_law!r}: choose one of {', '.join(ALPHA_LAWS)}")
+    return alpha_law
+
+
+# --------------------------------------------------------------------------------------------
+# Priors
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Priors:
+    """Every prior hyper-parameter (justifications in the module docstring)."""
+
+    chi0_loc: float = 0.1
+    chi0_scale: float = 0.04
+    chi0_low: float = 0.03
+    chi0_high: float = 0.2
+    chi1_loc: float = 0.015
+    chi1_scale: float = 0.015
+    chi1_high: float = 0.1
+    log10_p0_loc: float = 31.0
+    log10_p0_scale: float = 3.0
+    log10_epsM_loc: float = 7.0
+    log10_epsM_scale: float = 1.5
+    log10_alpha_low: float = 2.0
+    log10_alpha_high: float = 7.0
+    log10_alpha_ref_loc: float = 4.5
+    log10_alpha_ref_scale: float = 1.0
+    alpha_n_loc: float = 0.5
+    alpha_n_scale: float = 0.5
+    alpha_scatter_scale: float = 0.1
+    sigma_soft_scale: float = 0.01
+    sigma_comp_scale: float = 1e-5
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "Priors":
+        if not d:
+            return cls()
+        names = {f.name for f in dataclasses.fields(cls)}
+        bad = sorted(set(d) - names)
+        if bad:
+            raise ValueError(f"unknown prior setting(s) {bad}: choose from {sorted(names)}")
+        return cls(**{k: float(v) for k, v in d.items()})
+
+    def distributions(self) -> dict[str, dist.Distribution]:
+        """Prior of every global site (the per-pressure alpha sites are built in the model)."""
+        chi1 = lambda: dist.TruncatedNormal(self.chi1_loc, self.chi1_scale, low=0.0, high=self.chi1_high)  # noqa: E731
+        return {
+            "chi0": dist.TruncatedNormal(self.chi0_loc, self.chi0_scale, low=self.chi0_low, high=self.chi0_high),
+            "chi1_S": chi1(),
+            "chi1_P": chi1(),
+            "log10_p0": dist.Normal(self.log10_p0_loc, self.log10_p0_scale),
+            "log10_epsM": dist.Normal(self.log10_epsM_loc, self.log10_epsM_scale),
+        }
+
+    def describe(self) -> list[str]:
+        return [
+            f"chi0 ~ TruncatedNormal({self.chi0_loc}, {self.chi0_scale}) on [{self.chi0_low}, {self.chi0_high}]",
+            f"chi1_S, chi1_P ~ TruncatedNormal({self.chi1_loc}, {self.chi1_scale}) on [0, {self.chi1_high}]",
+            f"log10(p0/Pa) ~ Normal({self.log10_p0_loc}, {self.log10_p0_scale})",
+            f"log10 epsM ~ Normal({self.log10_epsM_loc}, {self.log10_epsM_scale})",
+            f"free: log10(alpha/s^-1) ~ Uniform({self.log10_alpha_low}, {self.log10_alpha_high}) per pressure",
+            f"power: log10 alpha_ref ~ Normal({self.log10_alpha_ref_loc}, {self.log10_alpha_ref_scale}), "
+            f"n ~ Normal({self.alpha_n_loc}, {self.alpha_n_scale}), scatter ~ HalfNormal({self.alpha_scatter_scale}) dex",
+            f"sigma_soft ~ HalfNormal({self.sigma_soft_scale}), sigma_comp ~ HalfNormal({self.sigma_comp_scale}) "
+            "(only where the file gives no sigma)",
+        ]
+
+
+# --------------------------------------------------------------------------------------------
+# Data, as static arrays
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class CalibrationData:
+    """A Dataset flattened into the arrays the model needs (numpy; static under jit).
+
+    Observed points are concatenated softening first, then compaction, so that one batched
+    forward call serves both families.
+    """
+
+    dataset: object
+    pressures: np.ndarray  # (n_p,) Pa
+    cond_wave: np.ndarray  # (k,) str
+    cond_p: np.ndarray  # (k,) Pa
+    cond_omega: np.ndarray  # (k,) rad/s
+    cond_pidx: np.ndarray  # (k,) int
+    cond_idx: np.ndarray  # (n,) condition row of every observed point
+    f: np.ndarray  # (n,)
+    n_soft: int
+    y_soft: np.ndarray
+    y_comp: np.ndarray
+    sigma_soft: np.ndarray  # NaN where the file gives none
+    sigma_comp: np.ndarray
+
+    @property
+    def n_pressures(self) -> int:
+        return len(self.pressures)
+
+    @property
+    def n_comp(self) -> int:
+        return len(self.y_comp)
+
+    @property
+    def soft_cond_idx(self) -> np.ndarray:
+        return self.cond_idx[: self.n_soft]
+
+    @property
+    def comp_cond_idx(self) -> np.ndarray:
+        return self.cond_idx[self.n_soft:]
+
+    @property
+    def p_ref(self) -> float:
+        return float(np.exp(np.mean(np.log(self.pressures))))
+
+    def conditions(self, alpha_per_pressure):
+        """Batched Condition (k,) for traced alpha (1/s) per pressure."""
+        return self.dataset.make_conditions(alpha_per_pressure)
+
+    @classmethod
+    def from_dataset(cls, ds) -> "CalibrationData":
+        soft, comp = ds.softening, ds.compaction
+        if len(soft) == 0:
+            raise ValueError("the dataset has no softening curves: nothing to calibrate alpha and chi against")
+        ct = ds.conditions
+        n_comp = 0 if comp is None else len(comp)
+        comp_idx = np.asarray(comp.cond_idx, int) if n_comp else np.zeros(0, int)
+        comp_f = np.asarray(comp.f_hat, float) if n_comp else np.zeros(0)
+        comp_y = np.asarray(comp.value, float) if n_comp else np.zeros(0)
+        comp_s = np.asarray(comp.sigma, float) if n_comp else np.zeros(0)
+        return cls(
+            dataset=ds,
+            pressures=np.asarray(ds.pressures, float),
+            cond_wave=np.asarray(ct.wave).astype(str),
+            cond_p=np.asarray(ct.p, float),
+            cond_omega=np.asarray(ct.omega, float),
+            cond_pidx=np.asarray(ct.pressure_idx, int),
+            cond_idx=np.concatenate([np.asarray(soft.cond_idx, int), comp_idx]),
+            f=np.concatenate([np.asarray(soft.f_hat, float), comp_f]),
+            n_soft=len(soft),
+            y_soft=np.asarray(soft.value, float),
+            y_comp=comp_y,
+            sigma_soft=np.asarray(soft.sigma, float),
+            sigma_comp=comp_s,
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Forward models: (params, cond, f) -> (softening, compaction, ok)
+# --------------------------------------------------------------------------------------------
+ForwardFn = Callable[[STZParams, object, jax.Array], tuple[jax.Array, jax.Array, jax.Array]]
+
+
+def closed_forward(params: STZParams, cond, f):
+    """The paper's closed form (Eqs. 7-11); never fails."""
+    soft = cf.softening(params, cond, f)
+    comp = cf.compaction(params, cond, f)
+    return soft, comp, jnp.ones(jnp.shape(soft), dtype=bool)
+
+
+def nonlinear_forward(params: STZParams, cond, f, **solve_kw):
+    """The nonlinear element's periodic steady state (stress drive, shooting), stzjax.solve.
+
+    softening = ratio(f) / ratio_closed(0) - 1 (the element tends to the closed form as f -> 0);
+    compaction from the element's m_hat. Where the solve fails (result != 0) the outputs are 0
+    and ok is False; the model turns that into a rejected proposal.
+    """
+    from ..solve import steady_state
+
+    kw = {"model": "nonlinear", "drive": "stress", "method": "shooting", **solve_kw}
+    f = jnp.asarray(f, dtype=float)
+    # steady_state takes a scalar condition and f: vmap over the points.
+    ss = jax.vmap(lambda c, x: steady_state(params, c, x, **kw))(cond, jnp.broadcast_to(f, jnp.shape(cond.alpha)))
+    soft = ss.modulus_ratio / cf.modulus_ratio(params, cond, 0.0) - 1.0
+    comp = cf.compaction_from_m_hat(params, cond, f, ss.m_hat)
+    ok = (jnp.asarray(ss.result) == 0) & jnp.isfinite(soft) & jnp.isfinite(comp)
+    return jnp.where(ok, soft, 0.0), jnp.where(ok, comp, 0.0), ok
+
+
+@dataclass(frozen=True, eq=False)
+class ForwardModel:
+    """A forward model over the observed points: `fm(params, cond, f) -> (soft, comp, ok)`.
+
+    name: "closed", "nonlinear" or "auto". For "auto", `use_nonlinear` is a static boolean mask
+    over the points it is applied to: the nonlinear element is solved only there (a static
+    gather), the closed form elsewhere.
+    """
+
+    name: str
+    use_nonlinear: np.ndarray | None = None
+    solve_kw: dict = field(default_factory=dict)
+
+    def __call__(self, params, cond, f):
+        if self.name == "closed":
+            return closed_forward(params, cond, f)
+        if self.name == "nonlinear":
+            return nonlinear_forward(params, cond, f, **self.solve_kw)
+        mask = np.asarray(self.use_nonlinear, bool)
+        soft, comp, ok = closed_forward(params, cond, f)
+        idx = np.nonzero(mask)[0]
+        if idx.size == 0:
+            return soft, comp, ok
+        sub = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx] if jnp.ndim(x) else x, cond)
+        s_nl, c_nl, ok_nl = nonlinear_forward(params, sub, jnp.asarray(f)[idx], **self.solve_kw)
+        return soft.at[idx].set(s_nl), comp.at[idx].set(c_nl), ok.at[idx].set(ok_nl)
+
+    @property
+    def n_nonlinear(self) -> int | None:
+        return None if self.use_nonlinear is None else int(np.sum(self.use_nonlinear))
+
+
+def make_forward(model: str, use_nonlinear=None, solve_kw: dict | None = None) -> ForwardModel:
+    """Forward model by name. `use_nonlinear` (auto only): boolean mask over the observed points
+    (softening points first, then compaction), e.g. from stzjax.fidelity.choose_model."""
+    check_model_name(model)
+    if model == "auto":
+        if use_nonlinear is None:
+            raise ValueError("model 'auto' needs a per-point boolean mask use_nonlinear (see auto_mask)")
+        use_nonlinear = np.asarray(use_nonlinear, bool)
+    elif use_nonlinear is not None:
+        raise ValueError(f"use_nonlinear is only meaningful with model='auto', not {model!r}")
+    return ForwardModel(model, use_nonlinear, dict(solve_kw or {}))
+
+
+#: Fallback threshold of the auto mask when stzjax.fidelity is not importable: the closed form is
+#: the linearization in x = Omega s / chi, so use the element where the linear x_hat or m_hat exceeds it.
+AUTO_X_HAT_THRESHOLD = 0.1
+
+
+def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure) -> np.ndarray:
+    """Per-point mask (True = nonlinear) at reference values (e.g. the closed-form MAP).
+
+    Uses stzjax.fidelity.choose_model(params, cond, f) if it exists (True / "nonlinear" where the
+    element is needed); else x_hat or the linear m_hat > AUTO_X_HAT_THRESHOLD.
+    """
+    cond = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[data.cond_idx] if jnp.ndim(x) else x,
+                                  data.conditions(jnp.asarray(alpha_per_pressure)))
+    f = jnp.asarray(data.f)
+    try:
+        from ..fidelity import choose_model  # noqa: PLC0415
+    except ImportError:
+        choose_model = None
+    if choose_model is not None:
+        choice = np.asarray(choose_model(params, cond, f))
+        if choice.dtype.kind in "US O".replace(" ", ""):
+            return np.asarray([str(c).startswith("nonlinear") for c in choice.ravel()]).reshape(choice.shape)
+        return choice.astype(bool)
+    xh = np.asarray(cf.x_hat(params, cond, f))
+    mh = np.asarray(cf.m_hat_linear(params, cond, f))
+    return (xh > AUTO_X_HAT_THRESHOLD) | (mh > AUTO_X_HAT_THRESHOLD)
+
+
+# --------------------------------------------------------------------------------------------
+# The model
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ModelSpec:
+    """Everything static about one calibration problem; `spec.model` is the numpyro model."""
+
+    data: CalibrationData
+    forward: ForwardModel
+    priors: Priors = Priors()
+    alpha_law: str = "free"
+
+    def __post_init__(self):
+        check_alpha_law(self.alpha_law)
+        if self.alpha_law == "power" and self.data.n_pressures < 2:
+            raise ValueError(
+                f"alpha_law='power' needs softening at >= 2 pressures to estimate the exponent n; this dataset has "
+                f"{self.data.n_pressures} ({self.data.pressures / 1e6} MPa). Use alpha_law='free' (one alpha per pressure)."
+            )
+
+    @property
+    def fit_sigma_soft(self) -> bool:
+        return bool(np.any(~np.isfinite(self.data.sigma_soft)))
+
+    @property
+    def fit_sigma_comp(self) -> bool:
+        return self.data.n_comp > 0 and bool(np.any(~np.isfinite(self.data.sigma_comp)))
+
+    def model(self, y_soft=None, y_comp=None):
+        stz_model(self, y_soft=y_soft, y_comp=y_comp)
+
+    @property
+    def observed(self) -> dict:
+        """The observed values as model keyword arguments."""
+        kw = {"y_soft": jnp.asarray(self.data.y_soft)}
+        if self.data.n_comp:
+            kw["y_comp"] = jnp.asarray(self.data.y_comp)
+        return kw
+
+
+def global_parameters(priors: Priors) -> STZParams:
+    """chi0, chi1_S, chi1_P, log10 p0, log10 epsM (eps0, epsZ, s0/p fixed at the paper's values)."""
+    d = {name: numpyro.sample(name, prior) for name, prior in priors.distributions().items()}
+    return STZParams(chi0=d["chi0"], chi1_S=d["chi1_S"], chi1_P=d["chi1_P"], log10_p0=d["log10_p0"],
+                     epsM=10.0 ** d["log10_epsM"])
+
+
+def alpha_per_pressure(priors: Priors, pressures: np.ndarray, alpha_law: str):
+    """log10(alpha / s^-1) at every pressure, shape (n_p,): free, or a power law + scatter."""
+    n_p = len(pressures)
+    if alpha_law == "free":
+        with numpyro.plate("pressure", n_p):
+            return numpyro.sample("log10_alpha", dist.Uniform(priors.log10_alpha_low, priors.log10_alpha_high))
+    p_ref = float(np.exp(np.mean(np.log(pressures))))
+    a_ref = numpyro.sample("log10_alpha_ref", dist.Normal(priors.log10_alpha_ref_loc, priors.log10_alpha_ref_scale))
+    n = numpyro.sample("alpha_n", dist.Normal(priors.alpha_n_loc, priors.alpha_n_scale))
+    scatter = numpyro.sample("alpha_scatter", dist.HalfNormal(priors.alpha_scatter_scale))
+    with numpyro.plate("pressure", n_p):
+        z = numpyro.sample("alpha_z", dist.Normal(0.0, 1.0))
+    law = a_ref - n * jnp.log10(jnp.asarray(pressures) / p_ref)
+    return numpyro.deterministic("log10_alpha", law + scatter * z)
+
+
+def noise_sd(name: str, file_sigma: np.ndarray, scale: float):
+    """The file's sigma where given, else one HalfNormal(scale) sd for the whole family."""
+    s = np.asarray(file_sigma, float)
+    have = np.isfinite(s)
+    if np.all(have):
+        return jnp.asarray(s)
+    fam = numpyro.sample(name, dist.HalfNormal(scale))
+    return jnp.where(jnp.asarray(have), jnp.asarray(np.where(have, s, 1.0)), fam)
+
+
+def softening_likelihood(mu, sigma, y):
+    with numpyro.plate("soft_point", mu.shape[0]):
+        numpyro.sample("y_soft", dist.Normal(mu, sigma), obs=y)
+
+
+def compaction_likelihood(mu, sigma, y):
+    with numpyro.plate("comp_point", mu.shape[0]):
+        numpyro.sample("y_comp", dist.Normal(mu, sigma), obs=y)
+
+
+def stz_model(spec: ModelSpec, y_soft=None, y_comp=None):
+    """Joint model of all softening curves (every pressure, S and P) and the compaction curves."""
+    data, priors = spec.data, spec.priors
+    params = global_parameters(priors)
+    log10_alpha = alpha_per_pressure(priors, data.pressures, spec.alpha_law)
+    cond = data.conditions(10.0 ** log10_alpha)
+    cond_pts = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[data.cond_idx] if jnp.ndim(x) else x, cond)
+    soft, comp, ok = spec.forward(params, cond_pts, jnp.asarray(data.f))
+    n_failed = numpyro.deterministic("n_failed", jnp.sum(~ok))
+    # A failed solve is a rejected proposal, not a data point.
+    numpyro.factor("solver_failure", jnp.where(n_failed > 0, -jnp.inf, 0.0))
+    ns = data.n_soft
+    mu_soft = numpyro.deterministic("mu_soft", soft[:ns])
+    softening_likelihood(mu_soft, noise_sd("sigma_soft", data.sigma_soft, priors.sigma_soft_scale), y_soft)
+    if data.n_comp:
+        mu_comp = numpyro.deterministic("mu_comp", comp[ns:])
+        compaction_likelihood(mu_comp, noise_sd("sigma_comp", data.sigma_comp, priors.sigma_comp_scale), y_comp)
+
+
+def build_spec(dataset, model: str = "closed", *, alpha_law: str = "free", priors: Priors | dict | None = None,
+               use_nonlinear=None, solve_kw: dict | None = None) -> ModelSpec:
+    """ModelSpec from a Dataset (or a path to one). model 'auto' with use_nonlinear=None gets its mask
+    from `auto_mask` at the closed-form MAP (see fit.fit_map)."""
+    check_model_name(model)
+    check_alpha_law(alpha_law)
+    ds = _as_dataset(dataset)
+    data = CalibrationData.from_dataset(ds)
+    pri = priors if isinstance(priors, Priors) else Priors.from_dict(priors)
+    if model == "auto" and use_nonlinear is None:
+        from .fit import fit_map  # noqa: PLC0415
+
+        ref = fit_map(ModelSpec(data, make_forward("closed"), pri, alpha_law), n_restarts=8)
+        use_nonlinear = auto_mask(data, ref.stz_params(), 10.0 ** np.asarray(ref.values["log10_alpha"]))
+    return ModelSpec(data, make_forward(model, use_nonlinear, solve_kw), pri, alpha_law)
+
+
+def _as_dataset(dataset):
+    if isinstance(dataset, (str, bytes)) or hasattr(dataset, "__fspath__"):
+        from ..data import load_dataset  # noqa: PLC0415
+
+        return load_dataset(dataset)
+    return dataset
+
+
+def latent_sites(spec: ModelSpec) -> list[str]:
+    """Names of the sampled (latent) sites, in model order."""
+    tr = numpyro.handlers.trace(numpyro.handlers.seed(spec.model, 0)).get_trace(**spec.observed)
+    return [k for k, s in tr.items() if s["type"] == "sample" and not s["is_observed"]]
+
+
+def stz_params_from(values: dict) -> STZParams:
+    """STZParams from a dict of (scalar) site values."""
+    return STZParams(chi0=values["chi0"], chi1_S=values["chi1_S"], chi1_P=values["chi1_P"],
+                     log10_p0=values["log10_p0"], epsM=10.0 ** values["log10_epsM"])
+
+
+def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: ForwardModel | None = None):
+    """(softening, compaction, ok) at arbitrary (condition row, f) points for one parameter set.
+
+    forward defaults to spec.forward; an 'auto' forward's mask must then match the points."""
+    params = stz_params_from(values)
+    cond = spec.data.conditions(10.0 ** jnp.asarray(values["log10_alpha"]))
+    cond_pts = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[cond_idx] if jnp.ndim(x) else x, cond)
+    return (forward or spec.forward)(params, cond_pts, jnp.asarray(f))

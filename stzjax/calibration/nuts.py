@@ -1,0 +1,91 @@
+"""NUTS over the calibration model, started at the MAP.
+
+Dense mass matrix: the posterior of (chi0, chi1, log10 p0, alpha) is strongly correlated (they
+trade off through exp(-1/chi) and tanh), and with ~10-20 parameters a dense metric is cheap.
+Chains are vectorized on one device; pmap ("parallel") when there are >= num_chains devices
+(closed form only: pmap is known to fail with implicit diffrax solvers).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from numpyro.infer import MCMC, NUTS
+
+from .model import ModelSpec
+
+EXTRA_FIELDS = ("diverging", "energy", "num_steps", "accept_prob", "potential_energy", "adapt_state.step_size")
+
+
+@dataclass
+class NutsResult:
+    """samples: site -> (chains, draws, ...) numpy; extra: NUTS fields -> (chains, draws)."""
+
+    mcmc: MCMC
+    samples: dict
+    extra: dict
+    wall_s: float
+    chain_method: str
+
+    @property
+    def n_divergent(self) -> int:
+        return int(np.sum(self.extra["diverging"]))
+
+    @property
+    def n_failed_draws(self) -> int:
+        """Draws at which some point's solve failed (always 0 for accepted draws, by construction)."""
+        return int(np.sum(self.samples.get("n_failed", np.zeros(1)) > 0))
+
+
+def choose_chain_method(num_chains: int, model: str) -> str:
+    if num_chains > 1 and jax.device_count() >= num_chains and model == "closed":
+        return "parallel"
+    return "vectorized"
+
+
+def run_nuts(
+    spec: ModelSpec,
+    *,
+    init=None,
+    num_warmup: int = 1000,
+    num_samples: int = 1000,
+    num_chains: int = 4,
+    seed: int = 0,
+    progress_bar: bool = False,
+    dense_mass: bool = True,
+    target_accept_prob: float = 0.9,
+    max_tree_depth: int = 10,
+    forward_mode_differentiation: bool = False,
+    chain_method: str | None = None,
+    init_jitter: float = 1e-3,
+) -> NutsResult:
+    """NUTS on `spec.model`. init: a MAPResult (or a dict of unconstrained values); every chain
+    starts there plus N(0, init_jitter^2) in unconstrained space. None: numpyro's init_to_uniform."""
+    if num_chains < 1 or num_samples < 1:
+        raise ValueError("num_chains and num_samples must be >= 1")
+    method = chain_method or choose_chain_method(num_chains, spec.forward.name)
+    kernel = NUTS(spec.model, dense_mass=dense_mass, target_accept_prob=target_accept_prob,
+                  max_tree_depth=max_tree_depth, forward_mode_differentiation=forward_mode_differentiation)
+    mcmc = MCMC(kernel, num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains,
+                chain_method=method, progress_bar=progress_bar)
+    key = jax.random.PRNGKey(seed)
+    k_run, k_jit = jax.random.split(key)
+    init_params = None
+    if init is not None:
+        u = getattr(init, "unconstrained", init)
+        leaves, tree = jax.tree_util.tree_flatten(u)
+        keys = jax.random.split(k_jit, len(leaves))
+        jittered = [jnp.asarray(x)[None] + init_jitter * jax.random.normal(k, (num_chains,) + np.shape(x))
+                    for x, k in zip(leaves, keys)]
+        init_params = jax.tree_util.tree_unflatten(tree, jittered)
+        if num_chains == 1:
+            init_params = jax.tree_util.tree_map(lambda x: x[0], init_params)
+    t0 = time.perf_counter()
+    mcmc.run(k_run, init_params=init_params, extra_fields=EXTRA_FIELDS, **spec.observed)
+    samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
+    extra = {k: np.asarray(v) for k, v in mcmc.get_extra_fields(group_by_chain=True).items()}
+    return NutsResult(mcmc, samples, extra, time.perf_counter() - t0, method)

@@ -1,0 +1,211 @@
+"""Calibration report: PNG figures and a short markdown report.md (called by run_calibration)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .calibration.diagnostics import ALPHA_OVER_W_BOUNDED, ESS_MIN, RHAT_MAX
+from .calibration.model import GLOBAL_SITES, LABELS
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_curves(res, family: str, path: Path) -> Path:
+    """Softening (S and P panels, every pressure) or compaction, with 94 % bands."""
+    plt = _plt()
+    d = res.spec.data
+    c = res.curves[family.replace("softening", "soft").replace("compaction", "comp")]
+    fam = "soft" if family == "softening" else "comp"
+    y = d.y_soft if fam == "soft" else d.y_comp
+    cidx = d.soft_cond_idx if fam == "soft" else d.comp_cond_idx
+    f = d.f[: d.n_soft] if fam == "soft" else d.f[d.n_soft:]
+    sig = d.sigma_soft if fam == "soft" else d.sigma_comp
+    waves = [w for w in ("S", "P") if np.any(d.cond_wave[c["rows"]] == w)]
+    fig, axes = plt.subplots(1, len(waves), figsize=(6.0 * len(waves), 4.6), squeeze=False)
+    cmap = plt.get_cmap("viridis")
+    for ax, w in zip(axes[0], waves):
+        rows = [r for r in c["rows"] if d.cond_wave[r] == w]
+        for r in rows:
+            j = int(np.nonzero(c["rows"] == r)[0][0])
+            col = cmap(d.cond_pidx[r] / max(d.n_pressures - 1, 1))
+            lab = f"{d.cond_p[r] / 1e6:.3f} MPa"
+            ax.fill_between(c["f"], c["pred_lo"][j], c["pred_hi"][j], color=col, alpha=0.15, lw=0)
+            ax.fill_between(c["f"], c["lo"][j], c["hi"][j], color=col, alpha=0.4, lw=0)
+            ax.plot(c["f"], c["median"][j], color=col, lw=1.5, label=lab)
+            sel = cidx == r
+            yerr = np.where(np.isfinite(sig[sel]), sig[sel], np.nan)
+            ax.errorbar(f[sel], y[sel], yerr=yerr, fmt="o", ms=3.5, color=col, mec="k", mew=0.4, elinewidth=0.6)
+        ax.set_xscale("log")
+        ax.set_xlabel(r"normalized drive amplitude $\hat f$ (dimensionless)")
+        if fam == "soft":
+            ax.set_ylabel(r"$\Delta\mu/\mu$ (S)" if w == "S" else r"$\Delta M/M$ (P)")
+        else:
+            ax.set_ylabel(r"$\Delta V/V$ (dimensionless)")
+        ax.set_title(f"{family}, {w} waves ({res.model} model)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, title="median, 94% band of mean (dark)\nand predictive (light)", title_fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_alpha(res, path: Path, truth: dict | None = None) -> Path:
+    """alpha(p) with 94 % HDI bars on log axes (paper Fig. 4), w_S(p), w_P(p) and bounded-only marks."""
+    plt = _plt()
+    from .calibration.run import _omega_per_pressure
+
+    d = res.spec.data
+    la = res.nuts.samples["log10_alpha"].reshape(-1, d.n_pressures)
+    med = np.median(la, 0)
+    import arviz as az
+
+    hdi = np.asarray(az.hdi(la[None], hdi_prob=0.94))  # (n_p, 2)
+    p = d.pressures / 1e6
+    rows = {r["parameter"]: r for r in res.identifiability}
+    bounded = np.array(["bounded" in rows.get(f"log10_alpha[{i}]", rows.get("log10_alpha", {})).get("verdict", "")
+                        for i in range(d.n_pressures)])
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    yerr = np.vstack([10 ** med - 10 ** hdi[:, 0], 10 ** hdi[:, 1] - 10 ** med])
+    ok = ~bounded
+    ax.errorbar(p[ok], 10 ** med[ok], yerr=yerr[:, ok], fmt="o", color="C0", capsize=3, label=r"posterior median, 94% HDI")
+    if np.any(bounded):
+        lo = np.quantile(la[:, bounded], 0.03, axis=0)
+        ax.errorbar(p[bounded], 10 ** lo, yerr=[np.zeros(bounded.sum()), 10 ** lo * 2], lolims=True, fmt="^",
+                    color="C3", capsize=3, label=r"only bounded below ($\alpha \gg \omega$): 97% lower bound")
+    for wave, ls in (("S", "--"), ("P", ":")):
+        w = _omega_per_pressure(res.spec, wave)
+        if np.any(np.isfinite(w)):
+            ax.plot(p, w, ls, color="gray", label=rf"$\omega_{wave}(p) = \pi v_0/L$")
+            ax.plot(p, ALPHA_OVER_W_BOUNDED * w, ls, color="gray", alpha=0.4, lw=0.8)
+    if truth is not None and "log10_alpha" in truth:
+        ax.plot(p, 10 ** np.asarray(truth["log10_alpha"]), "kx", label="truth (synthetic data)")
+    pri = res.spec.priors
+    if res.alpha_law == "free":
+        ax.axhspan(10 ** pri.log10_alpha_low, 10 ** pri.log10_alpha_high, color="0.9", zorder=-1, label="prior range")
+        ax.set_ylim(10 ** (np.min(hdi) - 1), 10 ** min(pri.log10_alpha_high + 0.2, np.max(hdi) + 1))
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("confining pressure p (MPa)")
+    ax.set_ylabel(r"STZ rate $\alpha$ (1/s)")
+    ax.set_title(rf"$\alpha(p)$ ({res.model}, {res.alpha_law}); light lines: $3\,\omega$")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_pairs(res, path: Path, truth: dict | None = None, max_points: int = 1500) -> Path:
+    """Pair plot (scatter + marginal histograms) of the global parameters."""
+    plt = _plt()
+    s = res.nuts.samples
+    names = list(GLOBAL_SITES)
+    X = np.column_stack([s[k].reshape(-1) for k in names])
+    rng = np.random.default_rng(0)
+    Xs = X[rng.choice(len(X), size=min(max_points, len(X)), replace=False)]
+    div = res.nuts.extra["diverging"].reshape(-1)
+    n = len(names)
+    fig, axes = plt.subplots(n, n, figsize=(2.1 * n, 2.1 * n))
+    for i in range(n):
+        for j in range(n):
+            ax = axes[i, j]
+            if j > i:
+                ax.axis("off")
+                continue
+            if i == j:
+                ax.hist(X[:, i], bins=40, color="C0", alpha=0.8)
+            else:
+                ax.plot(Xs[:, j], Xs[:, i], ".", ms=1.5, alpha=0.4, color="C0")
+                if np.any(div):
+                    ax.plot(X[div, j], X[div, i], ".", ms=3, color="C3", label="divergent")
+                if truth is not None:
+                    ax.plot(truth[names[j]], truth[names[i]], "kx")
+            if i == n - 1:
+                ax.set_xlabel(LABELS[names[j]])
+            else:
+                ax.set_xticklabels([])
+            if j == 0 and i > 0:
+                ax.set_ylabel(LABELS[names[i]])
+            ax.tick_params(labelsize=6)
+    fig.suptitle(f"posterior of the global parameters ({res.model}, {res.alpha_law}); red: divergent draws")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _fmt_table(summ) -> str:
+    cols = ["mean", "sd", "hdi_3%", "hdi_97%", "r_hat", "ess_bulk", "ess_tail"]
+    lines = ["| parameter | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for name, row in summ[cols].iterrows():
+        lines.append(f"| {name} | " + " | ".join(f"{row[c]:.5g}" for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Path:
+    d = res.spec.data
+    diag = res.diagnostics
+    lines = [f"# STZ calibration report ({res.model} forward model, alpha law: {res.alpha_law})", ""]
+    ds = d.dataset
+    lines += [f"Dataset: `{getattr(ds, 'path', None)}` -- {d.n_soft} softening points at {d.n_pressures} pressures "
+              f"({', '.join(f'{p / 1e6:.3f}' for p in d.pressures)} MPa), {d.n_comp} compaction points."]
+    if getattr(ds, "metadata", {}).get("synthetic"):
+        lines += ["", "**The data are synthetic/reconstructed, not measured** (see the dataset's provenance)."]
+    lines += ["", "## Convergence", ""]
+    if not diag.ok:
+        lines += ["> **WARNING: the sampler diagnostics FAILED; do not trust these numbers without a longer or "
+                  "reparameterized run.**", ">"] + [f"> - {f}" for f in diag.failures] + [""]
+    lines += [f"- chains: {res.nuts.samples['chi0'].shape[0]} x {res.nuts.samples['chi0'].shape[1]} draws "
+              f"({res.nuts.chain_method}); divergences: {diag.n_divergent}",
+              f"- R-hat max {diag.max_rhat:.4f} (threshold {RHAT_MAX}); ESS bulk min {diag.min_ess_bulk:.0f}, "
+              f"tail min {diag.min_ess_tail:.0f} (threshold {ESS_MIN})",
+              f"- failed forward solves: {diag.n_solver_failures} accepted draws; posterior-predictive pass: "
+              + ", ".join(f"{k} {v['n_failed']}/{v['n_evaluated']}" for k, v in res.curves.items()),
+              f"- timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in res.timings.items()), ""]
+    lines += ["## MAP (gradient fit, optax Adam from prior draws)", "", "```", res.map.table(), "```", ""]
+    lines += ["## Posterior summary (94% HDI)", "", _fmt_table(res.summary), ""]
+    lines += ["## Identifiability (posterior sd / prior sd)", "",
+              "| parameter | prior sd | posterior sd | ratio | verdict |", "|---|---|---|---|---|"]
+    for r in res.identifiability:
+        lines.append(f"| {r['parameter']} | {r['prior_sd']:.3g} | {r['posterior_sd']:.3g} | {r['ratio']:.3g} | {r['verdict']} |")
+    weak = [r["parameter"] for r in res.identifiability if not r["verdict"].startswith("identified")]
+    lines += [""]
+    if weak:
+        lines += [f"**Not (fully) identified by these data:** {', '.join(weak)}. Where alpha >> w the softening "
+                  "is independent of alpha (MODEL.md: mu/mu0 -> 1/(1+kappa)); the data then give only a lower "
+                  "bound and the upper part of the posterior is the prior's.", ""]
+    else:
+        lines += ["Every parameter is identified (posterior much narrower than its prior).", ""]
+    if truth is not None:
+        lines += ["## Truth (synthetic data)", ""] + [f"- {k} = {np.round(np.asarray(v), 5)}" for k, v in truth.items()] + [""]
+    lines += ["## Priors", ""] + [f"- {t}" for t in res.spec.priors.describe()] + [""]
+    lines += ["## Figures", ""] + [f"![{k}]({Path(v).name})" for k, v in figs.items()] + [""]
+    lines += ["Files: `posterior.nc` (arviz InferenceData: posterior, sample_stats, observed_data, "
+              "posterior_predictive, log_likelihood, prior, constant_data), `summary.csv`.", ""]
+    path.write_text("\n".join(lines))
+    return path
+
+
+def write_report(res, out_dir, figures: bool = True, truth: dict | None = None) -> dict:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figs = {}
+    if figures:
+        figs["softening"] = plot_curves(res, "softening", out / "softening.png")
+        if res.spec.data.n_comp:
+            figs["compaction"] = plot_curves(res, "compaction", out / "compaction.png")
+        figs["alpha_of_p"] = plot_alpha(res, out / "alpha_of_p.png", truth)
+        figs["pairs"] = plot_pairs(res, out / "pairs.png", truth)
+    md = write_markdown(res, out / "report.md", figs, truth)
+    return {**figs, "report": md}

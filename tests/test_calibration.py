@@ -1,0 +1,160 @@
+"""Calibration: bad input, gradients of the log density, MAP + NUTS parameter recovery, report files."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stzjax  # noqa: F401  (float64)
+from stzjax.calibration.model import MODELS, build_spec, latent_sites
+from stzjax.data import DataError, generate_synthetic, load_dataset, reconstructed_path, write_dataset
+from stzjax.params import STZParams, reconstructed_alpha
+
+TRUTH_PARAMS = STZParams(chi0=0.07, chi1_S=0.025, chi1_P=0.011, log10_p0=30.8, epsM=3.0e7)
+
+
+def truth_alpha(p):
+    return 6.0e4 * (np.asarray(p) / 0.3e6) ** (-0.7)
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    return generate_synthetic(TRUTH_PARAMS, alpha_of_p=truth_alpha, seed=11)
+
+
+def test_unknown_model_lists_choices():
+    with pytest.raises(ValueError, match="closed, nonlinear, auto"):
+        build_spec(load_dataset(reconstructed_path()), "implicit")
+    assert MODELS == ("closed", "nonlinear", "auto")
+
+
+def test_unknown_alpha_law():
+    with pytest.raises(ValueError, match="free, power"):
+        build_spec(load_dataset(reconstructed_path()), "closed", alpha_law="linear")
+
+
+def test_invalid_dataset_raises_data_error(tmp_path):
+    ds = load_dataset(reconstructed_path())
+    write_dataset(tmp_path / "bad", ds)
+    f = tmp_path / "bad" / "softening.csv"
+    lines = f.read_text().splitlines()
+    lines[1] = lines[1].split(",", 1)[0] + ",not-a-number," + lines[1].split(",", 2)[2]
+    f.write_text("\n".join(lines) + "\n")
+    from stzjax.calibration import run_calibration
+
+    with pytest.raises(DataError) as e:
+        run_calibration(tmp_path / "bad", num_warmup=1, num_samples=1, verbose=False)
+    assert "softening.csv" in str(e.value)
+
+
+def test_single_pressure(synthetic):
+    ds1 = generate_synthetic(TRUTH_PARAMS, pressures_Pa=[0.141e6], alpha_of_p=truth_alpha,
+                             comp_pressures_Pa=[0.141e6], seed=3)
+    with pytest.raises(ValueError, match="alpha_law='power' needs softening at >= 2 pressures"):
+        build_spec(ds1, alpha_law="power")
+    from stzjax.calibration import fit_map
+
+    m = fit_map(ds1, alpha_law="free", n_restarts=4, num_steps=1500)
+    assert np.isfinite(m.log_density) and np.shape(m.values["log10_alpha"]) == (1,)
+
+
+def _grad_check(spec, seed, n_draws=2, rel=1e-5):
+    from numpyro.infer import Predictive
+    from numpyro.infer.util import potential_energy, unconstrain_fn
+
+    kw = spec.observed
+    sites = latent_sites(spec)
+    draws = Predictive(spec.model, num_samples=n_draws, return_sites=sites)(jax.random.PRNGKey(seed))
+    pe = jax.jit(lambda u: potential_energy(spec.model, (), kw, u))
+    g = jax.jit(jax.grad(lambda u: potential_energy(spec.model, (), kw, u)))
+    for i in range(n_draws):
+        u = unconstrain_fn(spec.model, (), kw, {k: v[i] for k, v in draws.items()})
+        gu = g(u)
+        e0 = float(pe(u))
+        assert np.isfinite(e0)
+        for k in u:
+            flat = np.atleast_1d(np.asarray(u[k], float))
+            for j in range(flat.size):
+                h = 1e-6 * max(1.0, abs(flat[j]))
+                up, dn = flat.copy(), flat.copy()
+                up[j] += h
+                dn[j] -= h
+                shp = np.shape(u[k])
+                fd = (float(pe({**u, k: jnp.asarray(up.reshape(shp))})) - float(pe({**u, k: jnp.asarray(dn.reshape(shp))}))) / (2 * h)
+                an = float(np.atleast_1d(np.asarray(gu[k]))[j])
+                # central difference: truncation O(h^2) plus round-off ~ eps |U| / h
+                tol = rel * max(1.0, abs(fd)) + 50 * np.finfo(float).eps * abs(e0) / h
+                assert abs(an - fd) <= tol, (k, j, an, fd, tol)
+
+
+@pytest.mark.parametrize("alpha_law", ["free", "power"])
+def test_grad_closed_matches_finite_differences(synthetic, alpha_law):
+    _grad_check(build_spec(synthetic, "closed", alpha_law=alpha_law), seed=1)
+
+
+@pytest.mark.slow
+def test_grad_nonlinear_matches_finite_differences():
+    small = generate_synthetic(TRUTH_PARAMS, pressures_Pa=[0.141e6, 0.566e6], alpha_of_p=truth_alpha,
+                               f_soft=[1e-6, 1e-5, 5e-5], f_comp=[1e-6, 1e-5], comp_pressures_Pa=[0.141e6], seed=5)
+    spec = build_spec(small, "nonlinear")
+    _grad_check(spec, seed=2, n_draws=1, rel=1e-4)
+
+
+@pytest.fixture(scope="module")
+def recovery(synthetic, tmp_path_factory):
+    from stzjax.calibration import run_calibration
+
+    path = tmp_path_factory.mktemp("synthetic") / "data"
+    write_dataset(path, synthetic)
+    truth = {"chi0": 0.07, "chi1_S": 0.025, "chi1_P": 0.011, "log10_p0": 30.8, "log10_epsM": float(np.log10(3e7)),
+             "log10_alpha": np.log10(truth_alpha(synthetic.pressures))}
+    out = tmp_path_factory.mktemp("calib")
+    res = run_calibration(path, "closed", out_dir=out, num_warmup=500, num_samples=500, num_chains=4, seed=0,
+                          alpha_law="power", target_accept_prob=0.95, n_curve_draws=100, truth=truth, verbose=False)
+    print(res.timings, res.diagnostics.text())
+    return res, truth
+
+
+def test_recovery_hdi_covers_truth(recovery):
+    from stzjax.calibration.diagnostics import hdi
+
+    res, truth = recovery
+    d = res.spec.data
+    for k in ("chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM"):
+        lo, hi = hdi(res.nuts.samples[k].reshape(-1))[0]
+        assert lo <= truth[k] <= hi, (k, lo, hi, truth[k])
+    la = res.nuts.samples["log10_alpha"]
+    h = hdi(la.reshape(-1, d.n_pressures))
+    w = np.array([d.cond_omega[(d.cond_pidx == i) & (d.cond_wave == "S")][0] for i in range(d.n_pressures)])
+    checked = 0
+    for i in range(d.n_pressures):
+        if 10 ** truth["log10_alpha"][i] / w[i] < 3:
+            assert h[i, 0] <= truth["log10_alpha"][i] <= h[i, 1], (i, h[i], truth["log10_alpha"][i])
+            checked += 1
+    assert checked >= 3
+
+
+def test_recovery_diagnostics(recovery):
+    res, _ = recovery
+    assert res.diagnostics.n_divergent == 0
+    assert res.diagnostics.max_rhat <= 1.01
+    assert res.diagnostics.n_solver_failures == 0
+
+
+def test_report_files(recovery):
+    import arviz as az
+
+    res, _ = recovery
+    for k in ("netcdf", "report", "softening", "compaction", "alpha_of_p", "pairs"):
+        assert res.files[k].exists(), k
+    idata = az.from_netcdf(res.files["netcdf"])
+    for g in ("posterior", "sample_stats", "observed_data", "posterior_predictive", "log_likelihood"):
+        assert g in idata.groups(), g
+    assert "n_solver_failures" in idata.sample_stats
+    text = res.files["report"].read_text()
+    assert "Identifiability" in text and "R-hat" in text
+    assert np.isfinite(res.map.log_density)
