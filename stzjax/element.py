@@ -1,0 +1,186 @@
+"""Vector fields of one driven STZ material element (MODEL.md section 2), nondimensional.
+
+Physics is written once here; `solve.py` integrates it, `resonator.py` uses the element as the
+spring of a single-mode resonator.
+
+Units and scalings (all chosen so that every state is O(1) and the error control is meaningful):
+
+- time: tau = w t / (2 pi), so one drive period is tau in [0, 1);
+- drive amplitude: the element stress scale is s_hat = modulus0 * f (closed_form.stress_amplitude);
+  the strain-driven element uses gamma_hat = f (so modulus0 * gamma_hat = s_hat, the same x_hat);
+- sigma = s / s_hat (stress-driven: sigma = sin(2 pi tau) is prescribed; strain-driven: a state);
+- g = gpl / f (plastic strain in units of the drive amplitude; O(kappa));
+- u = m / m_scale with m_scale ~ the linear amplitude of m (capped near 1 in the nonlinear model).
+
+With a = 2 pi alpha / w (STZ events per drive period), x = x_hat * sigma, x_hat = Omega s_hat / chi,
+K = c_k eps0 exp(-1/chi) / f (= kappa / x_hat), r0 = s_hat / s0:
+
+nonlinear: dm/dtau = a (sinh x - m cosh x)(1 - m r0 sigma),  dg/dtau = a K (sinh x - m cosh x)
+linear:    dm/dtau = a (x - m),                               dg/dtau = a K (x - m)
+strain drive (gamma = f sin 2 pi tau):  dsigma/dtau = 2 pi cos(2 pi tau) - dg/dtau.
+
+State layouts (the first `n_dyn` entries are the dynamic states; the rest start at 0 each period):
+  stress: y = [u, g, Qc, Qs]            n_dyn = 1, m at index 0
+  strain: y = [sigma, u, g, Qc, Qs]     n_dyn = 2, m at index 1
+Qc = int dg/dtau cos(2 pi tau) dtau and Qs = int dg/dtau sin(2 pi tau) dtau are the first-harmonic
+projections of the plastic-strain rate, integrated as ODE states (exact to solver tolerance);
+`harmonics.py` turns them into moduli.
+
+Every vector field is odd under (tau -> tau + 1/2, y -> -y), so the periodic steady state satisfies
+y(tau + 1/2) = -y(tau) (used by the half-period shooting in solve.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from . import closed_form as cf
+from .params import Condition, STZParams
+
+MODELS = ("nonlinear", "linear")
+DRIVES = ("stress", "strain")
+TWO_PI = 2.0 * math.pi
+
+#: |x| is clipped to this inside the vector field. Physical x is < ~10; the clip only guards
+#: rejected trial stages (and their gradients) against overflow of sinh/cosh.
+X_CLIP = 50.0
+
+#: Smallest drive amplitude used for the *amplitude scaling* of the states (chi still uses f).
+#: The linear response is amplitude independent, so f = 0 is evaluated as its f -> 0 limit.
+F_FLOOR = 1e-30
+
+N_DYN = {"stress": 1, "strain": 2}
+M_INDEX = {"stress": 0, "strain": 1}
+N_AUX = 3  # g, Qc, Qs
+
+
+def check_model_drive(model: str, drive: str) -> None:
+    if model not in MODELS:
+        raise ValueError(f"unknown model {model!r}: expected one of {MODELS}")
+    if drive not in DRIVES:
+        raise ValueError(f"unknown drive {drive!r}: expected one of {DRIVES}")
+
+
+class ElementArgs(eqx.Module):
+    """Nondimensional coefficients of one element at one (params, cond, f); all scalar arrays.
+
+    a: 2 pi alpha / w.  x_hat: Omega s_hat / chi.  K: c_k eps0 exp(-1/chi) / f (= kappa / x_hat).
+    r0: s_hat / s0.  m_scale: scale of m used for the state u = m / m_scale (gradient-stopped;
+    it changes only the error control, never the solution).
+    """
+
+    a: Array
+    x_hat: Array
+    K: Array
+    r0: Array
+    m_scale: Array
+
+
+def amplitude(f) -> Array:
+    """f floored at F_FLOOR (only for the amplitude scalings)."""
+    f = jnp.asarray(f, dtype=float)
+    return jnp.maximum(f, F_FLOOR)
+
+
+def element_args(params: STZParams, cond: Condition, f, model: str = "nonlinear") -> ElementArgs:
+    """Coefficients of the nondimensional element at drive f (chi = closed_form.chi(f), fixed)."""
+    fa = amplitude(f)
+    chi = cf.chi(params, cond, f)
+    c_k, _ = cf.wave_factors(cond)
+    s_hat = cf.stress_amplitude(cond, fa)
+    x_hat = cf.omega_stz(params, cond) * s_hat / chi
+    K = c_k * params.eps0 * jnp.exp(-1.0 / chi) / fa
+    s0 = params.s0_over_p * cond.p
+    a = TWO_PI * cond.alpha / cond.omega
+    m_lin = x_hat * cond.alpha / jnp.sqrt(cond.alpha**2 + cond.omega**2)
+    m_scale = m_lin if model == "linear" else m_lin / jnp.sqrt(1.0 + m_lin**2)
+    return ElementArgs(a=a, x_hat=x_hat, K=K, r0=s_hat / s0, m_scale=jax.lax.stop_gradient(m_scale))
+
+
+def stz_rates(model: str, x, m, s_over_s0):
+    """(dm/dt, h) / alpha: h = sinh x - m cosh x (nonlinear) or x - m (linear), and
+    dm/dt / alpha = h (1 - m s / s0) (nonlinear) or h (linear). dgpl/dt = c_k alpha eps0 e^{-1/chi} h.
+
+    x is clipped to |x| <= X_CLIP and cosh(x)(tanh x - m) is evaluated as sinh x - m cosh x,
+    so that no trial stage can produce inf - inf or 0 * inf.
+    """
+    if model == "linear":
+        h = x - m
+        return h, h
+    xc = jnp.clip(x, -X_CLIP, X_CLIP)
+    # sinh and cosh from one expm1 (accurate at small x; one transcendental instead of two)
+    em1 = jnp.expm1(xc)
+    inv = 1.0 / (1.0 + em1)  # exp(-x)
+    sh = 0.5 * em1 * (1.0 + inv)
+    h = sh - m * (sh + inv)
+    return h * (1.0 - m * s_over_s0), h
+
+
+def vector_field(model: str, drive: str):
+    """The nondimensional vector field f(tau, y, args: ElementArgs) for the state layout above."""
+    check_model_drive(model, drive)
+
+    if drive == "stress":
+
+        def vf(t, y, args: ElementArgs):
+            u = y[0]
+            c, s = jnp.cos(TWO_PI * t), jnp.sin(TWO_PI * t)
+            m = args.m_scale * u
+            dm, h = stz_rates(model, args.x_hat * s, m, args.r0 * s)
+            dg = args.a * args.K * h
+            return jnp.stack([args.a * dm / args.m_scale, dg, dg * c, dg * s])
+
+    else:
+
+        def vf(t, y, args: ElementArgs):
+            sig, u = y[0], y[1]
+            c, s = jnp.cos(TWO_PI * t), jnp.sin(TWO_PI * t)
+            m = args.m_scale * u
+            dm, h = stz_rates(model, args.x_hat * sig, m, args.r0 * sig)
+            dg = args.a * args.K * h
+            return jnp.stack([TWO_PI * c - dg, args.a * dm / args.m_scale, dg, dg * c, dg * s])
+
+    return vf
+
+
+def linear_phasors(params: STZParams, cond: Condition, f):
+    """Complex amplitudes (e^{-i w t} convention) of the linear steady state at unit drive phasor i
+    (i.e. drive sin(w t)): returns (sigma_stress, sigma_strain, m_stress, m_strain) where
+    sigma_* = s / s_hat and m_* = m phasors for stress drive (sigma = i) and strain drive
+    (gamma / f = i). Closed form (closed_form.complex_modulus); used for initial guesses and tests."""
+    mu = cf.complex_modulus(params, cond, f) / cond.modulus0
+    x_hat = cf.x_hat(params, cond, amplitude(f))
+    lag = cond.alpha / (cond.alpha - 1j * cond.omega)
+    sig_stress = 1j
+    sig_strain = 1j * mu
+    return sig_stress, sig_strain, lag * x_hat * sig_stress, lag * x_hat * sig_strain
+
+
+def initial_guess(params: STZParams, cond: Condition, f, model: str, drive: str, args: ElementArgs) -> Array:
+    """Dynamic state at tau = 0 of the linear steady state (closed form), in scaled units.
+
+    For the nonlinear model the m amplitude is compressed to tanh(|m|) (|m| <= 1). This is only
+    the Newton starting point of the shooting solve."""
+    _, sig_strain, m_stress, m_strain = linear_phasors(params, cond, f)
+    m_ph = m_stress if drive == "stress" else m_strain
+    m0 = jnp.real(m_ph)
+    if model == "nonlinear":
+        amp = jnp.abs(m_ph)
+        m0 = m0 * jnp.where(amp > 1e-8, jnp.tanh(amp) / jnp.maximum(amp, 1e-8), 1.0)
+    u0 = m0 / args.m_scale
+    if drive == "stress":
+        return jnp.stack([u0])
+    return jnp.stack([jnp.real(sig_strain), u0])
+
+
+def stiffness_ratio(params: STZParams, cond: Condition, f) -> Array:
+    """alpha cosh(x_hat) / w: the stiffest relaxation rate of m per radian of drive.
+
+    Explicit solvers (Tsit5) are efficient below ~100; above ~1e3 use default_solver("stiff")."""
+    xh = jnp.minimum(cf.x_hat(params, cond, f), X_CLIP)
+    return cond.alpha * jnp.cosh(xh) / cond.omega

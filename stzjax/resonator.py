@@ -1,0 +1,240 @@
+"""Single-mode resonator with the STZ element as its spring (MODEL.md section 5; Fig. 1(b)).
+
+    rho q'' = -k s + F cos(w t),   k = pi / L,   gamma = k q,   s = modulus0 (gamma - gpl),
+
+with the element's m and gpl equations (element.stz_rates) driven by that s. rho = cond.rho (the
+paper's grain density), L = cond.L. With the linearized element the steady amplitude is exactly
+q_hat = F / |k^2 mu*(w) - rho w^2| (e^{-i w t}; closed_form.complex_modulus at the drive frequency).
+
+Drive-force <-> f mapping (a convention of this project)
+---------------------------------------------------------
+f sets chi = closed_form.chi(params, cond, f) and the drive force: F is chosen so that the LINEAR
+resonator's strain amplitude k q_hat at its own resonance (the minimum over w of
+|k^2 mu*(w) - rho w^2|, with that chi) equals f:
+
+    F(f) = (f / k) min_w |k^2 mu*(w; chi(f)) - rho w^2|          (drive_force)
+
+F is then held fixed while the drive frequency is swept (as a fixed source voltage in the
+experiment). At small f the nonlinear resonator's peak strain is f; at larger f the element's
+nonlinearity (cosh, tanh, 1 - m s/s0) shifts and flattens the peak. "Rising drive" = increasing f.
+
+Nondimensional form (tau = w t / 2 pi; Q = k q / f; G = gpl / f; r = w0 / w, w0 = k v0;
+Fn = F / (k modulus0 f)): states [Q, dQ/dtau, u = m / m_scale, G, Ic, Is] with
+  Q'' = (2 pi r)^2 (-(Q - G) + Fn cos 2 pi tau), and the element at s / (modulus0 f) = Q - G;
+Ic, Is = int Q cos, int Q sin over the last period, so q_hat = (2 f / k) sqrt(Ic^2 + Is^2).
+The system is odd under (tau + 1/2, y -> -y), so solve._shoot applies (4 unknowns).
+"""
+
+from __future__ import annotations
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from . import closed_form as cf
+from .element import TWO_PI, amplitude, check_model_drive, element_args, stz_rates
+from .params import Condition, STZParams
+from .solve import (
+    DEFAULT_ATOL,
+    DEFAULT_RTOL,
+    N_GRID,
+    RESULT_NONFINITE,
+    RESULT_OK,
+    _cfgs,
+    _shoot,
+    _transient,
+    rhs_per_step,
+)
+
+N_DYN_RES = 4
+N_AUX_RES = 2
+
+
+def wavenumber(cond: Condition) -> Array:
+    """k = pi / L, 1/m (fundamental mode, lambda = 2 L)."""
+    return jnp.pi / cond.L
+
+
+def with_omega(cond: Condition, omega) -> Condition:
+    """The condition at another (drive) angular frequency."""
+    return eqx.tree_at(lambda c: c.omega, cond, jnp.asarray(omega, dtype=float) * jnp.ones_like(cond.omega))
+
+
+def _dyn_stiffness(params, cond, f, omega):
+    """k^2 mu*(w) - rho w^2 (complex, Pa/m^2)."""
+    k = wavenumber(cond)
+    mu = cf.complex_modulus(params, with_omega(cond, omega), f)
+    return k**2 * mu - cond.rho * jnp.asarray(omega) ** 2
+
+
+def resonance_omega(params: STZParams, cond: Condition, f, n_iter: int = 12) -> Array:
+    """argmin_w |k^2 mu*(w) - rho w^2| of the linear resonator at chi(f), rad/s (Newton on the
+    derivative of the squared modulus, from w0 sqrt(mu/mu0))."""
+    k = wavenumber(cond)
+    w_start = k * cond.v0 * jnp.sqrt(cf.modulus_ratio(params, with_omega(cond, k * cond.v0), f))
+    scale = k * cond.v0
+
+    def d2(z):  # |D|^2 in units of (k^2 modulus0)^2, z = w / scale
+        return jnp.abs(_dyn_stiffness(params, cond, f, z * scale)) ** 2 / (k**2 * cond.modulus0) ** 2
+
+    g1 = jax.grad(d2)
+    g2 = jax.grad(g1)
+
+    def body(_, z):
+        step = g1(z) / g2(z)
+        return jnp.where(jnp.isfinite(step), z - jnp.clip(step, -0.05, 0.05), z)
+
+    z = jax.lax.fori_loop(0, n_iter, body, w_start / scale)
+    return z * scale
+
+
+def drive_force(params: STZParams, cond: Condition, f) -> Array:
+    """F(f) = (f / k) min_w |k^2 mu*(w) - rho w^2|, Pa/m (force per unit volume): the drive whose
+    linear resonator has strain amplitude f at resonance (see module docstring)."""
+    w_r = resonance_omega(params, cond, f)
+    return amplitude(f) / wavenumber(cond) * jnp.abs(_dyn_stiffness(params, cond, f, w_r))
+
+
+def linear_amplitude(params: STZParams, cond: Condition, f, omega, F=None) -> Array:
+    """Analytic steady displacement amplitude of the linear resonator, F / |k^2 mu*(w) - rho w^2|, m."""
+    F = drive_force(params, cond, f) if F is None else F
+    return F / jnp.abs(_dyn_stiffness(params, cond, f, omega))
+
+
+class ResonatorArgs(eqx.Module):
+    el: object  # ElementArgs at the drive frequency
+    r2: Array  # (2 pi w0 / w)^2
+    Fn: Array
+
+
+def resonator_vector_field(model: str):
+    check_model_drive(model, "strain")
+
+    def vf(t, y, args: ResonatorArgs):
+        Q, V, u, G = y[0], y[1], y[2], y[3]
+        c, s = jnp.cos(TWO_PI * t), jnp.sin(TWO_PI * t)
+        el = args.el
+        E = Q - G  # s / (modulus0 f)
+        m = el.m_scale * u
+        dm, h = stz_rates(model, el.x_hat * E, m, el.r0 * E)
+        return jnp.stack([V, args.r2 * (args.Fn * c - E), el.a * dm / el.m_scale, el.a * el.K * h, Q * c, Q * s])
+
+    return vf
+
+
+class ResonatorState(eqx.Module):
+    """Steady state of the driven resonator (all arrays; vmappable).
+
+    amplitude: first-harmonic displacement amplitude q_hat, m. strain_amplitude: k q_hat.
+    phase: phase lag of q behind the drive F cos(w t), rad (in [0, pi]: pi/2 at resonance).
+    F: drive force per volume, Pa/m. omega: drive angular frequency, rad/s. f: drive level.
+    n_steps, n_rejected, n_rhs, result: as SteadyState (0 ok; solve.describe_result)."""
+
+    amplitude: Array
+    strain_amplitude: Array
+    phase: Array
+    F: Array
+    omega: Array
+    f: Array
+    n_steps: Array
+    n_rejected: Array
+    n_rhs: Array
+    result: Array
+
+
+def _linear_guess(params, cond_w, f, model, el, Fn, r):
+    mun = cf.complex_modulus(params, cond_w, f) / cond_w.modulus0
+    Qp = Fn / (mun - 1.0 / r**2)
+    Ep = mun * Qp
+    Gp = Qp - Ep
+    lag = cond_w.alpha / (cond_w.alpha - 1j * cond_w.omega)
+    mp = lag * el.x_hat * Ep
+    m0 = jnp.real(mp)
+    if model == "nonlinear":
+        a_ = jnp.abs(mp)
+        m0 = m0 * jnp.where(a_ > 1e-8, jnp.tanh(a_) / jnp.maximum(a_, 1e-8), 1.0)
+    return jnp.stack([jnp.real(Qp), TWO_PI * jnp.imag(Qp), m0 / el.m_scale, jnp.real(Gp)])
+
+
+def _resonator_impl(params, cond, f, omega, F, model, method, solver, controller, rtol, atol, max_steps,
+                    max_steps_transient, n_transient_periods, newton_tol, newton_max_steps, newton_rtol):
+    check_model_drive(model, "strain")
+    f = jnp.asarray(f, dtype=float)
+    omega = jnp.asarray(omega, dtype=float)
+    fa = amplitude(f)
+    F = drive_force(params, cond, f) if F is None else jnp.asarray(F, dtype=float)
+    k = wavenumber(cond)
+    cond_w = with_omega(cond, omega)
+    el = element_args(params, cond_w, f, model)
+    r = k * cond.v0 / omega
+    Fn = F / (k * cond.modulus0 * fa)
+    args = ResonatorArgs(el=el, r2=(TWO_PI * r) ** 2, Fn=Fn)
+    vf = resonator_vector_field(model)
+    cfg, cfg_long = _cfgs(solver, controller, rtol, atol, max_steps, max_steps_transient)
+    adjoint = dfx.RecursiveCheckpointAdjoint()
+    if method == "shooting":
+        guess = _linear_guess(params, cond_w, f, model, el, Fn, r)
+        out = _shoot(vf, args, guess, N_AUX_RES, None, cfg, adjoint, newton_tol, newton_max_steps, N_GRID,
+                     newton_rtol)
+        ic, is_ = 2.0 * out["y_half"][N_DYN_RES], 2.0 * out["y_half"][N_DYN_RES + 1]
+    elif method == "transient":
+        if n_transient_periods is None:
+            _, lo = cf.storage_loss(params, cond_w, f)
+            n_transient_periods = jax.lax.stop_gradient(
+                jnp.clip(jnp.ceil(30.0 / (jnp.pi * lo / cond.modulus0)), 10.0, 50_000.0))
+        out = _transient(vf, args, jnp.zeros(N_DYN_RES + N_AUX_RES), n_transient_periods, N_AUX_RES, None,
+                         cfg, cfg_long, adjoint, N_GRID)
+        ic, is_ = out["y_end"][N_DYN_RES], out["y_end"][N_DYN_RES + 1]
+    else:
+        raise ValueError(f"unknown method {method!r}: expected 'shooting' or 'transient'")
+    q_amp = 2.0 * jnp.sqrt(ic**2 + is_**2)  # |Q~|, Q = Re(Q~ e^{-i w t})
+    phase = jnp.arctan2(is_, ic)  # Q~ = 2 (Ic + i Is)
+    code = out["code"]
+    vals = jnp.stack([q_amp, phase])
+    code = jnp.where((code == RESULT_OK) & ~jnp.all(jnp.isfinite(vals)), RESULT_NONFINITE, code)
+    vals = jnp.where(code == RESULT_OK, vals, 0.0)
+    steps, rej = out["stats"][0], out["stats"][1]
+    return ResonatorState(
+        amplitude=vals[0] * fa / k, strain_amplitude=vals[0] * fa, phase=vals[1], F=F, omega=omega, f=f,
+        n_steps=steps, n_rejected=rej, n_rhs=steps * rhs_per_step(cfg["solver"]), result=code.astype(jnp.int32),
+    )
+
+
+@eqx.filter_jit
+def resonator_steady_state(params: STZParams, cond: Condition, f, omega, *, F=None, model: str = "nonlinear",
+                           method: str = "shooting", solver=None, controller=None, rtol: float = DEFAULT_RTOL,
+                           atol: float = DEFAULT_ATOL, max_steps: int | None = None,
+                           max_steps_transient: int | None = None, n_transient_periods=None,
+                           newton_tol: float = 1e-6, newton_max_steps: int = 16,
+                           newton_rtol: float = 1e-7) -> ResonatorState:
+    """Steady state of the resonator at drive level f (chi(f), F = drive_force(f) unless given) and
+    drive angular frequency omega (rad/s). cond gives the pack (p, modulus0, alpha, rho, L);
+    its omega is ignored. Scalar inputs; see resonance_curve for a vmapped sweep."""
+    return _resonator_impl(params, cond, f, omega, F, model, method, solver, controller, rtol, atol, max_steps,
+                           max_steps_transient, n_transient_periods, newton_tol, newton_max_steps, newton_rtol)
+
+
+@eqx.filter_jit
+def resonance_curve(params: STZParams, cond: Condition, f, omegas, *, model: str = "nonlinear",
+                    method: str = "shooting", solver=None, controller=None, rtol: float = DEFAULT_RTOL,
+                    atol: float = DEFAULT_ATOL, max_steps: int | None = None,
+                    newton_max_steps: int = 16) -> ResonatorState:
+    """Frequency sweep at fixed drive f (Fig. 1(b)): ResonatorState with a leading axis over omegas
+    (rad/s), vmapped. F = drive_force(params, cond, f) is held fixed along the sweep."""
+    F = drive_force(params, cond, f)
+    one = lambda w: _resonator_impl(params, cond, f, w, F, model, method, solver, controller, rtol, atol,  # noqa: E731
+                                    max_steps, None, None, 1e-6, newton_max_steps, 1e-7)
+    return jax.vmap(one)(jnp.asarray(omegas, dtype=float))
+
+
+def sweep_omegas(params: STZParams, cond: Condition, n: int = 64, lo: float = 0.85, hi: float = 1.05) -> Array:
+    """A drive-frequency grid around the unperturbed fundamental w0 = k v0: w0 * linspace(lo, hi, n)."""
+    return wavenumber(cond) * cond.v0 * jnp.linspace(lo, hi, n)
+
+
+__all__ = [
+    "ResonatorState", "drive_force", "linear_amplitude", "resonance_curve", "resonance_omega",
+    "resonator_steady_state", "sweep_omegas", "wavenumber", "with_omega",
+]

@@ -1,0 +1,325 @@
+"""Driven STZ element: closed-form identities, independent scipy Radau reference, periodic steady
+state vs long transient, gradients vs central finite differences, and visible failures.
+
+Compile time dominates: every jitted function is built once at module level and called on vmapped
+batches of static shape."""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import minimize_scalar
+
+import stzjax
+import stzjax.solve
+from stzjax import closed_form as cf
+from stzjax.solve import (
+    RESULT_MAX_STEPS,
+    RESULT_OK,
+    RESULT_ROOT_FAILED,
+    SolveError,
+    check_result,
+    describe_result,
+    loop,
+    steady_state,
+)
+
+P = stzjax.STZParams()
+
+# (wave, p [Pa], f, alpha / w): spans f in [1e-6, 1e-4], p in [0.071, 2.263] MPa, alpha/w in [0.05, 30]
+GRID = [
+    ("S", 0.071e6, 1e-4, 0.05),
+    ("S", 0.141e6, 1e-5, 1.0),
+    ("S", 2.263e6, 1e-6, 30.0),
+    ("P", 0.071e6, 1e-5, 5.0),
+    ("P", 0.566e6, 1e-4, 0.3),
+    ("S", 0.566e6, 3e-5, 10.0),
+]
+
+
+def make_cond(wave, p, ratio):
+    w = float(stzjax.reconstructed_condition(wave, p).omega)
+    return stzjax.reconstructed_condition(wave, p, alpha=ratio * w)
+
+
+def stack(conds):
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *conds)
+
+
+# every batch has the same static shape (7 points) so that each jitted function compiles once
+STRONG = ("S", 0.071e6, 1e-4, None)  # paper-default alpha at p = 0.071 MPa; linear m_hat = 2.7 > 1
+
+
+def cond_batch(points):
+    return stack([stzjax.reconstructed_condition(w, p) if r is None else make_cond(w, p, r) for w, p, _, r in points])
+
+
+BATCH = GRID + [STRONG]
+B_COND = cond_batch(BATCH)
+B_F = jnp.array([g[2] for g in BATCH])
+LIN_COND, LIN_F = B_COND, B_F
+
+
+def batched(**kw):
+    return jax.jit(jax.vmap(lambda c, f: steady_state(P, c, f, **kw)))
+
+
+SS = {
+    ("linear", "stress", "shooting"): batched(model="linear", drive="stress"),
+    ("linear", "strain", "shooting"): batched(model="linear", drive="strain"),
+    ("nonlinear", "stress", "shooting"): batched(model="nonlinear", drive="stress"),
+    ("nonlinear", "stress", "transient"): batched(model="nonlinear", drive="stress", method="transient"),
+    ("nonlinear", "strain", "shooting"): batched(model="nonlinear", drive="strain"),
+}
+# strain drive, nonlinear: the mean-stress offset is conserved by the linearized element and relaxes only
+# through the factor (1 - m s / s0), a slow mode (~1e-2 per period at the P-wave point below). The plain
+# transient then needs hundreds of periods; the shooting solve is unaffected. Periods given explicitly:
+STRAIN_TRANSIENT = jax.jit(jax.vmap(lambda c, f, n: steady_state(P, c, f, model="nonlinear", drive="strain",
+                                                                  method="transient", n_transient_periods=n)))
+STRAIN_SLOW = [0, 3, 4]  # given 400, 400, 800 periods (("P", 0.566 MPa, 1e-4, 0.3): 400 reach only 1.5e-9)
+STRAIN_TOO_SLOW = 6  # STRONG point: ~4e-3 per period, still 6e-10 after 1600 periods; not compared
+
+
+def rel(a, b):
+    return np.abs(np.asarray(a) / np.asarray(b) - 1.0)
+
+
+@pytest.fixture(scope="module")
+def nonlinear_results():
+    out = {}
+    for drive in ("stress", "strain"):
+        for method in ("shooting", "transient"):
+            if (drive, method) == ("strain", "transient"):
+                n = stzjax.solve.default_transient_periods(B_COND).at[jnp.array(STRAIN_SLOW)].set(
+                    jnp.array([400.0, 400.0, 800.0]))
+                ss = STRAIN_TRANSIENT(B_COND, B_F, n)
+            else:
+                ss = SS[("nonlinear", drive, method)](B_COND, B_F)
+            check_result(ss)
+            out[(drive, method)] = ss
+    return out
+
+
+# ----------------------------------------------------------------------------- closed form
+def test_linear_stress_driven_reproduces_closed_form():
+    ss = SS[("linear", "stress", "shooting")](LIN_COND, LIN_F)
+    check_result(ss)
+    assert np.all(rel(ss.modulus_ratio, cf.modulus_ratio(P, LIN_COND, LIN_F)) < 1e-8)
+    # in-phase compliance: 1 / (modulus0 modulus_ratio) = modulus0 Re(1/mu*)
+    J = 1.0 / cf.complex_modulus(P, LIN_COND, LIN_F)
+    assert np.all(rel(1.0 / ss.modulus_ratio, LIN_COND.modulus0 * jnp.real(J)) < 1e-8)
+    assert np.all(rel(ss.m_hat, cf.m_hat_linear(P, LIN_COND, LIN_F)) < 1e-8)
+    st, lo = cf.storage_loss(P, LIN_COND, LIN_F)
+    assert np.all(rel(ss.storage, st / LIN_COND.modulus0) < 1e-8)
+    assert np.all(rel(ss.loss, lo / LIN_COND.modulus0) < 1e-8)
+
+
+def test_linear_strain_driven_reproduces_re_and_im_of_mu():
+    ss = SS[("linear", "strain", "shooting")](LIN_COND, LIN_F)
+    check_result(ss)
+    mu = cf.complex_modulus(P, LIN_COND, LIN_F) / LIN_COND.modulus0
+    assert np.all(rel(ss.storage, jnp.real(mu)) < 1e-8)
+    assert np.all(rel(ss.loss, -jnp.imag(mu)) < 1e-8)
+    assert np.all(rel(ss.modulus_ratio, cf.modulus_ratio(P, LIN_COND, LIN_F)) < 1e-8)
+    assert np.all(rel(ss.tan_delta, -jnp.imag(mu) / jnp.real(mu)) < 1e-8)
+    # dissipation = pi gamma_hat^2 mu''
+    assert np.all(rel(ss.dissipation, math.pi * LIN_F**2 * LIN_COND.modulus0 * -jnp.imag(mu)) < 1e-8)
+
+
+def test_nonlinear_tends_to_linear_as_f_to_zero():
+    fs = jnp.array([1e-6, 1e-7, 1e-8] * 2 + [1e-8])
+    cond = cond_batch([("S", 0.141e6, 0, 1.0)] * 3 + [("P", 0.566e6, 0, 0.3)] * 3 + [("S", 2.263e6, 0, 30.0)])
+    for drive in ("stress", "strain"):
+        nl = SS[("nonlinear", drive, "shooting")](cond, fs)
+        lin = SS[("linear", drive, "shooting")](cond, fs)
+        check_result(nl), check_result(lin)
+        d_soft = np.abs((nl.modulus_ratio - lin.modulus_ratio) / (1.0 - lin.modulus_ratio))
+        d_m = rel(nl.m_hat, lin.m_hat)
+        # the nonlinear correction is O(x_hat^2): falls ~100x per decade of f
+        assert np.all(d_soft[2::3] < 1e-6) and np.all(d_m[2::3] < 1e-6), (d_soft, d_m)
+        for i in (0, 3):
+            assert d_soft[i + 2] < d_soft[i + 1] / 30 < d_soft[i] / 900, d_soft
+            assert d_m[i + 2] < d_m[i + 1] / 30 < d_m[i] / 900, d_m
+
+
+# ----------------------------------------------------------------------------- bounds
+LOOPS = {d: jax.jit(jax.vmap(lambda c, f, d=d: loop(P, c, f, model="nonlinear", drive=d, n=257, with_result=True)))
+         for d in ("stress", "strain")}
+
+
+def test_m_bounded_and_loops_close():
+    # the batch ends with a strongly driven point whose *linear* m_hat is 2.7 > 1
+    cond, fs = B_COND, B_F
+    assert float(cf.m_hat_linear(P, cond, fs)[-1]) > 1.0
+    for drive in ("stress", "strain"):
+        t, s, gamma, m, code = LOOPS[drive](cond, fs)
+        assert np.all(np.asarray(code) == RESULT_OK)
+        assert np.all(np.isfinite(m)) and np.all(np.abs(m) <= 1.0)
+        # one steady period: the loop closes and is antisymmetric about its centre
+        assert np.allclose(s[:, 0], s[:, -1], rtol=0, atol=1e-8 * np.abs(s).max())
+        assert np.allclose(gamma[:, 0], gamma[:, -1], rtol=0, atol=1e-7 * np.abs(gamma).max())
+        assert np.allclose(gamma[:, 128], -gamma[:, 0], rtol=0, atol=1e-7 * np.abs(gamma).max())
+        # loop area (trapezoid of oint s dgamma) matches the first-harmonic dissipation
+        ss = SS[("nonlinear", drive, "shooting")](cond, fs)
+        area = np.sum(0.5 * (s[:, 1:] + s[:, :-1]) * np.diff(gamma, axis=1), axis=1)
+        assert np.all(rel(area, ss.dissipation) < 2e-3)
+
+
+def test_dissipation_nonnegative(nonlinear_results):
+    for ss in nonlinear_results.values():
+        assert np.all(np.asarray(ss.dissipation) >= 0.0)
+    for key in (("linear", "stress", "shooting"), ("linear", "strain", "shooting")):
+        assert np.all(np.asarray(SS[key](LIN_COND, LIN_F).dissipation) >= 0.0)
+
+
+# ----------------------------------------------------------------------------- scipy reference
+def _radau_reference(wave, p, f, ratio):
+    """Independent numpy/scipy implementation of the stress-driven nonlinear element (Eqs. 4-5),
+    physical time, long transient from m = 0, then one period with the Fourier projections."""
+    cond = make_cond(wave, p, ratio)
+    w, alpha, mod0 = float(cond.omega), float(cond.alpha), float(cond.modulus0)
+    eps0, epsZ, chi0 = 1.5, 0.5, 0.065
+    chi1, c_f, c_k = (0.02, 1.0, 2.0) if wave == "S" else (0.013, math.sqrt(3), math.sqrt(3))
+    chi = chi0 + chi1 * math.tanh((2.2e31 / p) ** (1 / 6) * f / c_f)
+    Om, s0, s_hat = eps0 / (epsZ * p), 0.5 * p, mod0 * f
+    rate_g = c_k * alpha * eps0 * math.exp(-1.0 / chi) / f  # d(gpl/f)/dt per unit (sinh x - m cosh x)
+
+    def dm(t, m):
+        m = m[0]
+        s = s_hat * np.sin(w * t)
+        x = Om * s / chi
+        return alpha * (np.sinh(x) - m * np.cosh(x)) * (1.0 - m * s / s0)
+
+    def jac(t, m):
+        m = m[0]
+        s = s_hat * np.sin(w * t)
+        x = Om * s / chi
+        return np.array([[alpha * (-np.cosh(x) * (1 - m * s / s0) - (np.sinh(x) - m * np.cosh(x)) * s / s0)]])
+
+    def full(t, y):
+        s = s_hat * np.sin(w * t)
+        x = Om * s / chi
+        h = np.sinh(x) - y[0] * np.cosh(x)
+        dg = rate_g * h
+        return [alpha * h * (1.0 - y[0] * s / s0), dg, dg * np.cos(w * t), dg * np.sin(w * t)]
+
+    T = 2 * math.pi / w
+    n = max(4, math.ceil(30.0 / (2 * math.pi * ratio)))
+    tr = solve_ivp(lambda t, y: [dm(t, y)], (0.0, n * T), [0.0], method="Radau", rtol=1e-10, atol=1e-14,
+                   jac=jac)
+    last = solve_ivp(full, (n * T, (n + 1) * T), [tr.y[0, -1], 0.0, 0.0, 0.0], method="Radau", rtol=1e-10,
+                     atol=1e-14, dense_output=True)
+    qc = last.y[2, -1]
+    ts = np.linspace(n * T, (n + 1) * T, 2001)
+    ms = last.sol(ts)[0]
+
+    def extremum(sign):
+        i = int(np.argmax(sign * ms))
+        lo, hi = ts[max(i - 1, 0)], ts[min(i + 1, len(ts) - 1)]
+        r = minimize_scalar(lambda t: -sign * last.sol(t)[0], bounds=(lo, hi), method="bounded",
+                            options=dict(xatol=1e-13 * T))
+        return -r.fun * sign
+
+    return 1.0 / (1.0 + qc / math.pi), 0.5 * (extremum(1) - extremum(-1))
+
+
+@pytest.fixture(scope="module")
+def radau():
+    return np.array([_radau_reference(*g) for g in GRID])
+
+
+def test_scipy_radau_agrees(nonlinear_results, radau):
+    for method in ("shooting", "transient"):
+        ss = jax.tree.map(lambda x: x[: len(GRID)], nonlinear_results[("stress", method)])
+        assert np.all(rel(ss.modulus_ratio, radau[:, 0]) < 1e-6), (method, rel(ss.modulus_ratio, radau[:, 0]))
+        assert np.all(rel(ss.m_hat, radau[:, 1]) < 1e-6), (method, rel(ss.m_hat, radau[:, 1]))
+
+
+# ----------------------------------------------------------------------------- steady state vs transient
+def test_shooting_agrees_with_long_transient(nonlinear_results):
+    for drive in ("stress", "strain"):
+        a, b = nonlinear_results[(drive, "shooting")], nonlinear_results[(drive, "transient")]
+        for name in ("modulus_ratio", "storage", "loss", "m_hat", "dissipation"):
+            err = rel(getattr(a, name), getattr(b, name))
+            if drive == "strain":  # see STRAIN_TOO_SLOW; point 3's m_hat is at 1.4e-8 after 400 periods
+                err = np.delete(err, [STRAIN_TOO_SLOW, 3] if name == "m_hat" else [STRAIN_TOO_SLOW])
+            assert np.all(err < 1e-8), (drive, name, err)
+        assert np.all(np.asarray(a.n_rhs) < np.asarray(b.n_rhs))
+
+
+# ----------------------------------------------------------------------------- gradients
+THETA0 = jnp.array([P.chi0, P.chi1_S, P.chi1_P, P.log10_p0, 0.0, P.epsM])
+THETA_NAMES = ("chi0", "chi1_S", "chi1_P", "log10_p0", "log_alpha", "epsM")
+FD_STEP = jnp.array([1e-5, 1e-5, 1e-5, 1e-4, 1e-4, 1e3])
+
+
+def _observables(theta, cond, f, method):
+    params = eqx.tree_at(lambda q: (q.chi0, q.chi1_S, q.chi1_P, q.log10_p0, q.epsM), P,
+                         (theta[0], theta[1], theta[2], theta[3], theta[5]))
+    cond = eqx.tree_at(lambda c: c.alpha, cond, jnp.exp(jnp.log(cond.alpha) + theta[4]))
+    ss = steady_state(params, cond, f, model="nonlinear", drive="stress", method=method)
+    return jnp.stack([ss.modulus_ratio, ss.m_hat, cf.compaction_from_m_hat(params, cond, f, ss.m_hat)])
+
+
+JAC = {m: jax.jit(jax.vmap(jax.jacrev(lambda th, c, f, m=m: _observables(th, c, f, m)), in_axes=(None, 0, 0)))
+       for m in ("shooting", "transient")}
+OBS = {m: jax.jit(jax.vmap(jax.vmap(lambda th, c, f, m=m: _observables(th, c, f, m), in_axes=(0, None, None)),
+                           in_axes=(None, 0, 0)))
+       for m in ("shooting", "transient")}
+
+
+@pytest.mark.parametrize("method", ["shooting", "transient"])
+def test_gradients_match_central_differences(method):
+    jac = np.asarray(JAC[method](THETA0, B_COND, B_F))  # (point, observable, theta)
+    assert np.all(np.isfinite(jac))
+    eye = np.eye(len(THETA0)) * np.asarray(FD_STEP)[:, None]
+    thetas = jnp.concatenate([THETA0 + eye, THETA0 - eye])  # (2 n_theta, n_theta)
+    vals = np.asarray(OBS[method](thetas, B_COND, B_F))  # (point, 2 n_theta, observable)
+    n = len(THETA0)
+    fd = (vals[:, :n] - vals[:, n:]) / (2 * np.asarray(FD_STEP))[None, :, None]  # (point, theta, obs)
+    fd = np.transpose(fd, (0, 2, 1))
+    checks = [(0, i) for i in range(5)] + [(1, i) for i in range(5)] + [(2, i) for i in range(6)]
+    value = np.abs(vals[:, 0, :])  # (point, observable)
+    for o, i in checks:
+        g, d = jac[:, o, i], fd[:, o, i]
+        # FD noise floor: adaptive-step outputs are smooth only to ~1e-12 relative, so a central difference
+        # of step h carries ~2e-12 |value| / h (matters only where the derivative is tiny vs the value,
+        # e.g. m_hat ~ 0.99 saturated at the strongest point).
+        floor = 2e-12 * value[:, o] / float(FD_STEP[i])
+        ok = np.abs(g - d) <= 1e-5 * np.abs(d) + floor
+        assert np.all(ok), (method, ("ratio", "m_hat", "compaction")[o], THETA_NAMES[i], g, d)
+
+
+# ----------------------------------------------------------------------------- failures are visible
+def _ratio_and_state(params, c, f, **kw):
+    ss = steady_state(params, c, f, **kw)
+    return ss.modulus_ratio, ss
+
+
+# a failed solve returns flags and finite values, and a finite gradient (cannot poison a batched loss)
+FAIL_MAXSTEPS = jax.jit(jax.vmap(jax.value_and_grad(lambda pp, c, f: _ratio_and_state(pp, c, f, max_steps=8),
+                                                    has_aux=True), in_axes=(None, 0, 0)))
+FAIL_NEWTON = jax.jit(jax.vmap(lambda c, f: steady_state(P, c, f, newton_max_steps=1)))
+
+
+def test_failures_are_flagged_not_nan():
+    (_, ss), grad = FAIL_MAXSTEPS(P, B_COND, B_F)
+    assert np.all(np.asarray(ss.result) == RESULT_MAX_STEPS)
+    for name in ("modulus_ratio", "storage", "loss", "tan_delta", "m_hat", "dissipation"):
+        assert np.all(np.isfinite(getattr(ss, name)))
+    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(grad))
+    with pytest.raises(SolveError, match="max_steps") as err:
+        check_result(ss)
+    assert "p=0.071 MPa" in str(err.value) and "f=0.0001" in str(err.value)
+    ss = FAIL_NEWTON(B_COND, B_F)  # one Newton step cannot reach 1e-6 on the nonlinear points
+    assert np.any(np.asarray(ss.result) == RESULT_ROOT_FAILED)
+    assert np.all(np.isfinite(ss.modulus_ratio))
+    with pytest.raises(SolveError, match="Newton"):
+        check_result(ss)
+    assert "max_steps" in describe_result(RESULT_MAX_STEPS)
