@@ -106,3 +106,17 @@ def test_calibrate_unknown_model_lists_choices(capsys):
     with pytest.raises(SystemExit):
         cli.main(["calibrate", "--model", "quantum"])
     assert "invalid choice: 'quantum'" in capsys.readouterr().err
+
+
+def test_predict_nonlinear_ode_tends_to_closed_form_and_departs_at_large_drive(capsys):
+    code, out, _ = run_cli(capsys, "predict", "--wave", "S", "--p-MPa", "0.141", "--f", "1e-7", "1e-4",
+                           "--model", "nonlinear-ode", "--json")
+    assert code == 0
+    nl = json.loads(out)
+    cond = reconstructed_condition("S", 0.141e6)
+    closed = cf.softening(STZParams(), cond, np.array([1e-7, 1e-4]))
+    # x_hat ~ 2.5e-3 at f = 1e-7: the O(x_hat^2) nonlinear correction is below 1e-5 relative.
+    assert nl["softening"][0] == pytest.approx(float(closed[0]), rel=1e-4)
+    assert abs(nl["softening"][1] - float(closed[1])) > 0.01
+    assert nl["m_hat"][1] < 1.0 < float(cf.m_hat_linear(STZParams(), cond, 1e-4))
+    assert nl["result"] == [0, 0]

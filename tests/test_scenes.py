@@ -1,9 +1,12 @@
 """Scenes: the curves drawn are the model at the dataset's conditions, and the PNG is written."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from stzjax import closed_form as cf
+from stzjax import forward
 from stzjax.data import load_dataset, reconstructed_path
 from stzjax.params import STZParams, reconstructed_alpha
 from stzjax.scenes import softening
@@ -14,18 +17,26 @@ def dataset():
     return load_dataset(reconstructed_path())
 
 
-def test_softening_scene_curves_match_data_within_noise(dataset, tmp_path):
+def test_softening_scene_curves_match_data_within_noise(dataset):
     scene = softening.compute(dataset, f_grid=np.unique(dataset.softening.f_hat))
     soft = dataset.softening
     grid_col = np.searchsorted(scene.f_grid, soft.f_hat)
-    model = scene.curves[soft.cond_idx, grid_col]
+    model = scene.closed[soft.cond_idx, grid_col]
     z = (soft.value - model) / soft.sigma
     # The shipped points are the same model plus N(0, sigma): chi^2 / n must be ~1.
     assert 0.7 < np.mean(z**2) < 1.4
     # The scene uses the reconstruction's alpha(p) at each condition's pressure.
     np.testing.assert_allclose(scene.alpha, reconstructed_alpha(dataset.conditions.p), rtol=1e-12)
-    path = softening.render(tmp_path / "soft.png", dataset)
-    assert path.stat().st_size > 20_000
+    # Where the rule keeps the closed form, the curve is the closed form; elsewhere the element's.
+    keep = ~scene.nonlinear
+    np.testing.assert_array_equal(scene.curves[keep], scene.closed[keep])
+    assert scene.nonlinear.any() and keep.any()
+    k, j = np.argwhere(scene.nonlinear)[-1]
+    cond = jax.tree_util.tree_map(lambda x: x[k], dataset.make_conditions(reconstructed_alpha(dataset.pressures)))
+    ref = forward.element_observables(STZParams(), cond, jnp.asarray(scene.f_grid[j]))
+    assert scene.curves[k, j] == pytest.approx(float(ref.softening), rel=1e-9)
+    fig = softening.plot(scene)
+    assert len(fig.axes) == 2 and fig.axes[0].get_xscale() == "log"
 
 
 def test_softening_scene_follows_given_parameters(dataset):
@@ -35,4 +46,4 @@ def test_softening_scene_follows_given_parameters(dataset):
     conds = dataset.make_conditions(reconstructed_alpha(dataset.pressures))
     for k in range(len(dataset.conditions.p)):
         one = type(conds)(**{n: getattr(conds, n)[k] for n in ("is_p", "p", "modulus0", "omega", "alpha", "rho", "L")})
-        np.testing.assert_allclose(scene.curves[k], cf.softening(params, one, f), rtol=1e-12)
+        np.testing.assert_allclose(scene.closed[k], cf.softening(params, one, f), rtol=1e-12)

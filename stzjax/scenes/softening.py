@@ -15,35 +15,75 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import closed_form as cf
+from .. import fidelity
 from ..data import Dataset, load_dataset, reconstructed_path
+from ..forward import element_observables
 from ..params import STZParams, reconstructed_alpha
+
+
+#: Scene tolerance on d_mu/mu: a tenth of a percent, below the line width of the figure.
+SCENE_TOL = 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
 class SofteningScene:
-    """Arrays of the figure. Curves: (n_cond, n_f) on f_grid; data as in dataset.softening."""
+    """Arrays of the figure, (n_cond, n_f) on f_grid; data as in dataset.softening.
+
+    curves: the least model meeting `tol` at each point (fidelity.needs_nonlinear);
+    closed: the closed form everywhere; nonlinear: mask of the points computed with the element.
+    """
 
     dataset: Dataset
     f_grid: np.ndarray
     curves: np.ndarray
+    closed: np.ndarray
+    nonlinear: np.ndarray
     alpha: np.ndarray  # (n_cond,) 1/s used for each condition row
-    model: str
+    tol: float
 
 
 _softening_grid = jax.jit(jax.vmap(jax.vmap(cf.softening, (None, None, 0)), (None, 0, None)))
 
 
+@jax.jit
+def _mask_grid(params, conds, f, tol):
+    one = lambda c, fi: fidelity.needs_nonlinear(params, c, fi, tol, ("softening",))  # noqa: E731
+    return jax.vmap(jax.vmap(one, (None, 0)), (0, None))(conds, f)
+
+
+_element_points = jax.jit(jax.vmap(element_observables, (None, 0, 0)))
+
+
 def compute(dataset: Dataset | None = None, params: STZParams | None = None, alpha_of_p=reconstructed_alpha,
-            f_grid=None) -> SofteningScene:
-    """Model curves for every condition of the dataset (closed form: the linear model is the
-    least model while x_hat = Omega s_hat / chi stays small; the fidelity map quantifies it)."""
+            f_grid=None, tol: float = SCENE_TOL) -> SofteningScene:
+    """Model curves for every condition of the dataset: the closed form where the fidelity rule
+    says it is within `tol` of the nonlinear element, the element's steady state elsewhere."""
     ds = dataset if dataset is not None else load_dataset(reconstructed_path())
     params = params if params is not None else STZParams()
-    f_grid = np.logspace(-6.3, -3.9, 120) if f_grid is None else np.asarray(f_grid, dtype=float)
+    f_grid = np.logspace(-6.3, -3.9, 60) if f_grid is None else np.asarray(f_grid, dtype=float)
     alpha_p = np.asarray(alpha_of_p(ds.pressures), dtype=float)
     conds = ds.make_conditions(jnp.asarray(alpha_p))
-    curves = np.asarray(_softening_grid(params, conds, jnp.asarray(f_grid)))
-    return SofteningScene(ds, f_grid, curves, alpha_p[ds.conditions.pressure_idx], "closed")
+    f_j = jnp.asarray(f_grid)
+    closed = np.asarray(_softening_grid(params, conds, f_j))
+    mask = np.asarray(_mask_grid(params, conds, f_j, tol))
+    curves = closed.copy()
+    if mask.any():
+        rows, cols = np.nonzero(mask)
+        pts = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[rows], conds)
+        obs = _element_points(params, pts, f_j[cols])
+        check_result_codes(np.asarray(obs.result), "softening scene")
+        curves[rows, cols] = np.asarray(obs.softening)
+    return SofteningScene(ds, f_grid, curves, closed, mask, alpha_p[ds.conditions.pressure_idx], tol)
+
+
+def check_result_codes(codes, where: str):
+    """Raise with the solver's message if any element solve failed (never plot a placeholder)."""
+    bad = codes != 0
+    if np.any(bad):
+        from ..solve import describe_result
+
+        raise RuntimeError(f"{where}: {int(bad.sum())} element solves failed: "
+                           + "; ".join(describe_result(c) for c in sorted(set(codes[bad].tolist()))))
 
 
 def plot(scene: SofteningScene):
@@ -58,6 +98,8 @@ def plot(scene: SofteningScene):
             p_mpa = round(float(ds.conditions.p[k]) / 1e6, 3)
             c = colors[p_mpa]
             ax.plot(scene.f_grid, 100 * scene.curves[k], color=c, lw=1.8, label=f"{p_mpa:g} MPa")
+            if scene.nonlinear[k].any():
+                ax.plot(scene.f_grid, 100 * scene.closed[k], color=c, lw=0.9, ls=":")
             rows = ds.softening.cond_idx == k
             if np.any(rows):
                 sig = ds.softening.sigma[rows]
@@ -71,10 +113,12 @@ def plot(scene: SofteningScene):
         ax.set_title(f"{'shear (S)' if wave == 'S' else 'compressional (P)'} waves"
                      f" — {'Fig. 2' if wave == 'S' else 'S-Fig. 1'}")
         ax.grid(True, which="both", alpha=0.25)
-        ax.legend(title="pressure p", fontsize=8, title_fontsize=8, loc="lower left")
+        ax.legend(title="pressure p (dotted: closed form, Eq. 8,\nwhere it leaves the tolerance)", fontsize=8,
+                  title_fontsize=7, loc="lower left")
     synthetic = bool(ds.metadata.get("synthetic", False))
     fig.suptitle("Softening: points = " + ("reconstructed data (synthetic, not measured)" if synthetic
-                                            else "measured data") + f"; lines = {scene.model} model, paper parameters",
+                                            else "measured data") + "; lines = least model within "
+                 f"{scene.tol:g} (closed form, nonlinear element where needed), paper parameters",
                  fontsize=10)
     fig.text(0.5, -0.02, r"$\alpha(p)$ from the reconstruction's law $10^5\,(p/0.141\,\mathrm{MPa})^{-1/2}$ s$^{-1}$"
              r" (the paper gives no values); drive at the fundamental $\omega = \pi v_0/L$.",
