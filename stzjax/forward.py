@@ -70,10 +70,20 @@ def element_observables(params: STZParams, cond: Condition, f, model: str = "non
     The reference state f -> 0 is the closed form at f = 0, which every element model reaches
     in that limit (tested), so softening = ratio(f) / ratio_closed(0) - 1.
     """
+    import jax
+
     from .solve import steady_state
 
     f = jnp.asarray(f, dtype=float)
-    ss = steady_state(params, cond, f, model=model, drive="stress", **solve_kw)
+    shape = jnp.broadcast_shapes(f.shape, *(jnp.shape(x) for x in jax.tree_util.tree_leaves(cond)))
+    if shape == ():
+        ss = steady_state(params, cond, f, model=model, drive="stress", **solve_kw)
+    else:
+        # The element solves one (cond, f) at a time: broadcast, flatten, vmap, reshape.
+        flat = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype=float), shape).reshape(-1)  # noqa: E731
+        one = lambda c, fi: steady_state(params, c, fi, model=model, drive="stress", **solve_kw)  # noqa: E731
+        ss = jax.vmap(one)(jax.tree_util.tree_map(flat, cond), flat(f))
+        ss = jax.tree_util.tree_map(lambda x: x.reshape(shape), ss)
     ratio0 = cf.modulus_ratio(params, cond, 0.0)
     return Observables(
         chi=cf.chi(params, cond, f),

@@ -115,8 +115,11 @@ def test_predict_nonlinear_ode_tends_to_closed_form_and_departs_at_large_drive(c
     nl = json.loads(out)
     cond = reconstructed_condition("S", 0.141e6)
     closed = cf.softening(STZParams(), cond, np.array([1e-7, 1e-4]))
-    # x_hat ~ 2.5e-3 at f = 1e-7: the O(x_hat^2) nonlinear correction is below 1e-5 relative.
-    assert nl["softening"][0] == pytest.approx(float(closed[0]), rel=1e-4)
+    # At f = 1e-7 (x_hat ~ 2.5e-3) the difference is the O(kappa x_hat^2) term the fidelity rule bounds.
+    from stzjax import fidelity
+
+    bound = float(fidelity.error_bounds(STZParams(), cond, 1e-7)["softening"])
+    assert abs(nl["softening"][0] - float(closed[0])) <= bound < 1e-3 * abs(float(closed[0]))
     assert abs(nl["softening"][1] - float(closed[1])) > 0.01
     assert nl["m_hat"][1] < 1.0 < float(cf.m_hat_linear(STZParams(), cond, 1e-4))
     assert nl["result"] == [0, 0]
