@@ -1,108 +1,143 @@
 """Simulation-based calibration of the closed-form model (Talts et al. 2018).
 
 For each replication: draw parameters from the prior, simulate a dataset with the shipped design
-(pressures, f grids, file sigma), run NUTS (one compiled sampler, data as dynamic arguments), and
-record the rank of the true value among L thinned posterior draws. Uniform ranks <=> calibrated
-inference. Prints per-parameter chi-square uniformity p-values and writes a rank-histogram PNG.
+(pressures, f grids, file sigma) from the SAME numpyro model, run NUTS on it (one compiled sampler:
+data are dynamic arguments, jit_model_args=True), and record the rank of the true value among L
+thinned posterior draws. Uniform ranks <=> calibrated inference. Writes per-parameter chi-square
+uniformity p-values, a rank-histogram PNG and a JSON under results/bench/.
 
-    python benchmarks/sbc.py [--reps 100] [--alpha-law power] [--out results/sbc]
+    python benchmarks/sbc.py [--reps 100] [--alpha-law power] [--prior narrow|default] [--out results/bench]
 
-Chains start at the simulated truth (a common SBC shortcut that saves the per-replication MAP);
-with adequate warmup the ranks do not depend on the start, and rank non-uniformity would show if
-they did.
+Prior: "narrow" (default) is Priors(SBC_NARROW): centred on the paper's values with sds of a few times the
+posterior widths on the shipped data. It is used for BOTH the simulation and the inference, so SBC checks
+the sampler and the model code for that (prior, likelihood) pair. The default priors (chi0 up to 0.2) put
+much of their mass where the modulus is already reduced a hundredfold at zero drive (kappa(0) ~ 100) and the
+softening saturates; SBC there tests a regime no dataset of this experiment is in and costs far more per
+replication. --prior default runs it anyway.
+
+Chains start at the simulated truth, with the Laplace metric of the first replication (a common SBC shortcut that saves the
+per-replication MAP); with adequate warmup the ranks do not depend on the start, and rank non-uniformity
+would show if they did.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
 import numpy as np
+
+SBC_NARROW = dict(chi0_loc=0.065, chi0_scale=0.005, chi1_loc=0.015, chi1_scale=0.004, log10_p0_loc=31.3,
+                  log10_p0_scale=0.5, log10_epsM_loc=7.3, log10_epsM_scale=0.3, log10_alpha_ref_loc=4.7,
+                  log10_alpha_ref_scale=0.3, alpha_n_loc=0.5, alpha_n_scale=0.1, log10_alpha_loc=4.7,
+                  log10_alpha_scale=0.4)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--reps", type=int, default=100)
     ap.add_argument("--alpha-law", default="power", choices=("free", "power"))
-    ap.add_argument("--warmup", type=int, default=300)
-    ap.add_argument("--samples", type=int, default=300)
-    ap.add_argument("--chains", type=int, default=2)
+    ap.add_argument("--warmup", type=int, default=200)
+    ap.add_argument("--samples", type=int, default=200)
+    ap.add_argument("--chains", type=int, default=4)
     ap.add_argument("--L", type=int, default=99, help="thinned posterior draws per rank")
     ap.add_argument("--bins", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="results/sbc")
+    ap.add_argument("--out", default="results/bench")
     ap.add_argument("--verbose", action="store_true")
-    ap.add_argument("--prior", default="narrow", choices=("narrow", "default"),
-                    help="narrow: priors around the paper's values (SBC checks the inference for the (prior, "
-                         "likelihood) pair used; the default priors include regions, e.g. chi0 -> 0.2, where the "
-                         "softening saturates and NUTS hits its maximum tree depth)")
+    ap.add_argument("--prior", default="narrow", choices=("narrow", "default"))
     a = ap.parse_args()
 
     import jax
     import jax.numpy as jnp
+    from jax.flatten_util import ravel_pytree
     from numpyro.infer import MCMC, NUTS, Predictive
-    from scipy.stats import chisquare
+    from numpyro.infer.util import potential_energy, unconstrain_fn
+    from scipy.stats import binom, chisquare
 
-    from stzjax.calibration.model import GLOBAL_SITES, build_spec, latent_sites
+    import stzjax  # noqa: F401
+    from stzjax.calibration.model import GLOBAL_SITES, Priors, build_spec, latent_sites
     from stzjax.data import load_dataset, reconstructed_path
 
-    from stzjax.calibration.model import Priors
-
-    priors = Priors() if a.prior == "default" else Priors(
-        chi0_loc=0.065, chi0_scale=0.005, chi1_loc=0.015, chi1_scale=0.004, log10_p0_loc=31.3,
-        log10_p0_scale=0.5, log10_epsM_loc=7.3, log10_epsM_scale=0.3, log10_alpha_ref_loc=4.7,
-        log10_alpha_ref_scale=0.3, alpha_n_loc=0.5, alpha_n_scale=0.1, alpha_scatter_scale=0.05,
-        log10_alpha_low=3.5, log10_alpha_high=6.0)
+    priors = Priors() if a.prior == "default" else Priors(**SBC_NARROW)
     spec = build_spec(load_dataset(reconstructed_path()), "closed", alpha_law=a.alpha_law, priors=priors)
     sites = latent_sites(spec)
-    prior = Predictive(spec.model, num_samples=a.reps)(jax.random.PRNGKey(a.seed))
+    pred = Predictive(spec.model, num_samples=a.reps)
+    prior = jax.jit(lambda k: pred(k, y_soft=None, y_comp=None))(jax.random.PRNGKey(a.seed))
+    prior = {k: np.asarray(v) for k, v in prior.items()}
     names = list(GLOBAL_SITES) + (["log10_alpha_ref", "alpha_n"] if a.alpha_law == "power" else [])
     n_p = spec.data.n_pressures
     cols = names + [f"log10_alpha[{i}]" for i in range(n_p)]
-    from numpyro.infer.util import unconstrain_fn
 
-    mcmc = MCMC(NUTS(spec.model, dense_mass=True, target_accept_prob=0.9), num_warmup=a.warmup,
-                num_samples=a.samples, num_chains=a.chains, chain_method="vectorized", progress_bar=False,
-                jit_model_args=True)
+    def u_of(truth, y):
+        return unconstrain_fn(spec.model, (), y, truth)
+
+    def hess_inv(truth, y):
+        u = u_of(truth, y)
+        x0, unravel = ravel_pytree(u)
+        h = jax.hessian(lambda x: potential_energy(spec.model, (), y, unravel(x)))(x0)
+        h = 0.5 * (h + h.T)
+        ev, vec = jnp.linalg.eigh(h)
+        ev = jnp.maximum(jnp.abs(ev), 1e-8 * jnp.max(jnp.abs(ev)))
+        return u, (vec / ev) @ vec.T
+
+    hess_inv = jax.jit(hess_inv)
+    kernel = NUTS(spec.model, dense_mass=True, target_accept_prob=0.9, regularize_mass_matrix=False)
+    mcmc = MCMC(kernel, num_warmup=a.warmup, num_samples=a.samples, num_chains=a.chains, chain_method="vectorized",
+                progress_bar=False, jit_model_args=True)
     ranks = np.full((a.reps, len(cols)), -1)
     n_div = np.zeros(a.reps, int)
+    steps = np.zeros(a.reps)
     t0 = time.perf_counter()
     for r in range(a.reps):
-        truth = {k: prior[k][r] for k in sites}
-        y = {"y_soft": prior["y_soft"][r], "y_comp": prior["y_comp"][r]}
-        u = unconstrain_fn(spec.model, (), y, truth)
+        truth = {k: jnp.asarray(prior[k][r]) for k in sites}
+        y = {"y_soft": jnp.asarray(prior["y_soft"][r]), "y_comp": jnp.asarray(prior["y_comp"][r])}
+        u, imm = hess_inv(truth, y)
+        if r == 0:
+            # The initial metric is fixed for all replications (a new one per replication would be a new
+            # constant in the compiled sampler: a ~20 s recompile each time); warmup adapts it per dataset.
+            kernel._inverse_mass_matrix = imm if bool(jnp.all(jnp.isfinite(imm))) else None
         init = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (a.chains,) + jnp.shape(x)), u)
         mcmc.run(jax.random.PRNGKey(a.seed + 1000 + r), init_params=init, extra_fields=("diverging", "num_steps"), **y)
         s = mcmc.get_samples()
+        ex = mcmc.get_extra_fields()
+        n_div[r] = int(np.sum(ex["diverging"]))
+        steps[r] = float(np.mean(ex["num_steps"]))
         if a.verbose:
-            print(f"rep {r}: {time.perf_counter() - t0:.1f} s, mean leapfrog steps "
-                  f"{np.mean(mcmc.get_extra_fields()['num_steps']):.0f}", flush=True)
-        n_div[r] = int(np.sum(mcmc.get_extra_fields()["diverging"]))
+            print(f"rep {r}: {time.perf_counter() - t0:.1f} s, mean leapfrog steps {steps[r]:.0f}, div {n_div[r]}",
+                  flush=True)
         n = len(s["chi0"])
         idx = np.linspace(0, n - 1, a.L).astype(int)
-        vals = {k: np.asarray(s[k])[idx] for k in names}
-        la = np.asarray(s["log10_alpha"])[idx]
         tv = [float(prior[k][r]) for k in names] + list(np.asarray(prior["log10_alpha"][r]))
-        post = [vals[k] for k in names] + [la[:, i] for i in range(n_p)]
+        post = [np.asarray(s[k])[idx] for k in names] + [np.asarray(s["log10_alpha"])[idx][:, i] for i in range(n_p)]
         ranks[r] = [int(np.sum(p < t)) for p, t in zip(post, tv)]
         if (r + 1) % 10 == 0:
             print(f"{r + 1}/{a.reps} replications, {time.perf_counter() - t0:.0f} s, divergences so far {n_div.sum()}",
                   flush=True)
+    wall = time.perf_counter() - t0
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    np.savez(out / "sbc_ranks.npz", ranks=ranks, columns=np.array(cols), n_div=n_div)
     edges = np.linspace(-0.5, a.L + 0.5, a.bins + 1)
     pvals = {}
     for j, c in enumerate(cols):
         h, _ = np.histogram(ranks[:, j], bins=edges)
         pvals[c] = float(chisquare(h).pvalue)
-    print(f"SBC: {a.reps} replications, L={a.L}, {a.bins} bins, total divergences {n_div.sum()} "
-          f"({np.sum(n_div > 0)} replications with any), {time.perf_counter() - t0:.0f} s")
+    allp = np.array(list(pvals.values()))
+    print(f"SBC ({a.prior} prior, {a.alpha_law}): {a.reps} replications x {a.chains} chains x ({a.warmup}+{a.samples}), "
+          f"L={a.L}, {a.bins} bins, total divergences {n_div.sum()} ({np.sum(n_div > 0)} replications with any), "
+          f"{wall:.0f} s")
     for c in cols:
         print(f"  {c:>16s}: chi-square uniformity p = {pvals[c]:.3f}")
-    allp = np.array(list(pvals.values()))
     print(f"  min p = {allp.min():.3f}; Bonferroni-corrected min p = {min(1.0, allp.min() * len(allp)):.3f}")
+    stem = f"sbc_{a.alpha_law}_{a.prior}"
+    res = {"prior": a.prior, "priors": priors.__dict__, "alpha_law": a.alpha_law, "reps": a.reps, "chains": a.chains,
+           "warmup": a.warmup, "samples": a.samples, "L": a.L, "bins": a.bins, "wall_s": wall,
+           "p_values": pvals, "min_p": float(allp.min()), "bonferroni_min_p": float(min(1.0, allp.min() * len(allp))),
+           "n_divergent_total": int(n_div.sum()), "reps_with_divergences": int(np.sum(n_div > 0)),
+           "mean_leapfrog_steps": float(steps.mean()), "columns": cols, "ranks": ranks.tolist()}
+    (out / f"{stem}.json").write_text(json.dumps(res, indent=1))
 
     import matplotlib
 
@@ -112,23 +147,20 @@ def main() -> None:
     k = len(cols)
     nc = 4
     fig, axes = plt.subplots(int(np.ceil(k / nc)), nc, figsize=(3.2 * nc, 2.5 * np.ceil(k / nc)), squeeze=False)
-    expected = a.reps / a.bins
-    from scipy.stats import binom
-
     lo, hi = binom.ppf([0.005, 0.995], a.reps, 1 / a.bins)
     for ax, (j, c) in zip(axes.ravel(), enumerate(cols)):
         ax.hist(ranks[:, j], bins=edges, color="C0", alpha=0.8)
         ax.axhspan(lo, hi, color="0.85", zorder=-1)
-        ax.axhline(expected, color="k", lw=0.8)
+        ax.axhline(a.reps / a.bins, color="k", lw=0.8)
         ax.set_title(f"{c} (p={pvals[c]:.2f})", fontsize=8)
         ax.set_xlabel(f"rank of truth among {a.L} draws")
         ax.set_ylabel("replications")
     for ax in axes.ravel()[k:]:
         ax.axis("off")
-    fig.suptitle(f"SBC rank histograms (closed form, {a.alpha_law}); band: 99% range under uniformity")
+    fig.suptitle(f"SBC rank histograms (closed form, {a.alpha_law}, {a.prior} prior); band: 99% range if uniform")
     fig.tight_layout()
-    fig.savefig(out / "sbc_ranks.png", dpi=110)
-    print(f"wrote {out / 'sbc_ranks.png'}")
+    fig.savefig(out / f"{stem}.png", dpi=110)
+    print(f"wrote {out / (stem + '.json')}, {out / (stem + '.png')}")
 
 
 if __name__ == "__main__":

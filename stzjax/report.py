@@ -91,8 +91,9 @@ def plot_alpha(res, path: Path, truth: dict | None = None) -> Path:
         ax.plot(p, 10 ** np.asarray(truth["log10_alpha"]), "kx", label="truth (synthetic data)")
     pri = res.spec.priors
     if res.alpha_law == "free":
-        ax.axhspan(10 ** pri.log10_alpha_low, 10 ** pri.log10_alpha_high, color="0.9", zorder=-1, label="prior range")
-        ax.set_ylim(10 ** (np.min(hdi) - 1), 10 ** min(pri.log10_alpha_high + 0.2, np.max(hdi) + 1))
+        lo, hi = pri.log10_alpha_loc - 2 * pri.log10_alpha_scale, pri.log10_alpha_loc + 2 * pri.log10_alpha_scale
+        ax.axhspan(10 ** lo, 10 ** hi, color="0.9", zorder=-1, label="prior 95% range")
+        ax.set_ylim(10 ** (np.min(hdi) - 1), 10 ** min(hi + 0.2, np.max(hdi) + 1))
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("confining pressure p (MPa)")

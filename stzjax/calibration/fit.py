@@ -41,6 +41,15 @@ class MAPResult:
     restart_log_density: np.ndarray
     n_restarts: int
     wall_s: float
+    inverse_hessian: np.ndarray | None = None
+
+    def inverse_mass_matrix(self):
+        """Laplace approximation of the posterior covariance in the unconstrained space, flattened in
+        ravel_pytree order of `unconstrained` (sorted site names, numpyro's order): the initial dense
+        inverse mass matrix of NUTS, so that warmup starts from a well-scaled metric."""
+        if self.inverse_hessian is None:
+            self.inverse_hessian = laplace_inverse_hessian(self.spec, self.unconstrained)
+        return self.inverse_hessian
 
     def stz_params(self):
         return stz_params_from(self.values)
@@ -56,7 +65,7 @@ class MAPResult:
                  f"{self.wall_s:.1f} s"]
         for k in GLOBAL_SITES:
             lines.append(f"  {k:>12s} = {float(self.values[k]):.6g}")
-        for k in ("sigma_soft", "sigma_comp", "log10_alpha_ref", "alpha_n", "alpha_scatter"):
+        for k in ("sigma_soft", "sigma_comp", "log10_alpha_ref", "alpha_n"):
             if k in self.values:
                 lines.append(f"  {k:>12s} = {float(self.values[k]):.6g}")
         for p, a in zip(self.spec.data.pressures, np.atleast_1d(self.values["log10_alpha"])):
@@ -68,14 +77,10 @@ def paper_start(spec: ModelSpec) -> dict:
     """The paper's values (MODEL.md 4) with the reconstruction's alpha law, as a start point."""
     d = dict(PAPER_VALUES)
     la = np.log10(np.asarray(reconstructed_alpha(spec.data.pressures)))
-    if spec.alpha_law == "free":
-        d["log10_alpha"] = la
-    else:
-        x = np.log10(spec.data.pressures / spec.data.p_ref)
+    d["log10_alpha"] = la
+    if spec.alpha_law == "power":
         d["log10_alpha_ref"] = float(np.log10(reconstructed_alpha(spec.data.p_ref)))
         d["alpha_n"] = 0.5
-        d["alpha_scatter"] = 0.05
-        d["alpha_z"] = np.zeros_like(x)
     if spec.fit_sigma_soft:
         d["sigma_soft"] = 0.5 * spec.priors.sigma_soft_scale
     if spec.fit_sigma_comp:
@@ -99,8 +104,8 @@ def fit_map(
     *,
     alpha_law: str = "free",
     priors=None,
-    n_restarts: int = 32,
-    num_steps: int = 6000,
+    n_restarts: int = 16,
+    num_steps: int = 2000,
     lbfgs_steps: int = 0,
     learning_rate: float = 0.1,
     seed: int = 0,
@@ -119,7 +124,8 @@ def fit_map(
     if n_restarts < 1:
         raise ValueError(f"n_restarts must be >= 1, got {n_restarts}")
     sites = latent_sites(spec)
-    draws = Predictive(spec.model, num_samples=n_restarts, return_sites=sites)(jax.random.PRNGKey(seed))
+    pred = Predictive(spec.model, num_samples=n_restarts, return_sites=sites)
+    draws = jax.jit(lambda k: pred(k, **{k2: None for k2 in spec.observed}))(jax.random.PRNGKey(seed))
     draws = {k: np.array(v) for k, v in draws.items()}
     if include_paper_start:
         for k, v in paper_start(spec).items():
@@ -135,10 +141,27 @@ def fit_map(
     losses = np.where(np.isfinite(losses), losses, np.inf)
     best = int(np.argmin(losses))
     u_best = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(xs[best])))
-    values = constrain_fn(spec.model, (), kw, u_best, return_deterministic=True)
-    values = {k: np.asarray(v) for k, v in values.items() if not k.startswith("mu_")}
+    values = jax.jit(lambda u: constrain_fn(spec.model, (), kw, u, return_deterministic=True))(u_best)
+    values = {k: np.asarray(v) for k, v in values.items()}
     return MAPResult(spec=spec, values=values, unconstrained=u_best, log_density=float(-losses[best]),
                      restart_log_density=-losses, n_restarts=n_restarts, wall_s=time.perf_counter() - t0)
+
+
+def laplace_inverse_hessian(spec: ModelSpec, unconstrained: dict, eig_floor: float = 1e-8) -> np.ndarray:
+    """Inverse Hessian of the potential energy (numpyro's, with the Jacobian of the transforms) at
+    `unconstrained`, flat in ravel_pytree order; eigenvalues floored at eig_floor * max (a positive
+    definite matrix even at a saddle or a flat direction)."""
+    from numpyro.infer.util import potential_energy
+
+    x0, unravel = ravel_pytree({k: jnp.asarray(v) for k, v in unconstrained.items()})
+    kw = spec.observed
+    h = np.asarray(jax.jit(jax.hessian(lambda x: potential_energy(spec.model, (), kw, unravel(x))))(x0))
+    h = 0.5 * (h + h.T)
+    if not np.all(np.isfinite(h)):
+        return np.eye(h.shape[0])
+    ev, vec = np.linalg.eigh(h)
+    ev = np.maximum(np.abs(ev), eig_floor * max(np.max(np.abs(ev)), 1e-300))
+    return (vec / ev) @ vec.T
 
 
 def _optimize(spec: ModelSpec, unravel, num_steps: int, lbfgs_steps: int, learning_rate: float):

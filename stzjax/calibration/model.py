@@ -21,22 +21,31 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
   (p0/p)^(1/6) in 1e4..1e6 and log10 p0 in ~ 29..41 at p ~ 0.1..2 MPa: +-3 covers that.
 * log10 epsM ~ Normal(7, 1.5): compaction ~ Lambda^2 epsM with Lambda ~ 1e-7..1e-6 and a measured
   dV/V ~ 1e-6..1e-4 gives epsM ~ 1e5..1e9.
-* log10(alpha / s^-1) ~ Uniform(2, 7) at every pressure ("free"): alpha = 2 R0 / tau is positive and
-  only its order of magnitude is known, so log-uniform over five decades. 1/tau ~ 1e4 1/s for 0.7 mm
-  glass beads at 0.1 MPa; alpha = 1e7 would be ~500 STZ transitions per grain inertial time, and
-  alpha = 1e2 (alpha/w ~ 1e-2) would suppress the softening by 1e-4, i.e. no visible softening.
-  alpha is shared by S and P at one pressure. Where alpha >> w the softening no longer depends on
-  alpha: the posterior is then only a lower bound plus this prior's upper end (the report says so);
-  the bounded prior keeps that plateau finite, which an unbounded one does not (divergences).
-* "power": log10 alpha_i = log10 alpha_ref - n log10(p_i / p_ref) + scatter * z_i, with p_ref the
-  geometric mean of the pressures (decorrelates alpha_ref and n), log10 alpha_ref ~ Normal(4.5, 1),
-  n ~ Normal(0.5, 0.5), scatter ~ HalfNormal(0.1) decades and z_i ~ Normal(0, 1) (non-centred).
+* log10(alpha / s^-1) ~ Normal(4.5, 1.5) at every pressure ("free"): alpha = 2 R0 / tau is positive and
+  only its order of magnitude is known (1/tau ~ 1e4 1/s for 0.7 mm glass beads at 0.1 MPa; alpha ~ 1e3 would
+  make alpha/w ~ 0.1 and suppress the softening a hundredfold, alpha ~ 1e7 is ~ 1000 STZ transitions per grain
+  inertial time), so a smooth prior over many decades (95 % in 1.5 .. 7.5). alpha is shared by S and P at one
+  pressure. The closed-form softening depends on alpha only through r = alpha^2 / (alpha^2 + w^2)
+  (mu/mu0 = 1/(1 + kappa r)), the compaction through sqrt(r): where alpha >> w the data only bound alpha from
+  below and the posterior's upper side is this prior's Gaussian tail (the report says so). A smooth tail, unlike
+  the former Uniform(2, 7) wall, gives NUTS no boundary to diverge against.
+* "power": log10 alpha_i ~ Normal(log10 alpha_ref - n log10(p_i / p_ref), tau) (centred), p_ref the geometric
+  mean of the pressures (decorrelates alpha_ref and n), log10 alpha_ref ~ Normal(4.5, 1), n ~ Normal(0.5, 0.5)
+  and a FIXED scatter tau = 0.02 dex (Priors.alpha_scatter): the power law is a soft constraint that lets each
+  alpha_i deviate from it by ~5 %. tau is not sampled: with six pressures and alpha_i known to 0.01-0.04 dex
+  the data only say tau < ~0.03 dex (a sampled HalfNormal(0.1) tau had posterior 0.014 +- 0.012), and a
+  sampled tau -> 0 makes a funnel (centred or non-centred alike) that cost divergences. With tau = 0.05 the
+  bounded-below-only alpha at the lowest pressure (alpha/w ~ 5.5) still had a sharp lower data wall and gave
+  1-4 divergences per 4000 draws; tau = 0.02 ties it to the law and gave none. Set alpha_scatter larger for a
+  looser law (expect some divergences), or use "free".
 * noise: the file's sigma where given; otherwise one sd per observable family,
   sigma_soft ~ HalfNormal(0.01) (a resonance-frequency resolution of ~0.1-0.5 % in modulus),
   sigma_comp ~ HalfNormal(1e-5) (sub-micrometre height resolution over an 18.5 mm pack).
 
 A failed solve (nonlinear element, result != 0) sets the log density to -inf, so that NUTS rejects
-the proposal; the number of failed points is recorded in the deterministic site `n_failed`.
+the proposal; the number of failed points is recorded in the deterministic site `n_failed` (a scalar: the
+mean predictions are not recorded inside the sampled model, run.posterior_predictions computes them after
+sampling, vmapped and jitted once).
 """
 
 from __future__ import annotations
@@ -55,6 +64,8 @@ from .. import closed_form as cf
 from ..params import STZParams
 
 MODELS = ("closed", "nonlinear", "auto")
+#: Accepted aliases of model names (stzjax.fidelity.choose_model answers "nonlinear-ode").
+MODEL_ALIASES = {"nonlinear-ode": "nonlinear"}
 ALPHA_LAWS = ("free", "power")
 #: The global (pressure-independent) parameters, in the order tables and plots use.
 GLOBAL_SITES = ("chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM")
@@ -71,6 +82,8 @@ LABELS = {
 
 
 def check_model_name(model: str) -> str:
+    """The canonical model name ('nonlinear-ode' -> 'nonlinear'); ValueError listing the choices otherwise."""
+    model = MODEL_ALIASES.get(model, model)
     if model not in MODELS:
         raise ValueError(f"unknown forward model {model!r}: choose one of {', '.join(MODELS)}")
     return model
@@ -100,13 +113,13 @@ class Priors:
     log10_p0_scale: float = 3.0
     log10_epsM_loc: float = 7.0
     log10_epsM_scale: float = 1.5
-    log10_alpha_low: float = 2.0
-    log10_alpha_high: float = 7.0
+    log10_alpha_loc: float = 4.5
+    log10_alpha_scale: float = 1.5
     log10_alpha_ref_loc: float = 4.5
     log10_alpha_ref_scale: float = 1.0
     alpha_n_loc: float = 0.5
     alpha_n_scale: float = 0.5
-    alpha_scatter_scale: float = 0.1
+    alpha_scatter: float = 0.02
     sigma_soft_scale: float = 0.01
     sigma_comp_scale: float = 1e-5
 
@@ -137,9 +150,10 @@ class Priors:
             f"chi1_S, chi1_P ~ TruncatedNormal({self.chi1_loc}, {self.chi1_scale}) on [0, {self.chi1_high}]",
             f"log10(p0/Pa) ~ Normal({self.log10_p0_loc}, {self.log10_p0_scale})",
             f"log10 epsM ~ Normal({self.log10_epsM_loc}, {self.log10_epsM_scale})",
-            f"free: log10(alpha/s^-1) ~ Uniform({self.log10_alpha_low}, {self.log10_alpha_high}) per pressure",
-            f"power: log10 alpha_ref ~ Normal({self.log10_alpha_ref_loc}, {self.log10_alpha_ref_scale}), "
-            f"n ~ Normal({self.alpha_n_loc}, {self.alpha_n_scale}), scatter ~ HalfNormal({self.alpha_scatter_scale}) dex",
+            f"free: log10(alpha/s^-1) ~ Normal({self.log10_alpha_loc}, {self.log10_alpha_scale}) per pressure",
+            f"power: log10 alpha_i ~ Normal(log10 alpha_ref - n log10(p_i/p_ref), {self.alpha_scatter}) (fixed scatter, "
+            f"dex), log10 alpha_ref ~ Normal({self.log10_alpha_ref_loc}, {self.log10_alpha_ref_scale}), "
+            f"n ~ Normal({self.alpha_n_loc}, {self.alpha_n_scale})",
             f"sigma_soft ~ HalfNormal({self.sigma_soft_scale}), sigma_comp ~ HalfNormal({self.sigma_comp_scale}) "
             "(only where the file gives no sigma)",
         ]
@@ -289,7 +303,7 @@ class ForwardModel:
 def make_forward(model: str, use_nonlinear=None, solve_kw: dict | None = None) -> ForwardModel:
     """Forward model by name. `use_nonlinear` (auto only): boolean mask over the observed points
     (softening points first, then compaction), e.g. from stzjax.fidelity.choose_model."""
-    check_model_name(model)
+    model = check_model_name(model)
     if model == "auto":
         if use_nonlinear is None:
             raise ValueError("model 'auto' needs a per-point boolean mask use_nonlinear (see auto_mask)")
@@ -299,32 +313,40 @@ def make_forward(model: str, use_nonlinear=None, solve_kw: dict | None = None) -
     return ForwardModel(model, use_nonlinear, dict(solve_kw or {}))
 
 
-#: Fallback threshold of the auto mask when stzjax.fidelity is not importable: the closed form is
-#: the linearization in x = Omega s / chi, so use the element where the linear x_hat or m_hat exceeds it.
-AUTO_X_HAT_THRESHOLD = 0.1
+#: The auto model solves the nonlinear element where the closed form's error bound
+#: (stzjax.fidelity.error_bounds) exceeds the data's noise sd divided by this factor.
+AUTO_TOL_FRACTION = 1.0 / 3.0
 
 
-def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure) -> np.ndarray:
-    """Per-point mask (True = nonlinear) at reference values (e.g. the closed-form MAP).
+def auto_tolerances(data: "CalibrationData", sigma_soft=None, sigma_comp=None) -> np.ndarray:
+    """Per-point absolute tolerance of the auto mask: noise sd / 3 (AUTO_TOL_FRACTION). The noise sd is the
+    file's sigma where given, else the family's fitted sd (sigma_soft / sigma_comp, e.g. the MAP's)."""
+    def fam(file_sigma, fitted):
+        s = np.asarray(file_sigma, float)
+        if np.all(np.isfinite(s)):
+            return s
+        if fitted is None:
+            raise ValueError("the file gives no sigma for some points: pass the fitted noise sd (e.g. the MAP's)")
+        return np.where(np.isfinite(s), s, float(fitted))
 
-    Uses stzjax.fidelity.choose_model(params, cond, f) if it exists (True / "nonlinear" where the
-    element is needed); else x_hat or the linear m_hat > AUTO_X_HAT_THRESHOLD.
-    """
+    return AUTO_TOL_FRACTION * np.concatenate([fam(data.sigma_soft, sigma_soft), fam(data.sigma_comp, sigma_comp)
+                                               if data.n_comp else np.zeros(0)])
+
+
+def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure, tol=None) -> np.ndarray:
+    """Per-point mask (True = nonlinear element) at reference values (the closed-form MAP), from
+    stzjax.fidelity.needs_nonlinear: softening points test the softening bound, compaction points the
+    compaction bound, each against its own tolerance (default auto_tolerances(data): noise sd / 3)."""
+    from ..fidelity import needs_nonlinear  # noqa: PLC0415
+
     cond = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[data.cond_idx] if jnp.ndim(x) else x,
                                   data.conditions(jnp.asarray(alpha_per_pressure)))
     f = jnp.asarray(data.f)
-    try:
-        from ..fidelity import choose_model  # noqa: PLC0415
-    except ImportError:
-        choose_model = None
-    if choose_model is not None:
-        choice = np.asarray(choose_model(params, cond, f))
-        if choice.dtype.kind in "US O".replace(" ", ""):
-            return np.asarray([str(c).startswith("nonlinear") for c in choice.ravel()]).reshape(choice.shape)
-        return choice.astype(bool)
-    xh = np.asarray(cf.x_hat(params, cond, f))
-    mh = np.asarray(cf.m_hat_linear(params, cond, f))
-    return (xh > AUTO_X_HAT_THRESHOLD) | (mh > AUTO_X_HAT_THRESHOLD)
+    tol = auto_tolerances(data) if tol is None else np.broadcast_to(np.asarray(tol, float), f.shape)
+    is_soft = np.arange(f.shape[0]) < data.n_soft
+    m_soft = np.asarray(needs_nonlinear(params, cond, f, jnp.asarray(tol), observables=("softening",)))
+    m_comp = np.asarray(needs_nonlinear(params, cond, f, jnp.asarray(tol), observables=("compaction",)))
+    return np.where(is_soft, m_soft, m_comp).astype(bool)
 
 
 # --------------------------------------------------------------------------------------------
@@ -379,15 +401,13 @@ def alpha_per_pressure(priors: Priors, pressures: np.ndarray, alpha_law: str):
     n_p = len(pressures)
     if alpha_law == "free":
         with numpyro.plate("pressure", n_p):
-            return numpyro.sample("log10_alpha", dist.Uniform(priors.log10_alpha_low, priors.log10_alpha_high))
+            return numpyro.sample("log10_alpha", dist.Normal(priors.log10_alpha_loc, priors.log10_alpha_scale))
     p_ref = float(np.exp(np.mean(np.log(pressures))))
     a_ref = numpyro.sample("log10_alpha_ref", dist.Normal(priors.log10_alpha_ref_loc, priors.log10_alpha_ref_scale))
     n = numpyro.sample("alpha_n", dist.Normal(priors.alpha_n_loc, priors.alpha_n_scale))
-    scatter = numpyro.sample("alpha_scatter", dist.HalfNormal(priors.alpha_scatter_scale))
-    with numpyro.plate("pressure", n_p):
-        z = numpyro.sample("alpha_z", dist.Normal(0.0, 1.0))
     law = a_ref - n * jnp.log10(jnp.asarray(pressures) / p_ref)
-    return numpyro.deterministic("log10_alpha", law + scatter * z)
+    with numpyro.plate("pressure", n_p):
+        return numpyro.sample("log10_alpha", dist.Normal(law, priors.alpha_scatter))
 
 
 def noise_sd(name: str, file_sigma: np.ndarray, scale: float):
@@ -422,18 +442,16 @@ def stz_model(spec: ModelSpec, y_soft=None, y_comp=None):
     # A failed solve is a rejected proposal, not a data point.
     numpyro.factor("solver_failure", jnp.where(n_failed > 0, -jnp.inf, 0.0))
     ns = data.n_soft
-    mu_soft = numpyro.deterministic("mu_soft", soft[:ns])
-    softening_likelihood(mu_soft, noise_sd("sigma_soft", data.sigma_soft, priors.sigma_soft_scale), y_soft)
+    softening_likelihood(soft[:ns], noise_sd("sigma_soft", data.sigma_soft, priors.sigma_soft_scale), y_soft)
     if data.n_comp:
-        mu_comp = numpyro.deterministic("mu_comp", comp[ns:])
-        compaction_likelihood(mu_comp, noise_sd("sigma_comp", data.sigma_comp, priors.sigma_comp_scale), y_comp)
+        compaction_likelihood(comp[ns:], noise_sd("sigma_comp", data.sigma_comp, priors.sigma_comp_scale), y_comp)
 
 
 def build_spec(dataset, model: str = "closed", *, alpha_law: str = "free", priors: Priors | dict | None = None,
                use_nonlinear=None, solve_kw: dict | None = None) -> ModelSpec:
     """ModelSpec from a Dataset (or a path to one). model 'auto' with use_nonlinear=None gets its mask
     from `auto_mask` at the closed-form MAP (see fit.fit_map)."""
-    check_model_name(model)
+    model = check_model_name(model)
     check_alpha_law(alpha_law)
     ds = _as_dataset(dataset)
     data = CalibrationData.from_dataset(ds)
@@ -442,7 +460,8 @@ def build_spec(dataset, model: str = "closed", *, alpha_law: str = "free", prior
         from .fit import fit_map  # noqa: PLC0415
 
         ref = fit_map(ModelSpec(data, make_forward("closed"), pri, alpha_law), n_restarts=8)
-        use_nonlinear = auto_mask(data, ref.stz_params(), 10.0 ** np.asarray(ref.values["log10_alpha"]))
+        tol = auto_tolerances(data, ref.values.get("sigma_soft"), ref.values.get("sigma_comp"))
+        use_nonlinear = auto_mask(data, ref.stz_params(), 10.0 ** np.asarray(ref.values["log10_alpha"]), tol)
     return ModelSpec(data, make_forward(model, use_nonlinear, solve_kw), pri, alpha_law)
 
 
@@ -454,10 +473,25 @@ def _as_dataset(dataset):
     return dataset
 
 
+def model_trace(spec: ModelSpec) -> dict:
+    """numpyro trace of the model, taken under abstract tracing (jax.make_jaxpr): no op is executed, so
+    this costs milliseconds rather than the seconds of an eager (op-by-op, compile-per-primitive) run.
+    Site values in the returned trace are tracers: use only names, types, shapes."""
+    box = {}
+
+    def traced():
+        tr = numpyro.handlers.trace(numpyro.handlers.seed(spec.model, 0)).get_trace(**spec.observed)
+        box["trace"] = {k: {"type": v["type"], "is_observed": v.get("is_observed", False),
+                            "shape": jnp.shape(v["value"])} for k, v in tr.items()}
+        return 0.0
+
+    jax.make_jaxpr(traced)()
+    return box["trace"]
+
+
 def latent_sites(spec: ModelSpec) -> list[str]:
     """Names of the sampled (latent) sites, in model order."""
-    tr = numpyro.handlers.trace(numpyro.handlers.seed(spec.model, 0)).get_trace(**spec.observed)
-    return [k for k, s in tr.items() if s["type"] == "sample" and not s["is_observed"]]
+    return [k for k, s in model_trace(spec).items() if s["type"] == "sample" and not s["is_observed"]]
 
 
 def stz_params_from(values: dict) -> STZParams:

@@ -2,6 +2,13 @@
 
 Dense mass matrix: the posterior of (chi0, chi1, log10 p0, alpha) is strongly correlated (they
 trade off through exp(-1/chi) and tanh), and with ~10-20 parameters a dense metric is cheap.
+Started from the MAP, the metric starts as the MAP's Laplace covariance (inverse Hessian in the
+unconstrained space) rather than the identity: the posterior sds there span 1e-3 .. 1, and with an
+identity metric the first warmup window needs trees of hundreds of leapfrog steps. The adapted
+covariance is NOT shrunk towards 1e-3 * identity (numpyro's default regularization): the tightest
+posterior directions (chi0 / epsM / chi1 combinations) have variances ~1e-7 in the unconstrained
+space, and that shrinkage inflated them a hundredfold, which forced step sizes ~0.1 and ~40 leapfrog
+steps per draw (~3x slower).
 Chains are vectorized on one device; pmap ("parallel") when there are >= num_chains devices
 (closed form only: pmap is known to fail with implicit diffrax solvers).
 """
@@ -62,14 +69,20 @@ def run_nuts(
     forward_mode_differentiation: bool = False,
     chain_method: str | None = None,
     init_jitter: float = 1e-3,
+    laplace_mass: bool = True,
+    regularize_mass_matrix: bool = False,
 ) -> NutsResult:
     """NUTS on `spec.model`. init: a MAPResult (or a dict of unconstrained values); every chain
     starts there plus N(0, init_jitter^2) in unconstrained space. None: numpyro's init_to_uniform."""
     if num_chains < 1 or num_samples < 1:
         raise ValueError("num_chains and num_samples must be >= 1")
     method = chain_method or choose_chain_method(num_chains, spec.forward.name)
+    imm = None
+    if laplace_mass and dense_mass and hasattr(init, "inverse_mass_matrix"):
+        imm = jnp.asarray(init.inverse_mass_matrix())
     kernel = NUTS(spec.model, dense_mass=dense_mass, target_accept_prob=target_accept_prob,
-                  max_tree_depth=max_tree_depth, forward_mode_differentiation=forward_mode_differentiation)
+                  max_tree_depth=max_tree_depth, forward_mode_differentiation=forward_mode_differentiation,
+                  inverse_mass_matrix=imm, regularize_mass_matrix=regularize_mass_matrix)
     mcmc = MCMC(kernel, num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains,
                 chain_method=method, progress_bar=progress_bar)
     key = jax.random.PRNGKey(seed)

@@ -14,7 +14,8 @@ from numpyro.infer import Predictive
 
 from . import diagnostics as dg
 from .fit import MAPResult, fit_map
-from .model import GLOBAL_SITES, ModelSpec, auto_mask, build_spec, latent_sites, make_forward, predict_points
+from .model import (AUTO_TOL_FRACTION, GLOBAL_SITES, ModelSpec, auto_mask, build_spec, latent_sites, make_forward,
+                    predict_points, stz_params_from)
 from .nuts import NutsResult, run_nuts
 
 
@@ -45,7 +46,7 @@ def sampled_names(spec: ModelSpec) -> list[str]:
     """Posterior variables of the summary: the globals, noise sds, alpha-law and per-pressure alpha."""
     names = list(GLOBAL_SITES)
     if spec.alpha_law == "power":
-        names += ["log10_alpha_ref", "alpha_n", "alpha_scatter"]
+        names += ["log10_alpha_ref", "alpha_n"]
     names.append("log10_alpha")
     if spec.fit_sigma_soft:
         names.append("sigma_soft")
@@ -58,9 +59,28 @@ def prior_draws(spec: ModelSpec, num_samples: int = 4000, seed: int = 0) -> dict
     """Prior draws of every latent/deterministic parameter (closed form: the forward model does not
     change the prior, and it is never solved here)."""
     closed = ModelSpec(spec.data, make_forward("closed"), spec.priors, spec.alpha_law)
-    sites = [s for s in latent_sites(closed)] + (["log10_alpha"] if spec.alpha_law == "power" else [])
-    d = Predictive(closed.model, num_samples=num_samples, return_sites=sites)(jax.random.PRNGKey(seed + 7))
+    pred = Predictive(closed.model, num_samples=num_samples, return_sites=latent_sites(closed))
+    d = jax.jit(lambda k: pred(k, y_soft=None, y_comp=None))(jax.random.PRNGKey(seed + 7))
     return {k: np.asarray(v) for k, v in d.items()}
+
+
+def posterior_predictions(spec: ModelSpec, samples: dict) -> dict:
+    """Mean predictions at the observed points for every posterior draw, computed once after sampling
+    (one jitted vmap for the closed form, lax.map for the ODE models) instead of as deterministic sites
+    inside the sampled model: {'mu_soft': (chains, draws, n_soft), 'mu_comp': (..., n_comp), 'ok': (..., n)}."""
+    data = spec.data
+    names = [k for k in sampled_names(spec) if k in samples]
+    lead = samples["chi0"].shape[:2]
+    flat = {k: jnp.asarray(np.asarray(samples[k]).reshape((-1,) + np.shape(samples[k])[2:])) for k in names}
+
+    def one(v):
+        return predict_points(spec, v, data.cond_idx, data.f)
+
+    fn = jax.vmap(one) if spec.forward.name == "closed" else (lambda d: jax.lax.map(one, d))
+    soft, comp, ok = (np.asarray(x) for x in jax.jit(fn)(flat))
+    ns = data.n_soft
+    return {"mu_soft": soft[:, :ns].reshape(lead + (ns,)), "mu_comp": comp[:, ns:].reshape(lead + (data.n_comp,)),
+            "ok": ok.reshape(lead + (-1,))}
 
 
 def _point_sigma(spec: ModelSpec, samples: dict, family: str):
@@ -72,7 +92,8 @@ def _point_sigma(spec: ModelSpec, samples: dict, family: str):
     return np.broadcast_to(file_sigma, samples["chi0"].shape + file_sigma.shape)
 
 
-def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = None, seed: int = 0):
+def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = None, seed: int = 0,
+                      predictions: dict | None = None):
     """arviz InferenceData with posterior, sample_stats, observed_data, posterior_predictive,
     log_likelihood (from the recorded mean predictions: the forward model is not re-solved), prior."""
     import arviz as az
@@ -80,13 +101,14 @@ def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = No
 
     s = nuts.samples
     data = spec.data
-    names = sampled_names(spec) + (["alpha_z"] if spec.alpha_law == "power" else [])
+    names = sampled_names(spec)
     posterior = {k: s[k] for k in names}
+    pred = predictions if predictions is not None else posterior_predictions(spec, s)
     rng = np.random.default_rng(seed)
     pp, ll, obs = {}, {}, {}
     fams = [("soft", data.y_soft)] + ([("comp", data.y_comp)] if data.n_comp else [])
     for fam, y in fams:
-        mu = s[f"mu_{fam}"]
+        mu = pred[f"mu_{fam}"]
         sd = _point_sigma(spec, s, fam)
         pp[f"y_{fam}"] = mu + sd * rng.standard_normal(mu.shape)
         ll[f"y_{fam}"] = norm.logpdf(y, mu, sd)
@@ -104,7 +126,7 @@ def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = No
     }
     coords = {"pressure_MPa": data.pressures / 1e6, "soft_point": np.arange(data.n_soft),
               "comp_point": np.arange(data.n_comp)}
-    dims = {"log10_alpha": ["pressure_MPa"], "alpha_z": ["pressure_MPa"], "y_soft": ["soft_point"],
+    dims = {"log10_alpha": ["pressure_MPa"], "y_soft": ["soft_point"],
             "y_comp": ["comp_point"]}
     const = {"soft_f_hat": data.f[: data.n_soft], "soft_cond_idx": data.soft_cond_idx,
              "soft_p_Pa": data.cond_p[data.soft_cond_idx],
@@ -134,7 +156,7 @@ def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | No
     n_tot = flat["chi0"].shape[0]
     rng = np.random.default_rng(seed)
     pick = np.sort(rng.choice(n_tot, size=min(n_draws, n_tot), replace=False))
-    draws = {k: jnp.asarray(v[pick]) for k, v in flat.items() if k in set(sampled_names(spec)) | {"alpha_z"}}
+    draws = {k: jnp.asarray(v[pick]) for k, v in flat.items() if k in set(sampled_names(spec))}
     out = {}
     fams = [("soft", data.soft_cond_idx, data.f[: data.n_soft])]
     if data.n_comp:
@@ -147,9 +169,11 @@ def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | No
         fwd = spec.forward
         if fwd.name == "auto":
             ref = map_result.values if map_result is not None else {k: np.median(np.asarray(v), 0) for k, v in draws.items()}
-            grid_spec_data = _points_data(data, pc, pf)
-            fwd = make_forward("auto", auto_mask(grid_spec_data, map_result.stz_params() if map_result else None,
-                                                 10.0 ** np.asarray(ref["log10_alpha"])), spec.forward.solve_kw)
+            grid_data = _points_data(data, pc, pf, n_soft=len(pc) if fam == "soft" else 0)
+            sd_fam = _point_sigma(spec, {k: np.asarray(v)[None] for k, v in ref.items()}, fam)
+            tol = AUTO_TOL_FRACTION * float(np.median(sd_fam))
+            fwd = make_forward("auto", auto_mask(grid_data, stz_params_from(ref), 10.0 ** np.asarray(ref["log10_alpha"]),
+                                                 tol), spec.forward.solve_kw)
         j = 0 if fam == "soft" else 1
 
         @jax.jit
@@ -174,11 +198,12 @@ def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | No
     return out
 
 
-def _points_data(data, cond_idx, f):
-    """A CalibrationData view whose points are (cond_idx, f) (for the auto mask on a grid)."""
+def _points_data(data, cond_idx, f, n_soft):
+    """A CalibrationData view whose points are (cond_idx, f), the first n_soft of them softening (for the
+    auto mask on a grid)."""
     import dataclasses
 
-    return dataclasses.replace(data, cond_idx=np.asarray(cond_idx), f=np.asarray(f))
+    return dataclasses.replace(data, cond_idx=np.asarray(cond_idx), f=np.asarray(f), n_soft=int(n_soft))
 
 
 def run_calibration(
@@ -193,7 +218,7 @@ def run_calibration(
     progress_bar: bool = False,
     *,
     priors=None,
-    n_restarts: int = 32,
+    n_restarts: int = 16,
     use_nonlinear=None,
     target_accept_prob: float = 0.9,
     forward_mode_differentiation: bool = False,
@@ -220,13 +245,17 @@ def run_calibration(
     timings["map_s"] = m.wall_s
     if verbose:
         print(m.table())
+    t = time.perf_counter()
+    m.inverse_mass_matrix()  # Laplace metric for NUTS (cached on the MAPResult)
+    timings["laplace_s"] = time.perf_counter() - t
     nuts = run_nuts(spec, init=m, num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains, seed=seed,
                     progress_bar=progress_bar, target_accept_prob=target_accept_prob,
                     forward_mode_differentiation=forward_mode_differentiation)
     timings["nuts_s"] = nuts.wall_s
     t = time.perf_counter()
     prior = prior_draws(spec, seed=seed)
-    idata = to_inference_data(spec, nuts, prior, seed=seed)
+    preds = posterior_predictions(spec, nuts.samples)
+    idata = to_inference_data(spec, nuts, prior, seed=seed, predictions=preds)
     names = sampled_names(spec)
     summ = dg.summary_table(idata, names)
     diag = dg.check(summ, nuts.n_divergent, nuts.n_failed_draws)
