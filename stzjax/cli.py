@@ -232,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     be = sub.add_parser("bench", help="speed/accuracy studies: work-precision charts and the fidelity map")
     be.add_argument("--quick", action="store_true", help="small grids (<= 5 min)")
-    be.add_argument("--out", default="results/bench")
+    be.add_argument("--out", default="benchmarks/results")
     be.set_defaults(func=cmd_bench)
     return ap
 
