@@ -1,7 +1,8 @@
 """Wall time of a full calibration (MAP + NUTS 4 x (1000 warmup + 1000 draws) + report) on the shipped data.
 
     python benchmarks/bench_calibration.py [--alpha-law power|free] [--nonlinear] [--nl-warmup N --nl-samples N]
-                                            [--skip-closed] [--json results/bench/calibration.json]
+                                            [--nl-forward-mode] [--skip-closed] [--json results/bench/calibration.json]
+    python benchmarks/bench_calibration.py --nl-probe reverse|forward [--json benchmarks/results/calibration_nonlinear_probe_reverse.json]
 
 Prints the total and its breakdown (setup, MAP incl. compilation, NUTS incl. compilation, postprocess,
 report) and the convergence diagnostics; --json also writes them. The issue's target for the closed form
@@ -27,6 +28,44 @@ def _row(name, r, wall):
             "num_chains": int(r.nuts.mcmc.num_chains)}
 
 
+def nonlinear_probe(alpha_law: str, mode: str, n_grad: int = 2) -> dict:
+    """Cost of one log-density value and one gradient of model='nonlinear' on the shipped data at the paper's
+    values (one chain), reverse mode (default adjoint) or forward mode (diffrax.ForwardMode + jax.jacfwd, what
+    NUTS(forward_mode_differentiation=True) uses). Compile and run times separately."""
+    import diffrax
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jax.flatten_util import ravel_pytree
+    from numpyro.infer.util import potential_energy, unconstrain_fn
+
+    from stzjax.calibration.fit import paper_start
+    from stzjax.calibration.model import build_spec
+    from stzjax.data import load_dataset, reconstructed_path
+
+    skw = {"adjoint": diffrax.ForwardMode()} if mode == "forward" else {}
+    spec = build_spec(load_dataset(reconstructed_path()), "nonlinear", alpha_law=alpha_law, solve_kw=skw)
+    kw = spec.observed
+    u = unconstrain_fn(spec.model, (), kw, {k: jnp.asarray(v) for k, v in paper_start(spec).items()})
+    x0, unravel = ravel_pytree(u)
+    pe = lambda x: potential_energy(spec.model, (), kw, unravel(x))  # noqa: E731
+    val = jax.jit(pe)
+    grad = jax.jit(jax.jacfwd(pe) if mode == "forward" else jax.grad(pe))
+
+    def timed(fn, x):
+        t = time.perf_counter()
+        y = jax.block_until_ready(fn(x))
+        return y, time.perf_counter() - t
+
+    v, t_vc = timed(val, x0)
+    _, t_v = timed(val, x0 + 1e-4)
+    g, t_gc = timed(grad, x0)
+    t_g = [timed(grad, x0 + 1e-4 * (i + 1))[1] for i in range(n_grad)]
+    return {"mode": mode, "n_points": int(spec.data.n_soft + spec.data.n_comp), "dim": int(x0.size),
+            "potential_energy": float(v), "grad_finite": bool(np.all(np.isfinite(np.asarray(g)))),
+            "value_compile_plus_run_s": t_vc, "value_s": t_v, "grad_compile_plus_run_s": t_gc, "grad_s": t_g}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--nonlinear", action="store_true", help="also time model='nonlinear'")
@@ -35,11 +74,30 @@ def main() -> None:
     ap.add_argument("--nl-warmup", type=int, default=1000)
     ap.add_argument("--nl-samples", type=int, default=1000)
     ap.add_argument("--nl-chains", type=int, default=4)
+    ap.add_argument("--nl-forward-mode", action="store_true",
+                    help="NUTS(forward_mode_differentiation=True) with steady_state(adjoint=diffrax.ForwardMode())")
+    ap.add_argument("--nl-probe", default=None, choices=("reverse", "forward"),
+                    help="instead of a run: time one nonlinear log-density value and gradient and extrapolate")
+    ap.add_argument("--nl-leapfrog", type=float, default=13.5, help="leapfrog steps per draw for the extrapolation")
     ap.add_argument("--out", default=None)
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     from stzjax.calibration import run_calibration
 
+    if a.nl_probe:
+        r = nonlinear_probe(a.alpha_law, a.nl_probe)
+        g = min(r["grad_s"])
+        n_grad = a.nl_chains * (a.nl_warmup + a.nl_samples) * a.nl_leapfrog
+        r["extrapolation"] = {
+            "assumes": f"{a.nl_chains} chains x ({a.nl_warmup}+{a.nl_samples}) draws x {a.nl_leapfrog} leapfrog steps "
+                       "(the closed form's mean) x the 1-chain gradient time (vectorized chains cost at least that; "
+                       "on 2 CPU cores, up to num_chains times more); MAP and report not included",
+            "n_gradients": n_grad, "nuts_s_lower": n_grad / a.nl_chains * g, "nuts_s_upper": n_grad * g}
+        print(json.dumps(r, indent=1))
+        if a.json:
+            Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(a.json).write_text(json.dumps(r, indent=2))
+        return
     out = a.out or tempfile.mkdtemp(prefix="bench_calib_")
     rows = []
     if not a.skip_closed:
@@ -50,10 +108,15 @@ def main() -> None:
         print(f"closed {a.alpha_law}: total {wall:.1f} s (" + ", ".join(f"{k} {v:.1f}" for k, v in r.timings.items())
               + f"); mean leapfrog steps {rows[-1]['mean_leapfrog_steps']:.1f}; {r.diagnostics.text()}", flush=True)
     if a.nonlinear:
+        nl_kw = {}
+        if a.nl_forward_mode:
+            import diffrax
+
+            nl_kw = {"forward_mode_differentiation": True, "solve_kw": {"adjoint": diffrax.ForwardMode()}}
         t = time.perf_counter()
         r = run_calibration(None, "nonlinear", out_dir=f"{out}/nonlinear", alpha_law=a.alpha_law,
                             num_warmup=a.nl_warmup, num_samples=a.nl_samples, num_chains=a.nl_chains, n_restarts=8,
-                            verbose=False)
+                            verbose=False, **nl_kw)
         wall = time.perf_counter() - t
         rows.append(_row(f"nonlinear {a.alpha_law}", r, wall))
         print(f"nonlinear {a.alpha_law} ({a.nl_chains} x {a.nl_warmup}+{a.nl_samples}): total {wall:.1f} s ("

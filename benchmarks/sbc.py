@@ -1,12 +1,11 @@
 """Simulation-based calibration of the closed-form model (Talts et al. 2018).
 
 For each replication: draw parameters from the prior, simulate a dataset with the shipped design
-(pressures, f grids, file sigma) from the SAME numpyro model, run NUTS on it (one compiled sampler:
-data are dynamic arguments, jit_model_args=True), and record the rank of the true value among L
+(pressures, f grids, file sigma) from the SAME numpyro model, run NUTS on it, and record the rank of the true value among L
 thinned posterior draws. Uniform ranks <=> calibrated inference. Writes per-parameter chi-square
-uniformity p-values, a rank-histogram PNG and a JSON under results/bench/.
+uniformity p-values, a rank-histogram PNG and a JSON under benchmarks/results/ (sbc.json, sbc_ranks.png).
 
-    python benchmarks/sbc.py [--reps 100] [--alpha-law power] [--prior narrow|default] [--out results/bench]
+    python benchmarks/sbc.py [--reps 100] [--alpha-law power] [--prior narrow|default] [--batch 10] [--out benchmarks/results]
 
 Prior: "narrow" (default) is Priors(SBC_NARROW): centred on the paper's values with sds of a few times the
 posterior widths on the shipped data. It is used for BOTH the simulation and the inference, so SBC checks
@@ -15,9 +14,13 @@ much of their mass where the modulus is already reduced a hundredfold at zero dr
 softening saturates; SBC there tests a regime no dataset of this experiment is in and costs far more per
 replication. --prior default runs it anyway.
 
-Chains start at the simulated truth, with the Laplace metric of the first replication (a common SBC shortcut that saves the
-per-replication MAP); with adequate warmup the ranks do not depend on the start, and rank non-uniformity
-would show if they did.
+The sampler is numpyro's functional NUTS (numpyro.infer.hmc.hmc with potential_fn): one replication (Laplace
+metric, warmup, sampling of all chains, vmapped) is one traced function of (key, truth, data), vmapped over
+--batch replications and jitted ONCE; MCMC.run would recompile for every new start point (~20 s per replication).
+Each chain starts at a draw from the Laplace approximation at the simulated truth (N(truth, H^-1) in unconstrained
+space), with that Laplace covariance as the initial dense metric (a common SBC shortcut that saves the
+per-replication MAP); with adequate warmup the ranks do not depend on the start, and rank non-uniformity would
+show if they did. Ranks are of L draws thinned evenly from the pooled chains x samples post-warmup draws.
 """
 
 from __future__ import annotations
@@ -45,16 +48,17 @@ def main() -> None:
     ap.add_argument("--L", type=int, default=99, help="thinned posterior draws per rank")
     ap.add_argument("--bins", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="results/bench")
-    ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--batch", type=int, default=10, help="replications per compiled, vmapped call")
     ap.add_argument("--prior", default="narrow", choices=("narrow", "default"))
     a = ap.parse_args()
 
     import jax
     import jax.numpy as jnp
     from jax.flatten_util import ravel_pytree
-    from numpyro.infer import MCMC, NUTS, Predictive
-    from numpyro.infer.util import potential_energy, unconstrain_fn
+    from numpyro.infer import Predictive
+    from numpyro.infer.hmc import hmc
+    from numpyro.infer.util import constrain_fn, potential_energy, unconstrain_fn
     from scipy.stats import binom, chisquare
 
     import stzjax  # noqa: F401
@@ -71,51 +75,66 @@ def main() -> None:
     n_p = spec.data.n_pressures
     cols = names + [f"log10_alpha[{i}]" for i in range(n_p)]
 
-    def u_of(truth, y):
-        return unconstrain_fn(spec.model, (), y, truth)
+    n_iter = a.warmup + a.samples
+    thin_idx = np.linspace(0, a.chains * a.samples - 1, a.L).astype(int)  # over the pooled (chain-major) draws
 
-    def hess_inv(truth, y):
-        u = u_of(truth, y)
+    def one_rep(key, truth, y_soft, y_comp):
+        """Everything of one replication, traced once: Laplace metric at the truth, NUTS warmup + sampling of
+        all chains (vmapped), constrained draws. Data, truth and key are arguments, so no recompilation."""
+        y = {"y_soft": y_soft, "y_comp": y_comp}
+        pe = lambda u: potential_energy(spec.model, (), y, u)  # noqa: E731
+        u = unconstrain_fn(spec.model, (), y, truth)
         x0, unravel = ravel_pytree(u)
-        h = jax.hessian(lambda x: potential_energy(spec.model, (), y, unravel(x)))(x0)
+        h = jax.hessian(lambda x: pe(unravel(x)))(x0)
         h = 0.5 * (h + h.T)
         ev, vec = jnp.linalg.eigh(h)
         ev = jnp.maximum(jnp.abs(ev), 1e-8 * jnp.max(jnp.abs(ev)))
-        return u, (vec / ev) @ vec.T
+        imm = (vec / ev) @ vec.T
+        ok = jnp.all(jnp.isfinite(imm))
+        imm = jnp.where(ok, imm, jnp.eye(x0.shape[0]))
+        chol = jnp.where(ok, (vec / jnp.sqrt(ev)), 0.0)
+        init_kernel, sample_kernel = hmc(potential_fn=pe, algo="NUTS")
 
-    hess_inv = jax.jit(hess_inv)
-    kernel = NUTS(spec.model, dense_mass=True, target_accept_prob=0.9, regularize_mass_matrix=False)
-    mcmc = MCMC(kernel, num_warmup=a.warmup, num_samples=a.samples, num_chains=a.chains, chain_method="vectorized",
-                progress_bar=False, jit_model_args=True)
+        def chain(k):
+            k_start, k_init = jax.random.split(k)
+            # Start: a draw from the Laplace approximation at the truth (not the truth itself).
+            x_start = x0 + chol @ jax.random.normal(k_start, x0.shape)
+            st = init_kernel(unravel(x_start), a.warmup, inverse_mass_matrix=imm, dense_mass=True,
+                             target_accept_prob=0.9, regularize_mass_matrix=False, max_tree_depth=10, rng_key=k_init)
+
+            def step(s, _):
+                s = sample_kernel(s)
+                return s, (s.z, s.diverging, s.num_steps)
+
+            _, (zs, div, ns) = jax.lax.scan(step, st, None, length=n_iter)
+            zs = jax.tree_util.tree_map(lambda z: z[a.warmup:], zs)
+            return zs, jnp.sum(div[a.warmup:]), jnp.mean(ns[a.warmup:])
+
+        zs, div, ns = jax.vmap(chain)(jax.random.split(key, a.chains))
+        zs = jax.tree_util.tree_map(lambda z: z.reshape((-1,) + z.shape[2:])[thin_idx], zs)  # (L, ...)
+        post = jax.vmap(lambda z: constrain_fn(spec.model, (), y, z))(zs)
+        return post, jnp.sum(div), jnp.mean(ns)
+
+    batched = jax.jit(jax.vmap(one_rep))
     ranks = np.full((a.reps, len(cols)), -1)
     n_div = np.zeros(a.reps, int)
     steps = np.zeros(a.reps)
     t0 = time.perf_counter()
-    for r in range(a.reps):
-        truth = {k: jnp.asarray(prior[k][r]) for k in sites}
-        y = {"y_soft": jnp.asarray(prior["y_soft"][r]), "y_comp": jnp.asarray(prior["y_comp"][r])}
-        u, imm = hess_inv(truth, y)
-        if r == 0:
-            # The initial metric is fixed for all replications (a new one per replication would be a new
-            # constant in the compiled sampler: a ~20 s recompile each time); warmup adapts it per dataset.
-            kernel._inverse_mass_matrix = imm if bool(jnp.all(jnp.isfinite(imm))) else None
-        init = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (a.chains,) + jnp.shape(x)), u)
-        mcmc.run(jax.random.PRNGKey(a.seed + 1000 + r), init_params=init, extra_fields=("diverging", "num_steps"), **y)
-        s = mcmc.get_samples()
-        ex = mcmc.get_extra_fields()
-        n_div[r] = int(np.sum(ex["diverging"]))
-        steps[r] = float(np.mean(ex["num_steps"]))
-        if a.verbose:
-            print(f"rep {r}: {time.perf_counter() - t0:.1f} s, mean leapfrog steps {steps[r]:.0f}, div {n_div[r]}",
-                  flush=True)
-        n = len(s["chi0"])
-        idx = np.linspace(0, n - 1, a.L).astype(int)
-        tv = [float(prior[k][r]) for k in names] + list(np.asarray(prior["log10_alpha"][r]))
-        post = [np.asarray(s[k])[idx] for k in names] + [np.asarray(s["log10_alpha"])[idx][:, i] for i in range(n_p)]
-        ranks[r] = [int(np.sum(p < t)) for p, t in zip(post, tv)]
-        if (r + 1) % 10 == 0:
-            print(f"{r + 1}/{a.reps} replications, {time.perf_counter() - t0:.0f} s, divergences so far {n_div.sum()}",
-                  flush=True)
+    keys = jax.random.split(jax.random.PRNGKey(a.seed + 1000), a.reps)
+    for b0 in range(0, a.reps, a.batch):
+        rs = np.arange(b0, min(b0 + a.batch, a.reps))
+        pad = np.concatenate([rs, np.full(a.batch - len(rs), rs[-1])])  # fixed batch shape: one compilation
+        truth = {k: jnp.asarray(prior[k][pad]) for k in sites}
+        post, div, ns = batched(keys[pad], truth, jnp.asarray(prior["y_soft"][pad]), jnp.asarray(prior["y_comp"][pad]))
+        post = {k: np.asarray(v) for k, v in post.items()}
+        div, ns = np.asarray(div), np.asarray(ns)
+        for j, r in enumerate(rs):
+            n_div[r], steps[r] = int(div[j]), float(ns[j])
+            tv = [float(prior[k][r]) for k in names] + list(np.asarray(prior["log10_alpha"][r]))
+            pv = [post[k][j] for k in names] + [post["log10_alpha"][j][:, i] for i in range(n_p)]
+            ranks[r] = [int(np.sum(p < t)) for p, t in zip(pv, tv)]
+        print(f"{rs[-1] + 1}/{a.reps} replications, {time.perf_counter() - t0:.0f} s, divergences so far "
+              f"{n_div.sum()}, mean leapfrog steps {steps[rs].mean():.1f}", flush=True)
     wall = time.perf_counter() - t0
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -131,11 +150,11 @@ def main() -> None:
     for c in cols:
         print(f"  {c:>16s}: chi-square uniformity p = {pvals[c]:.3f}")
     print(f"  min p = {allp.min():.3f}; Bonferroni-corrected min p = {min(1.0, allp.min() * len(allp)):.3f}")
-    stem = f"sbc_{a.alpha_law}_{a.prior}"
+    stem = "sbc"
     res = {"prior": a.prior, "priors": priors.__dict__, "alpha_law": a.alpha_law, "reps": a.reps, "chains": a.chains,
            "warmup": a.warmup, "samples": a.samples, "L": a.L, "bins": a.bins, "wall_s": wall,
            "p_values": pvals, "min_p": float(allp.min()), "bonferroni_min_p": float(min(1.0, allp.min() * len(allp))),
-           "n_divergent_total": int(n_div.sum()), "reps_with_divergences": int(np.sum(n_div > 0)),
+           "batch": a.batch, "n_divergent_total": int(n_div.sum()), "reps_with_divergences": int(np.sum(n_div > 0)),
            "mean_leapfrog_steps": float(steps.mean()), "columns": cols, "ranks": ranks.tolist()}
     (out / f"{stem}.json").write_text(json.dumps(res, indent=1))
 
@@ -159,8 +178,8 @@ def main() -> None:
         ax.axis("off")
     fig.suptitle(f"SBC rank histograms (closed form, {a.alpha_law}, {a.prior} prior); band: 99% range if uniform")
     fig.tight_layout()
-    fig.savefig(out / f"{stem}.png", dpi=110)
-    print(f"wrote {out / (stem + '.json')}, {out / (stem + '.png')}")
+    fig.savefig(out / "sbc_ranks.png", dpi=110)
+    print(f"wrote {out / (stem + '.json')}, {out / 'sbc_ranks.png'}")
 
 
 if __name__ == "__main__":

@@ -158,3 +158,40 @@ def test_report_files(recovery):
     text = res.files["report"].read_text()
     assert "Identifiability" in text and "R-hat" in text
     assert np.isfinite(res.map.log_density)
+
+
+@pytest.fixture(scope="module")
+def auto_spec():
+    # build_spec(model="auto") fits the closed-form MAP (8 restarts) and masks the points whose closed-form error
+    # bound exceeds noise sd / 3 there; the MAP values are kept as spec.auto_reference.
+    return build_spec(load_dataset(reconstructed_path()), "auto", alpha_law="power")
+
+
+def test_auto_mask_nontrivial_and_forward_matches_parts(auto_spec):
+    """On the shipped data the auto mask selects some (not most) points, and the auto forward at the MAP equals
+    the closed form on the closed points and the nonlinear element on the others (one evaluation, no sampling)."""
+    from stzjax.calibration.model import make_forward, predict_points
+
+    spec = auto_spec
+    d = spec.data
+    mask = np.asarray(spec.forward.use_nonlinear, bool)
+    n = d.n_soft + d.n_comp
+    assert mask.shape == (n,)
+    assert 0 < mask.sum() < 0.5 * n, (int(mask.sum()), n)
+    ref = spec.auto_reference
+    assert ref is not None and np.shape(ref["log10_alpha"]) == (d.n_pressures,)
+    soft, comp, ok = (np.asarray(x) for x in predict_points(spec, ref, d.cond_idx, d.f))
+    s_cf, c_cf, _ = (np.asarray(x) for x in predict_points(spec, ref, d.cond_idx, d.f, forward=make_forward("closed")))
+    idx = np.nonzero(mask)[0]
+    s_nl, c_nl, ok_nl = (np.asarray(x) for x in predict_points(spec, ref, d.cond_idx[idx], d.f[idx],
+                                                               forward=make_forward("nonlinear")))
+    assert ok.all() and ok_nl.all()
+    closed = ~mask
+    np.testing.assert_array_equal(soft[closed], s_cf[closed])
+    np.testing.assert_array_equal(comp[closed], c_cf[closed])
+    np.testing.assert_allclose(soft[idx], s_nl, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(comp[idx], c_nl, rtol=1e-9, atol=1e-14)
+    # The masked points really use the element (which differs from the closed form there).
+    fam = np.where(idx < d.n_soft, s_nl, c_nl)
+    fam_cf = np.where(idx < d.n_soft, s_cf[idx], c_cf[idx])
+    assert np.max(np.abs(fam - fam_cf)) > 0

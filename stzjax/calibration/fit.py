@@ -21,7 +21,7 @@ from numpyro.infer import Predictive
 from numpyro.infer.util import constrain_fn, log_density, unconstrain_fn
 
 from ..params import reconstructed_alpha
-from .model import GLOBAL_SITES, PAPER_VALUES, ModelSpec, build_spec, latent_sites, stz_params_from
+from .model import GLOBAL_SITES, PAPER_VALUES, ModelSpec, build_spec, latent_sites, make_forward, stz_params_from
 
 
 @dataclass
@@ -111,28 +111,35 @@ def fit_map(
     seed: int = 0,
     use_nonlinear=None,
     include_paper_start: bool = True,
+    start: dict | None = None,
 ) -> MAPResult:
     """MAP by Adam (cosine-decayed learning rate) from `n_restarts` prior draws, vmapped in one compiled
     run; restart 0 is the paper's values. `lbfgs_steps` > 0 adds an optax L-BFGS polish (costs ~6 s of
     compilation; Adam alone reaches the MAP to < 1e-3 nats on the shipped data).
 
     dataset: a Dataset, a path to one, or a ready ModelSpec (then model/alpha_law/priors are ignored).
+    start: constrained site values (e.g. the closed-form MAP's `values`) used as restart 0 instead of the
+    paper's values: with n_restarts=1 and a few hundred steps, a cheap polish for the ODE models.
     """
     t0 = time.perf_counter()
     spec = dataset if isinstance(dataset, ModelSpec) else build_spec(
         dataset, model, alpha_law=alpha_law, priors=priors, use_nonlinear=use_nonlinear)
     if n_restarts < 1:
         raise ValueError(f"n_restarts must be >= 1, got {n_restarts}")
-    sites = latent_sites(spec)
-    pred = Predictive(spec.model, num_samples=n_restarts, return_sites=sites)
-    draws = jax.jit(lambda k: pred(k, **{k2: None for k2 in spec.observed}))(jax.random.PRNGKey(seed))
+    # Prior draws and the (un)constraining transforms do not depend on the forward model: take them from the
+    # closed form, so that an ODE model is not compiled three more times (simulation, unconstrain, constrain).
+    aux = spec if spec.forward.name == "closed" else ModelSpec(spec.data, make_forward("closed"), spec.priors,
+                                                                spec.alpha_law)
+    sites = latent_sites(aux)
+    pred = Predictive(aux.model, num_samples=n_restarts, return_sites=sites)
+    draws = jax.jit(lambda k: pred(k, **{k2: None for k2 in aux.observed}))(jax.random.PRNGKey(seed))
     draws = {k: np.array(v) for k, v in draws.items()}
-    if include_paper_start:
-        for k, v in paper_start(spec).items():
+    if start is not None or include_paper_start:
+        for k, v in (paper_start(spec) if start is None else start).items():
             if k in draws:
                 draws[k][0] = v
     kw = spec.observed
-    u0 = jax.jit(jax.vmap(lambda p: unconstrain_fn(spec.model, (), kw, p)))({k: jnp.asarray(v) for k, v in draws.items()})
+    u0 = jax.jit(jax.vmap(lambda p: unconstrain_fn(aux.model, (), kw, p)))({k: jnp.asarray(v) for k, v in draws.items()})
     _, unravel = ravel_pytree(jax.tree_util.tree_map(lambda x: x[0], u0))
     x0 = jax.vmap(lambda u: ravel_pytree(u)[0])(u0)
 
@@ -141,7 +148,8 @@ def fit_map(
     losses = np.where(np.isfinite(losses), losses, np.inf)
     best = int(np.argmin(losses))
     u_best = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(xs[best])))
-    values = jax.jit(lambda u: constrain_fn(spec.model, (), kw, u, return_deterministic=True))(u_best)
+    # (ODE models: no deterministic sites, i.e. no n_failed, in the MAP values.)
+    values = jax.jit(lambda u: constrain_fn(aux.model, (), kw, u, return_deterministic=aux is spec))(u_best)
     values = {k: np.asarray(v) for k, v in values.items()}
     return MAPResult(spec=spec, values=values, unconstrained=u_best, log_density=float(-losses[best]),
                      restart_log_density=-losses, n_restarts=n_restarts, wall_s=time.perf_counter() - t0)

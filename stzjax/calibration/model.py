@@ -360,6 +360,9 @@ class ModelSpec:
     forward: ForwardModel
     priors: Priors = Priors()
     alpha_law: str = "free"
+    #: 'auto' built by build_spec without a mask: the closed-form MAP values (constrained, numpy) the mask was
+    #: computed at (auto_mask); None otherwise.
+    auto_reference: dict | None = None
 
     def __post_init__(self):
         check_alpha_law(self.alpha_law)
@@ -456,13 +459,15 @@ def build_spec(dataset, model: str = "closed", *, alpha_law: str = "free", prior
     ds = _as_dataset(dataset)
     data = CalibrationData.from_dataset(ds)
     pri = priors if isinstance(priors, Priors) else Priors.from_dict(priors)
+    ref = None
     if model == "auto" and use_nonlinear is None:
         from .fit import fit_map  # noqa: PLC0415
 
         ref = fit_map(ModelSpec(data, make_forward("closed"), pri, alpha_law), n_restarts=8)
         tol = auto_tolerances(data, ref.values.get("sigma_soft"), ref.values.get("sigma_comp"))
         use_nonlinear = auto_mask(data, ref.stz_params(), 10.0 ** np.asarray(ref.values["log10_alpha"]), tol)
-    return ModelSpec(data, make_forward(model, use_nonlinear, solve_kw), pri, alpha_law)
+    return ModelSpec(data, make_forward(model, use_nonlinear, solve_kw), pri, alpha_law,
+                     auto_reference=None if ref is None else dict(ref.values))
 
 
 def _as_dataset(dataset):

@@ -226,6 +226,9 @@ def run_calibration(
     figures: bool = True,
     truth: dict | None = None,
     verbose: bool = True,
+    solve_kw: dict | None = None,
+    map_steps: int | None = None,
+    map_from_closed: bool | None = None,
 ) -> CalibrationResult:
     """Calibrate the STZ model against a dataset (default: the shipped data/reconstructed).
 
@@ -239,9 +242,23 @@ def run_calibration(
 
         dataset_path = reconstructed_path()
     t = time.perf_counter()
-    spec = build_spec(dataset_path, model, alpha_law=alpha_law, priors=priors, use_nonlinear=use_nonlinear)
+    spec = build_spec(dataset_path, model, alpha_law=alpha_law, priors=priors, use_nonlinear=use_nonlinear,
+                      solve_kw=solve_kw)
     timings["setup_s"] = time.perf_counter() - t
-    m = fit_map(spec, n_restarts=n_restarts, seed=seed)
+    if map_from_closed is None:
+        map_from_closed = spec.forward.name != "closed"
+    if map_from_closed and spec.forward.name != "closed":
+        t = time.perf_counter()
+        closed = ModelSpec(spec.data, make_forward("closed"), spec.priors, spec.alpha_law)
+        ref = spec.auto_reference  # 'auto': build_spec already fitted the closed-form MAP
+        if ref is None:
+            ref = fit_map(closed, n_restarts=n_restarts, seed=seed).values
+        start = {k: v for k, v in ref.items() if k in set(latent_sites(closed))}
+        m = fit_map(spec, n_restarts=1, num_steps=200 if map_steps is None else map_steps, seed=seed,
+                    start=start, learning_rate=0.01)
+        m.wall_s = time.perf_counter() - t
+    else:
+        m = fit_map(spec, n_restarts=n_restarts, seed=seed, **({} if map_steps is None else {"num_steps": map_steps}))
     timings["map_s"] = m.wall_s
     if verbose:
         print(m.table())
