@@ -114,6 +114,8 @@ def make_condition(
 
     Give exactly one of `v0` (m/s) or `modulus0` (Pa). `omega` (rad/s) defaults to the
     fundamental pi v0 / L. Arrays are accepted for p, alpha, v0, modulus0 and omega (broadcast).
+    The checks need concrete values: inside jit / grad build `Condition(...)` directly, or
+    replace a leaf with `eqx.tree_at` (e.g. a traced alpha).
     """
     if (v0 is None) == (modulus0 is None):
         raise ValueError("give exactly one of v0 (m/s) or modulus0 (Pa)")
