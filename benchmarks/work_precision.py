@@ -224,9 +224,9 @@ STIFF_DEFAULT = (0.3, 0.4, 1.0 / 64)  # solve.default_controller("stiff")
 # name -> (solver, controller coefficients). The production defaults are marked [stzjax ...].
 CHORD = dfx.with_stepsize_controller_tols(optx.Chord)()  # root finder, tolerances from the controller
 DIFFRAX_METHODS = {
-    "Tsit5": (dfx.Tsit5(), PLAIN),
+    "Tsit5 [stzjax nonstiff default]": (solve.default_solver("nonstiff"), PLAIN),
     "Dopri5": (dfx.Dopri5(), PLAIN),
-    "Dopri8 [stzjax nonstiff default]": (solve.default_solver("nonstiff"), PLAIN),
+    "Dopri8": (dfx.Dopri8(), PLAIN),
     "Bosh3": (dfx.Bosh3(), PLAIN),
     "Kvaerno3 (Chord)": (dfx.Kvaerno3(root_finder=CHORD), PLAIN),
     "Kvaerno5 (Chord)": (dfx.Kvaerno5(root_finder=CHORD), PLAIN),
@@ -317,7 +317,7 @@ def integrator_study(problems, rtols, reps, reps_scipy):
 
 # ============================================================================ 2. steady state vs transient
 def default_method_name(regime):
-    return "Kvaerno5 [stzjax stiff default: Chord, PI, dtmax 1/64]" if regime == "stiff" else "Dopri8 [stzjax nonstiff default]"
+    return "Kvaerno5 [stzjax stiff default: Chord, PI, dtmax 1/64]" if regime == "stiff" else "Tsit5 [stzjax nonstiff default]"
 
 
 def regime_of(ratio, f):
@@ -593,7 +593,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="3 tolerances, f = 1e-4 only, fewer repeats (~3 min)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
-    ap.add_argument("--replot", metavar="JSON", help="only redraw the charts (and the table) from a saved JSON")
+    ap.add_argument("--replot", metavar="JSON", help="only redraw the charts and recompute the table from a saved "
+                    "JSON (with the current defaults' names); the JSON's summary is updated in place")
+    ap.add_argument("--prefix", default="work_precision", help="file-name prefix of the charts")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -601,8 +603,10 @@ def main(argv=None):
         doc = json.loads(Path(a.replot).read_text())
         probs = {(p["model"], p["alpha_over_w"], p["f"]): None for p in doc["points"]}
         for model in ("linear", "nonlinear"):
-            plot_integrators(doc["points"], probs, model, out / f"work_precision_{model}.png")
-        plot_paths(doc["paths"], out / "work_precision_paths.png")
+            plot_integrators(doc["points"], probs, model, out / f"{a.prefix}_{model}.png")
+        plot_paths(doc["paths"], out / f"{a.prefix}_paths.png")
+        doc["summary"] = summary_table([p for p in doc["points"] if p.get("section") == "integrator"], probs)
+        Path(a.replot).write_text(json.dumps(doc, indent=1))
         print_table(doc["summary"])
         return
     t_start = time.perf_counter()

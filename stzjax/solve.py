@@ -54,6 +54,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 from jax import Array
 
 from . import closed_form as cf
@@ -66,6 +67,7 @@ from .element import (
     check_model_drive,
     element_args,
     initial_guess,
+    stiffness_ratio,
     vector_field,
 )
 from .harmonics import dissipation_per_cycle, moduli_from_projections, periodic_argmax, vertex_value
@@ -108,21 +110,53 @@ TRANSIENT_DECAY = 30.0  # integrate until exp(-2 pi (alpha / w) n) < exp(-30) ~ 
 N_GRID = 64  # samples per half period used to locate the extremum of m
 
 
-def default_solver(regime: str = "nonstiff"):
-    """Default diffrax solver per regime.
+#: stiffness_ratio (alpha cosh(x_hat) / w) above which choose_regime picks the stiff solver.
+#: benchmarks/work_precision.py: an explicit solver's steps grow ~ linearly with the ratio (Dopri8
+#: ~2.5 steps per unit per period), Kvaerno5's stay accuracy-limited; at rtol 1e-10 they cost the
+#: same near 1e3 (alpha/w = 300, f = 1e-4: ratio 1081), and Dopri8 would hit max_steps near 6e3.
+STIFF_THRESHOLD = 1000.0
 
-    nonstiff (alpha cosh(x_hat) / w below ~1e3; every paper-default condition): Dopri8. At the
-    rtol = 1e-10 these observables need, it takes ~4x fewer steps than Tsit5 (~2x fewer RHS
-    evaluations) and is ~2x faster; both beat Kvaerno5 by a large factor when alpha ~ w
-    (measured: benchmarks/bench_element.py).
-    stiff: Kvaerno5 (L-stable ESDIRK), with a step bound in default_controller so that SaveAt
-    output and extremum location stay accurate.
+
+def default_solver(regime: str = "nonstiff"):
+    """Default diffrax solver per regime (measured: benchmarks/work_precision.py).
+
+    nonstiff (stiffness_ratio = alpha cosh(x_hat) / w below STIFF_THRESHOLD): Tsit5. In the
+    work-precision charts it is the fastest diffrax solver at the default rtol = 1e-10 in every
+    regime measured, alpha/w = 0.05, 3 and 300 (7-16 ms against Dopri8's 15-27 ms and Kvaerno5's
+    42-48 ms per period): Dopri8 takes 2-4x fewer steps but its step costs ~3x a Tsit5 step on CPU.
+    stiff: Kvaerno5 (L-stable ESDIRK) with an optimistix Chord root finder (tolerances from the
+    step-size controller). diffrax's default VeryChord fails to converge on this element's state
+    (three pure quadratures g, Qc, Qs beside u) and the step is rejected over and over: 10-60x more
+    steps at the same accuracy. The step bound is in default_controller.
     """
     if regime == "nonstiff":
-        return dfx.Dopri8()
+        return dfx.Tsit5()
     if regime == "stiff":
-        return dfx.Kvaerno5()
+        return dfx.Kvaerno5(root_finder=dfx.with_stepsize_controller_tols(optx.Chord)())
     raise ValueError(f"unknown regime {regime!r}: expected 'nonstiff' or 'stiff'")
+
+
+def _is_concrete(tree) -> bool:
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
+
+
+def choose_regime(params: STZParams, cond: Condition, f, threshold: float = STIFF_THRESHOLD) -> str:
+    """"stiff" if the largest element.stiffness_ratio over the (batched) inputs exceeds threshold,
+    else "nonstiff". Needs concrete (not traced) inputs: call it outside jit / vmap."""
+    if not _is_concrete((params, cond, f)):
+        raise TypeError("choose_regime needs concrete inputs (it inspects the values); call it outside "
+                        "jax.jit / jax.vmap and pass the solver it implies to steady_state")
+    r = np.asarray(stiffness_ratio(params, cond, jnp.asarray(f, dtype=float)))
+    return "stiff" if np.nanmax(r) > threshold else "nonstiff"
+
+
+def choose_solver(params: STZParams, cond: Condition, f, rtol: float = None, atol: float = None):
+    """(solver, controller) of the regime choose_regime(params, cond, f) selects, for steady_state's
+    solver= / controller= arguments (so a jitted or vmapped caller can decide once, outside)."""
+    regime = choose_regime(params, cond, f)
+    rtol = DEFAULT_RTOL if rtol is None else rtol
+    atol = DEFAULT_ATOL if atol is None else atol
+    return default_solver(regime), default_controller(regime, rtol, atol)
 
 
 def default_controller(regime: str = "nonstiff", rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL):
@@ -135,7 +169,7 @@ def default_controller(regime: str = "nonstiff", rtol: float = DEFAULT_RTOL, ato
 
 
 _STAGES = {"Tsit5": 6, "Dopri5": 6, "Dopri8": 12, "Bosh3": 3, "Heun": 2, "Kvaerno3": 4, "Kvaerno4": 5,
-           "Kvaerno5": 7, "Euler": 1, "ImplicitEuler": 1}
+           "Kvaerno5": 7, "KenCarp3": 4, "KenCarp4": 6, "KenCarp5": 8, "Euler": 1, "ImplicitEuler": 1}
 
 
 def rhs_per_step(solver) -> int:
@@ -210,8 +244,9 @@ def _newton_cfg(cfg, newton_rtol):
     inner = ctrl.controller if isinstance(ctrl, dfx.ClipStepSizeController) else ctrl
     if not isinstance(inner, dfx.PIDController) or newton_rtol is None:
         return cfg
-    rtol = max(float(inner.rtol), float(newton_rtol))
-    atol = max(float(inner.atol), 1e-2 * float(newton_rtol))
+    # jnp.maximum, not float(): the controller's tolerances may be traced arrays
+    rtol = jnp.maximum(inner.rtol, newton_rtol)
+    atol = jnp.maximum(inner.atol, 1e-2 * newton_rtol)
     inner = eqx.tree_at(lambda c: (c.rtol, c.atol), inner, (rtol, atol))
     if isinstance(ctrl, dfx.ClipStepSizeController):
         inner = eqx.tree_at(lambda c: c.controller, ctrl, inner)
@@ -432,7 +467,19 @@ def _steady_state_impl(params, cond, f, model, drive, method, solver, controller
     )
 
 
-@eqx.filter_jit
+def _check_float64(*trees) -> None:
+    """Refuse float32 (or lower) work: the solves run at rtol ~1e-10, far below float32's 1e-7."""
+    if not jax.config.jax_enable_x64:
+        raise TypeError("stzjax needs float64: jax_enable_x64 is off (import stzjax before creating arrays, "
+                        "or jax.config.update('jax_enable_x64', True)); float32 cannot meet rtol ~1e-10")
+    for tree in trees:
+        for x in jax.tree.leaves(tree):
+            dt = getattr(x, "dtype", None)
+            if dt is not None and jnp.issubdtype(dt, jnp.floating) and jnp.finfo(dt).bits < 64:
+                raise TypeError(f"stzjax needs float64 inputs, got a {dt} array (shape {jnp.shape(x)}); "
+                                "float32 cannot meet the solver tolerances (rtol ~1e-10): pass float64 arrays")
+
+
 def steady_state(
     params: STZParams,
     cond: Condition,
@@ -462,8 +509,12 @@ def steady_state(
     "transient" (plain integration from m = 0 for n_transient_periods, default
     ceil(30 w / (2 pi alpha)) clipped to [4, 4000], then one period).
 
-    solver / controller: diffrax objects (defaults: default_solver("nonstiff"), default_controller
-    with rtol, atol; time unit one period, states O(1)). max_steps: per (half-)period solve;
+    solver / controller: diffrax objects (time unit one period, states O(1)). Default (both None): with
+    concrete inputs, choose_solver(params, cond, f, rtol, atol), i.e. Kvaerno5 + the stiff controller
+    where stiffness_ratio > STIFF_THRESHOLD anywhere in the batch, else Tsit5 + PID(rtol, atol); under
+    jax.jit / jax.vmap (traced inputs) the values cannot be inspected and the nonstiff default is used
+    (it stays correct up to stiffness ~1e4, slower; beyond, it reports max_steps): call choose_solver
+    outside and pass its solver and controller. float32 inputs (or jax_enable_x64 off) raise TypeError. max_steps: per (half-)period solve;
     max_steps_transient: for the long transient solve. adjoint: for the differentiable solves
     (default RecursiveCheckpointAdjoint, reverse mode; pass diffrax.ForwardMode() for jax.jvp/jacfwd).
     chi = closed_form.chi(params, cond, f) is fixed during the solve.
@@ -473,6 +524,20 @@ def steady_state(
     Under vmap every element runs as many Newton iterations / steps as the slowest one: group
     conditions of similar stiffness (alpha cosh(x_hat) / w, element.stiffness_ratio) in one batch.
     """
+    _check_float64(params, cond, f)
+    if solver is None and controller is None and _is_concrete((params, cond, f)):
+        solver, controller = choose_solver(params, cond, f, rtol, atol)
+    return _steady_state_jit(params, cond, f, model=model, drive=drive, method=method, solver=solver,
+                             controller=controller, rtol=rtol, atol=atol, max_steps=max_steps,
+                             max_steps_transient=max_steps_transient, n_transient_periods=n_transient_periods,
+                             adjoint=adjoint, newton_tol=newton_tol, newton_max_steps=newton_max_steps,
+                             newton_rtol=newton_rtol, n_grid=n_grid)
+
+
+@eqx.filter_jit
+def _steady_state_jit(params, cond, f, *, model, drive, method, solver, controller, rtol, atol, max_steps,
+                      max_steps_transient, n_transient_periods, adjoint, newton_tol, newton_max_steps,
+                      newton_rtol, n_grid) -> SteadyState:
     return _steady_state_impl(params, cond, f, model, drive, method, solver, controller, rtol, atol,
                               max_steps, max_steps_transient, n_transient_periods, adjoint, newton_tol,
                               newton_max_steps, n_grid, newton_rtol)
@@ -542,7 +607,8 @@ def loop(params: STZParams, cond: Condition, f, *, model: str = "nonlinear", dri
 
 __all__ = [
     "RESULT_MAX_STEPS", "RESULT_NONFINITE", "RESULT_OK", "RESULT_ROOT_FAILED", "RESULT_SOLVER_FAILED",
-    "SolveError", "SteadyState", "check_result", "default_controller", "default_solver",
+    "STIFF_THRESHOLD", "SolveError", "SteadyState", "check_result", "choose_regime", "choose_solver",
+    "default_controller", "default_solver",
     "default_transient_periods", "describe_result", "loop", "rhs_per_step", "steady_state",
 ]
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -263,7 +264,11 @@ def _observables(theta, cond, f, method):
     params = eqx.tree_at(lambda q: (q.chi0, q.chi1_S, q.chi1_P, q.log10_p0, q.epsM), P,
                          (theta[0], theta[1], theta[2], theta[3], theta[5]))
     cond = eqx.tree_at(lambda c: c.alpha, cond, jnp.exp(jnp.log(cond.alpha) + theta[4]))
-    ss = steady_state(params, cond, f, model="nonlinear", drive="stress", method=method)
+    # The long transient accumulates step-size-controller roughness over hundreds of periods; with
+    # Tsit5 (the default) its outputs are smooth only to ~1e-10 relative, which central differences
+    # of step 1e-4 turn into 1e-6 noise. The reference path is therefore integrated with Dopri8 here.
+    kw = {"solver": dfx.Dopri8()} if method == "transient" else {}
+    ss = steady_state(params, cond, f, model="nonlinear", drive="stress", method=method, **kw)
     return jnp.stack([ss.modulus_ratio, ss.m_hat, cf.compaction_from_m_hat(params, cond, f, ss.m_hat)])
 
 

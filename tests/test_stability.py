@@ -79,7 +79,7 @@ def test_default_choice_on_stiff_regime(monkeypatch):
     steady_state(P, STIFF, F_STIFF)
     assert type(seen["solver"]) is type(solver) and seen["controller"].dtmax == ctrl.dtmax
     steady_state(P, cond(3.0), F_STIFF)
-    assert isinstance(seen["solver"], dfx.Dopri8)
+    assert type(seen["solver"]) is type(default_solver("nonstiff"))
     with pytest.raises(TypeError, match="concrete"):
         jax.jit(lambda c: choose_regime(P, c, F_STIFF))(STIFF)
 
