@@ -224,9 +224,9 @@ STIFF_DEFAULT = (0.3, 0.4, 1.0 / 64)  # solve.default_controller("stiff")
 # name -> (solver, controller coefficients). The production defaults are marked [stzjax ...].
 CHORD = dfx.with_stepsize_controller_tols(optx.Chord)()  # root finder, tolerances from the controller
 DIFFRAX_METHODS = {
-    "Tsit5 [stzjax nonstiff default]": (solve.default_solver("nonstiff"), PLAIN),
+    "Tsit5": (dfx.Tsit5(), PLAIN),
     "Dopri5": (dfx.Dopri5(), PLAIN),
-    "Dopri8": (dfx.Dopri8(), PLAIN),
+    "Dopri8 [stzjax nonstiff default]": (solve.default_solver("nonstiff"), PLAIN),
     "Bosh3": (dfx.Bosh3(), PLAIN),
     "Kvaerno3 (Chord)": (dfx.Kvaerno3(root_finder=CHORD), PLAIN),
     "Kvaerno5 (Chord)": (dfx.Kvaerno5(root_finder=CHORD), PLAIN),
@@ -317,7 +317,7 @@ def integrator_study(problems, rtols, reps, reps_scipy):
 
 # ============================================================================ 2. steady state vs transient
 def default_method_name(regime):
-    return "Kvaerno5 [stzjax stiff default: Chord, PI, dtmax 1/64]" if regime == "stiff" else "Tsit5 [stzjax nonstiff default]"
+    return "Kvaerno5 [stzjax stiff default: Chord, PI, dtmax 1/64]" if regime == "stiff" else "Dopri8 [stzjax nonstiff default]"
 
 
 def regime_of(ratio, f):

@@ -120,17 +120,19 @@ STIFF_THRESHOLD = 1000.0
 def default_solver(regime: str = "nonstiff"):
     """Default diffrax solver per regime (measured: benchmarks/work_precision.py).
 
-    nonstiff (stiffness_ratio = alpha cosh(x_hat) / w below STIFF_THRESHOLD): Tsit5. In the
-    work-precision charts it is the fastest diffrax solver at the default rtol = 1e-10 in every
-    regime measured, alpha/w = 0.05, 3 and 300 (7-16 ms against Dopri8's 15-27 ms and Kvaerno5's
-    42-48 ms per period): Dopri8 takes 2-4x fewer steps but its step costs ~3x a Tsit5 step on CPU.
+    nonstiff (stiffness_ratio = alpha cosh(x_hat) / w below STIFF_THRESHOLD): Dopri8. stzjax
+    evaluates the element in vmapped batches (scenes, calibration, fidelity), and a batch runs as
+    many steps as its slowest member: there Dopri8's 2-4x fewer steps win (benchmarks/bench_element.py
+    --solvers, batch of 64 at rtol 1e-10: Dopri8 0.72 ms/solve, Tsit5 1.02, Kvaerno5 38). For one
+    unbatched solve Tsit5 is up to ~2x faster (benchmarks/work_precision.py: its step costs ~1/3 of a
+    Dopri8 step on CPU); pass solver=diffrax.Tsit5() there.
     stiff: Kvaerno5 (L-stable ESDIRK) with an optimistix Chord root finder (tolerances from the
     step-size controller). diffrax's default VeryChord fails to converge on this element's state
     (three pure quadratures g, Qc, Qs beside u) and the step is rejected over and over: 10-60x more
     steps at the same accuracy. The step bound is in default_controller.
     """
     if regime == "nonstiff":
-        return dfx.Tsit5()
+        return dfx.Dopri8()
     if regime == "stiff":
         return dfx.Kvaerno5(root_finder=dfx.with_stepsize_controller_tols(optx.Chord)())
     raise ValueError(f"unknown regime {regime!r}: expected 'nonstiff' or 'stiff'")
@@ -511,7 +513,7 @@ def steady_state(
 
     solver / controller: diffrax objects (time unit one period, states O(1)). Default (both None): with
     concrete inputs, choose_solver(params, cond, f, rtol, atol), i.e. Kvaerno5 + the stiff controller
-    where stiffness_ratio > STIFF_THRESHOLD anywhere in the batch, else Tsit5 + PID(rtol, atol); under
+    where stiffness_ratio > STIFF_THRESHOLD anywhere in the batch, else Dopri8 + PID(rtol, atol); under
     jax.jit / jax.vmap (traced inputs) the values cannot be inspected and the nonstiff default is used
     (it stays correct up to stiffness ~1e4, slower; beyond, it reports max_steps): call choose_solver
     outside and pass its solver and controller. float32 inputs (or jax_enable_x64 off) raise TypeError. max_steps: per (half-)period solve;
