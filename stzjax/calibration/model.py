@@ -256,15 +256,13 @@ def nonlinear_forward(params: STZParams, cond, f, **solve_kw):
     compaction from the element's m_hat. Where the solve fails (result != 0) the outputs are 0
     and ok is False; the model turns that into a rejected proposal.
     """
-    from ..solve import steady_state
+    from ..forward import element_observables
 
-    kw = {"model": "nonlinear", "drive": "stress", "method": "shooting", **solve_kw}
-    f = jnp.asarray(f, dtype=float)
-    # steady_state takes a scalar condition and f: vmap over the points.
-    ss = jax.vmap(lambda c, x: steady_state(params, c, x, **kw))(cond, jnp.broadcast_to(f, jnp.shape(cond.alpha)))
-    soft = ss.modulus_ratio / cf.modulus_ratio(params, cond, 0.0) - 1.0
-    comp = cf.compaction_from_m_hat(params, cond, f, ss.m_hat)
-    ok = (jnp.asarray(ss.result) == 0) & jnp.isfinite(soft) & jnp.isfinite(comp)
+    kw = {"method": "shooting", **solve_kw}
+    # One physics path for every caller: forward.element_observables broadcasts and vmaps the points.
+    obs = element_observables(params, cond, f, model="nonlinear", **kw)
+    soft, comp = obs.softening, obs.compaction
+    ok = (jnp.asarray(obs.result) == 0) & jnp.isfinite(soft) & jnp.isfinite(comp)
     return jnp.where(ok, soft, 0.0), jnp.where(ok, comp, 0.0), ok
 
 
