@@ -1,12 +1,16 @@
 """Wall time of a full calibration (MAP + NUTS 4 x (1000 warmup + 1000 draws) + report) on the shipped data.
 
-    python benchmarks/bench_calibration.py [--alpha-law power|free] [--nonlinear] [--nl-warmup N --nl-samples N]
-                                            [--nl-forward-mode] [--skip-closed] [--json results/bench/calibration.json]
-    python benchmarks/bench_calibration.py --nl-probe reverse|forward [--json benchmarks/results/calibration_nonlinear_probe_reverse.json]
+    python benchmarks/bench_calibration.py [--alpha-law power|free] [--nonlinear] [--nl-element table|direct]
+                                            [--nl-warmup N --nl-samples N] [--nl-forward-mode] [--skip-closed]
+                                            [--json results/bench/calibration.json]
+    python benchmarks/bench_calibration.py --nl-probe reverse|forward [--nl-element table|direct]
+                                            [--json benchmarks/results/calibration_nonlinear_probe_reverse.json]
 
 Prints the total and its breakdown (setup, MAP incl. compilation, NUTS incl. compilation, postprocess,
 report) and the convergence diagnostics; --json also writes them. The issue's target for the closed form
-is <= 60 s total on the project's 2-core CPU (a fresh process: compile times included).
+is <= 60 s total on the project's 2-core CPU (a fresh process: compile times included), and <= 10 min for
+--model nonlinear. The nonlinear element is read from its table by default (stzjax.element_table);
+--nl-element direct solves it with diffrax at every evaluation (the probe shows why that is not a run).
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ def _row(name, r, wall):
             "num_chains": int(r.nuts.mcmc.num_chains)}
 
 
-def nonlinear_probe(alpha_law: str, mode: str, n_grad: int = 2) -> dict:
+def nonlinear_probe(alpha_law: str, mode: str, element: str = "direct", n_grad: int = 2) -> dict:
     """Cost of one log-density value and one gradient of model='nonlinear' on the shipped data at the paper's
     values (one chain), reverse mode (default adjoint) or forward mode (diffrax.ForwardMode + jax.jacfwd, what
     NUTS(forward_mode_differentiation=True) uses). Compile and run times separately."""
@@ -43,8 +47,9 @@ def nonlinear_probe(alpha_law: str, mode: str, n_grad: int = 2) -> dict:
     from stzjax.calibration.model import build_spec
     from stzjax.data import load_dataset, reconstructed_path
 
-    skw = {"adjoint": diffrax.ForwardMode()} if mode == "forward" else {}
-    spec = build_spec(load_dataset(reconstructed_path()), "nonlinear", alpha_law=alpha_law, solve_kw=skw)
+    skw = {"adjoint": diffrax.ForwardMode()} if mode == "forward" and element == "direct" else {}
+    spec = build_spec(load_dataset(reconstructed_path()), "nonlinear", alpha_law=alpha_law, solve_kw=skw,
+                      element=element)
     kw = spec.observed
     u = unconstrain_fn(spec.model, (), kw, {k: jnp.asarray(v) for k, v in paper_start(spec).items()})
     x0, unravel = ravel_pytree(u)
@@ -61,7 +66,7 @@ def nonlinear_probe(alpha_law: str, mode: str, n_grad: int = 2) -> dict:
     _, t_v = timed(val, x0 + 1e-4)
     g, t_gc = timed(grad, x0)
     t_g = [timed(grad, x0 + 1e-4 * (i + 1))[1] for i in range(n_grad)]
-    return {"mode": mode, "n_points": int(spec.data.n_soft + spec.data.n_comp), "dim": int(x0.size),
+    return {"mode": mode, "element": element, "n_points": int(spec.data.n_soft + spec.data.n_comp), "dim": int(x0.size),
             "potential_energy": float(v), "grad_finite": bool(np.all(np.isfinite(np.asarray(g)))),
             "value_compile_plus_run_s": t_vc, "value_s": t_v, "grad_compile_plus_run_s": t_gc, "grad_s": t_g}
 
@@ -74,6 +79,8 @@ def main() -> None:
     ap.add_argument("--nl-warmup", type=int, default=1000)
     ap.add_argument("--nl-samples", type=int, default=1000)
     ap.add_argument("--nl-chains", type=int, default=4)
+    ap.add_argument("--nl-element", default="table", choices=("table", "direct"),
+                    help="how the nonlinear element is evaluated (default: its table)")
     ap.add_argument("--nl-forward-mode", action="store_true",
                     help="NUTS(forward_mode_differentiation=True) with steady_state(adjoint=diffrax.ForwardMode())")
     ap.add_argument("--nl-probe", default=None, choices=("reverse", "forward"),
@@ -85,7 +92,7 @@ def main() -> None:
     from stzjax.calibration import run_calibration
 
     if a.nl_probe:
-        r = nonlinear_probe(a.alpha_law, a.nl_probe)
+        r = nonlinear_probe(a.alpha_law, a.nl_probe, a.nl_element)
         g = min(r["grad_s"])
         n_grad = a.nl_chains * (a.nl_warmup + a.nl_samples) * a.nl_leapfrog
         r["extrapolation"] = {
@@ -112,14 +119,16 @@ def main() -> None:
         if a.nl_forward_mode:
             import diffrax
 
-            nl_kw = {"forward_mode_differentiation": True, "solve_kw": {"adjoint": diffrax.ForwardMode()}}
+            nl_kw = {"forward_mode_differentiation": True}
+            if a.nl_element == "direct":
+                nl_kw["solve_kw"] = {"adjoint": diffrax.ForwardMode()}
         t = time.perf_counter()
         r = run_calibration(None, "nonlinear", out_dir=f"{out}/nonlinear", alpha_law=a.alpha_law,
                             num_warmup=a.nl_warmup, num_samples=a.nl_samples, num_chains=a.nl_chains, n_restarts=8,
-                            verbose=False, **nl_kw)
+                            verbose=False, element=a.nl_element, **nl_kw)
         wall = time.perf_counter() - t
-        rows.append(_row(f"nonlinear {a.alpha_law}", r, wall))
-        print(f"nonlinear {a.alpha_law} ({a.nl_chains} x {a.nl_warmup}+{a.nl_samples}): total {wall:.1f} s ("
+        rows.append(_row(f"nonlinear ({a.nl_element}) {a.alpha_law}", r, wall))
+        print(f"nonlinear ({a.nl_element} element) {a.alpha_law} ({a.nl_chains} x {a.nl_warmup}+{a.nl_samples}): total {wall:.1f} s ("
               + ", ".join(f"{k} {v:.1f}" for k, v in r.timings.items()) + f"); {r.diagnostics.text()}", flush=True)
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)

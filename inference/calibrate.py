@@ -1,7 +1,7 @@
 """Posterior fit from a TOML config:  python inference/calibrate.py --config inference/reconstructed_closed.toml
 
 Config keys (all optional): dataset (path; default the shipped data/reconstructed), model
-(closed|nonlinear|auto), alpha_law (free|power), out_dir, num_warmup, num_samples, num_chains, seed,
+(closed|nonlinear|auto), element (table|direct: how the nonlinear element is evaluated), alpha_law (free|power), out_dir, num_warmup, num_samples, num_chains, seed,
 progress_bar, target_accept_prob, n_restarts, forward_mode_differentiation, and a [priors] table
 with any field of stzjax.calibration.Priors.
 """
@@ -13,7 +13,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-KEYS = {"dataset", "model", "alpha_law", "out_dir", "num_warmup", "num_samples", "num_chains", "seed",
+KEYS = {"dataset", "model", "element", "alpha_law", "out_dir", "num_warmup", "num_samples", "num_chains", "seed",
         "progress_bar", "target_accept_prob", "n_restarts", "forward_mode_differentiation", "priors"}
 
 

@@ -2,8 +2,8 @@
 
     stzjax predict --wave S --p-MPa 0.141 --f 1e-6 1e-5 1e-4 [--model closed] [--json]
     stzjax scene softening|compaction|hysteresis|resonance [--data DIR] [--out PNG]
-    stzjax fit [DATASET] [--model closed|nonlinear|auto]
-    stzjax calibrate [DATASET] [--model closed|nonlinear|auto] [--out DIR]
+    stzjax fit [DATASET] [--model closed|nonlinear|auto] [--element table|direct]
+    stzjax calibrate [DATASET] [--model closed|nonlinear|auto] [--element table|direct] [--out DIR]
     stzjax bench [--quick]
 """
 
@@ -143,7 +143,7 @@ def cmd_fit(args) -> int:
 
     ds = _dataset_arg(args.dataset)
     _check_calibration_args(args, ds)
-    spec = build_spec(ds, args.model, alpha_law=args.alpha_law)
+    spec = build_spec(ds, args.model, alpha_law=args.alpha_law, element=args.element)
     res = fit_map(spec, n_restarts=args.restarts, seed=args.seed)
     print(res.table())
     if args.json:
@@ -160,7 +160,7 @@ def cmd_calibrate(args) -> int:
     _check_calibration_args(args, ds)
     res = run_calibration(ds.path, model=args.model, out_dir=args.out, num_warmup=args.warmup,
                           num_samples=args.samples, num_chains=args.chains, seed=args.seed,
-                          alpha_law=args.alpha_law, progress_bar=args.progress)
+                          alpha_law=args.alpha_law, progress_bar=args.progress, element=args.element)
     print(f"report: {Path(args.out) / 'report.md'}")
     if not res.diagnostics.ok:
         print("WARNING: sampler diagnostics failed (see the report); the posterior may not be trustworthy",
@@ -215,6 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
         c.add_argument("dataset", nargs="?", help="dataset folder (default: the shipped data/reconstructed)")
         c.add_argument("--model", choices=CALIBRATION_MODELS, default="closed",
                        help="forward model: closed form, nonlinear element, or auto (fidelity rule per point)")
+        c.add_argument("--element", choices=("table", "direct"), default="table",
+                       help="nonlinear element from its Chebyshev table (default; checked against direct "
+                            "solves) or a direct diffrax solve of every point at every evaluation (slow)")
         c.add_argument("--alpha-law", dest="alpha_law", choices=("power", "free"), default="power",
                        help="alpha(p): hierarchical power law with per-pressure scatter, or free per pressure")
         c.add_argument("--seed", type=int, default=0)

@@ -148,6 +148,59 @@ def vector_field(model: str, drive: str):
     return vf
 
 
+def _psi(m, c):
+    """Psi(m, c) = -m - log(1 - m c) / c and dPsi/dc, for the by-parts projections of the deviation
+    form (dPsi/dm = m c / (1 - m c)). A series where |m c| < 1e-3 (the closed expressions cancel)."""
+    mc = m * c
+    small = jnp.abs(mc) < 1e-3
+    cs = jnp.where(small, 1.0, c)
+    log1m = jnp.log1p(-jnp.where(small, 0.0, mc))
+    psi = jnp.where(small, m * mc * (0.5 + mc / 3.0 + mc**2 / 4.0 + mc**3 / 5.0), -m - log1m / cs)
+    dpsi = jnp.where(small, m * m * (0.5 + 2.0 * mc / 3.0 + 0.75 * mc**2 + 0.8 * mc**3),
+                     log1m / cs**2 + m / (cs * (1.0 - jnp.where(small, 0.0, mc))))
+    return psi, dpsi
+
+
+def deviation_vector_field():
+    """Stress-driven nonlinear element in deviation form: the form that stays accurate when the element
+    is stiff (alpha cosh(x_hat) / w >> 1), used to tabulate its steady state (element_table.py).
+
+    State y = [d, Pc, Ps], d = (tanh x - m) / m_scale: the lag of m behind its quasi-static value.
+    In the standard form h = sinh x - m cosh x is a difference of two numbers of size cosh x, so the
+    rounding of m is amplified a cosh(x) times in dm/dtau: past stiffness ~1e6 no step size meets
+    rtol 1e-10 (Kvaerno5 reaches max_steps). Here h = cosh(x) tanh-deviation is a product, never a
+    difference. Pc, Ps are the projections I_c = int_0^1 a h cos(2 pi tau) dtau and I_s (sin), i.e.
+    Qc, Qs of vector_field at K = 1, rewritten by parts so that a h (large times small) never appears:
+    with c = r0 sigma, a h = m' / (1 - m c) = (m + Psi)' - Psi_c c', Psi_m = m c / (1 - m c), so
+      I_c = 2 pi int (m + Psi) sin - 2 pi r0 int Psi_c cos^2,
+      I_s = -2 pi int (m + Psi) cos - 2 pi r0 int Psi_c cos sin    (periodic m: boundary terms vanish).
+    Odd under (tau + 1/2, y -> -y) like vector_field, so solve._shoot applies; m / m_scale is
+    deviation_m(t, y, args).
+    """
+
+    def vf(t, y, args: ElementArgs):
+        c, s = jnp.cos(TWO_PI * t), jnp.sin(TWO_PI * t)
+        x = jnp.clip(args.x_hat * s, -X_CLIP, X_CLIP)
+        th, ch = jnp.tanh(x), jnp.cosh(x)
+        d = args.m_scale * y[0]
+        m = th - d
+        cc = args.r0 * s
+        dm = args.a * ch * d * (1.0 - m * cc)
+        dtanh = TWO_PI * args.x_hat * c / ch**2
+        psi, dpsi = _psi(m, cc)
+        pc = TWO_PI * ((m + psi) * s - args.r0 * dpsi * c * c)
+        ps = -TWO_PI * ((m + psi) * c + args.r0 * dpsi * c * s)
+        return jnp.stack([(dtanh - dm) / args.m_scale, pc, ps])
+
+    return vf
+
+
+def deviation_m(t, y, args: ElementArgs):
+    """m / m_scale from the deviation-form state (the observable whose maximum is m_hat / m_scale)."""
+    x = jnp.clip(args.x_hat * jnp.sin(TWO_PI * t), -X_CLIP, X_CLIP)
+    return jnp.tanh(x) / args.m_scale - y[0]
+
+
 def linear_phasors(params: STZParams, cond: Condition, f):
     """Complex amplitudes (e^{-i w t} convention) of the linear steady state at unit drive phasor i
     (i.e. drive sin(w t)): returns (sigma_stress, sigma_strain, m_stress, m_strain) where

@@ -1,8 +1,10 @@
 """Forward models sharing one signature: `(params, cond, f) -> Observables`.
 
 `closed` is the paper's closed form; `linear-ode` and `nonlinear-ode` integrate the driven
-element to its periodic steady state (stzjax.solve). Calibration, scenes and the fidelity
-map swap them through `observables(..., model=...)`.
+element to its periodic steady state (stzjax.solve); `nonlinear-table` reads the nonlinear
+element's steady state from its Chebyshev table (stzjax.element_table: microseconds a point,
+checked against direct solves). Calibration, scenes and the fidelity map swap them through
+`observables(..., model=...)`.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from jax import Array
 from . import closed_form as cf
 from .params import Condition, STZParams
 
-MODELS = ("closed", "linear-ode", "nonlinear-ode")
+MODELS = ("closed", "linear-ode", "nonlinear-ode", "nonlinear-table")
 
 
 class Observables(eqx.Module):
@@ -61,7 +63,27 @@ def observables(params: STZParams, cond: Condition, f, model: str = "closed") ->
     check_model(model)
     if model == "closed":
         return closed_observables(params, cond, f)
+    if model == "nonlinear-table":
+        return table_observables(params, cond, f)
     return element_observables(params, cond, f, model="linear" if model == "linear-ode" else "nonlinear")
+
+
+def table_observables(params: STZParams, cond: Condition, f) -> Observables:
+    """Observables of the nonlinear element's steady state from stzjax.element_table; result is
+    RESULT_OUTSIDE_TABLE where (cond, f) lies outside the table's domain."""
+    from . import element_table
+
+    f = jnp.asarray(f, dtype=float)
+    ss = element_table.steady_state(params, cond, f)
+    return Observables(
+        chi=cf.chi(params, cond, f),
+        x_hat=cf.x_hat(params, cond, f),
+        modulus_ratio=ss.modulus_ratio,
+        softening=ss.softening,
+        m_hat=ss.m_hat,
+        compaction=cf.compaction_from_m_hat(params, cond, f, ss.m_hat),
+        result=ss.result,
+    )
 
 
 def element_observables(params: STZParams, cond: Condition, f, model: str = "nonlinear", **solve_kw) -> Observables:

@@ -74,14 +74,28 @@ def periodic_argmax(t, y, dy, period):
     return jnp.mod(t[left] + s * h - t[0], period) + t[0]
 
 
-def vertex_value(vf, t, y, args, index: int, max_shift: float):
-    """Extremum value of component `index` near time t, from the state y(t) on the trajectory:
-    u - u'^2 / (2 u''), with u' = f(t, y)[index] and u'' its derivative along the flow (jvp of the
-    vector field). Removes the O(dt^2) value error and the O(dt) gradient error of evaluating the
-    extremum at a slightly wrong time t (envelope theorem); |shift| is limited to max_shift."""
+def observable(index):
+    """obs(t, y, args) -> scalar for `index`: a state component (int) or already a callable."""
+    if callable(index):
+        return index
+    return lambda t, y, args: y[index]
+
+
+def rate_along_flow(vf, obs, t, y, args):
+    """d/dt obs(t, y(t)) on the trajectory of vf (exact: one jvp)."""
+    return jax.jvp(lambda tt, yy: obs(tt, yy, args), (t, y), (jnp.ones_like(t), vf(t, y, args)))[1]
+
+
+def vertex_value(vf, t, y, args, index, max_shift: float):
+    """Extremum value of the observable `index` (a state component, or obs(t, y, args)) near time t,
+    from the state y(t) on the trajectory: u - u'^2 / (2 u''), with u' its rate along the flow and u''
+    the rate of that (jvp of the vector field). Removes the O(dt^2) value error and the O(dt) gradient
+    error of evaluating the extremum at a slightly wrong time t (envelope theorem); |shift| is limited
+    to max_shift."""
+    obs = observable(index)
     f = vf(t, y, args)
-    _, df = jax.jvp(lambda tt, yy: vf(tt, yy, args), (t, y), (jnp.ones_like(t), f))
-    d1, d2 = f[index], df[index]
+    u = obs(t, y, args)
+    d1, d2 = jax.jvp(lambda tt, yy: rate_along_flow(vf, obs, tt, yy, args), (t, y), (jnp.ones_like(t), f))
     ok = jnp.abs(d2) > 0
     shift = jnp.clip(-d1 / jnp.where(ok, d2, 1.0), -max_shift, max_shift)
-    return y[index] + jnp.where(ok, d1 * shift + 0.5 * d2 * shift**2, 0.0)
+    return u + jnp.where(ok, d1 * shift + 0.5 * d2 * shift**2, 0.0)

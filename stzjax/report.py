@@ -174,6 +174,17 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
               f"- failed forward solves: {diag.n_solver_failures} accepted draws; posterior-predictive pass: "
               + ", ".join(f"{k} {v['n_failed']}/{v['n_evaluated']}" for k, v in res.curves.items()),
               f"- timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in res.timings.items()), ""]
+    chk = getattr(res, "element_check", None)
+    if chk is not None:
+        lines += ["## Element table check", "",
+                  "The nonlinear element was read from its Chebyshev table (stzjax.element_table). At the posterior "
+                  f"median, direct diffrax solves of all {chk['n_points']} points differ from the table by at most "
+                  f"{chk['max_abs_softening']:.2e} in softening ({chk['max_softening_in_sd']:.3f} noise sd)"
+                  + (f" and {chk['max_abs_compaction']:.2e} in compaction ({chk['max_compaction_in_sd']:.3f} noise sd)"
+                     if "max_abs_compaction" in chk else "")
+                  + f"; {chk['n_direct_failed']} direct solves failed.", ""]
+        if max(chk["max_softening_in_sd"], chk.get("max_compaction_in_sd", 0.0)) > 0.1:
+            lines += ["> **WARNING: the table error exceeds 0.1 noise sd: rerun with --element direct.**", ""]
     lines += ["## MAP (gradient fit, optax Adam from prior draws)", "", "```", res.map.table(), "```", ""]
     lines += ["## Posterior summary (94% HDI)", "", _fmt_table(res.summary), ""]
     lines += ["## Identifiability (posterior sd / prior sd)", "",

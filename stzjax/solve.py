@@ -70,7 +70,8 @@ from .element import (
     stiffness_ratio,
     vector_field,
 )
-from .harmonics import dissipation_per_cycle, moduli_from_projections, periodic_argmax, vertex_value
+from .harmonics import (dissipation_per_cycle, moduli_from_projections, observable, periodic_argmax, rate_along_flow,
+                        vertex_value)
 from .params import Condition, STZParams
 
 # ----------------------------------------------------------------------------- result codes
@@ -79,6 +80,7 @@ RESULT_MAX_STEPS = 1
 RESULT_SOLVER_FAILED = 2
 RESULT_ROOT_FAILED = 3
 RESULT_NONFINITE = 4
+RESULT_OUTSIDE_TABLE = 5
 
 _MESSAGES = {
     RESULT_OK: "ok",
@@ -88,6 +90,8 @@ _MESSAGES = {
     RESULT_ROOT_FAILED: "the periodic-orbit Newton solve did not converge (or the final orbit is not "
     "periodic to 1e-6); try method='transient'",
     RESULT_NONFINITE: "a non-finite (NaN or inf) state or Jacobian appeared",
+    RESULT_OUTSIDE_TABLE: "the point lies outside the element table's domain (stzjax.element_table: "
+    "alpha/w >= 1e-2, x_hat <= 14, s_hat / s0 <= 0.75); use the direct element solve",
 }
 
 
@@ -266,8 +270,11 @@ def _shoot(vf, args, dyn_guess, n_aux, ext, cfg, adjoint, newton_tol, newton_max
     outputs are linearized, out + D dy: exact to O(|dy|^2) in value, exact implicit-function
     derivative. The extremum time of component `ext` comes from the last Newton iterate's samples.
 
+    ext: the observable whose maximum over the period is wanted: a state component (int), a callable
+    obs(t, y, args) that is odd under the half-period symmetry, or None.
+
     Returns dict: y0 (dynamic start state, differentiable), y_half (full state at tau = 1/2 from a
-    start with zero auxiliary states), ext (max over the period of component `ext`, or None),
+    start with zero auxiliary states), ext (max over the period of the observable `ext`, or None),
     stats [steps, rejected], code, newton_steps."""
     n_dyn = dyn_guess.shape[0]
     n_state = n_dyn + n_aux
@@ -310,8 +317,9 @@ def _shoot(vf, args, dyn_guess, n_aux, ext, cfg, adjoint, newton_tol, newton_max
         out_ts, step_ts, sign = grid[-1:], None, None
     else:
         samples = jax.lax.stop_gradient(samples)
-        dys = jax.vmap(lambda t, y: vf(t, y, args_sg))(grid, samples)[:, ext]
-        yv = samples[:, ext]
+        obs = observable(ext)
+        dys = jax.vmap(lambda t, y: rate_along_flow(vf, obs, t, y, args_sg))(grid, samples)
+        yv = jax.vmap(lambda t, y: obs(t, y, args_sg))(grid, samples)
         t_full = jnp.concatenate([grid[:-1], grid[:-1] + 0.5])
         tstar = periodic_argmax(t_full, jnp.concatenate([yv[:-1], -yv[:-1]]),
                                 jnp.concatenate([dys[:-1], -dys[:-1]]), 1.0)
@@ -608,7 +616,8 @@ def loop(params: STZParams, cond: Condition, f, *, model: str = "nonlinear", dri
 
 
 __all__ = [
-    "RESULT_MAX_STEPS", "RESULT_NONFINITE", "RESULT_OK", "RESULT_ROOT_FAILED", "RESULT_SOLVER_FAILED",
+    "RESULT_MAX_STEPS", "RESULT_NONFINITE", "RESULT_OK", "RESULT_OUTSIDE_TABLE", "RESULT_ROOT_FAILED",
+    "RESULT_SOLVER_FAILED",
     "STIFF_THRESHOLD", "SolveError", "SteadyState", "check_result", "choose_regime", "choose_solver",
     "default_controller", "default_solver",
     "default_transient_periods", "describe_result", "loop", "rhs_per_step", "steady_state",

@@ -60,7 +60,7 @@ class MAPResult:
         return int(np.sum(self.restart_log_density > self.log_density - 1.0))
 
     def table(self) -> str:
-        lines = [f"MAP ({self.spec.forward.name} model, alpha law {self.spec.alpha_law}): log density "
+        lines = [f"MAP ({self.spec.forward.label} model, alpha law {self.spec.alpha_law}): log density "
                  f"{self.log_density:.3f}; {self.n_converged}/{self.n_restarts} restarts within 1 nat; "
                  f"{self.wall_s:.1f} s"]
         for k in GLOBAL_SITES:

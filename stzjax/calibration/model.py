@@ -42,7 +42,12 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
   sigma_soft ~ HalfNormal(0.01) (a resonance-frequency resolution of ~0.1-0.5 % in modulus),
   sigma_comp ~ HalfNormal(1e-5) (sub-micrometre height resolution over an 18.5 mm pack).
 
-A failed solve (nonlinear element, result != 0) sets the log density to -inf, so that NUTS rejects
+Forward models (ForwardModel): "closed", "nonlinear" (the nonlinear element, by default read from its
+Chebyshev table, stzjax.element_table; element="direct" solves every point with diffrax at every
+evaluation) and "auto" (the element only where the fidelity rule says the closed form is not good enough).
+
+A failed solve (nonlinear element, result != 0; with the table: a point outside its domain) sets the log
+density to -inf, so that NUTS rejects
 the proposal; the number of failed points is recorded in the deterministic site `n_failed` (a scalar: the
 mean predictions are not recorded inside the sampled model, run.posterior_predictions computes them after
 sampling, vmapped and jitted once).
@@ -65,7 +70,11 @@ from ..params import STZParams
 
 MODELS = ("closed", "nonlinear", "auto")
 #: Accepted aliases of model names (stzjax.fidelity.choose_model answers "nonlinear-ode").
-MODEL_ALIASES = {"nonlinear-ode": "nonlinear"}
+MODEL_ALIASES = {"nonlinear-ode": "nonlinear", "nonlinear-table": "nonlinear"}
+#: How the nonlinear element is evaluated: its Chebyshev table (stzjax.element_table; default, what makes
+#: NUTS affordable) or a direct diffrax solve of every point at every evaluation (the reference; ~7 s per
+#: log-density gradient on the shipped data).
+ELEMENTS = ("table", "direct")
 ALPHA_LAWS = ("free", "power")
 #: The global (pressure-independent) parameters, in the order tables and plots use.
 GLOBAL_SITES = ("chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM")
@@ -87,6 +96,12 @@ def check_model_name(model: str) -> str:
     if model not in MODELS:
         raise ValueError(f"unknown forward model {model!r}: choose one of {', '.join(MODELS)}")
     return model
+
+
+def check_element(element: str) -> str:
+    if element not in ELEMENTS:
+        raise ValueError(f"unknown element evaluation {element!r}: choose one of {', '.join(ELEMENTS)}")
+    return element
 
 
 def check_alpha_law(alpha_law: str) -> str:
@@ -242,6 +257,13 @@ class CalibrationData:
 ForwardFn = Callable[[STZParams, object, jax.Array], tuple[jax.Array, jax.Array, jax.Array]]
 
 
+def _rows(cond, idx):
+    """cond with its array leaves indexed by idx (None: unchanged)."""
+    if idx is None:
+        return cond
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx] if jnp.ndim(x) else x, cond)
+
+
 def closed_forward(params: STZParams, cond, f):
     """The paper's closed form (Eqs. 7-11); never fails."""
     soft = cf.softening(params, cond, f)
@@ -266,49 +288,88 @@ def nonlinear_forward(params: STZParams, cond, f, **solve_kw):
     return jnp.where(ok, soft, 0.0), jnp.where(ok, comp, 0.0), ok
 
 
+def table_forward(params: STZParams, cond, f, group=None):
+    """The nonlinear element's steady state from its table (stzjax.element_table); ok is False where the
+    point lies outside the table's domain. group: see element_table.steady_state."""
+    from .. import element_table
+
+    pts = _rows(cond, group)
+    ss = element_table.steady_state(params, cond, f, group=group)
+    comp = cf.compaction_from_m_hat(params, pts, f, ss.m_hat)
+    ok = (ss.result == 0) & jnp.isfinite(ss.softening) & jnp.isfinite(comp)
+    return jnp.where(ok, ss.softening, 0.0), jnp.where(ok, comp, 0.0), ok
+
+
 @dataclass(frozen=True, eq=False)
 class ForwardModel:
-    """A forward model over the observed points: `fm(params, cond, f) -> (soft, comp, ok)`.
+    """A forward model over the observed points: `fm(params, cond, f, group=None) -> (soft, comp, ok)`.
 
     name: "closed", "nonlinear" or "auto". For "auto", `use_nonlinear` is a static boolean mask
-    over the points it is applied to: the nonlinear element is solved only there (a static
-    gather), the closed form elsewhere.
+    over the points it is applied to: the nonlinear element is evaluated only there (a static
+    gather), the closed form elsewhere. element: "table" or "direct" (ELEMENTS).
+    group: None (cond has one row per point) or an (n,) int array (cond has one row per
+    experimental condition, point i belongs to row group[i]; the table is then evaluated per
+    condition once).
     """
 
     name: str
     use_nonlinear: np.ndarray | None = None
     solve_kw: dict = field(default_factory=dict)
+    element: str = "table"
 
-    def __call__(self, params, cond, f):
+    def _element(self, params, cond, f, group):
+        if self.element == "table":
+            return table_forward(params, cond, f, group)
+        return nonlinear_forward(params, _rows(cond, group), f, **self.solve_kw)
+
+    def __call__(self, params, cond, f, group=None):
+        f = jnp.asarray(f)
+        group = None if group is None else np.asarray(group, int)
         if self.name == "closed":
-            return closed_forward(params, cond, f)
+            return closed_forward(params, _rows(cond, group), f)
         if self.name == "nonlinear":
-            return nonlinear_forward(params, cond, f, **self.solve_kw)
+            return self._element(params, cond, f, group)
         mask = np.asarray(self.use_nonlinear, bool)
-        soft, comp, ok = closed_forward(params, cond, f)
+        soft, comp, ok = closed_forward(params, _rows(cond, group), f)
         idx = np.nonzero(mask)[0]
         if idx.size == 0:
             return soft, comp, ok
-        sub = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx] if jnp.ndim(x) else x, cond)
-        s_nl, c_nl, ok_nl = nonlinear_forward(params, sub, jnp.asarray(f)[idx], **self.solve_kw)
+        if group is None:
+            s_nl, c_nl, ok_nl = self._element(params, _rows(cond, idx), f[idx], None)
+        else:
+            s_nl, c_nl, ok_nl = self._element(params, cond, f[idx], group[idx])
         return soft.at[idx].set(s_nl), comp.at[idx].set(c_nl), ok.at[idx].set(ok_nl)
+
+    @property
+    def vectorizable(self) -> bool:
+        """True when one evaluation is plain array code (closed form, table): jax.vmap over parameter
+        draws costs nothing extra. False for direct ODE solves (lax.map instead: a vmapped batch runs
+        as long as its stiffest member)."""
+        return self.name == "closed" or self.element == "table"
+
+    @property
+    def label(self) -> str:
+        """The model as reports name it: closed, nonlinear (table|direct), auto (table|direct)."""
+        return self.name if self.name == "closed" else f"{self.name} ({self.element} element)"
 
     @property
     def n_nonlinear(self) -> int | None:
         return None if self.use_nonlinear is None else int(np.sum(self.use_nonlinear))
 
 
-def make_forward(model: str, use_nonlinear=None, solve_kw: dict | None = None) -> ForwardModel:
+def make_forward(model: str, use_nonlinear=None, solve_kw: dict | None = None, element: str = "table") -> ForwardModel:
     """Forward model by name. `use_nonlinear` (auto only): boolean mask over the observed points
-    (softening points first, then compaction), e.g. from stzjax.fidelity.choose_model."""
+    (softening points first, then compaction), e.g. from stzjax.fidelity.choose_model. element: how the
+    nonlinear element is evaluated ("table" or "direct"; solve_kw applies to "direct")."""
     model = check_model_name(model)
+    check_element(element)
     if model == "auto":
         if use_nonlinear is None:
             raise ValueError("model 'auto' needs a per-point boolean mask use_nonlinear (see auto_mask)")
         use_nonlinear = np.asarray(use_nonlinear, bool)
     elif use_nonlinear is not None:
         raise ValueError(f"use_nonlinear is only meaningful with model='auto', not {model!r}")
-    return ForwardModel(model, use_nonlinear, dict(solve_kw or {}))
+    return ForwardModel(model, use_nonlinear, dict(solve_kw or {}), element)
 
 
 #: The auto model solves the nonlinear element where the closed form's error bound
@@ -437,8 +498,7 @@ def stz_model(spec: ModelSpec, y_soft=None, y_comp=None):
     params = global_parameters(priors)
     log10_alpha = alpha_per_pressure(priors, data.pressures, spec.alpha_law)
     cond = data.conditions(10.0 ** log10_alpha)
-    cond_pts = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[data.cond_idx] if jnp.ndim(x) else x, cond)
-    soft, comp, ok = spec.forward(params, cond_pts, jnp.asarray(data.f))
+    soft, comp, ok = spec.forward(params, cond, jnp.asarray(data.f), group=data.cond_idx)
     n_failed = numpyro.deterministic("n_failed", jnp.sum(~ok))
     # A failed solve is a rejected proposal, not a data point.
     numpyro.factor("solver_failure", jnp.where(n_failed > 0, -jnp.inf, 0.0))
@@ -449,9 +509,9 @@ def stz_model(spec: ModelSpec, y_soft=None, y_comp=None):
 
 
 def build_spec(dataset, model: str = "closed", *, alpha_law: str = "free", priors: Priors | dict | None = None,
-               use_nonlinear=None, solve_kw: dict | None = None) -> ModelSpec:
+               use_nonlinear=None, solve_kw: dict | None = None, element: str = "table") -> ModelSpec:
     """ModelSpec from a Dataset (or a path to one). model 'auto' with use_nonlinear=None gets its mask
-    from `auto_mask` at the closed-form MAP (see fit.fit_map)."""
+    from `auto_mask` at the closed-form MAP (see fit.fit_map). element: "table" or "direct" (ELEMENTS)."""
     model = check_model_name(model)
     check_alpha_law(alpha_law)
     ds = _as_dataset(dataset)
@@ -464,7 +524,7 @@ def build_spec(dataset, model: str = "closed", *, alpha_law: str = "free", prior
         ref = fit_map(ModelSpec(data, make_forward("closed"), pri, alpha_law), n_restarts=8)
         tol = auto_tolerances(data, ref.values.get("sigma_soft"), ref.values.get("sigma_comp"))
         use_nonlinear = auto_mask(data, ref.stz_params(), 10.0 ** np.asarray(ref.values["log10_alpha"]), tol)
-    return ModelSpec(data, make_forward(model, use_nonlinear, solve_kw), pri, alpha_law,
+    return ModelSpec(data, make_forward(model, use_nonlinear, solve_kw, element), pri, alpha_law,
                      auto_reference=None if ref is None else dict(ref.values))
 
 
@@ -509,5 +569,4 @@ def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: ForwardM
     forward defaults to spec.forward; an 'auto' forward's mask must then match the points."""
     params = stz_params_from(values)
     cond = spec.data.conditions(10.0 ** jnp.asarray(values["log10_alpha"]))
-    cond_pts = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[cond_idx] if jnp.ndim(x) else x, cond)
-    return (forward or spec.forward)(params, cond_pts, jnp.asarray(f))
+    return (forward or spec.forward)(params, cond, jnp.asarray(f), group=np.asarray(cond_idx))

@@ -10,7 +10,11 @@ posterior directions (chi0 / epsM / chi1 combinations) have variances ~1e-7 in t
 space, and that shrinkage inflated them a hundredfold, which forced step sizes ~0.1 and ~40 leapfrog
 steps per draw (~3x slower).
 Chains are vectorized on one device; pmap ("parallel") when there are >= num_chains devices
-(closed form only: pmap is known to fail with implicit diffrax solvers).
+(not with direct element solves: pmap is known to fail with implicit diffrax solvers).
+numpyro builds its potential function from the kernel's init_strategy even when init_params are
+given, and its default (init_to_uniform: unconstrained values in (-2, 2), i.e. log10 alpha < 2) lies
+outside the element table's domain: the strategy is the MAP's values (init_to_value), else the
+prior median.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
-from numpyro.infer import MCMC, NUTS
+from numpyro.infer import MCMC, NUTS, init_to_median, init_to_value
 
 from .model import ModelSpec
 
@@ -48,8 +52,10 @@ class NutsResult:
         return int(np.sum(self.samples.get("n_failed", np.zeros(1)) > 0))
 
 
-def choose_chain_method(num_chains: int, model: str) -> str:
-    if num_chains > 1 and jax.device_count() >= num_chains and model == "closed":
+def choose_chain_method(num_chains: int, vectorizable: bool) -> str:
+    """'parallel' (pmap) when there is a device per chain and the forward model is plain array code;
+    'vectorized' otherwise (pmap fails on implicit diffrax solvers: closure conversion)."""
+    if num_chains > 1 and jax.device_count() >= num_chains and vectorizable:
         return "parallel"
     return "vectorized"
 
@@ -76,13 +82,16 @@ def run_nuts(
     starts there plus N(0, init_jitter^2) in unconstrained space. None: numpyro's init_to_uniform."""
     if num_chains < 1 or num_samples < 1:
         raise ValueError("num_chains and num_samples must be >= 1")
-    method = chain_method or choose_chain_method(num_chains, spec.forward.name)
+    method = chain_method or choose_chain_method(num_chains, spec.forward.vectorizable)
     imm = None
     if laplace_mass and dense_mass and hasattr(init, "inverse_mass_matrix"):
         imm = jnp.asarray(init.inverse_mass_matrix())
+    values = getattr(init, "values", None)
+    sites = set(getattr(init, "unconstrained", {}) or {})
+    strategy = init_to_value(values={k: v for k, v in values.items() if k in sites}) if values else init_to_median
     kernel = NUTS(spec.model, dense_mass=dense_mass, target_accept_prob=target_accept_prob,
                   max_tree_depth=max_tree_depth, forward_mode_differentiation=forward_mode_differentiation,
-                  inverse_mass_matrix=imm, regularize_mass_matrix=regularize_mass_matrix)
+                  inverse_mass_matrix=imm, regularize_mass_matrix=regularize_mass_matrix, init_strategy=strategy)
     mcmc = MCMC(kernel, num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains,
                 chain_method=method, progress_bar=progress_bar)
     key = jax.random.PRNGKey(seed)

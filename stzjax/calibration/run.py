@@ -30,12 +30,16 @@ class CalibrationResult:
     identifiability: list
     curves: dict
     timings: dict = field(default_factory=dict)
+    #: nonlinear model with the table element: the table against direct element solves at the posterior
+    #: median (element_check); None otherwise.
+    element_check: dict | None = None
     out_dir: Path | None = None
     files: dict = field(default_factory=dict)
 
     @property
     def model(self) -> str:
-        return self.spec.forward.name
+        """The forward model as reports name it, e.g. 'closed' or 'nonlinear (table element)'."""
+        return self.spec.forward.label
 
     @property
     def alpha_law(self) -> str:
@@ -76,7 +80,7 @@ def posterior_predictions(spec: ModelSpec, samples: dict) -> dict:
     def one(v):
         return predict_points(spec, v, data.cond_idx, data.f)
 
-    fn = jax.vmap(one) if spec.forward.name == "closed" else (lambda d: jax.lax.map(one, d))
+    fn = jax.vmap(one) if spec.forward.vectorizable else (lambda d: jax.lax.map(one, d))
     soft, comp, ok = (np.asarray(x) for x in jax.jit(fn)(flat))
     ns = data.n_soft
     return {"mu_soft": soft[:, :ns].reshape(lead + (ns,)), "mu_comp": comp[:, ns:].reshape(lead + (data.n_comp,)),
@@ -142,7 +146,8 @@ def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = No
         warnings.simplefilter("ignore")
         idata = az.from_dict(posterior=posterior, sample_stats=stats, posterior_predictive=pp, log_likelihood=ll,
                              observed_data=obs, constant_data=const, coords=coords, dims={**dims, **cdims}, **kw)
-    idata.posterior.attrs.update({"forward_model": spec.forward.name, "alpha_law": spec.alpha_law,
+    idata.posterior.attrs.update({"forward_model": spec.forward.name, "element": spec.forward.element,
+                                  "alpha_law": spec.alpha_law,
                                   "chain_method": nuts.chain_method})
     return idata
 
@@ -173,7 +178,7 @@ def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | No
             sd_fam = _point_sigma(spec, {k: np.asarray(v)[None] for k, v in ref.items()}, fam)
             tol = AUTO_TOL_FRACTION * float(np.median(sd_fam))
             fwd = make_forward("auto", auto_mask(grid_data, stz_params_from(ref), 10.0 ** np.asarray(ref["log10_alpha"]),
-                                                 tol), spec.forward.solve_kw)
+                                                 tol), spec.forward.solve_kw, spec.forward.element)
         j = 0 if fam == "soft" else 1
 
         @jax.jit
@@ -181,7 +186,7 @@ def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | No
             def one(v):
                 r = predict_points(spec, v, pc, pf, forward=fwd)
                 return r[j], r[2]
-            return jax.lax.map(one, d) if fwd.name != "closed" else jax.vmap(one)(d)
+            return jax.vmap(one)(d) if fwd.vectorizable else jax.lax.map(one, d)
 
         vals, ok = (np.asarray(x) for x in run(draws))
         sd = _point_sigma(spec, {k: np.asarray(v) for k, v in draws.items()}, fam)
@@ -195,6 +200,33 @@ def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | No
         out[fam] = {"rows": rows, "f": fg, "median": q(vals, 0.5), "lo": q(vals, 0.03), "hi": q(vals, 0.97),
                     "pred_lo": q(noisy, 0.03), "pred_hi": q(noisy, 0.97), "n_failed": int(np.sum(~ok)),
                     "n_evaluated": int(ok.size)}
+    return out
+
+
+def element_check(spec: ModelSpec, samples: dict) -> dict:
+    """Table against direct diffrax solves of the element at every observed point, at the posterior median
+    of every parameter: the largest differences, also in units of the noise sd. One batched direct solve."""
+    names = [k for k in sampled_names(spec) if k in samples]
+    med = {k: np.median(np.asarray(samples[k]).reshape((-1,) + np.shape(samples[k])[2:]), axis=0) for k in names}
+    d = spec.data
+    fw = spec.forward
+    direct = make_forward(fw.name, fw.use_nonlinear, fw.solve_kw, "direct")
+    t = time.perf_counter()
+    tab = [np.asarray(x) for x in predict_points(spec, med, d.cond_idx, d.f)]
+    ode = [np.asarray(x) for x in jax.jit(lambda v: predict_points(spec, v, d.cond_idx, d.f, forward=direct))(
+        {k: jnp.asarray(v) for k, v in med.items()})]
+    ns = d.n_soft
+    sd_soft = _point_sigma(spec, {k: np.asarray(v)[None] for k, v in med.items()}, "soft").reshape(-1)
+    ok = tab[2] & ode[2]
+    out = {"n_points": int(ok.size), "n_direct_failed": int(np.sum(~ode[2])),
+           "max_abs_softening": float(np.max(np.abs(tab[0][:ns] - ode[0][:ns])[ok[:ns]], initial=0.0)),
+           "max_softening_in_sd": float(np.max((np.abs(tab[0][:ns] - ode[0][:ns]) / sd_soft)[ok[:ns]], initial=0.0))}
+    if d.n_comp:
+        sd_comp = _point_sigma(spec, {k: np.asarray(v)[None] for k, v in med.items()}, "comp").reshape(-1)
+        dc = np.abs(tab[1][ns:] - ode[1][ns:])
+        out["max_abs_compaction"] = float(np.max(dc[ok[ns:]], initial=0.0))
+        out["max_compaction_in_sd"] = float(np.max((dc / sd_comp)[ok[ns:]], initial=0.0))
+    out["seconds"] = time.perf_counter() - t
     return out
 
 
@@ -229,11 +261,16 @@ def run_calibration(
     solve_kw: dict | None = None,
     map_steps: int | None = None,
     map_from_closed: bool | None = None,
+    element: str = "table",
 ) -> CalibrationResult:
     """Calibrate the STZ model against a dataset (default: the shipped data/reconstructed).
 
     Writes to out_dir (if given): posterior.nc (arviz InferenceData), summary.csv, report.md and PNG
     figures. `truth` (synthetic data): parameter values to mark in the figures and report.
+    element: how the nonlinear element is evaluated ("table": its Chebyshev table, the default; "direct":
+    diffrax solves at every evaluation, hours for NUTS on the shipped data). map_from_closed (default: True
+    for direct element solves): start the MAP from the closed-form MAP and polish it with map_steps (200)
+    Adam steps instead of restarting from prior draws.
     """
     timings = {}
     t_all = time.perf_counter()
@@ -243,10 +280,10 @@ def run_calibration(
         dataset_path = reconstructed_path()
     t = time.perf_counter()
     spec = build_spec(dataset_path, model, alpha_law=alpha_law, priors=priors, use_nonlinear=use_nonlinear,
-                      solve_kw=solve_kw)
+                      solve_kw=solve_kw, element=element)
     timings["setup_s"] = time.perf_counter() - t
     if map_from_closed is None:
-        map_from_closed = spec.forward.name != "closed"
+        map_from_closed = not spec.forward.vectorizable
     if map_from_closed and spec.forward.name != "closed":
         t = time.perf_counter()
         closed = ModelSpec(spec.data, make_forward("closed"), spec.priors, spec.alpha_law)
@@ -282,13 +319,20 @@ def run_calibration(
     ident = dg.identifiability(post_flat, prior, names, alpha_over_w=a_over_w)
     curves = predictive_curves(spec, nuts.samples, m, n_draws=n_curve_draws, seed=seed)
     timings["postprocess_s"] = time.perf_counter() - t
-    res = CalibrationResult(spec, m, nuts, idata, summ, diag, ident, curves, timings)
+    check = None
+    if spec.forward.name != "closed" and spec.forward.element == "table":
+        check = element_check(spec, nuts.samples)
+        timings["element_check_s"] = check["seconds"]
+    res = CalibrationResult(spec, m, nuts, idata, summ, diag, ident, curves, timings, check)
     if verbose:
         import pandas as pd
 
         with pd.option_context("display.width", 160, "display.max_columns", 20):
             print(summ[["mean", "sd", "hdi_3%", "hdi_97%", "r_hat", "ess_bulk", "ess_tail"]])
         print(diag.text())
+        if check is not None:
+            print(f"element table vs direct solves at the posterior median: max |d softening| "
+                  f"{check['max_abs_softening']:.2e} ({check['max_softening_in_sd']:.3f} noise sd)")
     if out_dir is not None:
         t = time.perf_counter()
         out = Path(out_dir)

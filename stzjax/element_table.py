@@ -1,0 +1,349 @@
+"""The nonlinear element's periodic steady state, tabulated: the forward model calibration can afford.
+
+Why a table
+-----------
+Stress-driven, the element's m equation depends on three numbers only (element.py):
+a = 2 pi alpha / w, x_hat = Omega s_hat / chi and r0 = s_hat / s0 (= 2 modulus0 f / p with s0 = 0.5 p:
+set by the data alone, r0 <= 0.45 on the shipped points). The plastic strain is
+K = kappa / x_hat times a functional of m. So every observable of the steady state is
+
+    1 + qc / pi = 1 + kappa r exp(L_c),     m_hat = m_scale exp(L_m),     r = alpha^2 / (alpha^2 + w^2),
+
+with L_c, L_m (and L_s for the loss) functions of (log10 alpha/w, x_hat, r0) alone: L = 0 is the closed
+form (the linear element), m_scale = m_lin / sqrt(1 + m_lin^2). A direct solve costs 1-30 ms per point
+and a vmapped batch runs as long as its stiffest member (benchmarks/bench_calibration.py: 7.4 s for one
+log-density gradient over the 176 shipped points); NUTS needs ~1e5 of them. The table is evaluated in
+microseconds, is smooth (its gradient is exact for the interpolant) and is checked against direct solves.
+
+The table
+---------
+L_k = s * T_k(t_a, t_x, t_r), s = x_hat / X_HAT_MAX (L vanishes at x_hat = 0 like x_hat (r0 + x_hat), so
+the closed form is recovered exactly at f -> 0), T_k a tensor Chebyshev series in the affine maps
+t_a of log10 alpha/w on LOG10_AW, t_x of x_hat on [0, X_HAT_MAX], t_r of r0 on [0, R0_MAX], fitted at the
+Chebyshev-Gauss nodes from direct solves (element.deviation_vector_field with solve._shoot, rtol 1e-10).
+Domain: alpha/w in [1e-2, 1e4], x_hat <= 14, r0 <= 0.75 (the stress stays below 3/4 of the yield
+scale s0: at r0 -> 1 the factor 1 - m s / s0 can vanish and the element leaves its subyield model).
+Above alpha/w = 1e4 the element is quasi-static and the value at 1e4 is used (the table stores how much
+the last decade changed). Outside the domain the point's result is RESULT_OUTSIDE_TABLE: inference turns
+it into a rejected proposal, like a failed solve.
+
+Build with `python -m stzjax.element_table` (minutes; writes element_table.npz next to this file,
+with its accuracy against direct solves at random points of the domain).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jax import Array
+
+from . import closed_form as cf
+from .element import TWO_PI, ElementArgs, deviation_m, deviation_vector_field
+from .params import Condition, STZParams
+from .solve import DEFAULT_MAX_STEPS_PERIOD, N_GRID, RESULT_OK, RESULT_OUTSIDE_TABLE, _first_failure, _shoot
+
+TABLE_PATH = Path(__file__).with_name("element_table.npz")
+LOG10_AW = (-2.0, 4.0)
+X_HAT_MAX = 14.0
+R0_MAX = 0.75
+#: Chebyshev degrees + 1 in (log10 alpha/w, x_hat, r0).
+DEGREES = (48, 40, 10)
+OUTPUTS = ("L_c", "L_s", "L_m")
+#: Above this stiffness (alpha cosh(x_hat) / w) the table's nodes are solved with Kvaerno5.
+NODE_STIFF_THRESHOLD = 100.0
+NODE_RTOL = 1e-10
+
+
+# ----------------------------------------------------------------------------- direct solve
+def _nondim_args(a, x_hat, r0) -> ElementArgs:
+    m_lin = x_hat * a / jnp.sqrt(a**2 + TWO_PI**2)
+    return ElementArgs(a=a, x_hat=x_hat, K=jnp.ones_like(a), r0=r0, m_scale=m_lin / jnp.sqrt(1.0 + m_lin**2))
+
+
+def node_solver(regime: str, rtol: float = NODE_RTOL):
+    """(solver, controller) for the deviation-form element. The stiff Chord root finder runs at 10 rtol:
+    at the controller's own tolerance it cannot converge near stiffness 1e6 (rounding), and every step is
+    rejected."""
+    if regime == "stiff":
+        return (dfx.Kvaerno5(root_finder=optx.Chord(rtol=10 * rtol, atol=0.1 * rtol)),
+                dfx.PIDController(rtol=rtol, atol=1e-2 * rtol, pcoeff=0.3, icoeff=0.4, dtmax=1.0 / 64))
+    return dfx.Dopri8(), dfx.PIDController(rtol=rtol, atol=1e-2 * rtol)
+
+
+def solve_logratios(log10_aw, x_hat, r0, solver, controller, max_steps: int = DEFAULT_MAX_STEPS_PERIOD):
+    """Direct steady state of the nondimensional element: (L_c, L_s, L_m, result code, steps).
+
+    L_c = log(I_c / I_c_lin), L_s = log(I_s / I_s_lin), L_m = log(m_hat / m_scale) (module docstring),
+    scalar inputs (vmap for batches), x_hat > 0. I_lin: the linear element's projections,
+    I_c_lin = a x_hat pi a / (a^2 + 4 pi^2), I_s_lin = a x_hat 2 pi^2 / (a^2 + 4 pi^2)."""
+    a = TWO_PI * 10.0**log10_aw
+    args = _nondim_args(a, x_hat, r0)
+    # Newton start: the linear orbit's m(0) = -x_hat 2 pi a / (a^2 + 4 pi^2), amplitude compressed to tanh.
+    m_lin = x_hat * a / jnp.sqrt(a**2 + TWO_PI**2)
+    m0 = -x_hat * TWO_PI * a / (a**2 + TWO_PI**2) * jnp.tanh(m_lin) / m_lin
+    cfg = dict(solver=solver, controller=controller, max_steps=max_steps)
+    out = _shoot(deviation_vector_field(), args, jnp.stack([-m0 / args.m_scale]), 2, deviation_m, cfg,
+                 dfx.RecursiveCheckpointAdjoint(), 1e-6, 16, N_GRID, 1e-7)
+    ic, is_ = 2.0 * out["y_half"][1], 2.0 * out["y_half"][2]
+    den = a**2 + TWO_PI**2
+    vals = jnp.stack([ic / (a * x_hat * math.pi * a / den), is_ / (a * x_hat * 2 * math.pi**2 / den), out["ext"]])
+    ok = (out["code"] == RESULT_OK) & jnp.all(vals > 0)
+    logs = jnp.where(ok, jnp.log(jnp.where(ok, vals, 1.0)), 0.0)
+    code = jnp.where(ok, RESULT_OK, _first_failure(out["code"], jnp.asarray(4)))
+    return logs[0], logs[1], logs[2], code, out["stats"][0]
+
+
+@jax.jit
+def _solve_batch_nonstiff(la, xh, rh):
+    s, c = node_solver("nonstiff")
+    return jax.vmap(lambda *z: solve_logratios(*z, s, c))(la, xh, rh)
+
+
+@jax.jit
+def _solve_batch_stiff(la, xh, rh):
+    s, c = node_solver("stiff")
+    return jax.vmap(lambda *z: solve_logratios(*z, s, c))(la, xh, rh)
+
+
+def node_stiffness(log10_aw, x_hat):
+    return 10.0 ** np.asarray(log10_aw) * np.cosh(np.minimum(np.asarray(x_hat), 50.0))
+
+
+def solve_points(log10_aw, x_hat, r0, batch: int = 128, verbose: bool = False) -> np.ndarray:
+    """Direct (L_c, L_s, L_m) at many points, shape (n, 3); batches of similar stiffness, each on its
+    solver. Raises RuntimeError naming the points whose solve failed."""
+    la, xh, rh = (np.asarray(v, float).ravel() for v in (log10_aw, x_hat, r0))
+    stiff = node_stiffness(la, xh)
+    order = np.argsort(stiff)
+    out = np.zeros((la.size, 3))
+    codes = np.zeros(la.size, int)
+    t0 = time.time()
+    for start in range(0, la.size, batch):
+        idx = order[start:start + batch]
+        n = idx.size
+        pad = np.concatenate([idx, np.full(batch - n, idx[-1])])  # static shapes: one compile per solver
+        fn = _solve_batch_stiff if stiff[idx].max() > NODE_STIFF_THRESHOLD else _solve_batch_nonstiff
+        lc, ls, lm, code, _ = fn(jnp.asarray(la[pad]), jnp.asarray(xh[pad]), jnp.asarray(rh[pad]))
+        out[idx] = np.stack([np.asarray(lc), np.asarray(ls), np.asarray(lm)], axis=1)[:n]
+        codes[idx] = np.asarray(code)[:n]
+        if verbose:
+            print(f"  {start + n}/{la.size} points, stiffness <= {stiff[idx].max():.3g}, {time.time() - t0:.0f} s",
+                  flush=True)
+    bad = np.nonzero(codes)[0]
+    if bad.size:
+        lines = [f"log10(alpha/w)={la[i]:.4g} x_hat={xh[i]:.4g} r0={rh[i]:.4g}: code {codes[i]}" for i in bad[:10]]
+        raise RuntimeError(f"{bad.size} element solves failed:\n  " + "\n  ".join(lines))
+    return out
+
+
+# ----------------------------------------------------------------------------- Chebyshev table
+def chebyshev_nodes(n: int) -> np.ndarray:
+    """Chebyshev-Gauss nodes cos(pi (j + 1/2) / n), j = 0..n-1 (interior: x_hat = 0 is never solved)."""
+    return np.cos(np.pi * (np.arange(n) + 0.5) / n)
+
+
+def _to_t(v, lo, hi):
+    return 2.0 * (v - lo) / (hi - lo) - 1.0
+
+
+def _from_t(t, lo, hi):
+    return lo + 0.5 * (t + 1.0) * (hi - lo)
+
+
+def node_grid(degrees=DEGREES):
+    """Physical coordinates (log10 alpha/w, x_hat, r0) of the tensor grid of nodes, each (Na, Nx, Nr)."""
+    ta, tx, tr = (chebyshev_nodes(n) for n in degrees)
+    la = _from_t(ta, *LOG10_AW)
+    xh = _from_t(tx, 0.0, X_HAT_MAX)
+    rh = _from_t(tr, 0.0, R0_MAX)
+    return np.meshgrid(la, xh, rh, indexing="ij")
+
+
+def chebyshev_coefficients(values: np.ndarray) -> np.ndarray:
+    """Tensor Chebyshev coefficients from values at the Gauss nodes (last three axes), by the discrete
+    cosine transform along each axis."""
+    c = np.asarray(values, float)
+    for axis in (-3, -2, -1):
+        n = c.shape[axis]
+        j = np.arange(n)
+        M = np.cos(np.pi * np.outer(j, j + 0.5) / n) * (2.0 / n)
+        M[0] *= 0.5
+        c = np.moveaxis(np.tensordot(M, np.moveaxis(c, axis, 0), axes=(1, 0)), 0, axis)
+    return c
+
+
+def _cheb_basis(t, n: int) -> Array:
+    """T_0..T_{n-1} at t, shape t.shape + (n,) (three-term recurrence: smooth, differentiable at |t| = 1)."""
+    out = [jnp.ones_like(t), t]
+    for _ in range(n - 2):
+        out.append(2.0 * t * out[-1] - out[-2])
+    return jnp.stack(out[:n], axis=-1)
+
+
+class ElementTable(eqx.Module):
+    """Chebyshev coefficients (3, Na, Nx, Nr) of T_c, T_s, T_m (module docstring), float64."""
+
+    coeffs: Array | np.ndarray
+
+
+def load_table(path=TABLE_PATH) -> ElementTable:
+    """The table at path; coeffs stay a numpy array (a constant under jit: a cached jax array created inside
+    a trace would leak the tracer)."""
+    with np.load(path) as z:
+        return ElementTable(coeffs=np.asarray(z["coeffs"], dtype=float))
+
+
+def table_info(path=TABLE_PATH) -> dict:
+    """The build record stored with the table (degrees, domain, node tolerance, measured accuracy, time)."""
+    with np.load(path) as z:
+        return json.loads(str(z["info"]))
+
+
+_TABLE: ElementTable | None = None
+
+
+def default_table() -> ElementTable:
+    global _TABLE
+    if _TABLE is None:
+        _TABLE = load_table()
+    return _TABLE
+
+
+def logratios(table: ElementTable, log10_aw, x_hat, r0, group=None):
+    """(L_c, L_s, L_m, inside) from the table. Outside the domain the inputs are clamped (values finite,
+    gradients zero there) and inside is False; alpha/w above 1e4 counts as inside (clamped: the
+    quasi-static limit, stored as last_decade_change in table_info()).
+
+    group=None: the inputs broadcast together. group: (n,) int array giving the group (experimental
+    condition) of each point; then log10_aw has one value per group, shape (k,), and x_hat, r0 have shape
+    (n,). The alpha/w series is contracted once per group instead of once per point (the calibration's
+    176 points share 12 conditions: ~10x fewer operations)."""
+    la = jnp.asarray(log10_aw, dtype=float)
+    x_hat, r0 = jnp.broadcast_arrays(jnp.asarray(x_hat, dtype=float), jnp.asarray(r0, dtype=float))
+    if group is None:
+        la, x_hat, r0 = jnp.broadcast_arrays(la, x_hat, r0)
+        la_pts = la
+    else:
+        la_pts = la[jnp.asarray(group)]
+    inside = (la_pts >= LOG10_AW[0]) & (x_hat <= X_HAT_MAX) & (r0 >= 0.0) & (r0 <= R0_MAX)
+    s = jnp.clip(x_hat, 0.0, X_HAT_MAX) / X_HAT_MAX
+    na, nx, nr = table.coeffs.shape[1:]
+    Ba = _cheb_basis(jnp.clip(_to_t(la, *LOG10_AW), -1.0, 1.0), na)
+    Bx = _cheb_basis(2.0 * s - 1.0, nx)
+    Br = _cheb_basis(jnp.clip(_to_t(r0, 0.0, R0_MAX), -1.0, 1.0), nr)
+    if group is None:
+        T = jnp.einsum("kijl,...i,...j,...l->...k", table.coeffs, Ba, Bx, Br)
+    else:
+        per_group = jnp.einsum("kijl,gi->gjlk", table.coeffs, Ba)  # (k groups, Nx, Nr, 3)
+        T = jnp.einsum("njlk,nj,nl->nk", per_group[jnp.asarray(group)], Bx, Br)
+    L = s[..., None] * T
+    return L[..., 0], L[..., 1], L[..., 2], inside
+
+
+def table_coordinates(params: STZParams, cond: Condition, f):
+    """(log10 alpha/w, x_hat, r0 = s_hat / s0) of the element at drive f."""
+    r0 = cf.stress_amplitude(cond, f) / (params.s0_over_p * cond.p)
+    return jnp.log10(cond.alpha / cond.omega), cf.x_hat(params, cond, f), r0
+
+
+class TableSteadyState(eqx.Module):
+    """Steady-state observables from the table; shapes broadcast of (cond, f).
+
+    modulus_ratio: mu/mu0 (= 1 / (1 + qc / pi)); softening: mu(f)/mu(0) - 1; tan_delta; m_hat;
+    result: 0 inside the table's domain, RESULT_OUTSIDE_TABLE outside (values there are clamped, finite).
+    """
+
+    modulus_ratio: Array
+    softening: Array
+    tan_delta: Array
+    m_hat: Array
+    result: Array
+
+
+def steady_state(params: STZParams, cond: Condition, f, table: ElementTable | None = None,
+                 group=None) -> TableSteadyState:
+    """The nonlinear stress-driven element's steady state at (cond, f), from the table (jit/vmap/grad safe).
+
+    group: optional (n,) int array; then cond holds one row per group (shape (k,)) and f one value per
+    point (shape (n,)), point i belonging to condition group[i] (logratios: cheaper for many points)."""
+    table = default_table() if table is None else table
+    f = jnp.asarray(f, dtype=float)
+    pts = cond if group is None else jax.tree_util.tree_map(
+        lambda x: jnp.asarray(x)[jnp.asarray(group)] if jnp.ndim(x) else x, cond)
+    _, xh, r0 = table_coordinates(params, pts, f)
+    lc, ls, lm, inside = logratios(table, jnp.log10(cond.alpha / cond.omega), xh, r0, group)
+    a, w = pts.alpha, pts.omega
+    r = a**2 / (a**2 + w**2)
+    k0, kf = cf.kappa(params, pts, 0.0), cf.kappa(params, pts, f)
+    jp = 1.0 + kf * r * jnp.exp(lc)  # modulus0 J' = 1 + qc / pi
+    jpp = kf * (a * w / (a**2 + w**2)) * jnp.exp(ls)  # modulus0 J'' = qs / pi
+    m_lin = cf.m_hat_linear(params, pts, f)
+    m_hat = m_lin / jnp.sqrt(1.0 + m_lin**2) * jnp.exp(lm)
+    code = jnp.where(inside, RESULT_OK, RESULT_OUTSIDE_TABLE).astype(jnp.int32)
+    return TableSteadyState(
+        modulus_ratio=1.0 / jp,
+        softening=r * (k0 - kf * jnp.exp(lc)) / jp,  # (1 + k0 r) / jp - 1 without the cancellation
+        tan_delta=jpp / jp,
+        m_hat=m_hat,
+        result=code,
+    )
+
+
+# ----------------------------------------------------------------------------- build
+def random_points(n: int, seed: int = 0):
+    """n uniform random points of the domain (log10 alpha/w, x_hat, r0)."""
+    rng = np.random.default_rng(seed)
+    return (rng.uniform(*LOG10_AW, n), rng.uniform(1e-3, X_HAT_MAX, n), rng.uniform(0.0, R0_MAX, n))
+
+
+def build(degrees=DEGREES, n_check: int = 256, path=TABLE_PATH, verbose: bool = True) -> dict:
+    """Solve the nodes, fit the coefficients, measure the error at n_check random points, save."""
+    t0 = time.time()
+    la, xh, rh = node_grid(degrees)
+    if verbose:
+        print(f"solving {la.size} nodes {degrees} ...", flush=True)
+    L = solve_points(la, xh, rh, verbose=verbose).reshape(la.shape + (3,))
+    s = xh / X_HAT_MAX
+    coeffs = chebyshev_coefficients(np.moveaxis(L / s[..., None], -1, 0))
+    t_nodes = time.time() - t0
+    table = ElementTable(coeffs=coeffs)
+    pts = random_points(n_check, seed=1)
+    ref = solve_points(*pts)
+    got = np.stack([np.asarray(v) for v in logratios(table, *(jnp.asarray(p) for p in pts))[:3]], axis=1)
+    err = np.abs(got - ref)
+    # quasi-static clamp: how much L still changes over the last decade of alpha/w, at the table's top
+    top = solve_points(np.full(16, LOG10_AW[1] - 1.0), np.linspace(0.5, X_HAT_MAX, 16), np.full(16, 0.3))
+    top_end = np.stack([np.asarray(v) for v in logratios(table, jnp.full(16, LOG10_AW[1]),
+                                                         jnp.linspace(0.5, X_HAT_MAX, 16), jnp.full(16, 0.3))[:3]], 1)
+    info = dict(
+        degrees=list(degrees), log10_alpha_over_omega=list(LOG10_AW), x_hat_max=X_HAT_MAX, r0_max=R0_MAX,
+        node_rtol=NODE_RTOL, n_nodes=int(la.size), node_seconds=round(t_nodes, 1),
+        n_check=n_check, max_abs_error=dict(zip(OUTPUTS, err.max(axis=0).round(12).tolist())),
+        median_abs_error=dict(zip(OUTPUTS, np.median(err, axis=0).round(12).tolist())),
+        last_decade_change=dict(zip(OUTPUTS, np.abs(top_end - top).max(axis=0).round(12).tolist())),
+        built=time.strftime("%Y-%m-%d"), seconds=round(time.time() - t0, 1),
+    )
+    np.savez_compressed(path, coeffs=coeffs, info=json.dumps(info))
+    if verbose:
+        print(json.dumps(info, indent=1))
+    return info
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Build the nonlinear element's steady-state table.")
+    ap.add_argument("--degrees", type=int, nargs=3, default=list(DEGREES), metavar=("NA", "NX", "NR"))
+    ap.add_argument("--check", type=int, default=256, help="random points to measure the table's error at")
+    ap.add_argument("--out", default=str(TABLE_PATH))
+    a = ap.parse_args()
+    build(tuple(a.degrees), a.check, a.out)

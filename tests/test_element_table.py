@@ -1,0 +1,150 @@
+"""The tabulated nonlinear element (stzjax.element_table) against independent computations.
+
+- the deviation form it is built from equals the standard element (solve.steady_state) at moderate stiffness;
+- the table equals direct solves at random points of its domain, to the stated tolerance;
+- in physical units it equals forward.element_observables (the standard diffrax path) on the shipped
+  conditions, including the largest drives (x_hat ~ 9, stiffness ~1e4);
+- limits: f -> 0 gives zero softening and the closed form; small x_hat approaches the closed form;
+- outside the domain: a result code, finite values, a rejected proposal in the calibration model;
+- gradients equal finite differences; grouped evaluation equals per-point evaluation.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stzjax  # noqa: F401  (float64)
+from stzjax import closed_form as cf
+from stzjax import element_table as et
+from stzjax import forward
+from stzjax.params import STZParams, reconstructed_condition
+from stzjax.solve import RESULT_OUTSIDE_TABLE, steady_state
+
+PARAMS = STZParams()
+#: Table accuracy promised in L = log(nonlinear / linear) (README, element_table docstring): 5e-5 at random
+#: points of the whole domain (the build measures the max over 400 points and stores it in table_info()).
+L_TOL = 5e-5
+
+
+def test_table_info_records_its_accuracy():
+    info = et.table_info()
+    assert tuple(info["degrees"]) == tuple(np.asarray(et.default_table().coeffs).shape[1:])
+    assert max(info["max_abs_error"].values()) <= L_TOL, info["max_abs_error"]
+    assert max(info["last_decade_change"].values()) <= 10 * L_TOL, info["last_decade_change"]
+
+
+def test_deviation_form_equals_standard_element():
+    """Two formulations (deviation state + by-parts projections vs m state + direct quadrature of gpl)
+    give the same modulus ratio, loss and m_hat where both are accurate (stiffness <= ~1e3)."""
+    conds = [(reconstructed_condition("S", 0.141e6), 3e-5), (reconstructed_condition("P", 0.566e6), 1e-4),
+             (reconstructed_condition("S", 0.071e6, alpha=2e4), 6e-5)]
+    for cond, f in conds:
+        f = jnp.asarray(f)
+        ss = steady_state(PARAMS, cond, f)
+        la, xh, r0 = (float(v) for v in et.table_coordinates(PARAMS, cond, f))
+        L = et.solve_points([la], [xh], [r0])[0]
+        a, w = float(cond.alpha), float(cond.omega)
+        kf = float(cf.kappa(PARAMS, cond, f))
+        jp = 1.0 + kf * a**2 / (a**2 + w**2) * np.exp(L[0])
+        jpp = kf * a * w / (a**2 + w**2) * np.exp(L[1])
+        m_lin = float(cf.m_hat_linear(PARAMS, cond, f))
+        np.testing.assert_allclose(1.0 / jp, float(ss.modulus_ratio), rtol=1e-8)
+        np.testing.assert_allclose(jpp / jp, float(ss.tan_delta), rtol=1e-7)
+        np.testing.assert_allclose(m_lin / np.sqrt(1 + m_lin**2) * np.exp(L[2]), float(ss.m_hat), rtol=1e-7)
+
+
+def test_table_matches_direct_solves_at_random_points():
+    pts = et.random_points(24, seed=2026)
+    ref = et.solve_points(*pts)
+    got = np.stack([np.asarray(v) for v in et.logratios(et.default_table(), *(jnp.asarray(p) for p in pts))[:3]], 1)
+    assert np.max(np.abs(got - ref)) <= L_TOL, np.max(np.abs(got - ref), axis=0)
+
+
+@pytest.mark.parametrize("wave", ["S", "P"])
+def test_physical_observables_match_element_solves(wave):
+    """Softening and m_hat on the shipped grid of drives at the lowest pressure (the most nonlinear
+    points, including x_hat ~ 9 for P waves), table vs forward.element_observables."""
+    cond = reconstructed_condition(wave, 0.071e6)
+    f = jnp.asarray(np.geomspace(1e-6, 1e-4, 6))
+    tab = forward.observables(PARAMS, cond, f, model="nonlinear-table")
+    ode = forward.observables(PARAMS, cond, f, model="nonlinear-ode")
+    assert np.all(np.asarray(tab.result) == 0) and np.all(np.asarray(ode.result) == 0)
+    # 5e-5 in L is 5e-5 relative in kappa r e^L; the direct solves are at rtol 1e-10
+    np.testing.assert_allclose(np.asarray(tab.softening), np.asarray(ode.softening), rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(tab.m_hat), np.asarray(ode.m_hat), rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(tab.compaction), np.asarray(ode.compaction), rtol=3e-4, atol=1e-10)
+
+
+def test_limits_small_drive():
+    cond = reconstructed_condition("S", 0.283e6)
+    tab0 = forward.observables(PARAMS, cond, jnp.asarray(0.0), model="nonlinear-table")
+    assert float(tab0.softening) == 0.0
+    np.testing.assert_allclose(float(tab0.modulus_ratio), float(cf.modulus_ratio(PARAMS, cond, 0.0)), rtol=1e-14)
+    # x_hat ~ 1e-3: the element is linear; the table must give the closed form to O(x_hat)
+    f = jnp.asarray(1e-8)
+    tab = forward.observables(PARAMS, cond, f, model="nonlinear-table")
+    clo = forward.observables(PARAMS, cond, f, model="closed")
+    np.testing.assert_allclose(float(tab.softening), float(clo.softening), rtol=1e-2)
+    np.testing.assert_allclose(float(tab.m_hat), float(clo.m_hat), rtol=1e-3)
+
+
+def test_outside_domain_is_flagged_not_nan():
+    cond = reconstructed_condition("P", 0.071e6)
+    f = jnp.asarray([1e-5, 3e-4, 1e-3])  # x_hat ~ 1; then x_hat ~ 26 and r0 ~ 1.3, x_hat ~ 90: outside
+    ss = et.steady_state(PARAMS, cond, f)
+    assert np.asarray(ss.result).tolist()[0] == 0
+    assert np.all(np.asarray(ss.result)[1:] == RESULT_OUTSIDE_TABLE)
+    assert np.all(np.isfinite(np.asarray(ss.softening))) and np.all(np.isfinite(np.asarray(ss.m_hat)))
+    slow = reconstructed_condition("S", 0.141e6, alpha=10.0)  # alpha / w ~ 3e-4 < 1e-2
+    assert int(et.steady_state(PARAMS, slow, jnp.asarray(1e-6)).result) == RESULT_OUTSIDE_TABLE
+
+
+def test_outside_domain_is_a_rejected_proposal():
+    from numpyro.infer.util import log_density
+
+    from stzjax.calibration.model import build_spec
+    from stzjax.data import load_dataset, reconstructed_path
+
+    spec = build_spec(load_dataset(reconstructed_path()), "nonlinear", alpha_law="free")
+    vals = {"chi0": 0.065, "chi1_S": 0.02, "chi1_P": 0.013, "log10_p0": 31.34, "log10_epsM": 7.28,
+            "sigma_soft": 0.003, "sigma_comp": 3e-6}
+    ok = dict(vals, log10_alpha=jnp.full(spec.data.n_pressures, 5.0))
+    bad = dict(vals, log10_alpha=jnp.full(spec.data.n_pressures, 1.0))  # alpha / w ~ 1e-4: outside
+    lp = lambda v: log_density(spec.model, (), spec.observed, v)[0]  # noqa: E731
+    assert np.isfinite(float(lp(ok)))
+    assert float(lp(bad)) == -np.inf
+
+
+def test_gradients_match_finite_differences():
+    cond = reconstructed_condition("P", 0.141e6)
+    f = jnp.asarray([3e-6, 3e-5, 8e-5])
+
+    def soft(theta):
+        p = STZParams(chi0=theta[0], chi1_P=theta[1])
+        c = eqx.tree_at(lambda c: c.alpha, cond, theta[2])
+        ss = et.steady_state(p, c, f)
+        return jnp.sum(ss.softening * jnp.array([1.0, 2.0, 3.0])) + jnp.sum(ss.m_hat)
+
+    theta = jnp.asarray([0.065, 0.013, float(cond.alpha)])
+    g = np.asarray(jax.grad(soft)(theta))
+    for i in range(3):
+        h = 1e-6 * float(theta[i])
+        e = jnp.zeros(3).at[i].set(h)
+        fd = (float(soft(theta + e)) - float(soft(theta - e))) / (2 * h)
+        np.testing.assert_allclose(g[i], fd, rtol=1e-6, atol=1e-12 / h)
+
+
+def test_grouped_evaluation_equals_per_point():
+    conds = [reconstructed_condition(w, p) for w in "SP" for p in (0.071e6, 0.566e6)]
+    cond = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *conds)
+    group = np.array([0, 0, 1, 2, 3, 3, 1])
+    f = jnp.asarray([1e-6, 5e-5, 2e-5, 1e-4, 3e-6, 9e-5, 1e-4])
+    pts = jax.tree_util.tree_map(lambda x: x[group], cond)
+    a = et.steady_state(PARAMS, cond, f, group=group)
+    b = et.steady_state(PARAMS, pts, f)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-13, atol=1e-16)
