@@ -29,7 +29,8 @@ def _row(name, r, wall):
             "min_ess_tail": d.min_ess_tail, "ok": d.ok,
             "mean_leapfrog_steps": float(r.nuts.extra["num_steps"].mean()),
             "num_warmup": int(r.nuts.mcmc.num_warmup), "num_samples": int(r.nuts.mcmc.num_samples),
-            "num_chains": int(r.nuts.mcmc.num_chains)}
+            "num_chains": int(r.nuts.mcmc.num_chains), "map_log_density": float(r.map.log_density),
+            "element_check": r.element_check}
 
 
 def nonlinear_probe(alpha_law: str, mode: str, element: str = "direct", n_grad: int = 2) -> dict:

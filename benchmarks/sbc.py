@@ -34,8 +34,7 @@ import numpy as np
 
 SBC_NARROW = dict(chi0_loc=0.065, chi0_scale=0.005, chi1_loc=0.015, chi1_scale=0.004, log10_p0_loc=31.3,
                   log10_p0_scale=0.5, log10_epsM_loc=7.3, log10_epsM_scale=0.3, log10_alpha_ref_loc=4.7,
-                  log10_alpha_ref_scale=0.3, alpha_n_loc=0.5, alpha_n_scale=0.1, log10_alpha_loc=4.7,
-                  log10_alpha_scale=0.4)
+                  log10_alpha_ref_scale=0.3, alpha_n_loc=0.5, alpha_n_scale=0.1, alpha_lag_scale=1.0)
 
 
 def main() -> None:
@@ -112,7 +111,7 @@ def main() -> None:
 
         zs, div, ns = jax.vmap(chain)(jax.random.split(key, a.chains))
         zs = jax.tree_util.tree_map(lambda z: z.reshape((-1,) + z.shape[2:])[thin_idx], zs)  # (L, ...)
-        post = jax.vmap(lambda z: constrain_fn(spec.model, (), y, z))(zs)
+        post = jax.vmap(lambda z: constrain_fn(spec.model, (), y, z, return_deterministic=True))(zs)
         return post, jnp.sum(div), jnp.mean(ns)
 
     batched = jax.jit(jax.vmap(one_rep))

@@ -91,9 +91,10 @@ def plot_alpha(res, path: Path, truth: dict | None = None) -> Path:
         ax.plot(p, 10 ** np.asarray(truth["log10_alpha"]), "kx", label="truth (synthetic data)")
     pri = res.spec.priors
     if res.alpha_law == "free":
-        lo, hi = pri.log10_alpha_loc - 2 * pri.log10_alpha_scale, pri.log10_alpha_loc + 2 * pri.log10_alpha_scale
-        ax.axhspan(10 ** lo, 10 ** hi, color="0.9", zorder=-1, label="prior 95% range")
-        ax.set_ylim(10 ** (np.min(hdi) - 1), 10 ** min(hi + 0.2, np.max(hdi) + 1))
+        # the lag prior |w_ref / alpha| ~ HalfNormal(s): 95 % of its alpha lies above w_ref / (1.96 s)
+        ax.plot(p, d.omega_ref / (1.96 * pri.alpha_lag_scale), "-.", color="0.6", lw=0.8,
+                label=r"prior: 95% of $\alpha$ above")
+        ax.set_ylim(10 ** (np.min(hdi) - 1), 10 ** (np.max(hdi) + 1))
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("confining pressure p (MPa)")

@@ -123,3 +123,23 @@ def test_predict_nonlinear_ode_tends_to_closed_form_and_departs_at_large_drive(c
     assert abs(nl["softening"][1] - float(closed[1])) > 0.01
     assert nl["m_hat"][1] < 1.0 < float(cf.m_hat_linear(STZParams(), cond, 1e-4))
     assert nl["result"] == [0, 0]
+
+
+def test_inference_configs_are_valid():
+    """Every shipped TOML config names only keys inference/calibrate.py accepts, and valid choices."""
+    import runpy
+    import tomllib
+    from pathlib import Path
+
+    from stzjax.calibration.model import ALPHA_LAWS, ELEMENTS, MODELS
+
+    root = Path(__file__).resolve().parent.parent / "inference"
+    keys = runpy.run_path(str(root / "calibrate.py"))["KEYS"]
+    configs = sorted(root.glob("*.toml"))
+    assert len(configs) >= 3
+    for path in configs:
+        cfg = tomllib.loads(path.read_text())
+        assert set(cfg) <= keys, (path.name, set(cfg) - keys)
+        assert cfg.get("model", "closed") in MODELS, path.name
+        assert cfg.get("element", "table") in ELEMENTS, path.name
+        assert cfg.get("alpha_law", "power") in ALPHA_LAWS, path.name

@@ -78,6 +78,8 @@ def paper_start(spec: ModelSpec) -> dict:
     d = dict(PAPER_VALUES)
     la = np.log10(np.asarray(reconstructed_alpha(spec.data.pressures)))
     d["log10_alpha"] = la
+    if spec.alpha_law == "free":
+        d["alpha_lag"] = spec.data.omega_ref / 10.0**la
     if spec.alpha_law == "power":
         d["log10_alpha_ref"] = float(np.log10(reconstructed_alpha(spec.data.p_ref)))
         d["alpha_n"] = 0.5
@@ -148,9 +150,10 @@ def fit_map(
     losses = np.where(np.isfinite(losses), losses, np.inf)
     best = int(np.argmin(losses))
     u_best = jax.tree_util.tree_map(np.asarray, unravel(jnp.asarray(xs[best])))
-    # (ODE models: no deterministic sites, i.e. no n_failed, in the MAP values.)
-    values = jax.jit(lambda u: constrain_fn(aux.model, (), kw, u, return_deterministic=aux is spec))(u_best)
-    values = {k: np.asarray(v) for k, v in values.items()}
+    # Deterministic sites (log10_alpha of the free law) from the closed-form twin; its n_failed is not the
+    # ODE model's, so it is dropped there.
+    values = jax.jit(lambda u: constrain_fn(aux.model, (), kw, u, return_deterministic=True))(u_best)
+    values = {k: np.asarray(v) for k, v in values.items() if aux is spec or k != "n_failed"}
     return MAPResult(spec=spec, values=values, unconstrained=u_best, log_density=float(-losses[best]),
                      restart_log_density=-losses, n_restarts=n_restarts, wall_s=time.perf_counter() - t0)
 

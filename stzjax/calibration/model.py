@@ -21,14 +21,18 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
   (p0/p)^(1/6) in 1e4..1e6 and log10 p0 in ~ 29..41 at p ~ 0.1..2 MPa: +-3 covers that.
 * log10 epsM ~ Normal(7, 1.5): compaction ~ Lambda^2 epsM with Lambda ~ 1e-7..1e-6 and a measured
   dV/V ~ 1e-6..1e-4 gives epsM ~ 1e5..1e9.
-* log10(alpha / s^-1) ~ Normal(4.5, 1.5) at every pressure ("free"): alpha = 2 R0 / tau is positive and
-  only its order of magnitude is known (1/tau ~ 1e4 1/s for 0.7 mm glass beads at 0.1 MPa; alpha ~ 1e3 would
-  make alpha/w ~ 0.1 and suppress the softening a hundredfold, alpha ~ 1e7 is ~ 1000 STZ transitions per grain
-  inertial time), so a smooth prior over many decades (95 % in 1.5 .. 7.5). alpha is shared by S and P at one
-  pressure. The closed-form softening depends on alpha only through r = alpha^2 / (alpha^2 + w^2)
-  (mu/mu0 = 1/(1 + kappa r)), the compaction through sqrt(r): where alpha >> w the data only bound alpha from
-  below and the posterior's upper side is this prior's Gaussian tail (the report says so). A smooth tail, unlike
-  the former Uniform(2, 7) wall, gives NUTS no boundary to diverge against.
+* "free" (one alpha per pressure, shared by S and P): sampled as the STZ lag z = w_ref / alpha, a real number
+  with z ~ Normal(0, 5), alpha = w_ref / |z| (w_ref: geometric mean of the drive frequencies at that pressure;
+  log10_alpha is recorded as a deterministic site). Why this parameterization: the closed form sees alpha only
+  through r = alpha^2 / (alpha^2 + w^2) = 1 / (1 + (w/alpha)^2) (mu/mu0 = 1/(1 + kappa r)), the compaction
+  through sqrt(r). Where alpha >> w the data only bound alpha from below, and in log alpha that bound is a
+  super-exponential wall (1 - r ~ exp(-2 ln(alpha/w))) next to a flat, prior-dominated tail: with log10 alpha ~
+  Normal(4.5, 1.5) NUTS gave 503 divergences and R-hat 1.38 on the shipped data. In z the likelihood is smooth
+  through z = 0 (alpha -> infinity, r -> 1) and the geometry is near-Gaussian: 0 divergences. The prior itself:
+  |z| = w tau_STZ-like phase lag is half-normal with scale 5, i.e. alpha/w > 0.1 with 95 % probability (alpha ~
+  0.1 w would already suppress the softening a hundredfold; 1/tau ~ 1e4 1/s for 0.7 mm glass beads at 0.1 MPa
+  against w ~ 3e4 .. 1e5 rad/s) and an e^-ln(alpha/w) tail towards alpha >> w, where the data bound alpha
+  from below only (the report says so). The sign of z is not identified: summaries use log10_alpha.
 * "power": log10 alpha_i ~ Normal(log10 alpha_ref - n log10(p_i / p_ref), tau) (centred), p_ref the geometric
   mean of the pressures (decorrelates alpha_ref and n), log10 alpha_ref ~ Normal(4.5, 1), n ~ Normal(0.5, 0.5)
   and a FIXED scatter tau = 0.02 dex (Priors.alpha_scatter): the power law is a soft constraint that lets each
@@ -128,8 +132,7 @@ class Priors:
     log10_p0_scale: float = 3.0
     log10_epsM_loc: float = 7.0
     log10_epsM_scale: float = 1.5
-    log10_alpha_loc: float = 4.5
-    log10_alpha_scale: float = 1.5
+    alpha_lag_scale: float = 5.0
     log10_alpha_ref_loc: float = 4.5
     log10_alpha_ref_scale: float = 1.0
     alpha_n_loc: float = 0.5
@@ -165,7 +168,7 @@ class Priors:
             f"chi1_S, chi1_P ~ TruncatedNormal({self.chi1_loc}, {self.chi1_scale}) on [0, {self.chi1_high}]",
             f"log10(p0/Pa) ~ Normal({self.log10_p0_loc}, {self.log10_p0_scale})",
             f"log10 epsM ~ Normal({self.log10_epsM_loc}, {self.log10_epsM_scale})",
-            f"free: log10(alpha/s^-1) ~ Normal({self.log10_alpha_loc}, {self.log10_alpha_scale}) per pressure",
+            f"free: w_ref / alpha ~ Normal(0, {self.alpha_lag_scale}) per pressure (alpha = w_ref / |z|)",
             f"power: log10 alpha_i ~ Normal(log10 alpha_ref - n log10(p_i/p_ref), {self.alpha_scatter}) (fixed scatter, "
             f"dex), log10 alpha_ref ~ Normal({self.log10_alpha_ref_loc}, {self.log10_alpha_ref_scale}), "
             f"n ~ Normal({self.alpha_n_loc}, {self.alpha_n_scale})",
@@ -218,6 +221,12 @@ class CalibrationData:
     @property
     def p_ref(self) -> float:
         return float(np.exp(np.mean(np.log(self.pressures))))
+
+    @property
+    def omega_ref(self) -> np.ndarray:
+        """(n_p,) geometric mean of the drive angular frequencies (rad/s) of the conditions at each pressure."""
+        return np.array([np.exp(np.mean(np.log(self.cond_omega[self.cond_pidx == i])))
+                         for i in range(self.n_pressures)])
 
     def conditions(self, alpha_per_pressure):
         """Batched Condition (k,) for traced alpha (1/s) per pressure."""
@@ -458,12 +467,19 @@ def global_parameters(priors: Priors) -> STZParams:
                      epsM=10.0 ** d["log10_epsM"])
 
 
-def alpha_per_pressure(priors: Priors, pressures: np.ndarray, alpha_law: str):
-    """log10(alpha / s^-1) at every pressure, shape (n_p,): free, or a power law + scatter."""
+#: |z| is floored here (alpha / w_ref <= 1e6): beyond, r = 1 to 1e-12 and alpha**2 could overflow.
+ALPHA_LAG_FLOOR = 1e-6
+
+
+def alpha_per_pressure(priors: Priors, pressures: np.ndarray, alpha_law: str, omega_ref: np.ndarray | None = None):
+    """log10(alpha / s^-1) at every pressure, shape (n_p,): free (through the lag z = omega_ref / alpha, see
+    the module docstring; omega_ref (n_p,) rad/s), or a power law + scatter."""
     n_p = len(pressures)
     if alpha_law == "free":
         with numpyro.plate("pressure", n_p):
-            return numpyro.sample("log10_alpha", dist.Normal(priors.log10_alpha_loc, priors.log10_alpha_scale))
+            z = numpyro.sample("alpha_lag", dist.Normal(0.0, priors.alpha_lag_scale))
+        la = jnp.log10(jnp.asarray(omega_ref)) - jnp.log10(jnp.maximum(jnp.abs(z), ALPHA_LAG_FLOOR))
+        return numpyro.deterministic("log10_alpha", la)
     p_ref = float(np.exp(np.mean(np.log(pressures))))
     a_ref = numpyro.sample("log10_alpha_ref", dist.Normal(priors.log10_alpha_ref_loc, priors.log10_alpha_ref_scale))
     n = numpyro.sample("alpha_n", dist.Normal(priors.alpha_n_loc, priors.alpha_n_scale))
@@ -496,7 +512,7 @@ def stz_model(spec: ModelSpec, y_soft=None, y_comp=None):
     """Joint model of all softening curves (every pressure, S and P) and the compaction curves."""
     data, priors = spec.data, spec.priors
     params = global_parameters(priors)
-    log10_alpha = alpha_per_pressure(priors, data.pressures, spec.alpha_law)
+    log10_alpha = alpha_per_pressure(priors, data.pressures, spec.alpha_law, data.omega_ref)
     cond = data.conditions(10.0 ** log10_alpha)
     soft, comp, ok = spec.forward(params, cond, jnp.asarray(data.f), group=data.cond_idx)
     n_failed = numpyro.deterministic("n_failed", jnp.sum(~ok))

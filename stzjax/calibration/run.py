@@ -63,7 +63,9 @@ def prior_draws(spec: ModelSpec, num_samples: int = 4000, seed: int = 0) -> dict
     """Prior draws of every latent/deterministic parameter (closed form: the forward model does not
     change the prior, and it is never solved here)."""
     closed = ModelSpec(spec.data, make_forward("closed"), spec.priors, spec.alpha_law)
-    pred = Predictive(closed.model, num_samples=num_samples, return_sites=latent_sites(closed))
+    sites = latent_sites(closed)
+    pred = Predictive(closed.model, num_samples=num_samples, return_sites=sites + ["log10_alpha"] * (
+        "log10_alpha" not in sites))
     d = jax.jit(lambda k: pred(k, y_soft=None, y_comp=None))(jax.random.PRNGKey(seed + 7))
     return {k: np.asarray(v) for k, v in d.items()}
 
