@@ -628,6 +628,39 @@ NB04 = [
     $\epsilon_M$ at the mode of their priors (0.015 and $10^7$): the data carry no information on them, and a NUTS run
     on this folder would return their priors. Add the curves that constrain a parameter before reading its value.
     '''),
+    md(r'''
+    ## The nonlinear model (the element's table)
+
+    `model="nonlinear"` replaces the closed form by the periodic steady state of the nonlinear STZ element (Eqs. 4-5),
+    read from its Chebyshev table (`stzjax.element_table`, error $\le 2\times10^{-5}$ against direct diffrax solves;
+    direct solves at every NUTS step would take days). After sampling, `run_calibration` re-solves every data point
+    directly at the posterior median and reports the largest difference.
+
+    The shipped data were made by the **closed form**, which at the largest drives softens much more than the
+    nonlinear element (P waves at 0.071 MPa, $\hat f = 10^{-4}$: about $-30\,\%$ against $-2.5\,\%$). The nonlinear
+    model cannot follow those points, so its posterior is pulled off the values that made the data: a model
+    mismatch that the MAP log densities make plain, not a sampler failure (the tests recover the truth with the
+    nonlinear model on data made by the element).
+    '''),
+    code('''
+    res_nl = run_calibration(None, model="nonlinear", out_dir=out_dir / "nonlinear", alpha_law="power", seed=0,
+                             progress_bar=False, verbose=False, figures=False, **settings)
+    print(res_nl.diagnostics.text())
+    print("timings (s):", {k: round(v, 1) for k, v in res_nl.timings.items()})
+    chk = res_nl.element_check
+    print(f"table vs direct element solves at the posterior median ({chk['n_points']} points): "
+          f"max |d softening| {chk['max_abs_softening']:.2e} ({chk['max_softening_in_sd']:.4f} noise sd), "
+          f"max |d compaction| {chk['max_abs_compaction']:.2e}")
+    print(f"MAP log density: closed form {res.map.log_density:.1f}, nonlinear element {res_nl.map.log_density:.1f}")
+    '''),
+    code(r'''
+    rows = []
+    for name in ("chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM", "log10_alpha_ref", "alpha_n"):
+        c, n = res.nuts.samples[name].reshape(-1), res_nl.nuts.samples[name].reshape(-1)
+        rows.append({"parameter": name, "value that made the data": truth[name], "closed form: mean": c.mean(),
+                     "closed form: sd": c.std(), "nonlinear: mean": n.mean(), "nonlinear: sd": n.std()})
+    display(fmt(pd.DataFrame(rows).set_index("parameter"), default="{:.4g}"))
+    '''),
 ]
 
 

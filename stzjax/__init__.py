@@ -1,8 +1,8 @@
 """stzjax: STZ model of acoustic softening and compaction of granular packs, in JAX.
 
 Modules: params, closed_form, forward, fidelity, data (imported here); element, solve,
-harmonics, resonator, calibration, report, scenes (import them by name: they pull in diffrax,
-optimistix or numpyro).
+harmonics, element_table, resonator, calibration, report, scenes (import them by name: they pull in
+diffrax, optimistix or numpyro).
 
 Importing stzjax turns on float64 (`jax_enable_x64`): the observables are differences of
 order 1e-6 between numbers of order 1, and the ODE tolerances go to 1e-12.

@@ -49,7 +49,8 @@ from jax import Array
 from . import closed_form as cf
 from .element import TWO_PI, ElementArgs, deviation_m, deviation_vector_field
 from .params import Condition, STZParams
-from .solve import DEFAULT_MAX_STEPS_PERIOD, N_GRID, RESULT_OK, RESULT_OUTSIDE_TABLE, _first_failure, _shoot
+from .solve import (DEFAULT_MAX_STEPS_PERIOD, N_GRID, RESULT_NONFINITE, RESULT_OK, RESULT_OUTSIDE_TABLE, _first_failure,
+                    _shoot)
 
 TABLE_PATH = Path(__file__).with_name("element_table.npz")
 LOG10_AW = (-2.0, 4.0)
@@ -98,7 +99,7 @@ def solve_logratios(log10_aw, x_hat, r0, solver, controller, max_steps: int = DE
     vals = jnp.stack([ic / (a * x_hat * math.pi * a / den), is_ / (a * x_hat * 2 * math.pi**2 / den), out["ext"]])
     ok = (out["code"] == RESULT_OK) & jnp.all(vals > 0)
     logs = jnp.where(ok, jnp.log(jnp.where(ok, vals, 1.0)), 0.0)
-    code = jnp.where(ok, RESULT_OK, _first_failure(out["code"], jnp.asarray(4)))
+    code = jnp.where(ok, RESULT_OK, _first_failure(out["code"], jnp.asarray(RESULT_NONFINITE)))
     return logs[0], logs[1], logs[2], code, out["stats"][0]
 
 

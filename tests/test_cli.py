@@ -123,6 +123,13 @@ def test_predict_nonlinear_ode_tends_to_closed_form_and_departs_at_large_drive(c
     assert abs(nl["softening"][1] - float(closed[1])) > 0.01
     assert nl["m_hat"][1] < 1.0 < float(cf.m_hat_linear(STZParams(), cond, 1e-4))
     assert nl["result"] == [0, 0]
+    # The element's table gives the same numbers (stzjax.element_table: error <= 5e-5 relative).
+    code, out, _ = run_cli(capsys, "predict", "--wave", "S", "--p-MPa", "0.141", "--f", "1e-7", "1e-4",
+                           "--model", "nonlinear-table", "--json")
+    tab = json.loads(out)
+    assert code == 0 and tab["result"] == [0, 0]
+    np.testing.assert_allclose(tab["softening"], nl["softening"], rtol=1e-4)
+    np.testing.assert_allclose(tab["m_hat"], nl["m_hat"], rtol=1e-4)
 
 
 def test_inference_configs_are_valid():
