@@ -112,8 +112,9 @@ def test_outside_domain_is_a_rejected_proposal():
     spec = build_spec(load_dataset(reconstructed_path()), "nonlinear", alpha_law="free")
     vals = {"chi0": 0.065, "chi1_S": 0.02, "chi1_P": 0.013, "log10_p0": 31.34, "log10_epsM": 7.28,
             "sigma_soft": 0.003, "sigma_comp": 3e-6}
-    ok = dict(vals, log10_alpha=jnp.full(spec.data.n_pressures, 5.0))
-    bad = dict(vals, log10_alpha=jnp.full(spec.data.n_pressures, 1.0))  # alpha / w ~ 1e-4: outside
+    w_ref = jnp.asarray(spec.data.omega_ref)
+    ok = dict(vals, alpha_lag=w_ref / 1e5)  # the free law samples the lag w_ref / alpha
+    bad = dict(vals, alpha_lag=w_ref / 10.0)  # alpha / w ~ 1e-4: outside
     lp = lambda v: log_density(spec.model, (), spec.observed, v)[0]  # noqa: E731
     assert np.isfinite(float(lp(ok)))
     assert float(lp(bad)) == -np.inf
