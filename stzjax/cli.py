@@ -158,7 +158,7 @@ def cmd_calibrate(args) -> int:
 
     ds = _dataset_arg(args.dataset)
     _check_calibration_args(args, ds)
-    res = run_calibration(ds.path, model=args.model, out_dir=args.out, num_warmup=args.warmup,
+    res = run_calibration(ds, model=args.model, out_dir=args.out, num_warmup=args.warmup,
                           num_samples=args.samples, num_chains=args.chains, seed=args.seed,
                           alpha_law=args.alpha_law, progress_bar=args.progress, element=args.element)
     print(f"report: {Path(args.out) / 'report.md'}")

@@ -52,6 +52,7 @@ from .params import (
     STZParams,
     reconstructed_alpha,
     reconstructed_v0,
+    take_rows,
 )
 
 __all__ = [
@@ -795,10 +796,6 @@ def _params_dict(params: STZParams) -> dict:
     return {f.name: float(getattr(params, f.name)) for f in dataclasses.fields(params)}
 
 
-def _point_conditions(cond: Condition, idx: np.ndarray) -> Condition:
-    return jax.tree_util.tree_map(lambda x: x[idx], cond)
-
-
 def _grid(f, name: str) -> list[float]:
     f = sorted(float(x) for x in np.atleast_1d(np.asarray(f, dtype=float)))
     if not f or not all(0 < x < 1 and math.isfinite(x) for x in f) or len(set(f)) != len(f):
@@ -934,7 +931,7 @@ def generate_synthetic(
         if len(idx) == 0:
             tables[fam] = None
             continue
-        model = np.asarray(fn(params, _point_conditions(cond, idx), jnp.asarray(f)), dtype=float)
+        model = np.asarray(fn(params, take_rows(cond, idx), jnp.asarray(f)), dtype=float)
         value = model + float(sd) * rng.standard_normal(len(idx))
         sigma = _fmt_float(sd if sd > 0 else math.nan)
         rows = [(i + 1, {"wave": str(conditions.wave[ci]), "p_MPa": _mpa_text(conditions.p[ci]),

@@ -87,6 +87,17 @@ def amplitude(f) -> Array:
     return jnp.maximum(f, F_FLOOR)
 
 
+def saturated_scale(m_lin):
+    """m_lin / sqrt(1 + m_lin^2): the scale of the nonlinear m (|m| <= 1) for a linear amplitude m_lin."""
+    return m_lin / jnp.sqrt(1.0 + m_lin**2)
+
+
+def compress_amplitude(m_ph):
+    """Re(m_ph) with the amplitude |m_ph| compressed to tanh|m_ph| (a nonlinear Newton start, |m| <= 1)."""
+    amp = jnp.abs(m_ph)
+    return jnp.real(m_ph) * jnp.where(amp > 1e-8, jnp.tanh(amp) / jnp.maximum(amp, 1e-8), 1.0)
+
+
 def element_args(params: STZParams, cond: Condition, f, model: str = "nonlinear") -> ElementArgs:
     """Coefficients of the nondimensional element at drive f (chi = closed_form.chi(f), fixed)."""
     fa = amplitude(f)
@@ -98,7 +109,7 @@ def element_args(params: STZParams, cond: Condition, f, model: str = "nonlinear"
     s0 = params.s0_over_p * cond.p
     a = TWO_PI * cond.alpha / cond.omega
     m_lin = x_hat * cond.alpha / jnp.sqrt(cond.alpha**2 + cond.omega**2)
-    m_scale = m_lin if model == "linear" else m_lin / jnp.sqrt(1.0 + m_lin**2)
+    m_scale = m_lin if model == "linear" else saturated_scale(m_lin)
     return ElementArgs(a=a, x_hat=x_hat, K=K, r0=s_hat / s0, m_scale=jax.lax.stop_gradient(m_scale))
 
 
@@ -221,10 +232,7 @@ def initial_guess(params: STZParams, cond: Condition, f, model: str, drive: str,
     the Newton starting point of the shooting solve."""
     _, sig_strain, m_stress, m_strain = linear_phasors(params, cond, f)
     m_ph = m_stress if drive == "stress" else m_strain
-    m0 = jnp.real(m_ph)
-    if model == "nonlinear":
-        amp = jnp.abs(m_ph)
-        m0 = m0 * jnp.where(amp > 1e-8, jnp.tanh(amp) / jnp.maximum(amp, 1e-8), 1.0)
+    m0 = compress_amplitude(m_ph) if model == "nonlinear" else jnp.real(m_ph)
     u0 = m0 / args.m_scale
     if drive == "stress":
         return jnp.stack([u0])

@@ -33,6 +33,7 @@ with its accuracy against direct solves at random points of the domain).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import time
@@ -47,8 +48,9 @@ import optimistix as optx
 from jax import Array
 
 from . import closed_form as cf
-from .element import TWO_PI, ElementArgs, deviation_m, deviation_vector_field
-from .params import Condition, STZParams
+from .element import (TWO_PI, X_CLIP, ElementArgs, compress_amplitude, deviation_m, deviation_vector_field,
+                      saturated_scale)
+from .params import Condition, STZParams, take_rows
 from .solve import (DEFAULT_MAX_STEPS_PERIOD, N_GRID, RESULT_NONFINITE, RESULT_OK, RESULT_OUTSIDE_TABLE, _first_failure,
                     _shoot)
 
@@ -65,9 +67,6 @@ NODE_RTOL = 1e-10
 
 
 # ----------------------------------------------------------------------------- direct solve
-def _nondim_args(a, x_hat, r0) -> ElementArgs:
-    m_lin = x_hat * a / jnp.sqrt(a**2 + TWO_PI**2)
-    return ElementArgs(a=a, x_hat=x_hat, K=jnp.ones_like(a), r0=r0, m_scale=m_lin / jnp.sqrt(1.0 + m_lin**2))
 
 
 def node_solver(regime: str, rtol: float = NODE_RTOL):
@@ -87,10 +86,9 @@ def solve_logratios(log10_aw, x_hat, r0, solver, controller, max_steps: int = DE
     scalar inputs (vmap for batches), x_hat > 0. I_lin: the linear element's projections,
     I_c_lin = a x_hat pi a / (a^2 + 4 pi^2), I_s_lin = a x_hat 2 pi^2 / (a^2 + 4 pi^2)."""
     a = TWO_PI * 10.0**log10_aw
-    args = _nondim_args(a, x_hat, r0)
-    # Newton start: the linear orbit's m(0) = -x_hat 2 pi a / (a^2 + 4 pi^2), amplitude compressed to tanh.
-    m_lin = x_hat * a / jnp.sqrt(a**2 + TWO_PI**2)
-    m0 = -x_hat * TWO_PI * a / (a**2 + TWO_PI**2) * jnp.tanh(m_lin) / m_lin
+    m_ph = 1j * x_hat * a / (a - 1j * TWO_PI)  # linear m phasor at drive sin(2 pi tau) (element.linear_phasors)
+    args = ElementArgs(a=a, x_hat=x_hat, K=jnp.ones_like(a), r0=r0, m_scale=saturated_scale(jnp.abs(m_ph)))
+    m0 = compress_amplitude(m_ph)  # Newton start: the linear orbit's m(0), amplitude compressed to tanh
     cfg = dict(solver=solver, controller=controller, max_steps=max_steps)
     out = _shoot(deviation_vector_field(), args, jnp.stack([-m0 / args.m_scale]), 2, deviation_m, cfg,
                  dfx.RecursiveCheckpointAdjoint(), 1e-6, 16, N_GRID, 1e-7)
@@ -103,20 +101,15 @@ def solve_logratios(log10_aw, x_hat, r0, solver, controller, max_steps: int = DE
     return logs[0], logs[1], logs[2], code, out["stats"][0]
 
 
-@jax.jit
-def _solve_batch_nonstiff(la, xh, rh):
-    s, c = node_solver("nonstiff")
-    return jax.vmap(lambda *z: solve_logratios(*z, s, c))(la, xh, rh)
-
-
-@jax.jit
-def _solve_batch_stiff(la, xh, rh):
-    s, c = node_solver("stiff")
+@functools.partial(jax.jit, static_argnames="regime")
+def _solve_batch(la, xh, rh, regime):
+    s, c = node_solver(regime)
     return jax.vmap(lambda *z: solve_logratios(*z, s, c))(la, xh, rh)
 
 
 def node_stiffness(log10_aw, x_hat):
-    return 10.0 ** np.asarray(log10_aw) * np.cosh(np.minimum(np.asarray(x_hat), 50.0))
+    """element.stiffness_ratio in table coordinates (numpy)."""
+    return 10.0 ** np.asarray(log10_aw) * np.cosh(np.minimum(np.asarray(x_hat), X_CLIP))
 
 
 def solve_points(log10_aw, x_hat, r0, batch: int = 128, verbose: bool = False) -> np.ndarray:
@@ -132,8 +125,8 @@ def solve_points(log10_aw, x_hat, r0, batch: int = 128, verbose: bool = False) -
         idx = order[start:start + batch]
         n = idx.size
         pad = np.concatenate([idx, np.full(batch - n, idx[-1])])  # static shapes: one compile per solver
-        fn = _solve_batch_stiff if stiff[idx].max() > NODE_STIFF_THRESHOLD else _solve_batch_nonstiff
-        lc, ls, lm, code, _ = fn(jnp.asarray(la[pad]), jnp.asarray(xh[pad]), jnp.asarray(rh[pad]))
+        regime = "stiff" if stiff[idx].max() > NODE_STIFF_THRESHOLD else "nonstiff"
+        lc, ls, lm, code, _ = _solve_batch(jnp.asarray(la[pad]), jnp.asarray(xh[pad]), jnp.asarray(rh[pad]), regime)
         out[idx] = np.stack([np.asarray(lc), np.asarray(ls), np.asarray(lm)], axis=1)[:n]
         codes[idx] = np.asarray(code)[:n]
         if verbose:
@@ -209,14 +202,10 @@ def table_info(path=TABLE_PATH) -> dict:
         return json.loads(str(z["info"]))
 
 
-_TABLE: ElementTable | None = None
-
-
+@functools.cache
 def default_table() -> ElementTable:
-    global _TABLE
-    if _TABLE is None:
-        _TABLE = load_table()
-    return _TABLE
+    """The shipped table, loaded once."""
+    return load_table()
 
 
 def logratios(table: ElementTable, log10_aw, x_hat, r0, group=None):
@@ -278,8 +267,7 @@ def steady_state(params: STZParams, cond: Condition, f, table: ElementTable | No
     point (shape (n,)), point i belonging to condition group[i] (logratios: cheaper for many points)."""
     table = default_table() if table is None else table
     f = jnp.asarray(f, dtype=float)
-    pts = cond if group is None else jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x)[jnp.asarray(group)] if jnp.ndim(x) else x, cond)
+    pts = take_rows(cond, group)
     _, xh, r0 = table_coordinates(params, pts, f)
     lc, ls, lm, inside = logratios(table, jnp.log10(cond.alpha / cond.omega), xh, r0, group)
     a, w = pts.alpha, pts.omega
@@ -288,7 +276,7 @@ def steady_state(params: STZParams, cond: Condition, f, table: ElementTable | No
     jp = 1.0 + kf * r * jnp.exp(lc)  # modulus0 J' = 1 + qc / pi
     jpp = kf * (a * w / (a**2 + w**2)) * jnp.exp(ls)  # modulus0 J'' = qs / pi
     m_lin = cf.m_hat_linear(params, pts, f)
-    m_hat = m_lin / jnp.sqrt(1.0 + m_lin**2) * jnp.exp(lm)
+    m_hat = saturated_scale(m_lin) * jnp.exp(lm)
     code = jnp.where(inside, RESULT_OK, RESULT_OUTSIDE_TABLE).astype(jnp.int32)
     return TableSteadyState(
         modulus_ratio=1.0 / jp,

@@ -43,19 +43,24 @@ def check_model(model: str) -> str:
     return model
 
 
-def closed_observables(params: STZParams, cond: Condition, f) -> Observables:
-    f = jnp.asarray(f, dtype=float)
-    m_hat = cf.m_hat_linear(params, cond, f)
-    ratio = cf.modulus_ratio(params, cond, f)
+def _observables(params: STZParams, cond: Condition, f, modulus_ratio, softening, m_hat, result) -> Observables:
+    """Observables from a model's modulus ratio, softening and m_hat (chi, x_hat, compaction follow)."""
     return Observables(
         chi=cf.chi(params, cond, f),
         x_hat=cf.x_hat(params, cond, f),
-        modulus_ratio=ratio,
-        softening=cf.softening(params, cond, f),
+        modulus_ratio=modulus_ratio,
+        softening=softening,
         m_hat=m_hat,
         compaction=cf.compaction_from_m_hat(params, cond, f, m_hat),
-        result=jnp.zeros(jnp.shape(ratio), dtype=jnp.int32),
+        result=result,
     )
+
+
+def closed_observables(params: STZParams, cond: Condition, f) -> Observables:
+    f = jnp.asarray(f, dtype=float)
+    ratio = cf.modulus_ratio(params, cond, f)
+    return _observables(params, cond, f, ratio, cf.softening(params, cond, f), cf.m_hat_linear(params, cond, f),
+                        jnp.zeros(jnp.shape(ratio), dtype=jnp.int32))
 
 
 def observables(params: STZParams, cond: Condition, f, model: str = "closed") -> Observables:
@@ -75,15 +80,7 @@ def table_observables(params: STZParams, cond: Condition, f) -> Observables:
 
     f = jnp.asarray(f, dtype=float)
     ss = element_table.steady_state(params, cond, f)
-    return Observables(
-        chi=cf.chi(params, cond, f),
-        x_hat=cf.x_hat(params, cond, f),
-        modulus_ratio=ss.modulus_ratio,
-        softening=ss.softening,
-        m_hat=ss.m_hat,
-        compaction=cf.compaction_from_m_hat(params, cond, f, ss.m_hat),
-        result=ss.result,
-    )
+    return _observables(params, cond, f, ss.modulus_ratio, ss.softening, ss.m_hat, ss.result)
 
 
 def element_observables(params: STZParams, cond: Condition, f, model: str = "nonlinear", **solve_kw) -> Observables:
@@ -106,13 +103,5 @@ def element_observables(params: STZParams, cond: Condition, f, model: str = "non
         one = lambda c, fi: steady_state(params, c, fi, model=model, drive="stress", **solve_kw)  # noqa: E731
         ss = jax.vmap(one)(jax.tree_util.tree_map(flat, cond), flat(f))
         ss = jax.tree_util.tree_map(lambda x: x.reshape(shape), ss)
-    ratio0 = cf.modulus_ratio(params, cond, 0.0)
-    return Observables(
-        chi=cf.chi(params, cond, f),
-        x_hat=cf.x_hat(params, cond, f),
-        modulus_ratio=ss.modulus_ratio,
-        softening=ss.modulus_ratio / ratio0 - 1.0,
-        m_hat=ss.m_hat,
-        compaction=cf.compaction_from_m_hat(params, cond, f, ss.m_hat),
-        result=ss.result,
-    )
+    softening = ss.modulus_ratio / cf.modulus_ratio(params, cond, 0.0) - 1.0
+    return _observables(params, cond, f, ss.modulus_ratio, softening, ss.m_hat, ss.result)

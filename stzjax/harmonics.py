@@ -18,7 +18,6 @@ import math
 
 import jax
 import jax.numpy as jnp
-from jax import Array
 
 PI = math.pi
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -81,9 +82,14 @@ class Condition(eqx.Module):
         """Unperturbed wave speed sqrt(modulus0 / rho), m/s."""
         return jnp.sqrt(self.modulus0 / self.rho)
 
-    @property
-    def omega_over_alpha(self) -> Array:
-        return self.omega / self.alpha
+
+
+def take_rows(cond: Condition, idx) -> Condition:
+    """cond with every array leaf indexed by idx (rows of a batched Condition; scalar leaves, shared by all
+    rows, unchanged). idx=None returns cond."""
+    if idx is None:
+        return cond
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx] if jnp.ndim(x) else x, cond)
 
 
 def wave_code(wave: str) -> float:

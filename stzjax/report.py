@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibration.diagnostics import ALPHA_OVER_W_BOUNDED, ESS_MIN, RHAT_MAX
+from .calibration.diagnostics import ALPHA_OVER_W_BOUNDED, ESS_MIN, RHAT_MAX, hdi as hdi_of
 from .calibration.model import GLOBAL_SITES, LABELS
 
 
@@ -67,9 +67,7 @@ def plot_alpha(res, path: Path, truth: dict | None = None) -> Path:
     d = res.spec.data
     la = res.nuts.samples["log10_alpha"].reshape(-1, d.n_pressures)
     med = np.median(la, 0)
-    import arviz as az
-
-    hdi = np.asarray(az.hdi(la[None], hdi_prob=0.94))  # (n_p, 2)
+    hdi = hdi_of(la)  # (n_p, 2), 94 %
     p = d.pressures / 1e6
     rows = {r["parameter"]: r for r in res.identifiability}
     bounded = np.array(["bounded" in rows.get(f"log10_alpha[{i}]", rows.get("log10_alpha", {})).get("verdict", "")
@@ -174,7 +172,7 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
               f"tail min {diag.min_ess_tail:.0f} (threshold {ESS_MIN})",
               f"- failed forward solves: {diag.n_solver_failures} accepted draws; posterior-predictive pass: "
               + ", ".join(f"{k} {v['n_failed']}/{v['n_evaluated']}" for k, v in res.curves.items()),
-              f"- timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in res.timings.items()), ""]
+              "- timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in res.timings.items()), ""]
     chk = getattr(res, "element_check", None)
     if chk is not None:
         lines += ["## Element table check", "",

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from . import closed_form as cf
-from .element import TWO_PI, amplitude, check_model_drive, element_args, stz_rates
+from .element import TWO_PI, amplitude, check_model_drive, compress_amplitude, element_args, stz_rates
 from .params import Condition, STZParams
 from .solve import (
     DEFAULT_ATOL,
@@ -151,10 +151,7 @@ def _linear_guess(params, cond_w, f, model, el, Fn, r):
     Gp = Qp - Ep
     lag = cond_w.alpha / (cond_w.alpha - 1j * cond_w.omega)
     mp = lag * el.x_hat * Ep
-    m0 = jnp.real(mp)
-    if model == "nonlinear":
-        a_ = jnp.abs(mp)
-        m0 = m0 * jnp.where(a_ > 1e-8, jnp.tanh(a_) / jnp.maximum(a_, 1e-8), 1.0)
+    m0 = compress_amplitude(mp) if model == "nonlinear" else jnp.real(mp)
     return jnp.stack([jnp.real(Qp), TWO_PI * jnp.imag(Qp), m0 / el.m_scale, jnp.real(Gp)])
 
 

@@ -105,6 +105,16 @@ class SolveError(RuntimeError):
     """A steady-state solve failed; the message names each failed condition and the reason."""
 
 
+def check_result_codes(codes, where: str) -> None:
+    """Raise SolveError with the solver's messages if any result code is not 0 (for callers that must never
+    plot or use a placeholder value, e.g. the scenes). `where` names the computation."""
+    codes = np.asarray(codes)
+    bad = codes != RESULT_OK
+    if np.any(bad):
+        raise SolveError(f"{where}: {int(bad.sum())} solves failed: "
+                         + "; ".join(describe_result(c) for c in sorted(set(codes[bad].tolist()))))
+
+
 # ----------------------------------------------------------------------------- defaults
 DEFAULT_RTOL = 1e-10
 DEFAULT_ATOL = 1e-12
@@ -275,7 +285,7 @@ def _shoot(vf, args, dyn_guess, n_aux, ext, cfg, adjoint, newton_tol, newton_max
 
     Returns dict: y0 (dynamic start state, differentiable), y_half (full state at tau = 1/2 from a
     start with zero auxiliary states), ext (max over the period of the observable `ext`, or None),
-    stats [steps, rejected], code, newton_steps."""
+    stats [steps, rejected], code."""
     n_dyn = dyn_guess.shape[0]
     n_state = n_dyn + n_aux
     avf = _augmented(vf, n_state, n_dyn)
@@ -309,7 +319,7 @@ def _shoot(vf, args, dyn_guess, n_aux, ext, cfg, adjoint, newton_tol, newton_max
     y_g = jax.lax.stop_gradient(dyn_guess)
     init = (jnp.asarray(0), y_g, jnp.zeros((n_grid + 1, n_state)), jnp.asarray(jnp.inf),
             jnp.zeros(2, jnp.int32), jnp.asarray(RESULT_OK))
-    k, y_star, samples, dn, st_n, code_n = jax.lax.while_loop(cond, body, init)
+    _, y_star, samples, dn, st_n, code_n = jax.lax.while_loop(cond, body, init)
     y_star = jax.lax.stop_gradient(jnp.where(jnp.all(jnp.isfinite(y_star)), y_star, y_g))
     code_n = jnp.where((code_n == RESULT_OK) & (dn > newton_tol), RESULT_ROOT_FAILED, code_n)
 
@@ -346,7 +356,7 @@ def _shoot(vf, args, dyn_guess, n_aux, ext, cfg, adjoint, newton_tol, newton_max
     code_p = jnp.where(dy_ok, RESULT_OK, RESULT_ROOT_FAILED)
     return dict(
         y0=y_star + dy, y_half=y_half, ext=ext_val,
-        stats=st_n + st_o, code=_first_failure(code_n, code_o, code_p), newton_steps=k,
+        stats=st_n + st_o, code=_first_failure(code_n, code_o, code_p),
     )
 
 
@@ -355,7 +365,7 @@ def _transient(vf, args, y_init, n_periods, n_aux, ext, cfg, cfg_long, adjoint, 
     projections (auxiliary states reset to 0). The extremum times of component `ext` are located on
     the second-to-last period (periodic to the transient residual) and stepped to exactly in the last.
 
-    Returns dict: y_start (state at the start of the last period), y_end (full state at its end),
+    Returns dict: y_end (full state at the end of the last period),
     ext (half of max - min of component ext over the last period, or None), stats, code."""
     n_dyn = y_init.shape[0] - n_aux
     N = jnp.asarray(n_periods, dtype=float)
@@ -384,7 +394,7 @@ def _transient(vf, args, y_init, n_periods, n_aux, ext, cfg, cfg_long, adjoint, 
         v_max = jnp.where(first_is_max, vert[0], vert[1])
         v_min = jnp.where(first_is_max, vert[1], vert[0])
         ext_amp = 0.5 * (v_max - v_min)
-    return dict(y_start=y_b0, y_end=ys_b[-1], ext=ext_amp, stats=st_a + st_b, code=_first_failure(code_a, code_b))
+    return dict(y_end=ys_b[-1], ext=ext_amp, stats=st_a + st_b, code=_first_failure(code_a, code_b))
 
 
 def default_transient_periods(cond: Condition) -> Array:
@@ -618,7 +628,8 @@ def loop(params: STZParams, cond: Condition, f, *, model: str = "nonlinear", dri
 __all__ = [
     "RESULT_MAX_STEPS", "RESULT_NONFINITE", "RESULT_OK", "RESULT_OUTSIDE_TABLE", "RESULT_ROOT_FAILED",
     "RESULT_SOLVER_FAILED",
-    "STIFF_THRESHOLD", "SolveError", "SteadyState", "check_result", "choose_regime", "choose_solver",
+    "STIFF_THRESHOLD", "SolveError", "SteadyState", "check_result", "check_result_codes", "choose_regime",
+    "choose_solver",
     "default_controller", "default_solver",
     "default_transient_periods", "describe_result", "loop", "rhs_per_step", "steady_state",
 ]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -12,7 +11,7 @@ import pytest
 import stzjax  # noqa: F401  (float64)
 from stzjax.calibration.model import MODELS, build_spec, latent_sites
 from stzjax.data import DataError, generate_synthetic, load_dataset, reconstructed_path, write_dataset
-from stzjax.params import STZParams, reconstructed_alpha
+from stzjax.params import STZParams
 
 TRUTH_PARAMS = STZParams(chi0=0.07, chi1_S=0.025, chi1_P=0.011, log10_p0=30.8, epsM=3.0e7)
 

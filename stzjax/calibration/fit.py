@@ -21,7 +21,7 @@ from numpyro.infer import Predictive
 from numpyro.infer.util import constrain_fn, log_density, unconstrain_fn
 
 from ..params import reconstructed_alpha
-from .model import GLOBAL_SITES, PAPER_VALUES, ModelSpec, build_spec, latent_sites, make_forward, stz_params_from
+from .model import GLOBAL_SITES, PAPER_VALUES, ModelSpec, build_spec, latent_sites, stz_params_from
 
 
 @dataclass
@@ -130,8 +130,7 @@ def fit_map(
         raise ValueError(f"n_restarts must be >= 1, got {n_restarts}")
     # Prior draws and the (un)constraining transforms do not depend on the forward model: take them from the
     # closed form, so that an ODE model is not compiled three more times (simulation, unconstrain, constrain).
-    aux = spec if spec.forward.name == "closed" else ModelSpec(spec.data, make_forward("closed"), spec.priors,
-                                                                spec.alpha_law)
+    aux = spec.closed()
     sites = latent_sites(aux)
     pred = Predictive(aux.model, num_samples=n_restarts, return_sites=sites)
     draws = jax.jit(lambda k: pred(k, **{k2: None for k2 in aux.observed}))(jax.random.PRNGKey(seed))

@@ -70,7 +70,7 @@ import numpyro
 import numpyro.distributions as dist
 
 from .. import closed_form as cf
-from ..params import STZParams
+from ..params import STZParams, take_rows
 
 MODELS = ("closed", "nonlinear", "auto")
 #: Accepted aliases of model names (stzjax.fidelity.choose_model answers "nonlinear-ode").
@@ -266,13 +266,6 @@ class CalibrationData:
 ForwardFn = Callable[[STZParams, object, jax.Array], tuple[jax.Array, jax.Array, jax.Array]]
 
 
-def _rows(cond, idx):
-    """cond with its array leaves indexed by idx (None: unchanged)."""
-    if idx is None:
-        return cond
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx] if jnp.ndim(x) else x, cond)
-
-
 def closed_forward(params: STZParams, cond, f):
     """The paper's closed form (Eqs. 7-11); never fails."""
     soft = cf.softening(params, cond, f)
@@ -302,7 +295,7 @@ def table_forward(params: STZParams, cond, f, group=None):
     point lies outside the table's domain. group: see element_table.steady_state."""
     from .. import element_table
 
-    pts = _rows(cond, group)
+    pts = take_rows(cond, group)
     ss = element_table.steady_state(params, cond, f, group=group)
     comp = cf.compaction_from_m_hat(params, pts, f, ss.m_hat)
     ok = (ss.result == 0) & jnp.isfinite(ss.softening) & jnp.isfinite(comp)
@@ -329,22 +322,22 @@ class ForwardModel:
     def _element(self, params, cond, f, group):
         if self.element == "table":
             return table_forward(params, cond, f, group)
-        return nonlinear_forward(params, _rows(cond, group), f, **self.solve_kw)
+        return nonlinear_forward(params, take_rows(cond, group), f, **self.solve_kw)
 
     def __call__(self, params, cond, f, group=None):
         f = jnp.asarray(f)
         group = None if group is None else np.asarray(group, int)
         if self.name == "closed":
-            return closed_forward(params, _rows(cond, group), f)
+            return closed_forward(params, take_rows(cond, group), f)
         if self.name == "nonlinear":
             return self._element(params, cond, f, group)
         mask = np.asarray(self.use_nonlinear, bool)
-        soft, comp, ok = closed_forward(params, _rows(cond, group), f)
+        soft, comp, ok = closed_forward(params, take_rows(cond, group), f)
         idx = np.nonzero(mask)[0]
         if idx.size == 0:
             return soft, comp, ok
         if group is None:
-            s_nl, c_nl, ok_nl = self._element(params, _rows(cond, idx), f[idx], None)
+            s_nl, c_nl, ok_nl = self._element(params, take_rows(cond, idx), f[idx], None)
         else:
             s_nl, c_nl, ok_nl = self._element(params, cond, f[idx], group[idx])
         return soft.at[idx].set(s_nl), comp.at[idx].set(c_nl), ok.at[idx].set(ok_nl)
@@ -360,10 +353,6 @@ class ForwardModel:
     def label(self) -> str:
         """The model as reports name it: closed, nonlinear (table|direct), auto (table|direct)."""
         return self.name if self.name == "closed" else f"{self.name} ({self.element} element)"
-
-    @property
-    def n_nonlinear(self) -> int | None:
-        return None if self.use_nonlinear is None else int(np.sum(self.use_nonlinear))
 
 
 def make_forward(model: str, use_nonlinear=None, solve_kw: dict | None = None, element: str = "table") -> ForwardModel:
@@ -407,8 +396,7 @@ def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure, tol=
     compaction bound, each against its own tolerance (default auto_tolerances(data): noise sd / 3)."""
     from ..fidelity import needs_nonlinear  # noqa: PLC0415
 
-    cond = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[data.cond_idx] if jnp.ndim(x) else x,
-                                  data.conditions(jnp.asarray(alpha_per_pressure)))
+    cond = take_rows(data.conditions(jnp.asarray(alpha_per_pressure)), data.cond_idx)
     f = jnp.asarray(data.f)
     tol = auto_tolerances(data) if tol is None else np.broadcast_to(np.asarray(tol, float), f.shape)
     is_soft = np.arange(f.shape[0]) < data.n_soft
@@ -451,6 +439,14 @@ class ModelSpec:
     def model(self, y_soft=None, y_comp=None):
         stz_model(self, y_soft=y_soft, y_comp=y_comp)
 
+    def closed(self) -> "ModelSpec":
+        """The same problem with the closed-form forward model (self if it is one already): prior draws and the
+        (un)constraining transforms do not depend on the forward model, and the closed form traces in
+        milliseconds where an ODE model compiles for seconds."""
+        if self.forward.name == "closed":
+            return self
+        return ModelSpec(self.data, make_forward("closed"), self.priors, self.alpha_law)
+
     @property
     def observed(self) -> dict:
         """The observed values as model keyword arguments."""
@@ -462,25 +458,23 @@ class ModelSpec:
 
 def global_parameters(priors: Priors) -> STZParams:
     """chi0, chi1_S, chi1_P, log10 p0, log10 epsM (eps0, epsZ, s0/p fixed at the paper's values)."""
-    d = {name: numpyro.sample(name, prior) for name, prior in priors.distributions().items()}
-    return STZParams(chi0=d["chi0"], chi1_S=d["chi1_S"], chi1_P=d["chi1_P"], log10_p0=d["log10_p0"],
-                     epsM=10.0 ** d["log10_epsM"])
+    return stz_params_from({name: numpyro.sample(name, prior) for name, prior in priors.distributions().items()})
 
 
 #: |z| is floored here (alpha / w_ref <= 1e6): beyond, r = 1 to 1e-12 and alpha**2 could overflow.
 ALPHA_LAG_FLOOR = 1e-6
 
 
-def alpha_per_pressure(priors: Priors, pressures: np.ndarray, alpha_law: str, omega_ref: np.ndarray | None = None):
-    """log10(alpha / s^-1) at every pressure, shape (n_p,): free (through the lag z = omega_ref / alpha, see
-    the module docstring; omega_ref (n_p,) rad/s), or a power law + scatter."""
-    n_p = len(pressures)
+def alpha_per_pressure(priors: Priors, data: CalibrationData, alpha_law: str):
+    """log10(alpha / s^-1) at every pressure, shape (n_p,): free (through the lag z = data.omega_ref / alpha,
+    see the module docstring), or a power law + scatter around p_ref = data.p_ref."""
+    n_p = data.n_pressures
     if alpha_law == "free":
         with numpyro.plate("pressure", n_p):
             z = numpyro.sample("alpha_lag", dist.Normal(0.0, priors.alpha_lag_scale))
-        la = jnp.log10(jnp.asarray(omega_ref)) - jnp.log10(jnp.maximum(jnp.abs(z), ALPHA_LAG_FLOOR))
+        la = jnp.log10(jnp.asarray(data.omega_ref)) - jnp.log10(jnp.maximum(jnp.abs(z), ALPHA_LAG_FLOOR))
         return numpyro.deterministic("log10_alpha", la)
-    p_ref = float(np.exp(np.mean(np.log(pressures))))
+    pressures, p_ref = data.pressures, data.p_ref
     a_ref = numpyro.sample("log10_alpha_ref", dist.Normal(priors.log10_alpha_ref_loc, priors.log10_alpha_ref_scale))
     n = numpyro.sample("alpha_n", dist.Normal(priors.alpha_n_loc, priors.alpha_n_scale))
     law = a_ref - n * jnp.log10(jnp.asarray(pressures) / p_ref)
@@ -512,7 +506,7 @@ def stz_model(spec: ModelSpec, y_soft=None, y_comp=None):
     """Joint model of all softening curves (every pressure, S and P) and the compaction curves."""
     data, priors = spec.data, spec.priors
     params = global_parameters(priors)
-    log10_alpha = alpha_per_pressure(priors, data.pressures, spec.alpha_law, data.omega_ref)
+    log10_alpha = alpha_per_pressure(priors, data, spec.alpha_law)
     cond = data.conditions(10.0 ** log10_alpha)
     soft, comp, ok = spec.forward(params, cond, jnp.asarray(data.f), group=data.cond_idx)
     n_failed = numpyro.deterministic("n_failed", jnp.sum(~ok))
@@ -537,7 +531,7 @@ def build_spec(dataset, model: str = "closed", *, alpha_law: str = "free", prior
     if model == "auto" and use_nonlinear is None:
         from .fit import fit_map  # noqa: PLC0415
 
-        ref = fit_map(ModelSpec(data, make_forward("closed"), pri, alpha_law), n_restarts=8)
+        ref = fit_map(ModelSpec(data, make_forward("closed"), pri, alpha_law), n_restarts=8)  # the closed-form MAP
         tol = auto_tolerances(data, ref.values.get("sigma_soft"), ref.values.get("sigma_comp"))
         use_nonlinear = auto_mask(data, ref.stz_params(), 10.0 ** np.asarray(ref.values["log10_alpha"]), tol)
     return ModelSpec(data, make_forward(model, use_nonlinear, solve_kw, element), pri, alpha_law,
@@ -571,6 +565,13 @@ def model_trace(spec: ModelSpec) -> dict:
 def latent_sites(spec: ModelSpec) -> list[str]:
     """Names of the sampled (latent) sites, in model order."""
     return [k for k, s in model_trace(spec).items() if s["type"] == "sample" and not s["is_observed"]]
+
+
+def parameter_sites(spec: ModelSpec) -> list[str]:
+    """The latent sites and the deterministic parameters derived from them (log10_alpha of the free law), in
+    model order; not the solver-failure count n_failed."""
+    return [k for k, s in model_trace(spec).items()
+            if (s["type"] == "sample" and not s["is_observed"]) or (s["type"] == "deterministic" and k != "n_failed")]
 
 
 def stz_params_from(values: dict) -> STZParams:

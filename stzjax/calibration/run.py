@@ -15,7 +15,7 @@ from numpyro.infer import Predictive
 from . import diagnostics as dg
 from .fit import MAPResult, fit_map
 from .model import (AUTO_TOL_FRACTION, GLOBAL_SITES, ModelSpec, auto_mask, build_spec, latent_sites, make_forward,
-                    predict_points, stz_params_from)
+                    parameter_sites, predict_points, stz_params_from)
 from .nuts import NutsResult, run_nuts
 
 
@@ -62,10 +62,8 @@ def sampled_names(spec: ModelSpec) -> list[str]:
 def prior_draws(spec: ModelSpec, num_samples: int = 4000, seed: int = 0) -> dict:
     """Prior draws of every latent/deterministic parameter (closed form: the forward model does not
     change the prior, and it is never solved here)."""
-    closed = ModelSpec(spec.data, make_forward("closed"), spec.priors, spec.alpha_law)
-    sites = latent_sites(closed)
-    pred = Predictive(closed.model, num_samples=num_samples, return_sites=sites + ["log10_alpha"] * (
-        "log10_alpha" not in sites))
+    closed = spec.closed()
+    pred = Predictive(closed.model, num_samples=num_samples, return_sites=parameter_sites(closed))
     d = jax.jit(lambda k: pred(k, y_soft=None, y_comp=None))(jax.random.PRNGKey(seed + 7))
     return {k: np.asarray(v) for k, v in d.items()}
 
@@ -94,7 +92,7 @@ def _point_sigma(spec: ModelSpec, samples: dict, family: str):
     have = np.isfinite(file_sigma)
     name = f"sigma_{family}"
     if name in samples:
-        return np.where(have, np.where(have, file_sigma, 1.0), samples[name][..., None])
+        return np.where(have, file_sigma, samples[name][..., None])
     return np.broadcast_to(file_sigma, samples["chi0"].shape + file_sigma.shape)
 
 
@@ -214,20 +212,20 @@ def element_check(spec: ModelSpec, samples: dict) -> dict:
     fw = spec.forward
     direct = make_forward(fw.name, fw.use_nonlinear, fw.solve_kw, "direct")
     t = time.perf_counter()
-    tab = [np.asarray(x) for x in predict_points(spec, med, d.cond_idx, d.f)]
-    ode = [np.asarray(x) for x in jax.jit(lambda v: predict_points(spec, v, d.cond_idx, d.f, forward=direct))(
-        {k: jnp.asarray(v) for k, v in med.items()})]
-    ns = d.n_soft
-    sd_soft = _point_sigma(spec, {k: np.asarray(v)[None] for k, v in med.items()}, "soft").reshape(-1)
+    both = jax.jit(lambda v: (predict_points(spec, v, d.cond_idx, d.f),
+                              predict_points(spec, v, d.cond_idx, d.f, forward=direct)))
+    tab, ode = ([np.asarray(x) for x in r] for r in both({k: jnp.asarray(v) for k, v in med.items()}))
     ok = tab[2] & ode[2]
-    out = {"n_points": int(ok.size), "n_direct_failed": int(np.sum(~ode[2])),
-           "max_abs_softening": float(np.max(np.abs(tab[0][:ns] - ode[0][:ns])[ok[:ns]], initial=0.0)),
-           "max_softening_in_sd": float(np.max((np.abs(tab[0][:ns] - ode[0][:ns]) / sd_soft)[ok[:ns]], initial=0.0))}
+    out = {"n_points": int(ok.size), "n_direct_failed": int(np.sum(~ode[2]))}
+    one_draw = {k: np.asarray(v)[None] for k, v in med.items()}
+    families = [("softening", "soft", 0, slice(0, d.n_soft))]
     if d.n_comp:
-        sd_comp = _point_sigma(spec, {k: np.asarray(v)[None] for k, v in med.items()}, "comp").reshape(-1)
-        dc = np.abs(tab[1][ns:] - ode[1][ns:])
-        out["max_abs_compaction"] = float(np.max(dc[ok[ns:]], initial=0.0))
-        out["max_compaction_in_sd"] = float(np.max((dc / sd_comp)[ok[ns:]], initial=0.0))
+        families.append(("compaction", "comp", 1, slice(d.n_soft, None)))
+    for name, fam, j, sl in families:
+        diff = np.abs(tab[j][sl] - ode[j][sl])
+        sd = _point_sigma(spec, one_draw, fam).reshape(-1)
+        out[f"max_abs_{name}"] = float(np.max(diff[ok[sl]], initial=0.0))
+        out[f"max_{name}_in_sd"] = float(np.max((diff / sd)[ok[sl]], initial=0.0))
     out["seconds"] = time.perf_counter() - t
     return out
 
@@ -265,7 +263,8 @@ def run_calibration(
     map_from_closed: bool | None = None,
     element: str = "table",
 ) -> CalibrationResult:
-    """Calibrate the STZ model against a dataset (default: the shipped data/reconstructed).
+    """Calibrate the STZ model against a dataset (a folder path or a loaded Dataset; default: the shipped
+    data/reconstructed).
 
     Writes to out_dir (if given): posterior.nc (arviz InferenceData), summary.csv, report.md and PNG
     figures. `truth` (synthetic data): parameter values to mark in the figures and report.
@@ -288,7 +287,7 @@ def run_calibration(
         map_from_closed = not spec.forward.vectorizable
     if map_from_closed and spec.forward.name != "closed":
         t = time.perf_counter()
-        closed = ModelSpec(spec.data, make_forward("closed"), spec.priors, spec.alpha_law)
+        closed = spec.closed()
         ref = spec.auto_reference  # 'auto': build_spec already fitted the closed-form MAP
         if ref is None:
             ref = fit_map(closed, n_restarts=n_restarts, seed=seed).values

@@ -14,7 +14,8 @@ import numpy as np
 
 from .. import forward
 from ..data import Dataset, load_dataset, reconstructed_path
-from ..params import STZParams, reconstructed_alpha
+from ..params import STZParams, reconstructed_alpha, take_rows
+from ..solve import check_result_codes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,17 +51,12 @@ def compute(dataset: Dataset | None = None, params: STZParams | None = None, alp
     f_grid = np.logspace(-6, -4, 41) if f_grid is None else np.asarray(f_grid, dtype=float)
     rows = np.unique(ds.compaction.cond_idx) if len(ds.compaction) else np.arange(len(ds.conditions.p))
     conds = ds.make_conditions(jnp.asarray(alpha_of_p(ds.pressures), dtype=float))
-    conds = jax.tree_util.tree_map(lambda x: x[rows], conds)
+    conds = take_rows(conds, rows)
     closed = _pick(_closed(params, conds, jnp.asarray(f_grid)))
     nl = None
     if nonlinear:
         nl = _pick(_nonlinear(params, conds, jnp.asarray(f_grid)))
-        if np.any(nl["result"] != 0):
-            from ..solve import describe_result
-
-            bad = sorted(set(nl["result"][nl["result"] != 0].tolist()))
-            raise RuntimeError("nonlinear element failed in the compaction scene: "
-                               + "; ".join(describe_result(c) for c in bad))
+        check_result_codes(nl["result"], "compaction scene (nonlinear element)")
     return CompactionScene(ds, rows, f_grid, closed, nl)
 
 

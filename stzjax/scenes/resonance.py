@@ -15,6 +15,7 @@ import numpy as np
 
 from ..params import STZParams, reconstructed_condition
 from ..resonator import resonance_curve, resonance_omega, sweep_omegas
+from ..solve import check_result_codes
 
 F_VALUES = (1e-6, 3e-6, 1e-5, 2e-5, 4e-5)
 P_DEFAULT = 0.141e6  # Pa
@@ -45,15 +46,10 @@ def compute(params: STZParams | None = None, p: float = P_DEFAULT, f=F_VALUES, n
         rows = []
         for fi, omegas in zip(f, grids):
             st = resonance_curve(params, cond, jnp.asarray(fi), jnp.asarray(omegas), model=model)
-            codes = np.asarray(st.result)
-            if np.any(codes != 0):
-                from ..solve import describe_result
-
-                raise RuntimeError(f"resonator solve failed ({model}, f={fi:g}): "
-                                   + "; ".join(describe_result(c) for c in sorted(set(codes[codes != 0].tolist()))))
+            check_result_codes(st.result, f"resonance scene (resonator, {model}, f={fi:g})")
             rows.append(np.asarray(st.strain_amplitude))
         strain[model] = np.stack(rows)
-    omega0 = float(np.pi / cond.L * cond.v0)
+    omega0 = float(cond.omega)  # reconstructed_condition drives at the fundamental pi v0 / L
     return ResonanceScene(np.asarray(f, dtype=float), np.stack(grids), strain, float(p), omega0)
 
 

@@ -18,7 +18,8 @@ from .. import closed_form as cf
 from .. import fidelity
 from ..data import Dataset, load_dataset, reconstructed_path
 from ..forward import element_observables
-from ..params import STZParams, reconstructed_alpha
+from ..params import STZParams, reconstructed_alpha, take_rows
+from ..solve import check_result_codes
 
 
 #: Scene tolerance on d_mu/mu: a tenth of a percent, below the line width of the figure.
@@ -69,21 +70,10 @@ def compute(dataset: Dataset | None = None, params: STZParams | None = None, alp
     curves = closed.copy()
     if mask.any():
         rows, cols = np.nonzero(mask)
-        pts = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[rows], conds)
-        obs = _element_points(params, pts, f_j[cols])
-        check_result_codes(np.asarray(obs.result), "softening scene")
+        obs = _element_points(params, take_rows(conds, rows), f_j[cols])
+        check_result_codes(obs.result, "softening scene (nonlinear element)")
         curves[rows, cols] = np.asarray(obs.softening)
     return SofteningScene(ds, f_grid, curves, closed, mask, alpha_p[ds.conditions.pressure_idx], tol)
-
-
-def check_result_codes(codes, where: str):
-    """Raise with the solver's message if any element solve failed (never plot a placeholder)."""
-    bad = codes != 0
-    if np.any(bad):
-        from ..solve import describe_result
-
-        raise RuntimeError(f"{where}: {int(bad.sum())} element solves failed: "
-                           + "; ".join(describe_result(c) for c in sorted(set(codes[bad].tolist()))))
 
 
 def plot(scene: SofteningScene):
