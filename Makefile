@@ -3,23 +3,38 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# Scratch venv of `make lock` (outside the checkout; removed and rebuilt each time).
+LOCK_VENV ?= /tmp/stzjax-lock
 
-.PHONY: run test bench clean
+.PHONY: run test bench clean lock
 
-$(STAMP): pyproject.toml
+# constraints.txt pins every dependency (see its header); pyproject.toml gives the ranges.
+$(STAMP): pyproject.toml constraints.txt
 	test -d $(VENV) || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[test]"
+	$(BIN)/pip install -q -c constraints.txt -e ".[test]"
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/stzjax calibrate data/reconstructed --out results/calibration
+	$(BIN)/stzjax calibrate --out results/calibration
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
 	$(BIN)/stzjax bench --quick
+
+# Re-resolve pyproject.toml's ranges in a scratch venv and rewrite constraints.txt (its header kept).
+lock:
+	rm -rf $(LOCK_VENV)
+	$(PY) -m venv $(LOCK_VENV)
+	$(LOCK_VENV)/bin/pip install -q --upgrade pip
+	$(LOCK_VENV)/bin/pip install -q ".[test]"
+	awk '/^#/ {print; next} {exit}' constraints.txt > constraints.txt.new
+	$(LOCK_VENV)/bin/pip freeze --exclude-editable \
+	  | grep -Ev '^(stzjax|pip|setuptools|wheel|distribute)([=@ ]|$$)' >> constraints.txt.new
+	mv constraints.txt.new constraints.txt
+	rm -rf $(LOCK_VENV)
 
 clean:
 	rm -rf $(VENV) results

@@ -1,16 +1,16 @@
 """Wall time of a full calibration (MAP + NUTS 4 x (1000 warmup + 1000 draws) + report) on the shipped data.
 
-    python benchmarks/bench_calibration.py [--alpha-law power|free] [--nonlinear] [--nl-element table|direct]
+    python benchmarks/bench_calibration.py [--alpha-law power|free] [--nonlinear] [--nl-element table|ode]
                                             [--nl-warmup N --nl-samples N] [--nl-forward-mode] [--skip-closed]
                                             [--json results/bench/calibration.json]
-    python benchmarks/bench_calibration.py --nl-probe reverse|forward [--nl-element table|direct]
+    python benchmarks/bench_calibration.py --nl-probe reverse|forward [--nl-element table|ode]
                                             [--json benchmarks/results/calibration_nonlinear_probe_reverse.json]
 
 Prints the total and its breakdown (setup, MAP incl. compilation, NUTS incl. compilation, postprocess,
 report) and the convergence diagnostics; --json also writes them. The issue's target for the closed form
 is <= 60 s total on the project's 2-core CPU (a fresh process: compile times included), and <= 10 min for
 --model nonlinear. The nonlinear element is read from its table by default (stzjax.element_table);
---nl-element direct solves it with diffrax at every evaluation (the probe shows why that is not a run).
+--nl-element ode solves it with diffrax at every evaluation (the probe shows why that is not a run).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def _row(name, r, wall):
             "element_check": r.element_check}
 
 
-def nonlinear_probe(alpha_law: str, mode: str, element: str = "direct", n_grad: int = 2) -> dict:
+def nonlinear_probe(alpha_law: str, mode: str, element: str = "ode", n_grad: int = 2) -> dict:
     """Cost of one log-density value and one gradient of model='nonlinear' on the shipped data at the paper's
     values (one chain), reverse mode (default adjoint) or forward mode (diffrax.ForwardMode + jax.jacfwd, what
     NUTS(forward_mode_differentiation=True) uses). Compile and run times separately."""
@@ -45,11 +45,12 @@ def nonlinear_probe(alpha_law: str, mode: str, element: str = "direct", n_grad: 
     from numpyro.infer.util import potential_energy, unconstrain_fn
 
     from stzjax.calibration.fit import paper_start
-    from stzjax.calibration.model import build_spec
+    from stzjax.calibration import build_spec
+    from stzjax.orbit import SolverConfig
     from stzjax.data import load_dataset, reconstructed_path
 
-    skw = {"adjoint": diffrax.ForwardMode()} if mode == "forward" and element == "direct" else {}
-    spec = build_spec(load_dataset(reconstructed_path()), "nonlinear", alpha_law=alpha_law, solve_kw=skw,
+    solver = SolverConfig(adjoint=diffrax.ForwardMode()) if mode == "forward" and element == "ode" else None
+    spec = build_spec(load_dataset(reconstructed_path()), "nonlinear", alpha_law=alpha_law, solver=solver,
                       element=element)
     kw = spec.observed
     u = unconstrain_fn(spec.model, (), kw, {k: jnp.asarray(v) for k, v in paper_start(spec).items()})
@@ -80,7 +81,7 @@ def main() -> None:
     ap.add_argument("--nl-warmup", type=int, default=1000)
     ap.add_argument("--nl-samples", type=int, default=1000)
     ap.add_argument("--nl-chains", type=int, default=4)
-    ap.add_argument("--nl-element", default="table", choices=("table", "direct"),
+    ap.add_argument("--nl-element", default="table", choices=("table", "ode"),
                     help="how the nonlinear element is evaluated (default: its table)")
     ap.add_argument("--nl-forward-mode", action="store_true",
                     help="NUTS(forward_mode_differentiation=True) with steady_state(adjoint=diffrax.ForwardMode())")
@@ -110,7 +111,7 @@ def main() -> None:
     rows = []
     if not a.skip_closed:
         t = time.perf_counter()
-        r = run_calibration(None, "closed", out_dir=f"{out}/closed", alpha_law=a.alpha_law, verbose=False)
+        r = run_calibration(None, model="closed", out_dir=f"{out}/closed", alpha_law=a.alpha_law, verbose=False)
         wall = time.perf_counter() - t
         rows.append(_row(f"closed {a.alpha_law}", r, wall))
         print(f"closed {a.alpha_law}: total {wall:.1f} s (" + ", ".join(f"{k} {v:.1f}" for k, v in r.timings.items())
@@ -121,10 +122,12 @@ def main() -> None:
             import diffrax
 
             nl_kw = {"forward_mode_differentiation": True}
-            if a.nl_element == "direct":
-                nl_kw["solve_kw"] = {"adjoint": diffrax.ForwardMode()}
+            if a.nl_element == "ode":
+                from stzjax.orbit import SolverConfig
+
+                nl_kw["solver"] = SolverConfig(adjoint=diffrax.ForwardMode())
         t = time.perf_counter()
-        r = run_calibration(None, "nonlinear", out_dir=f"{out}/nonlinear", alpha_law=a.alpha_law,
+        r = run_calibration(None, model="nonlinear", out_dir=f"{out}/nonlinear", alpha_law=a.alpha_law,
                             num_warmup=a.nl_warmup, num_samples=a.nl_samples, num_chains=a.nl_chains, n_restarts=8,
                             verbose=False, element=a.nl_element, **nl_kw)
         wall = time.perf_counter() - t

@@ -61,7 +61,8 @@ def main() -> None:
     from scipy.stats import binom, chisquare
 
     import stzjax  # noqa: F401
-    from stzjax.calibration.model import GLOBAL_SITES, Priors, build_spec, latent_sites
+    from stzjax.calibration import GLOBAL_SITES, Priors, build_spec
+    from stzjax.calibration.spec import latent_sites
     from stzjax.data import load_dataset, reconstructed_path
 
     priors = Priors() if a.prior == "default" else Priors(**SBC_NARROW)

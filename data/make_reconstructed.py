@@ -1,10 +1,11 @@
-"""Generate the shipped dataset data/reconstructed/ from the paper's closed-form STZ model.
+"""Generate the shipped dataset stzjax/data/reconstructed/ from the paper's closed-form STZ model.
 
     python data/make_reconstructed.py [--out DIR] [--seed N]
 
 These data are RECONSTRUCTED, NOT MEASURED: the paper prints no data values (MODEL.md section 7).
 The settings (pressures, v0(p), alpha(p), f_hat grids, noise) are the defaults of
 `stzjax.data.generate_reconstructed`; every one is recorded in metadata.json's `generator`.
+The folder is package data of stzjax.data (`stzjax.data.reconstructed_path()`), so it ships in the wheel.
 """
 
 from __future__ import annotations
@@ -16,12 +17,14 @@ import sys
 from stzjax.data import DEFAULT_SEED, generate_reconstructed, load_dataset, write_dataset
 
 HERE = pathlib.Path(__file__).resolve().parent
+#: The package-data folder in this checkout (not reconstructed_path(), which may be an installed copy).
+SHIPPED = HERE.parent / "stzjax" / "data" / "reconstructed"
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=pathlib.Path, default=HERE / "reconstructed",
-                    help="output folder (default: data/reconstructed next to this script)")
+    ap.add_argument("--out", type=pathlib.Path, default=SHIPPED,
+                    help="output folder (default: stzjax/data/reconstructed of this checkout)")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED,
                     help=f"seed of numpy.random.default_rng for the noise (default {DEFAULT_SEED})")
     args = ap.parse_args(argv)

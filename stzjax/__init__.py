@@ -1,8 +1,10 @@
 """stzjax: STZ model of acoustic softening and compaction of granular packs, in JAX.
 
-Modules: params, closed_form, forward, fidelity, data (imported here); element, solve,
-harmonics, element_table, resonator, calibration, report, scenes (import them by name: they pull in
-diffrax, optimistix or numpyro).
+Public API (re-exported here): the parameters (STZParams, Condition, make_condition, the reconstruction's
+laws), the model vocabulary (MODELS, ELEMENTS), the forward dispatcher (make_forward, observables,
+Observables), the solver configuration (SolverConfig), result codes (Result, SolveError), and the modules
+closed_form, data, fidelity, forward. The layers above (solve, element_table, resonator, calibration,
+scenes) are imported by name: see docs/ARCHITECTURE.md.
 
 Importing stzjax turns on float64 (`jax_enable_x64`): the observables are differences of
 order 1e-6 between numbers of order 1, and the ODE tolerances go to 1e-12.
@@ -13,6 +15,9 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from . import closed_form, data, fidelity, forward  # noqa: E402
+from .choices import ELEMENTS, MODELS  # noqa: E402
+from .forward import Observables, make_forward, observables  # noqa: E402
+from .orbit import SolverConfig  # noqa: E402
 from .params import (  # noqa: E402
     Condition,
     STZParams,
@@ -21,17 +26,26 @@ from .params import (  # noqa: E402
     reconstructed_condition,
     reconstructed_v0,
 )
+from .results import Result, SolveError  # noqa: E402
+from .version import __version__  # noqa: E402
 
 __all__ = [
+    "ELEMENTS",
+    "MODELS",
     "Condition",
+    "Observables",
+    "Result",
     "STZParams",
+    "SolveError",
+    "SolverConfig",
     "closed_form",
     "data",
     "fidelity",
     "forward",
     "make_condition",
+    "make_forward",
+    "observables",
     "reconstructed_alpha",
     "reconstructed_condition",
     "reconstructed_v0",
 ]
-__version__ = "0.1.0"

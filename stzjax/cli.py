@@ -1,20 +1,27 @@
 """Command line: a thin layer over the library.
 
-    stzjax predict --wave S --p-MPa 0.141 --f 1e-6 1e-5 1e-4 [--model closed] [--json]
+    stzjax predict --wave S --p-MPa 0.141 --f 1e-6 1e-5 1e-4 [--model closed] [--element table|ode] [--json]
     stzjax scene softening|compaction|hysteresis|resonance [--data DIR] [--out PNG]
-    stzjax fit [DATASET] [--model closed|nonlinear|auto] [--element table|direct]
-    stzjax calibrate [DATASET] [--model closed|nonlinear|auto] [--element table|direct] [--out DIR]
+    stzjax fit [DATASET] [--model closed|linear|nonlinear|auto] [--element table|ode]
+    stzjax calibrate [DATASET] [--config TOML] [--model ...] [--element ...] [--out DIR]
     stzjax bench [--quick]
+
+Global options: -v / -q (more / less logging on stderr). Long commands show progress bars on a
+terminal (--progress / --no-progress to force). Compiled code is cached on disk (stzjax.cache;
+STZJAX_CACHE_DIR=off disables it).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from .choices import ELEMENTS, MODELS
 
 SCENES = ("softening", "compaction", "hysteresis", "resonance")
 
@@ -40,9 +47,11 @@ def _param_overrides(items):
 
 def cmd_predict(args) -> int:
     import jax
+    import jax.numpy as jnp
 
     from . import forward
     from .params import STZParams, make_condition, reconstructed_alpha, reconstructed_v0
+    from .results import describe_result
 
     if args.p_MPa <= 0:
         raise SystemExit(f"--p-MPa must be > 0, got {args.p_MPa}")
@@ -61,14 +70,19 @@ def cmd_predict(args) -> int:
     except ValueError as e:
         raise SystemExit(str(e)) from None
     params = STZParams(**_param_overrides(args.param))
-    run = jax.jit(forward.observables, static_argnames="model")
-    obs = run(params, cond, f, model=args.model)
+    try:
+        mask = forward.auto_mask(params, cond, f, args.tol) if args.model == "auto" else None
+        fwd = forward.make_forward(args.model, args.element, mask)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+    obs = jax.jit(fwd.__call__)(params, cond, jnp.asarray(f))
     failed = np.asarray(obs.result) != 0
     columns = ("chi", "x_hat", "modulus_ratio", "softening", "m_hat", "compaction")
     table = {c: np.asarray(getattr(obs, c)).tolist() for c in columns}
     if args.json:
         doc = {
             "model": args.model,
+            "element": fwd.element,
             "condition": {"wave": args.wave, "p_Pa": p, "v0_m_per_s": v0, "alpha_per_s": alpha,
                           "omega_rad_per_s": float(cond.omega), "L_m": L, "rho_kg_per_m3": args.rho},
             "params": {k: float(getattr(params, k)) for k in ("eps0", "epsZ", "chi0", "chi1_S", "chi1_P",
@@ -80,15 +94,13 @@ def cmd_predict(args) -> int:
         json.dump(doc, sys.stdout, indent=2)
         print()
     else:
-        print(f"# model={args.model} wave={args.wave} p={args.p_MPa:g} MPa v0={v0:.6g} m/s "
+        print(f"# model={fwd.label} wave={args.wave} p={args.p_MPa:g} MPa v0={v0:.6g} m/s "
               f"alpha={alpha:.6g} 1/s omega={float(cond.omega):.6g} rad/s (alpha/omega={alpha / float(cond.omega):.3g})")
         print(f"{'f_hat':>12s} " + " ".join(f"{c:>14s}" for c in columns))
         for i, fi in enumerate(f):
             print(f"{fi:12.4e} " + " ".join(f"{table[c][i]:14.6e}" for c in columns)
                   + ("   FAILED" if failed[i] else ""))
     if np.any(failed):
-        from .solve import describe_result
-
         codes = sorted(set(np.asarray(obs.result)[failed].tolist()))
         print("solve failed at " + ", ".join(f"f={x:g}" for x in f[failed]) + ": "
               + "; ".join(describe_result(c) for c in codes), file=sys.stderr)
@@ -119,9 +131,6 @@ def cmd_scene(args) -> int:
     return 0
 
 
-CALIBRATION_MODELS = ("closed", "nonlinear", "auto")
-
-
 def _dataset_arg(path):
     """A dataset folder (default: the shipped reconstruction), loaded and validated."""
     from .data import DataError, load_dataset, reconstructed_path
@@ -132,8 +141,23 @@ def _dataset_arg(path):
         raise SystemExit(f"error: {e}") from None
 
 
-def _check_calibration_args(args, ds):
-    if args.alpha_law == "power" and len(ds.pressures) < 2:
+def calibration_config(args):
+    """The CalibrationConfig of a fit/calibrate command: --config TOML (if given), then the flags given."""
+    from .calibration import CalibrationConfig
+
+    try:
+        cfg = CalibrationConfig.from_toml(args.config) if getattr(args, "config", None) else CalibrationConfig()
+        flags = {"model": args.model, "element": args.element, "alpha_law": args.alpha_law, "seed": args.seed,
+                 "progress": args.progress}
+        for name in ("num_warmup", "num_samples", "num_chains", "n_restarts"):
+            flags[name] = getattr(args, name, None)
+        return cfg.replace(**{k: v for k, v in flags.items() if v is not None})
+    except (TypeError, ValueError) as e:
+        raise SystemExit(f"error: {e}") from None
+
+
+def _check_calibration_args(cfg, ds):
+    if cfg.alpha_law == "power" and len(ds.pressures) < 2:
         raise SystemExit(f"error: dataset {ds.path} has one pressure only ({ds.pressures[0] / 1e6:g} MPa): the "
                          "alpha(p) power law is not estimable; use --alpha-law free (one alpha per pressure)")
 
@@ -141,27 +165,28 @@ def _check_calibration_args(args, ds):
 def cmd_fit(args) -> int:
     from .calibration import build_spec, fit_map
 
-    ds = _dataset_arg(args.dataset)
-    _check_calibration_args(args, ds)
-    spec = build_spec(ds, args.model, alpha_law=args.alpha_law, element=args.element)
-    res = fit_map(spec, n_restarts=args.restarts, seed=args.seed)
+    cfg = calibration_config(args)
+    ds = _dataset_arg(args.dataset or cfg.dataset)
+    _check_calibration_args(cfg, ds)
+    spec = build_spec(ds, cfg.model, alpha_law=cfg.alpha_law, priors=cfg.priors, element=cfg.element)
+    res = fit_map(spec, n_restarts=cfg.n_restarts, seed=cfg.seed)
     print(res.table())
     if args.json:
         doc = {k: np.asarray(v).tolist() for k, v in res.values.items()}
-        print(json.dumps({"model": args.model, "alpha_law": args.alpha_law, "log_density": res.log_density,
-                          "values": doc}, indent=2))
+        print(json.dumps({"model": cfg.model, "element": spec.forward.element, "alpha_law": cfg.alpha_law,
+                          "log_density": res.log_density, "values": doc}, indent=2))
     return 0
 
 
 def cmd_calibrate(args) -> int:
     from .calibration import run_calibration
 
-    ds = _dataset_arg(args.dataset)
-    _check_calibration_args(args, ds)
-    res = run_calibration(ds, model=args.model, out_dir=args.out, num_warmup=args.warmup,
-                          num_samples=args.samples, num_chains=args.chains, seed=args.seed,
-                          alpha_law=args.alpha_law, progress_bar=args.progress, element=args.element)
-    print(f"report: {Path(args.out) / 'report.md'}")
+    cfg = calibration_config(args)
+    ds = _dataset_arg(args.dataset or cfg.dataset)
+    _check_calibration_args(cfg, ds)
+    out = args.out or cfg.out_dir or "results/calibration"
+    res = run_calibration(ds, cfg, out_dir=out)
+    print(f"report: {Path(out) / 'report.md'}")
     if not res.diagnostics.ok:
         print("WARNING: sampler diagnostics failed (see the report); the posterior may not be trustworthy",
               file=sys.stderr)
@@ -184,9 +209,9 @@ def cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .forward import MODELS
-
     ap = argparse.ArgumentParser(prog="stzjax", description=__doc__.split("\n\n")[0])
+    ap.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    ap.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = ap.add_subparsers(dest="command", required=True)
 
     pr = sub.add_parser("predict", help="evaluate the observables at given conditions and drive amplitudes")
@@ -198,39 +223,40 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--f-drive-Hz", dest="f_drive_Hz", type=float, help="drive frequency, Hz (default v0/(2L))")
     pr.add_argument("--L-mm", dest="L_mm", type=float, default=18.5, help="pack height, mm")
     pr.add_argument("--rho", type=float, default=2400.0, help="density in modulus = rho v^2, kg/m^3")
-    pr.add_argument("--model", choices=MODELS, default="closed")
+    _model_args(pr)
+    pr.add_argument("--tol", type=float, default=1e-4,
+                    help="auto: absolute tolerance of the closed form's softening/compaction (default 1e-4)")
     pr.add_argument("--param", nargs="*", metavar="NAME=VALUE", help="override STZ parameters, e.g. chi0=0.07")
     pr.add_argument("--json", action="store_true", help="print JSON instead of a table")
     pr.set_defaults(func=cmd_predict)
 
     sc = sub.add_parser("scene", help="render one figure of the paper to PNG")
     sc.add_argument("name", choices=SCENES)
-    sc.add_argument("--data", help="dataset folder (default: the shipped data/reconstructed)")
+    sc.add_argument("--data", help="dataset folder (default: the shipped reconstruction)")
     sc.add_argument("--out", help="output PNG (default results/NAME.png)")
     sc.set_defaults(func=cmd_scene)
 
     for name, func, text in (("fit", cmd_fit, "MAP fit (optax, multiple restarts) of the STZ parameters"),
                              ("calibrate", cmd_calibrate, "MAP + NUTS posterior + arviz report")):
         c = sub.add_parser(name, help=text)
-        c.add_argument("dataset", nargs="?", help="dataset folder (default: the shipped data/reconstructed)")
-        c.add_argument("--model", choices=CALIBRATION_MODELS, default="closed",
-                       help="forward model: closed form, nonlinear element, or auto (fidelity rule per point)")
-        c.add_argument("--element", choices=("table", "direct"), default="table",
-                       help="nonlinear element from its Chebyshev table (default; checked against direct "
-                            "solves) or a direct diffrax solve of every point at every evaluation (slow)")
-        c.add_argument("--alpha-law", dest="alpha_law", choices=("power", "free"), default="power",
-                       help="alpha(p): hierarchical power law with per-pressure scatter, or free per pressure")
-        c.add_argument("--seed", type=int, default=0)
+        c.add_argument("dataset", nargs="?", help="dataset folder (default: the shipped reconstruction)")
+        c.add_argument("--config", help="TOML file of CalibrationConfig fields (flags given here override it)")
+        _model_args(c, default=None)
+        c.add_argument("--alpha-law", dest="alpha_law", choices=("power", "free"), default=None,
+                       help="alpha(p): hierarchical power law (default) or free per pressure")
+        c.add_argument("--seed", type=int, default=None)
+        c.add_argument("--restarts", dest="n_restarts", type=int, default=None,
+                       help="MAP restarts from prior draws (default 16)")
+        _progress_args(c)
         c.set_defaults(func=func)
         if name == "fit":
-            c.add_argument("--restarts", type=int, default=32, help="optimizer restarts from prior draws")
             c.add_argument("--json", action="store_true", help="also print the MAP as JSON")
         else:
-            c.add_argument("--out", default="results/calibration", help="report folder")
-            c.add_argument("--warmup", type=int, default=1000)
-            c.add_argument("--samples", type=int, default=1000)
-            c.add_argument("--chains", type=int, default=4)
-            c.add_argument("--progress", action="store_true", help="show the NUTS progress bar")
+            c.add_argument("--out", default=None, help="report folder (default results/calibration)")
+            c.add_argument("--warmup", dest="num_warmup", type=int, default=None, help="NUTS warmup (default 1000)")
+            c.add_argument("--samples", dest="num_samples", type=int, default=None,
+                           help="NUTS draws per chain (default 1000)")
+            c.add_argument("--chains", dest="num_chains", type=int, default=None, help="NUTS chains (default 4)")
             c.add_argument("--strict", action="store_true", help="exit 4 when R-hat/ESS/divergence checks fail")
 
     be = sub.add_parser("bench", help="speed/accuracy studies: work-precision charts and the fidelity map")
@@ -240,8 +266,39 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _model_args(parser, default="closed"):
+    parser.add_argument("--model", choices=MODELS, default=default,
+                        help="forward model: closed form, linear or nonlinear element, or auto (the element "
+                             "only where the fidelity rule needs it)" + (" (default closed)" if default is None else ""))
+    parser.add_argument("--element", choices=ELEMENTS, default=None,
+                        help="how the element is evaluated: its Chebyshev table (default; checked against direct "
+                             "solves) or a direct diffrax solve of every point (ode)")
+
+
+def _progress_args(parser):
+    g = parser.add_mutually_exclusive_group()
+    g.add_argument("--progress", dest="progress", action="store_true", default=None,
+                   help="show progress bars (default: on a terminal, off in CI and pipes)")
+    g.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
+
+
+def configure_logging(verbose: int = 0, quiet: bool = False) -> None:
+    """Log lines of the stzjax loggers to stderr: WARNING with -q, INFO by default, DEBUG with -vv."""
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose >= 2 else logging.INFO)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    root = logging.getLogger("stzjax")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    configure_logging(args.verbose, args.quiet)
+    from .cache import enable_compilation_cache
+
+    enable_compilation_cache()
     return int(args.func(args) or 0)
 
 

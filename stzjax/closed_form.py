@@ -137,3 +137,10 @@ def storage_loss(params: STZParams, cond: Condition, f) -> tuple[Array, Array]:
     gamma_hat (mu' sin wt + mu'' cos wt)."""
     mu = complex_modulus(params, cond, f)
     return jnp.real(mu), -jnp.imag(mu)
+
+
+__all__ = [
+    "beta", "chi", "compaction", "compaction_from_m_hat", "complex_modulus", "kappa", "kappa_of_chi",
+    "m_hat_linear", "modulus_ratio", "omega_stz", "response", "softening", "storage_loss", "stress_amplitude",
+    "stz_density", "volume_excess", "wave_factors", "wave_speed", "x_hat"
+]

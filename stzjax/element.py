@@ -245,3 +245,10 @@ def stiffness_ratio(params: STZParams, cond: Condition, f) -> Array:
     Explicit solvers (Tsit5) are efficient below ~100; above ~1e3 use default_solver("stiff")."""
     xh = jnp.minimum(cf.x_hat(params, cond, f), X_CLIP)
     return cond.alpha * jnp.cosh(xh) / cond.omega
+
+
+__all__ = [
+    "DRIVES", "ElementArgs", "F_FLOOR", "MODELS", "M_INDEX", "N_AUX", "N_DYN", "TWO_PI", "X_CLIP", "amplitude",
+    "check_model_drive", "compress_amplitude", "deviation_m", "deviation_vector_field", "element_args",
+    "initial_guess", "linear_phasors", "saturated_scale", "stiffness_ratio", "stz_rates", "vector_field"
+]

@@ -20,11 +20,11 @@ The table
 L_k = s * T_k(t_a, t_x, t_r), s = x_hat / X_HAT_MAX (L vanishes at x_hat = 0 like x_hat (r0 + x_hat), so
 the closed form is recovered exactly at f -> 0), T_k a tensor Chebyshev series in the affine maps
 t_a of log10 alpha/w on LOG10_AW, t_x of x_hat on [0, X_HAT_MAX], t_r of r0 on [0, R0_MAX], fitted at the
-Chebyshev-Gauss nodes from direct solves (element.deviation_vector_field with solve._shoot, rtol 1e-10).
+Chebyshev-Gauss nodes from direct solves (element.deviation_vector_field with stzjax.orbit.shoot, rtol 1e-10).
 Domain: alpha/w in [1e-2, 1e4], x_hat <= 14, r0 <= 0.75 (the stress stays below 3/4 of the yield
 scale s0: at r0 -> 1 the factor 1 - m s / s0 can vanish and the element leaves its subyield model).
 Above alpha/w = 1e4 the element is quasi-static and the value at 1e4 is used (the table stores how much
-the last decade changed). Outside the domain the point's result is RESULT_OUTSIDE_TABLE: inference turns
+the last decade changed). Outside the domain the point's result is Result.OUTSIDE_TABLE: inference turns
 it into a rejected proposal, like a failed solve.
 
 Build with `python -m stzjax.element_table` (minutes; writes element_table.npz next to this file,
@@ -51,8 +51,8 @@ from . import closed_form as cf
 from .element import (TWO_PI, X_CLIP, ElementArgs, compress_amplitude, deviation_m, deviation_vector_field,
                       saturated_scale)
 from .params import Condition, STZParams, take_rows
-from .solve import (DEFAULT_MAX_STEPS_PERIOD, N_GRID, RESULT_NONFINITE, RESULT_OK, RESULT_OUTSIDE_TABLE, _first_failure,
-                    _shoot)
+from .orbit import DEFAULT_MAX_STEPS_PERIOD, SolverConfig, shoot
+from .results import Result, SolveError, first_failure
 
 TABLE_PATH = Path(__file__).with_name("element_table.npz")
 LOG10_AW = (-2.0, 4.0)
@@ -89,16 +89,16 @@ def solve_logratios(log10_aw, x_hat, r0, solver, controller, max_steps: int = DE
     m_ph = 1j * x_hat * a / (a - 1j * TWO_PI)  # linear m phasor at drive sin(2 pi tau) (element.linear_phasors)
     args = ElementArgs(a=a, x_hat=x_hat, K=jnp.ones_like(a), r0=r0, m_scale=saturated_scale(jnp.abs(m_ph)))
     m0 = compress_amplitude(m_ph)  # Newton start: the linear orbit's m(0), amplitude compressed to tanh
-    cfg = dict(solver=solver, controller=controller, max_steps=max_steps)
-    out = _shoot(deviation_vector_field(), args, jnp.stack([-m0 / args.m_scale]), 2, deviation_m, cfg,
-                 dfx.RecursiveCheckpointAdjoint(), 1e-6, 16, N_GRID, 1e-7)
-    ic, is_ = 2.0 * out["y_half"][1], 2.0 * out["y_half"][2]
+    config = SolverConfig(solver=solver, controller=controller, max_steps=max_steps)
+    out = shoot(deviation_vector_field(), args, jnp.stack([-m0 / args.m_scale]), 2, deviation_m, config,
+                dfx.RecursiveCheckpointAdjoint())
+    ic, is_ = 2.0 * out.y_half[1], 2.0 * out.y_half[2]
     den = a**2 + TWO_PI**2
-    vals = jnp.stack([ic / (a * x_hat * math.pi * a / den), is_ / (a * x_hat * 2 * math.pi**2 / den), out["ext"]])
-    ok = (out["code"] == RESULT_OK) & jnp.all(vals > 0)
+    vals = jnp.stack([ic / (a * x_hat * math.pi * a / den), is_ / (a * x_hat * 2 * math.pi**2 / den), out.ext])
+    ok = (out.code == Result.OK) & jnp.all(vals > 0)
     logs = jnp.where(ok, jnp.log(jnp.where(ok, vals, 1.0)), 0.0)
-    code = jnp.where(ok, RESULT_OK, _first_failure(out["code"], jnp.asarray(RESULT_NONFINITE)))
-    return logs[0], logs[1], logs[2], code, out["stats"][0]
+    code = jnp.where(ok, Result.OK, first_failure(out.code, jnp.asarray(Result.NONFINITE)))
+    return logs[0], logs[1], logs[2], code, out.stats[0]
 
 
 @functools.partial(jax.jit, static_argnames="regime")
@@ -114,7 +114,7 @@ def node_stiffness(log10_aw, x_hat):
 
 def solve_points(log10_aw, x_hat, r0, batch: int = 128, verbose: bool = False) -> np.ndarray:
     """Direct (L_c, L_s, L_m) at many points, shape (n, 3); batches of similar stiffness, each on its
-    solver. Raises RuntimeError naming the points whose solve failed."""
+    solver. Raises SolveError naming the points whose solve failed."""
     la, xh, rh = (np.asarray(v, float).ravel() for v in (log10_aw, x_hat, r0))
     stiff = node_stiffness(la, xh)
     order = np.argsort(stiff)
@@ -135,7 +135,7 @@ def solve_points(log10_aw, x_hat, r0, batch: int = 128, verbose: bool = False) -
     bad = np.nonzero(codes)[0]
     if bad.size:
         lines = [f"log10(alpha/w)={la[i]:.4g} x_hat={xh[i]:.4g} r0={rh[i]:.4g}: code {codes[i]}" for i in bad[:10]]
-        raise RuntimeError(f"{bad.size} element solves failed:\n  " + "\n  ".join(lines))
+        raise SolveError(f"{bad.size} element solves failed:\n  " + "\n  ".join(lines))
     return out
 
 
@@ -249,7 +249,7 @@ class TableSteadyState(eqx.Module):
     """Steady-state observables from the table; shapes broadcast of (cond, f).
 
     modulus_ratio: mu/mu0 (= 1 / (1 + qc / pi)); softening: mu(f)/mu(0) - 1; tan_delta; m_hat;
-    result: 0 inside the table's domain, RESULT_OUTSIDE_TABLE outside (values there are clamped, finite).
+    result: 0 inside the table's domain, Result.OUTSIDE_TABLE outside (values there are clamped, finite).
     """
 
     modulus_ratio: Array
@@ -277,7 +277,7 @@ def steady_state(params: STZParams, cond: Condition, f, table: ElementTable | No
     jpp = kf * (a * w / (a**2 + w**2)) * jnp.exp(ls)  # modulus0 J'' = qs / pi
     m_lin = cf.m_hat_linear(params, pts, f)
     m_hat = saturated_scale(m_lin) * jnp.exp(lm)
-    code = jnp.where(inside, RESULT_OK, RESULT_OUTSIDE_TABLE).astype(jnp.int32)
+    code = jnp.where(inside, Result.OK, Result.OUTSIDE_TABLE).astype(jnp.int32)
     return TableSteadyState(
         modulus_ratio=1.0 / jp,
         softening=r * (k0 - kf * jnp.exp(lc)) / jp,  # (1 + k0 r) / jp - 1 without the cancellation
@@ -336,3 +336,11 @@ if __name__ == "__main__":
     ap.add_argument("--out", default=str(TABLE_PATH))
     a = ap.parse_args()
     build(tuple(a.degrees), a.check, a.out)
+
+
+__all__ = [
+    "DEGREES", "ElementTable", "LOG10_AW", "NODE_RTOL", "NODE_STIFF_THRESHOLD", "OUTPUTS", "R0_MAX",
+    "TABLE_PATH", "TableSteadyState", "X_HAT_MAX", "build", "chebyshev_coefficients", "chebyshev_nodes",
+    "default_table", "load_table", "logratios", "node_grid", "node_solver", "node_stiffness", "random_points",
+    "solve_logratios", "solve_points", "steady_state", "table_coordinates", "table_info"
+]

@@ -27,6 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import closed_form as cf
+from .choices import check_choice
+from .observables import closed_observables, element_observables
 from .params import Condition, STZParams
 
 TABLE_PATH = Path(__file__).with_name("fidelity_table.json")
@@ -103,28 +105,25 @@ def needs_nonlinear(params: STZParams, cond: Condition, f, tol, observables=("so
     bounds = error_bounds(params, cond, f)
     mask = jnp.zeros(jnp.shape(bounds["x_hat"]), dtype=bool)
     for name in observables:
-        if name not in OBSERVABLES:
-            raise ValueError(f"unknown observable {name!r}: choose from {', '.join(OBSERVABLES)}")
+        check_choice("observable", name, OBSERVABLES)
         t = tol[name] if isinstance(tol, dict) else tol
         mask = mask | (bounds[name] > t)
     return mask
 
 
 def choose_model(params: STZParams, cond: Condition, f, tol, observables=("softening", "compaction")) -> str:
-    """The cheapest model meeting `tol` at every point of (cond, f): 'closed' or 'nonlinear-ode'.
+    """The cheapest model meeting `tol` at every point of (cond, f): 'closed' or 'nonlinear'.
 
     For a scene pass its whole grid; for per-point choices use `needs_nonlinear`.
     """
     mask = np.asarray(needs_nonlinear(params, cond, f, tol, observables))
-    return "nonlinear-ode" if bool(mask.any()) else "closed"
+    return "nonlinear" if bool(mask.any()) else "closed"
 
 
 def closed_form_errors(params: STZParams, cond: Condition, f) -> dict:
     """Measured errors of the closed form against the nonlinear element at scalar (cond, f);
     vmap for batches. {'softening', 'm_hat', 'compaction': absolute; 'm_hat_rel':
     |m_n / m_l - 1|; 'kappa', 'x_hat'; 'result': the element's code (0 ok)}."""
-    from .forward import closed_observables, element_observables
-
     nl = element_observables(params, cond, f)
     cl = closed_observables(params, cond, f)
     return {
@@ -136,3 +135,9 @@ def closed_form_errors(params: STZParams, cond: Condition, f) -> dict:
         "x_hat": cl.x_hat,
         "result": nl.result,
     }
+
+
+__all__ = [
+    "OBSERVABLES", "SAFETY", "TABLE_PATH", "X_HAT_MAX", "choose_model", "closed_form_errors", "error_bounds",
+    "load_table", "needs_nonlinear"
+]

@@ -1,107 +1,131 @@
-"""Forward models sharing one signature: `(params, cond, f) -> Observables`.
+"""The forward dispatcher: one model vocabulary (stzjax.choices), one way to evaluate it.
 
-`closed` is the paper's closed form; `linear-ode` and `nonlinear-ode` integrate the driven
-element to its periodic steady state (stzjax.solve); `nonlinear-table` reads the nonlinear
-element's steady state from its Chebyshev table (stzjax.element_table: microseconds a point,
-checked against direct solves). Calibration, scenes and the fidelity map swap them through
-`observables(..., model=...)`.
+    fwd = make_forward("nonlinear", element="table")      # or "closed", "linear", "auto"
+    obs = fwd(params, cond, f)                            # -> Observables (stzjax.observables)
+    obs = fwd(params, cond_rows, f, group=row_of_point)   # points grouped by condition row
+    obs = observables(params, cond, f, model="closed")    # the same, in one call
+
+Calibration, the scenes, the fidelity map and the CLI all evaluate models through here. "auto" is the
+closed form everywhere and the element only where a static boolean mask says so (`auto_mask`: the
+fidelity rule, stzjax.fidelity, at a tolerance); the mask is over the points of the call.
 """
 
 from __future__ import annotations
 
-import equinox as eqx
+from dataclasses import dataclass
+
+import jax
 import jax.numpy as jnp
-from jax import Array
+import numpy as np
 
-from . import closed_form as cf
-from .params import Condition, STZParams
+from . import fidelity
+from .choices import MODELS, check_choice, resolve_element
+from .observables import (Observables, closed_observables, element_observables, from_steady_state,
+                          table_observables)
+from .orbit import SolverConfig
+from .params import Condition, STZParams, take_rows
 
-MODELS = ("closed", "linear-ode", "nonlinear-ode", "nonlinear-table")
 
+@dataclass(frozen=True, eq=False)
+class Forward:
+    """A forward model: `fwd(params, cond, f, group=None) -> Observables`.
 
-class Observables(eqx.Module):
-    """Observables at drive f (dimensionless unless stated); shapes broadcast of (cond, f).
-
-    chi: compactivity; x_hat: amplitude of Omega s / chi; modulus_ratio: mu/mu0;
-    softening: mu(f)/mu(0) - 1; m_hat: amplitude of m; compaction: V(f)/V(0) - 1;
-    result: 0 where the model evaluated cleanly (always 0 for the closed form), else a
-    stzjax.solve result code.
+    model: one of stzjax.choices.MODELS. element: "table" or "ode" (how the element is evaluated; see
+    stzjax.choices.resolve_element). use_nonlinear (auto only): static boolean mask over the points of a
+    call, True where the element is evaluated. config: SolverConfig of the "ode" element.
+    group: None (cond broadcasts against f) or an (n,) int array (cond holds one row per experimental
+    condition and point i belongs to row group[i]).
     """
 
-    chi: Array
-    x_hat: Array
-    modulus_ratio: Array
-    softening: Array
-    m_hat: Array
-    compaction: Array
-    result: Array
+    model: str
+    element: str
+    use_nonlinear: np.ndarray | None = None
+    config: SolverConfig | None = None
+
+    def _element(self, params, cond, f, group):
+        if self.model == "linear" or self.element == "ode":
+            return element_observables(params, take_rows(cond, group), f, model=self.model_of_element,
+                                       config=self.config)
+        return table_observables(params, cond, f, group)
+
+    @property
+    def model_of_element(self) -> str:
+        """The element model solved: "linear" for the linear model, else "nonlinear"."""
+        return "linear" if self.model == "linear" else "nonlinear"
+
+    def __call__(self, params: STZParams, cond: Condition, f, group=None) -> Observables:
+        f = jnp.asarray(f, dtype=float)
+        group = None if group is None else np.asarray(group, int)
+        if self.model == "closed":
+            return closed_observables(params, take_rows(cond, group), f)
+        if self.model in ("linear", "nonlinear"):
+            return self._element(params, cond, f, group)
+        out = closed_observables(params, take_rows(cond, group), f)
+        idx = np.nonzero(np.asarray(self.use_nonlinear, bool))[0]
+        if idx.size == 0:
+            return out
+        shape = jnp.shape(out.softening)
+        if group is None:
+            rows, f_flat = broadcast_rows(cond, f), jnp.broadcast_to(f, shape).reshape(-1)
+            el = self._element(params, take_rows(rows, idx), f_flat[idx], None)
+        else:
+            el = self._element(params, cond, f[idx], group[idx])
+        flat = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, shape).reshape(-1), out)
+        merged = {k: getattr(flat, k) if k in ("chi", "x_hat") else getattr(flat, k).at[idx].set(getattr(el, k))
+                  for k in Observables.__dataclass_fields__}
+        return jax.tree_util.tree_map(lambda x: x.reshape(shape), Observables(**merged))
+
+    @property
+    def vectorizable(self) -> bool:
+        """True when one evaluation is plain array code (closed form, table): jax.vmap over parameter
+        draws costs nothing extra. False for direct ODE solves (lax.map instead: a vmapped batch runs
+        as long as its stiffest member)."""
+        return self.model == "closed" or (self.model != "linear" and self.element == "table")
+
+    @property
+    def label(self) -> str:
+        """The model as reports name it: closed, nonlinear (table element), auto (ode element), ..."""
+        return self.model if self.model == "closed" else f"{self.model} ({self.element} element)"
+
+    def with_element(self, element: str) -> "Forward":
+        """The same model with another element evaluation (e.g. "ode" to check a table run)."""
+        return make_forward(self.model, element, self.use_nonlinear, self.config)
 
 
-def check_model(model: str) -> str:
-    if model not in MODELS:
-        raise ValueError(f"unknown model {model!r}: choose one of {', '.join(MODELS)}")
-    return model
+def broadcast_rows(cond: Condition, f) -> Condition:
+    """cond with every leaf broadcast to the (flattened) shape of cond and f together: one row per point."""
+    shape = jnp.broadcast_shapes(jnp.shape(f), *(jnp.shape(x) for x in jax.tree_util.tree_leaves(cond)))
+    return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, dtype=float), shape).reshape(-1), cond)
 
 
-def _observables(params: STZParams, cond: Condition, f, modulus_ratio, softening, m_hat, result) -> Observables:
-    """Observables from a model's modulus ratio, softening and m_hat (chi, x_hat, compaction follow)."""
-    return Observables(
-        chi=cf.chi(params, cond, f),
-        x_hat=cf.x_hat(params, cond, f),
-        modulus_ratio=modulus_ratio,
-        softening=softening,
-        m_hat=m_hat,
-        compaction=cf.compaction_from_m_hat(params, cond, f, m_hat),
-        result=result,
-    )
+def make_forward(model: str = "closed", element: str | None = None, use_nonlinear=None,
+                 config: SolverConfig | None = None) -> Forward:
+    """Forward model by name (stzjax.choices): model closed|linear|nonlinear|auto, element table|ode (None:
+    the model's default). use_nonlinear: auto's per-point boolean mask (e.g. from auto_mask); required for
+    auto, refused otherwise. config: the ode element's SolverConfig."""
+    check_choice("model", model, MODELS)
+    element = resolve_element(model, element)
+    if model == "auto":
+        if use_nonlinear is None:
+            raise ValueError("model 'auto' needs a per-point boolean mask use_nonlinear (see forward.auto_mask)")
+        use_nonlinear = np.asarray(use_nonlinear, bool)
+    elif use_nonlinear is not None:
+        raise ValueError(f"use_nonlinear is only meaningful with model 'auto', not {model!r}")
+    return Forward(model, element, use_nonlinear, config)
 
 
-def closed_observables(params: STZParams, cond: Condition, f) -> Observables:
-    f = jnp.asarray(f, dtype=float)
-    ratio = cf.modulus_ratio(params, cond, f)
-    return _observables(params, cond, f, ratio, cf.softening(params, cond, f), cf.m_hat_linear(params, cond, f),
-                        jnp.zeros(jnp.shape(ratio), dtype=jnp.int32))
+def auto_mask(params: STZParams, cond: Condition, f, tol, observables=("softening", "compaction")) -> np.ndarray:
+    """auto's per-point mask (flattened over the broadcast of cond and f): True where the closed form's
+    error bound (stzjax.fidelity.needs_nonlinear) exceeds tol. Needs concrete inputs."""
+    return np.asarray(fidelity.needs_nonlinear(params, cond, jnp.asarray(f, dtype=float), tol, observables)).reshape(-1)
 
 
-def observables(params: STZParams, cond: Condition, f, model: str = "closed") -> Observables:
-    """Evaluate `model` at (params, cond, f). jit with `model` static."""
-    check_model(model)
-    if model == "closed":
-        return closed_observables(params, cond, f)
-    if model == "nonlinear-table":
-        return table_observables(params, cond, f)
-    return element_observables(params, cond, f, model="linear" if model == "linear-ode" else "nonlinear")
+def observables(params: STZParams, cond: Condition, f, model: str = "closed", element: str | None = None, *,
+                use_nonlinear=None, config: SolverConfig | None = None, group=None) -> Observables:
+    """Evaluate `model` at (params, cond, f): make_forward(model, element, use_nonlinear, config)(params,
+    cond, f, group). jit with model and element static."""
+    return make_forward(model, element, use_nonlinear, config)(params, cond, f, group)
 
 
-def table_observables(params: STZParams, cond: Condition, f) -> Observables:
-    """Observables of the nonlinear element's steady state from stzjax.element_table; result is
-    RESULT_OUTSIDE_TABLE where (cond, f) lies outside the table's domain."""
-    from . import element_table
-
-    f = jnp.asarray(f, dtype=float)
-    ss = element_table.steady_state(params, cond, f)
-    return _observables(params, cond, f, ss.modulus_ratio, ss.softening, ss.m_hat, ss.result)
-
-
-def element_observables(params: STZParams, cond: Condition, f, model: str = "nonlinear", **solve_kw) -> Observables:
-    """Observables from the driven element's periodic steady state (stress drive).
-
-    The reference state f -> 0 is the closed form at f = 0, which every element model reaches
-    in that limit (tested), so softening = ratio(f) / ratio_closed(0) - 1.
-    """
-    import jax
-
-    from .solve import steady_state
-
-    f = jnp.asarray(f, dtype=float)
-    shape = jnp.broadcast_shapes(f.shape, *(jnp.shape(x) for x in jax.tree_util.tree_leaves(cond)))
-    if shape == ():
-        ss = steady_state(params, cond, f, model=model, drive="stress", **solve_kw)
-    else:
-        # The element solves one (cond, f) at a time: broadcast, flatten, vmap, reshape.
-        flat = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype=float), shape).reshape(-1)  # noqa: E731
-        one = lambda c, fi: steady_state(params, c, fi, model=model, drive="stress", **solve_kw)  # noqa: E731
-        ss = jax.vmap(one)(jax.tree_util.tree_map(flat, cond), flat(f))
-        ss = jax.tree_util.tree_map(lambda x: x.reshape(shape), ss)
-    softening = ss.modulus_ratio / cf.modulus_ratio(params, cond, 0.0) - 1.0
-    return _observables(params, cond, f, ss.modulus_ratio, softening, ss.m_hat, ss.result)
+__all__ = ["Forward", "Observables", "auto_mask", "broadcast_rows", "closed_observables", "element_observables", "from_steady_state",
+           "make_forward", "observables", "table_observables"]

@@ -98,3 +98,9 @@ def vertex_value(vf, t, y, args, index, max_shift: float):
     ok = jnp.abs(d2) > 0
     shift = jnp.clip(-d1 / jnp.where(ok, d2, 1.0), -max_shift, max_shift)
     return u + jnp.where(ok, d1 * shift + 0.5 * d2 * shift**2, 0.0)
+
+
+__all__ = [
+    "PI", "dissipation_per_cycle", "moduli_from_projections", "observable", "periodic_argmax",
+    "rate_along_flow", "vertex_value"
+]

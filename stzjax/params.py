@@ -179,3 +179,11 @@ def reconstructed_condition(wave: str, p, **kw) -> Condition:
     """`make_condition` with the reconstruction's v0(p) and alpha(p) (p in Pa)."""
     kw.setdefault("alpha", reconstructed_alpha(p))
     return make_condition(wave, p, v0=reconstructed_v0(wave, p), **kw)
+
+
+__all__ = [
+    "Condition", "DEFAULT_GRAIN_DIAMETER", "DEFAULT_L", "DEFAULT_RHO", "PAPER_LOG10_P0", "RECON_ALPHA_EXPONENT",
+    "RECON_ALPHA_REF", "RECON_PRESSURES_MPA", "RECON_P_REF", "RECON_VP_OVER_VS", "RECON_VS_REF", "SQRT3",
+    "STZParams", "WAVES", "fundamental_omega", "make_condition", "reconstructed_alpha",
+    "reconstructed_condition", "reconstructed_v0", "take_rows", "wave_code"
+]

@@ -22,7 +22,7 @@ Nondimensional form (tau = w t / 2 pi; Q = k q / f; G = gpl / f; r = w0 / w, w0 
 Fn = F / (k modulus0 f)): states [Q, dQ/dtau, u = m / m_scale, G, Ic, Is] with
   Q'' = (2 pi r)^2 (-(Q - G) + Fn cos 2 pi tau), and the element at s / (modulus0 f) = Q - G;
 Ic, Is = int Q cos, int Q sin over the last period, so q_hat = (2 f / k) sqrt(Ic^2 + Is^2).
-The system is odd under (tau + 1/2, y -> -y), so solve._shoot applies (4 unknowns).
+The system is odd under (tau + 1/2, y -> -y), so stzjax.orbit.shoot applies (4 unknowns).
 """
 
 from __future__ import annotations
@@ -36,17 +36,9 @@ from jax import Array
 from . import closed_form as cf
 from .element import TWO_PI, amplitude, check_model_drive, compress_amplitude, element_args, stz_rates
 from .params import Condition, STZParams
-from .solve import (
-    DEFAULT_ATOL,
-    DEFAULT_RTOL,
-    N_GRID,
-    RESULT_NONFINITE,
-    RESULT_OK,
-    _cfgs,
-    _shoot,
-    _transient,
-    rhs_per_step,
-)
+from .orbit import SolverConfig, shoot, transient
+from .results import Result
+from .solve import resolve_config, rhs_per_step
 
 N_DYN_RES = 4
 N_AUX_RES = 2
@@ -130,7 +122,7 @@ class ResonatorState(eqx.Module):
     amplitude: first-harmonic displacement amplitude q_hat, m. strain_amplitude: k q_hat.
     phase: phase lag of q behind the drive F cos(w t), rad (in [0, pi]: pi/2 at resonance).
     F: drive force per volume, Pa/m. omega: drive angular frequency, rad/s. f: drive level.
-    n_steps, n_rejected, n_rhs, result: as SteadyState (0 ok; solve.describe_result)."""
+    n_steps, n_rejected, n_rhs, result: as SteadyState (0 ok; stzjax.results.Result)."""
 
     amplitude: Array
     strain_amplitude: Array
@@ -155,8 +147,7 @@ def _linear_guess(params, cond_w, f, model, el, Fn, r):
     return jnp.stack([jnp.real(Qp), TWO_PI * jnp.imag(Qp), m0 / el.m_scale, jnp.real(Gp)])
 
 
-def _resonator_impl(params, cond, f, omega, F, model, method, solver, controller, rtol, atol, max_steps,
-                    max_steps_transient, n_transient_periods, newton_tol, newton_max_steps, newton_rtol):
+def _resonator_impl(params, cond, f, omega, F, model, config: SolverConfig):
     check_model_drive(model, "strain")
     f = jnp.asarray(f, dtype=float)
     omega = jnp.asarray(omega, dtype=float)
@@ -169,60 +160,59 @@ def _resonator_impl(params, cond, f, omega, F, model, method, solver, controller
     Fn = F / (k * cond.modulus0 * fa)
     args = ResonatorArgs(el=el, r2=(TWO_PI * r) ** 2, Fn=Fn)
     vf = resonator_vector_field(model)
-    cfg, cfg_long = _cfgs(solver, controller, rtol, atol, max_steps, max_steps_transient)
-    adjoint = dfx.RecursiveCheckpointAdjoint()
-    if method == "shooting":
+    # The resonator's own solves always run in reverse mode (config.adjoint is not used here).
+    config = resolve_config(config).replace(adjoint=dfx.RecursiveCheckpointAdjoint())
+    if config.method == "shooting":
         guess = _linear_guess(params, cond_w, f, model, el, Fn, r)
-        out = _shoot(vf, args, guess, N_AUX_RES, None, cfg, adjoint, newton_tol, newton_max_steps, N_GRID,
-                     newton_rtol)
-        ic, is_ = 2.0 * out["y_half"][N_DYN_RES], 2.0 * out["y_half"][N_DYN_RES + 1]
-    elif method == "transient":
-        if n_transient_periods is None:
-            _, lo = cf.storage_loss(params, cond_w, f)
-            n_transient_periods = jax.lax.stop_gradient(
-                jnp.clip(jnp.ceil(30.0 / (jnp.pi * lo / cond.modulus0)), 10.0, 50_000.0))
-        out = _transient(vf, args, jnp.zeros(N_DYN_RES + N_AUX_RES), n_transient_periods, N_AUX_RES, None,
-                         cfg, cfg_long, adjoint, N_GRID)
-        ic, is_ = out["y_end"][N_DYN_RES], out["y_end"][N_DYN_RES + 1]
+        out = shoot(vf, args, guess, N_AUX_RES, None, config)
+        ic, is_ = 2.0 * out.y_half[N_DYN_RES], 2.0 * out.y_half[N_DYN_RES + 1]
     else:
-        raise ValueError(f"unknown method {method!r}: expected 'shooting' or 'transient'")
+        n_per = config.n_transient_periods
+        if n_per is None:
+            _, lo = cf.storage_loss(params, cond_w, f)
+            n_per = jax.lax.stop_gradient(jnp.clip(jnp.ceil(30.0 / (jnp.pi * lo / cond.modulus0)), 10.0, 50_000.0))
+        out = transient(vf, args, jnp.zeros(N_DYN_RES + N_AUX_RES), n_per, N_AUX_RES, None, config)
+        ic, is_ = out.y_end[N_DYN_RES], out.y_end[N_DYN_RES + 1]
     q_amp = 2.0 * jnp.sqrt(ic**2 + is_**2)  # |Q~|, Q = Re(Q~ e^{-i w t})
     phase = jnp.arctan2(is_, ic)  # Q~ = 2 (Ic + i Is)
-    code = out["code"]
+    code = out.code
     vals = jnp.stack([q_amp, phase])
-    code = jnp.where((code == RESULT_OK) & ~jnp.all(jnp.isfinite(vals)), RESULT_NONFINITE, code)
-    vals = jnp.where(code == RESULT_OK, vals, 0.0)
-    steps, rej = out["stats"][0], out["stats"][1]
+    code = jnp.where((code == Result.OK) & ~jnp.all(jnp.isfinite(vals)), Result.NONFINITE, code)
+    vals = jnp.where(code == Result.OK, vals, 0.0)
+    steps, rej = out.stats[0], out.stats[1]
     return ResonatorState(
         amplitude=vals[0] * fa / k, strain_amplitude=vals[0] * fa, phase=vals[1], F=F, omega=omega, f=f,
-        n_steps=steps, n_rejected=rej, n_rhs=steps * rhs_per_step(cfg["solver"]), result=code.astype(jnp.int32),
+        n_steps=steps, n_rejected=rej, n_rhs=steps * rhs_per_step(config.solver), result=code.astype(jnp.int32),
     )
 
 
-@eqx.filter_jit
 def resonator_steady_state(params: STZParams, cond: Condition, f, omega, *, F=None, model: str = "nonlinear",
-                           method: str = "shooting", solver=None, controller=None, rtol: float = DEFAULT_RTOL,
-                           atol: float = DEFAULT_ATOL, max_steps: int | None = None,
-                           max_steps_transient: int | None = None, n_transient_periods=None,
-                           newton_tol: float = 1e-6, newton_max_steps: int = 16,
-                           newton_rtol: float = 1e-7) -> ResonatorState:
+                           config: SolverConfig | None = None, **options) -> ResonatorState:
     """Steady state of the resonator at drive level f (chi(f), F = drive_force(f) unless given) and
     drive angular frequency omega (rad/s). cond gives the pack (p, modulus0, alpha, rho, L);
-    its omega is ignored. Scalar inputs; see resonance_curve for a vmapped sweep."""
-    return _resonator_impl(params, cond, f, omega, F, model, method, solver, controller, rtol, atol, max_steps,
-                           max_steps_transient, n_transient_periods, newton_tol, newton_max_steps, newton_rtol)
+    its omega is ignored. config / options: a stzjax.orbit.SolverConfig and field overrides (method
+    "shooting" or "transient", solver, tolerances, ...). Scalar inputs; see resonance_curve for a sweep."""
+    config = SolverConfig.from_options(config, **options)
+    return _resonator_jit(params, cond, f, omega, F, model=model, config=config)
 
 
 @eqx.filter_jit
+def _resonator_jit(params, cond, f, omega, F, *, model, config):
+    return _resonator_impl(params, cond, f, omega, F, model, config)
+
+
 def resonance_curve(params: STZParams, cond: Condition, f, omegas, *, model: str = "nonlinear",
-                    method: str = "shooting", solver=None, controller=None, rtol: float = DEFAULT_RTOL,
-                    atol: float = DEFAULT_ATOL, max_steps: int | None = None,
-                    newton_max_steps: int = 16) -> ResonatorState:
+                    config: SolverConfig | None = None, **options) -> ResonatorState:
     """Frequency sweep at fixed drive f (Fig. 1(b)): ResonatorState with a leading axis over omegas
     (rad/s), vmapped. F = drive_force(params, cond, f) is held fixed along the sweep."""
+    config = SolverConfig.from_options(config, **options)
+    return _curve_jit(params, cond, f, omegas, model=model, config=config)
+
+
+@eqx.filter_jit
+def _curve_jit(params, cond, f, omegas, *, model, config):
     F = drive_force(params, cond, f)
-    one = lambda w: _resonator_impl(params, cond, f, w, F, model, method, solver, controller, rtol, atol,  # noqa: E731
-                                    max_steps, None, None, 1e-6, newton_max_steps, 1e-7)
+    one = lambda w: _resonator_impl(params, cond, f, w, F, model, config)  # noqa: E731
     return jax.vmap(one)(jnp.asarray(omegas, dtype=float))
 
 

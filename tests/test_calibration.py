@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 import stzjax  # noqa: F401  (float64)
-from stzjax.calibration.model import MODELS, build_spec, latent_sites
+from stzjax.calibration import build_spec
+from stzjax.calibration.spec import latent_sites
+from stzjax.choices import MODELS
 from stzjax.data import DataError, generate_synthetic, load_dataset, reconstructed_path, write_dataset
 from stzjax.params import STZParams
 
@@ -26,9 +28,9 @@ def synthetic():
 
 
 def test_unknown_model_lists_choices():
-    with pytest.raises(ValueError, match="closed, nonlinear, auto"):
+    with pytest.raises(ValueError, match="unknown model 'implicit': choose one of closed, linear, nonlinear, auto"):
         build_spec(load_dataset(reconstructed_path()), "implicit")
-    assert MODELS == ("closed", "nonlinear", "auto")
+    assert MODELS == ("closed", "linear", "nonlinear", "auto")
 
 
 def test_unknown_alpha_law():
@@ -57,7 +59,7 @@ def test_single_pressure(synthetic):
         build_spec(ds1, alpha_law="power")
     from stzjax.calibration import fit_map
 
-    m = fit_map(ds1, alpha_law="free", n_restarts=4, num_steps=1500)
+    m = fit_map(build_spec(ds1, alpha_law="free"), n_restarts=4, num_steps=1500)
     assert np.isfinite(m.log_density) and np.shape(m.values["log10_alpha"]) == (1,)
 
 
@@ -96,12 +98,12 @@ def test_grad_closed_matches_finite_differences(synthetic, alpha_law):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("element", ["table", "direct"])
+@pytest.mark.parametrize("element", ["table", "ode"])
 def test_grad_nonlinear_matches_finite_differences(element):
     small = generate_synthetic(TRUTH_PARAMS, pressures_Pa=[0.141e6, 0.566e6], alpha_of_p=truth_alpha,
                                f_soft=[1e-6, 1e-5, 5e-5], f_comp=[1e-6, 1e-5], comp_pressures_Pa=[0.141e6], seed=5)
-    spec = build_spec(small, "nonlinear", element=element)
-    _grad_check(spec, seed=2, n_draws=1, rel=1e-4 if element == "direct" else 1e-5)
+    spec = build_spec(small, "nonlinear", alpha_law="free", element=element)
+    _grad_check(spec, seed=2, n_draws=1, rel=1e-4 if element == "ode" else 1e-5)
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +115,7 @@ def recovery(synthetic, tmp_path_factory):
     truth = {"chi0": 0.07, "chi1_S": 0.025, "chi1_P": 0.011, "log10_p0": 30.8, "log10_epsM": float(np.log10(3e7)),
              "log10_alpha": np.log10(truth_alpha(synthetic.pressures))}
     out = tmp_path_factory.mktemp("calib")
-    res = run_calibration(path, "closed", out_dir=out, num_warmup=500, num_samples=500, num_chains=4, seed=0,
+    res = run_calibration(path, model="closed", out_dir=out, num_warmup=500, num_samples=500, num_chains=4, seed=0,
                           alpha_law="power", target_accept_prob=0.95, n_curve_draws=100, truth=truth, verbose=False)
     print(res.timings, res.diagnostics.text())
     return res, truth
@@ -170,7 +172,8 @@ def auto_spec():
 def test_auto_mask_nontrivial_and_forward_matches_parts(auto_spec):
     """On the shipped data the auto mask selects some (not most) points, and the auto forward at the MAP equals
     the closed form on the closed points and the nonlinear element on the others (one evaluation, no sampling)."""
-    from stzjax.calibration.model import make_forward, predict_points
+    from stzjax.calibration.spec import predict_points
+    from stzjax.forward import make_forward
 
     spec = auto_spec
     d = spec.data
@@ -221,7 +224,7 @@ def nonlinear_recovery(tmp_path_factory):
     write_dataset(path, ds)
     truth = {"chi0": 0.07, "chi1_S": 0.025, "chi1_P": 0.011, "log10_p0": 30.8, "log10_epsM": float(np.log10(3e7)),
              "log10_alpha": np.log10(truth_alpha(ds.pressures))}
-    res = run_calibration(path, "nonlinear", out_dir=tmp_path_factory.mktemp("calib_nl"), num_warmup=500,
+    res = run_calibration(path, model="nonlinear", out_dir=tmp_path_factory.mktemp("calib_nl"), num_warmup=500,
                           num_samples=500, num_chains=4, seed=0, alpha_law="power", n_restarts=4, n_curve_draws=50,
                           figures=False, verbose=False)
     return res, truth, path
@@ -255,5 +258,6 @@ def test_closed_form_fits_element_data_worse(nonlinear_recovery):
     from stzjax.calibration import fit_map
 
     res, _, path = nonlinear_recovery
-    closed = fit_map(path, "closed", alpha_law="power", n_restarts=8)
+    closed = fit_map(build_spec(path, "closed", alpha_law="power"), n_restarts=8)
     assert res.map.log_density - closed.log_density > 50.0, (res.map.log_density, closed.log_density)
+

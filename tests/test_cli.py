@@ -110,7 +110,7 @@ def test_calibrate_unknown_model_lists_choices(capsys):
 
 def test_predict_nonlinear_ode_tends_to_closed_form_and_departs_at_large_drive(capsys):
     code, out, _ = run_cli(capsys, "predict", "--wave", "S", "--p-MPa", "0.141", "--f", "1e-7", "1e-4",
-                           "--model", "nonlinear-ode", "--json")
+                           "--model", "nonlinear", "--element", "ode", "--json")
     assert code == 0
     nl = json.loads(out)
     cond = reconstructed_condition("S", 0.141e6)
@@ -125,7 +125,7 @@ def test_predict_nonlinear_ode_tends_to_closed_form_and_departs_at_large_drive(c
     assert nl["result"] == [0, 0]
     # The element's table gives the same numbers (stzjax.element_table: error <= 5e-5 relative).
     code, out, _ = run_cli(capsys, "predict", "--wave", "S", "--p-MPa", "0.141", "--f", "1e-7", "1e-4",
-                           "--model", "nonlinear-table", "--json")
+                           "--model", "nonlinear", "--element", "table", "--json")
     tab = json.loads(out)
     assert code == 0 and tab["result"] == [0, 0]
     np.testing.assert_allclose(tab["softening"], nl["softening"], rtol=1e-4)
@@ -133,20 +133,19 @@ def test_predict_nonlinear_ode_tends_to_closed_form_and_departs_at_large_drive(c
 
 
 def test_inference_configs_are_valid():
-    """Every shipped TOML config names only keys inference/calibrate.py accepts, and valid choices."""
-    import runpy
-    import tomllib
+    """Every shipped TOML config loads as a CalibrationConfig (unknown keys and bad choices are errors), and a
+    bad key is refused with the file named."""
     from pathlib import Path
 
-    from stzjax.calibration.model import ALPHA_LAWS, ELEMENTS, MODELS
+    from stzjax.calibration import CalibrationConfig
 
     root = Path(__file__).resolve().parent.parent / "inference"
-    keys = runpy.run_path(str(root / "calibrate.py"))["KEYS"]
     configs = sorted(root.glob("*.toml"))
     assert len(configs) >= 3
     for path in configs:
-        cfg = tomllib.loads(path.read_text())
-        assert set(cfg) <= keys, (path.name, set(cfg) - keys)
-        assert cfg.get("model", "closed") in MODELS, path.name
-        assert cfg.get("element", "table") in ELEMENTS, path.name
-        assert cfg.get("alpha_law", "power") in ALPHA_LAWS, path.name
+        cfg = CalibrationConfig.from_toml(path)
+        assert cfg.model in ("closed", "nonlinear", "auto"), path.name
+    with pytest.raises(ValueError, match=r"bad\.toml: unknown key\(s\) \['nmu_samples'\]"):
+        bad = Path(pytest.importorskip("tempfile").mkdtemp()) / "bad.toml"
+        bad.write_text("nmu_samples = 3\n")
+        CalibrationConfig.from_toml(bad)

@@ -20,16 +20,8 @@ from scipy.optimize import minimize_scalar
 import stzjax
 import stzjax.solve
 from stzjax import closed_form as cf
-from stzjax.solve import (
-    RESULT_MAX_STEPS,
-    RESULT_OK,
-    RESULT_ROOT_FAILED,
-    SolveError,
-    check_result,
-    describe_result,
-    loop,
-    steady_state,
-)
+from stzjax.results import Result, SolveError, describe_result
+from stzjax.solve import check_result, loop, steady_state
 
 P = stzjax.STZParams()
 
@@ -160,7 +152,7 @@ def test_m_bounded_and_loops_close():
     assert float(cf.m_hat_linear(P, cond, fs)[-1]) > 1.0
     for drive in ("stress", "strain"):
         t, s, gamma, m, code = LOOPS[drive](cond, fs)
-        assert np.all(np.asarray(code) == RESULT_OK)
+        assert np.all(np.asarray(code) == Result.OK)
         assert np.all(np.isfinite(m)) and np.all(np.abs(m) <= 1.0)
         # one steady period: the loop closes and is antisymmetric about its centre
         assert np.allclose(s[:, 0], s[:, -1], rtol=0, atol=1e-8 * np.abs(s).max())
@@ -315,7 +307,7 @@ FAIL_NEWTON = jax.jit(jax.vmap(lambda c, f: steady_state(P, c, f, newton_max_ste
 
 def test_failures_are_flagged_not_nan():
     (_, ss), grad = FAIL_MAXSTEPS(P, B_COND, B_F)
-    assert np.all(np.asarray(ss.result) == RESULT_MAX_STEPS)
+    assert np.all(np.asarray(ss.result) == Result.MAX_STEPS)
     for name in ("modulus_ratio", "storage", "loss", "tan_delta", "m_hat", "dissipation"):
         assert np.all(np.isfinite(getattr(ss, name)))
     assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(grad))
@@ -323,8 +315,8 @@ def test_failures_are_flagged_not_nan():
         check_result(ss)
     assert "p=0.071 MPa" in str(err.value) and "f=0.0001" in str(err.value)
     ss = FAIL_NEWTON(B_COND, B_F)  # one Newton step cannot reach 1e-6 on the nonlinear points
-    assert np.any(np.asarray(ss.result) == RESULT_ROOT_FAILED)
+    assert np.any(np.asarray(ss.result) == Result.ROOT_FAILED)
     assert np.all(np.isfinite(ss.modulus_ratio))
     with pytest.raises(SolveError, match="Newton"):
         check_result(ss)
-    assert "max_steps" in describe_result(RESULT_MAX_STEPS)
+    assert "max_steps" in describe_result(Result.MAX_STEPS)

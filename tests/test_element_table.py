@@ -22,7 +22,8 @@ from stzjax import closed_form as cf
 from stzjax import element_table as et
 from stzjax import forward
 from stzjax.params import STZParams, reconstructed_condition
-from stzjax.solve import RESULT_OUTSIDE_TABLE, steady_state
+from stzjax.results import Result
+from stzjax.solve import steady_state
 
 PARAMS = STZParams()
 #: Table accuracy promised in L = log(nonlinear / linear) (README, element_table docstring): 5e-5 at random
@@ -70,8 +71,8 @@ def test_physical_observables_match_element_solves(wave):
     points, including x_hat ~ 9 for P waves), table vs forward.element_observables."""
     cond = reconstructed_condition(wave, 0.071e6)
     f = jnp.asarray(np.geomspace(1e-6, 1e-4, 6))
-    tab = forward.observables(PARAMS, cond, f, model="nonlinear-table")
-    ode = forward.observables(PARAMS, cond, f, model="nonlinear-ode")
+    tab = forward.observables(PARAMS, cond, f, model="nonlinear", element="table")
+    ode = forward.observables(PARAMS, cond, f, model="nonlinear", element="ode")
     assert np.all(np.asarray(tab.result) == 0) and np.all(np.asarray(ode.result) == 0)
     # 5e-5 in L is 5e-5 relative in kappa r e^L; the direct solves are at rtol 1e-10
     np.testing.assert_allclose(np.asarray(tab.softening), np.asarray(ode.softening), rtol=1e-4, atol=1e-7)
@@ -81,12 +82,12 @@ def test_physical_observables_match_element_solves(wave):
 
 def test_limits_small_drive():
     cond = reconstructed_condition("S", 0.283e6)
-    tab0 = forward.observables(PARAMS, cond, jnp.asarray(0.0), model="nonlinear-table")
+    tab0 = forward.observables(PARAMS, cond, jnp.asarray(0.0), model="nonlinear", element="table")
     assert float(tab0.softening) == 0.0
     np.testing.assert_allclose(float(tab0.modulus_ratio), float(cf.modulus_ratio(PARAMS, cond, 0.0)), rtol=1e-14)
     # x_hat ~ 1e-3: the element is linear; the table must give the closed form to O(x_hat)
     f = jnp.asarray(1e-8)
-    tab = forward.observables(PARAMS, cond, f, model="nonlinear-table")
+    tab = forward.observables(PARAMS, cond, f, model="nonlinear", element="table")
     clo = forward.observables(PARAMS, cond, f, model="closed")
     np.testing.assert_allclose(float(tab.softening), float(clo.softening), rtol=1e-2)
     np.testing.assert_allclose(float(tab.m_hat), float(clo.m_hat), rtol=1e-3)
@@ -97,16 +98,16 @@ def test_outside_domain_is_flagged_not_nan():
     f = jnp.asarray([1e-5, 3e-4, 1e-3])  # x_hat ~ 1; then x_hat ~ 26 and r0 ~ 1.3, x_hat ~ 90: outside
     ss = et.steady_state(PARAMS, cond, f)
     assert np.asarray(ss.result).tolist()[0] == 0
-    assert np.all(np.asarray(ss.result)[1:] == RESULT_OUTSIDE_TABLE)
+    assert np.all(np.asarray(ss.result)[1:] == Result.OUTSIDE_TABLE)
     assert np.all(np.isfinite(np.asarray(ss.softening))) and np.all(np.isfinite(np.asarray(ss.m_hat)))
     slow = reconstructed_condition("S", 0.141e6, alpha=10.0)  # alpha / w ~ 3e-4 < 1e-2
-    assert int(et.steady_state(PARAMS, slow, jnp.asarray(1e-6)).result) == RESULT_OUTSIDE_TABLE
+    assert int(et.steady_state(PARAMS, slow, jnp.asarray(1e-6)).result) == Result.OUTSIDE_TABLE
 
 
 def test_outside_domain_is_a_rejected_proposal():
     from numpyro.infer.util import log_density
 
-    from stzjax.calibration.model import build_spec
+    from stzjax.calibration import build_spec
     from stzjax.data import load_dataset, reconstructed_path
 
     spec = build_spec(load_dataset(reconstructed_path()), "nonlinear", alpha_law="free")

@@ -51,7 +51,7 @@ def test_choose_model_meets_tolerance(random_points, tol):
         assert np.all(err[name][closed] <= tol[name]), name
     # The nonlinear element is its own reference: its error is 0 <= tol where it is chosen.
     one = jax.tree_util.tree_map(lambda x: x[:1], cond)
-    assert fidelity.choose_model(PARAMS, one, f[:1] * 0 + 1e-4, 1e-12) == "nonlinear-ode"
+    assert fidelity.choose_model(PARAMS, one, f[:1] * 0 + 1e-4, 1e-12) == "nonlinear"
     assert fidelity.choose_model(PARAMS, one, f[:1] * 0 + 1e-12, 1e-3) == "closed"
 
 

@@ -8,7 +8,7 @@ import numpy as np
 
 import stzjax
 from stzjax import resonator as R
-from stzjax.solve import RESULT_OK
+from stzjax.results import Result
 
 P = stzjax.STZParams()
 COND = stzjax.reconstructed_condition("S", 0.141e6)
@@ -23,7 +23,7 @@ def _curves(model):
 
 def test_linear_resonator_matches_analytic_amplitude():
     res, ws = _curves("linear")
-    assert np.all(np.asarray(res.result) == RESULT_OK)
+    assert np.all(np.asarray(res.result) == Result.OK)
     an = jax.vmap(lambda f: R.linear_amplitude(P, COND, f, ws))(FS)
     assert np.all(np.abs(np.asarray(res.amplitude) / np.asarray(an) - 1) < 1e-6)
     # the drive mapping: at its resonance the linear resonator's strain amplitude is f
@@ -38,7 +38,7 @@ def test_linear_resonator_matches_analytic_amplitude():
 
 def test_nonlinear_resonance_sweep_rising_drive():
     res, ws = _curves("nonlinear")
-    assert np.all(np.asarray(res.result) == RESULT_OK)
+    assert np.all(np.asarray(res.result) == Result.OK)
     amp = np.asarray(res.strain_amplitude)
     assert np.all(np.isfinite(amp)) and np.all(amp > 0)
     # weak drive: the nonlinear element is the linear one
@@ -55,6 +55,6 @@ def test_resonator_shooting_agrees_with_transient():
     w = R.resonance_omega(P, COND, 1e-5)
     sh = R.resonator_steady_state(P, COND, jnp.asarray(1e-5), w)
     tr = R.resonator_steady_state(P, COND, jnp.asarray(1e-5), w, method="transient")
-    assert int(sh.result) == RESULT_OK and int(tr.result) == RESULT_OK
+    assert int(sh.result) == Result.OK and int(tr.result) == Result.OK
     assert abs(float(sh.amplitude) / float(tr.amplitude) - 1) < 1e-8
     assert int(tr.n_rhs) > 100 * int(sh.n_rhs)  # the lightly damped mode: shooting is the only sane path

@@ -26,9 +26,8 @@ import pytest
 import stzjax
 from stzjax import closed_form as cf
 from stzjax.element import element_args, stiffness_ratio, vector_field
+from stzjax.results import Result
 from stzjax.solve import (
-    RESULT_MAX_STEPS,
-    RESULT_OK,
     STIFF_THRESHOLD,
     choose_regime,
     choose_solver,
@@ -61,7 +60,7 @@ def rel(a, b):
 def test_explicit_solver_on_stiff_regime_reports_max_steps():
     assert float(stiffness_ratio(P, STIFF, F_STIFF)) > STIFF_THRESHOLD
     ss = steady_state(P, STIFF, F_STIFF, solver=dfx.Tsit5(), max_steps=64)
-    assert int(ss.result) == RESULT_MAX_STEPS
+    assert int(ss.result) == Result.MAX_STEPS
     for name in ("modulus_ratio", "storage", "loss", "tan_delta", "m_hat", "dissipation"):
         assert np.isfinite(float(getattr(ss, name))), name
 
@@ -77,9 +76,9 @@ def test_default_choice_on_stiff_regime(monkeypatch):
     seen = {}
     monkeypatch.setattr(stzjax.solve, "_steady_state_jit", lambda *a, **kw: seen.update(kw))
     steady_state(P, STIFF, F_STIFF)
-    assert type(seen["solver"]) is type(solver) and seen["controller"].dtmax == ctrl.dtmax
+    assert type(seen["config"].solver) is type(solver) and seen["config"].controller.dtmax == ctrl.dtmax
     steady_state(P, cond(3.0), F_STIFF)
-    assert type(seen["solver"]) is type(default_solver("nonstiff"))
+    assert type(seen["config"].solver) is type(default_solver("nonstiff"))
     with pytest.raises(TypeError, match="concrete"):
         jax.jit(lambda c: choose_regime(P, c, F_STIFF))(STIFF)
 
@@ -181,7 +180,7 @@ EXTREME = [  # (name, params, alpha/w, f)
     ("stiff reference point (alpha/w = 300)", P, 300.0, 1e-4),
 ]
 # Below the prior (chi0 = 0.01: x_hat ~ 16, stiffness ~1e7, m a near square wave) even Kvaerno5 needs more
-# than max_steps at rtol 1e-10; the result is then flagged (RESULT_MAX_STEPS) with finite placeholders.
+# than max_steps at rtol 1e-10; the result is then flagged (Result.MAX_STEPS) with finite placeholders.
 
 
 def _as_arrays(tree):
@@ -209,7 +208,7 @@ def test_extreme_parameters_finite_values_and_gradients():
         (_, ss), g = _value_and_grad(solver, ctrl)(stack([params[i] for i in idx]), stack([conds[i] for i in idx]),
                                                     jnp.stack([fs[i] for i in idx]))
         names = [EXTREME[i][0] for i in idx]
-        assert np.all(np.asarray(ss.result) == RESULT_OK), list(zip(names, np.asarray(ss.result)))
+        assert np.all(np.asarray(ss.result) == Result.OK), list(zip(names, np.asarray(ss.result)))
         for name in ("modulus_ratio", "m_hat", "loss", "dissipation"):
             assert np.all(np.isfinite(getattr(ss, name))), name
         for leaf in jax.tree.leaves(g):

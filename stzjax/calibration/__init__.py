@@ -1,14 +1,23 @@
 """Bayesian calibration of the STZ model (numpyro): MAP by optax, NUTS, diagnostics, report.
 
-    fit_map(dataset, model="closed", n_restarts=32, seed=0, ...) -> MAPResult
-    run_calibration(dataset_path, model="closed", out_dir=None, num_warmup=1000, num_samples=1000,
-                    num_chains=4, seed=0, alpha_law="free", progress_bar=False, ...) -> CalibrationResult
+    cfg = CalibrationConfig(model="closed", alpha_law="power")        # one set of defaults
+    res = run_calibration("path/to/dataset", cfg, out_dir="results/x")  # -> CalibrationResult
+    spec = build_spec(dataset, "nonlinear", alpha_law="power")          # -> ModelSpec
+    m = fit_map(spec, n_restarts=16)                                    # -> MAPResult
+
+Modules, bottom to top: priors (every prior number), points (the dataset as static arrays), adapter
+(stzjax.forward at the observed points; the auto mask), model (the numpyro model), spec (ModelSpec),
+fit (optax MAP), build (build_spec), nuts, diagnostics, posterior (post-processing), report, config
+(CalibrationConfig), run (orchestration).
 """
 
+from .build import build_spec
+from .config import CalibrationConfig
 from .fit import MAPResult, fit_map
-from .model import ALPHA_LAWS, MODELS, ModelSpec, Priors, build_spec, make_forward
 from .nuts import NutsResult, run_nuts
+from .priors import ALPHA_LAWS, GLOBAL_SITES, Priors
 from .run import CalibrationResult, run_calibration
+from .spec import ModelSpec
 
-__all__ = ["ALPHA_LAWS", "MODELS", "CalibrationResult", "MAPResult", "ModelSpec", "NutsResult", "Priors",
-           "build_spec", "fit_map", "make_forward", "run_calibration", "run_nuts"]
+__all__ = ["ALPHA_LAWS", "GLOBAL_SITES", "CalibrationConfig", "CalibrationResult", "MAPResult", "ModelSpec",
+           "NutsResult", "Priors", "build_spec", "fit_map", "run_calibration", "run_nuts"]

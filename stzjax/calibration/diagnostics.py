@@ -103,3 +103,9 @@ def hdi(x, prob: float = HDI_PROB) -> np.ndarray:
     cols = np.arange(x.shape[1])
     out = np.stack([x[i, cols], x[i + k, cols]], axis=-1)
     return out
+
+
+__all__ = [
+    "ALPHA_OVER_W_BOUNDED", "Diagnostics", "ESS_MIN", "HDI_PROB", "RHAT_MAX", "WEAK_RATIO", "check", "hdi",
+    "identifiability", "summary_table"
+]

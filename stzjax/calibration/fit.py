@@ -21,7 +21,9 @@ from numpyro.infer import Predictive
 from numpyro.infer.util import constrain_fn, log_density, unconstrain_fn
 
 from ..params import reconstructed_alpha
-from .model import GLOBAL_SITES, PAPER_VALUES, ModelSpec, build_spec, latent_sites, stz_params_from
+from .adapter import stz_params_from
+from .priors import GLOBAL_SITES, PAPER_VALUES
+from .spec import ModelSpec, latent_sites
 
 
 @dataclass
@@ -101,17 +103,13 @@ def _objective(spec: ModelSpec):
 
 
 def fit_map(
-    dataset,
-    model: str = "closed",
+    spec: ModelSpec,
     *,
-    alpha_law: str = "free",
-    priors=None,
     n_restarts: int = 16,
     num_steps: int = 2000,
     lbfgs_steps: int = 0,
     learning_rate: float = 0.1,
     seed: int = 0,
-    use_nonlinear=None,
     include_paper_start: bool = True,
     start: dict | None = None,
 ) -> MAPResult:
@@ -119,13 +117,11 @@ def fit_map(
     run; restart 0 is the paper's values. `lbfgs_steps` > 0 adds an optax L-BFGS polish (costs ~6 s of
     compilation; Adam alone reaches the MAP to < 1e-3 nats on the shipped data).
 
-    dataset: a Dataset, a path to one, or a ready ModelSpec (then model/alpha_law/priors are ignored).
+    spec: the problem (calibration.build_spec(dataset, model, ...)).
     start: constrained site values (e.g. the closed-form MAP's `values`) used as restart 0 instead of the
     paper's values: with n_restarts=1 and a few hundred steps, a cheap polish for the ODE models.
     """
     t0 = time.perf_counter()
-    spec = dataset if isinstance(dataset, ModelSpec) else build_spec(
-        dataset, model, alpha_law=alpha_law, priors=priors, use_nonlinear=use_nonlinear)
     if n_restarts < 1:
         raise ValueError(f"n_restarts must be >= 1, got {n_restarts}")
     # Prior draws and the (un)constraining transforms do not depend on the forward model: take them from the
@@ -219,3 +215,8 @@ def _optimize(spec: ModelSpec, unravel, num_steps: int, lbfgs_steps: int, learni
         return bx, bl
 
     return jax.jit(jax.vmap(one))
+
+
+__all__ = [
+    "MAPResult", "fit_map", "laplace_inverse_hessian", "paper_start"
+]

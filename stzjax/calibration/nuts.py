@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from numpyro.infer import MCMC, NUTS, init_to_median, init_to_value
 
-from .model import ModelSpec
+from .spec import ModelSpec
 
 EXTRA_FIELDS = ("diverging", "energy", "num_steps", "accept_prob", "potential_energy", "adapt_state.step_size")
 
@@ -111,3 +111,8 @@ def run_nuts(
     samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
     extra = {k: np.asarray(v) for k, v in mcmc.get_extra_fields(group_by_chain=True).items()}
     return NutsResult(mcmc, samples, extra, time.perf_counter() - t0, method)
+
+
+__all__ = [
+    "EXTRA_FIELDS", "NutsResult", "choose_chain_method", "run_nuts"
+]

@@ -15,7 +15,7 @@ import numpy as np
 from .. import forward
 from ..data import Dataset, load_dataset, reconstructed_path
 from ..params import STZParams, reconstructed_alpha, take_rows
-from ..solve import check_result_codes
+from ..results import check_result_codes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,3 +107,8 @@ def render(out_path, dataset: Dataset | None = None, params: STZParams | None = 
     from ._style import save
 
     return save(plot(compute(dataset, params)), out_path)
+
+
+__all__ = [
+    "CompactionScene", "compute", "plot", "render"
+]

@@ -79,3 +79,8 @@ def render(out_path, params: STZParams | None = None):
     from ._style import save
 
     return save(plot(compute(params)), out_path)
+
+
+__all__ = [
+    "F_VALUES", "HysteresisScene", "P_DEFAULT", "compute", "plot", "render"
+]

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..params import STZParams, reconstructed_condition
 from ..resonator import resonance_curve, resonance_omega, sweep_omegas
-from ..solve import check_result_codes
+from ..results import check_result_codes
 
 F_VALUES = (1e-6, 3e-6, 1e-5, 2e-5, 4e-5)
 P_DEFAULT = 0.141e6  # Pa
@@ -80,3 +80,8 @@ def render(out_path, params: STZParams | None = None):
     from ._style import save
 
     return save(plot(compute(params)), out_path)
+
+
+__all__ = [
+    "F_VALUES", "P_DEFAULT", "ResonanceScene", "compute", "plot", "render"
+]

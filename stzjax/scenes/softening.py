@@ -19,7 +19,7 @@ from .. import fidelity
 from ..data import Dataset, load_dataset, reconstructed_path
 from ..forward import element_observables
 from ..params import STZParams, reconstructed_alpha, take_rows
-from ..solve import check_result_codes
+from ..results import check_result_codes
 
 
 #: Scene tolerance on d_mu/mu: a tenth of a percent, below the line width of the figure.
@@ -121,3 +121,8 @@ def render(out_path, dataset: Dataset | None = None, params: STZParams | None = 
     from ._style import save
 
     return save(plot(compute(dataset, params)), out_path)
+
+
+__all__ = [
+    "SCENE_TOL", "SofteningScene", "compute", "plot", "render"
+]

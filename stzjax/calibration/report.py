@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibration.diagnostics import ALPHA_OVER_W_BOUNDED, ESS_MIN, RHAT_MAX, hdi as hdi_of
-from .calibration.model import GLOBAL_SITES, LABELS
+from .diagnostics import ALPHA_OVER_W_BOUNDED, ESS_MIN, RHAT_MAX, hdi as hdi_of
+from .priors import GLOBAL_SITES, LABELS
 
 
 def _plt():
@@ -62,7 +62,6 @@ def plot_curves(res, family: str, path: Path) -> Path:
 def plot_alpha(res, path: Path, truth: dict | None = None) -> Path:
     """alpha(p) with 94 % HDI bars on log axes (paper Fig. 4), w_S(p), w_P(p) and bounded-only marks."""
     plt = _plt()
-    from .calibration.run import _omega_per_pressure
 
     d = res.spec.data
     la = res.nuts.samples["log10_alpha"].reshape(-1, d.n_pressures)
@@ -81,7 +80,7 @@ def plot_alpha(res, path: Path, truth: dict | None = None) -> Path:
         ax.errorbar(p[bounded], 10 ** lo, yerr=[np.zeros(bounded.sum()), 10 ** lo * 2], lolims=True, fmt="^",
                     color="C3", capsize=3, label=r"only bounded below ($\alpha \gg \omega$): 97% lower bound")
     for wave, ls in (("S", "--"), ("P", ":")):
-        w = _omega_per_pressure(res.spec, wave)
+        w = res.spec.data.omega_per_pressure(wave)
         if np.any(np.isfinite(w)):
             ax.plot(p, w, ls, color="gray", label=rf"$\omega_{wave}(p) = \pi v_0/L$")
             ax.plot(p, ALPHA_OVER_W_BOUNDED * w, ls, color="gray", alpha=0.4, lw=0.8)
@@ -183,7 +182,7 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
                      if "max_abs_compaction" in chk else "")
                   + f"; {chk['n_direct_failed']} direct solves failed.", ""]
         if max(chk["max_softening_in_sd"], chk.get("max_compaction_in_sd", 0.0)) > 0.1:
-            lines += ["> **WARNING: the table error exceeds 0.1 noise sd: rerun with --element direct.**", ""]
+            lines += ["> **WARNING: the table error exceeds 0.1 noise sd: rerun with --element ode.**", ""]
     lines += ["## MAP (gradient fit, optax Adam from prior draws)", "", "```", res.map.table(), "```", ""]
     lines += ["## Posterior summary (94% HDI)", "", _fmt_table(res.summary), ""]
     lines += ["## Identifiability (posterior sd / prior sd)", "",
@@ -220,3 +219,6 @@ def write_report(res, out_dir, figures: bool = True, truth: dict | None = None) 
         figs["pairs"] = plot_pairs(res, out / "pairs.png", truth)
     md = write_markdown(res, out / "report.md", figs, truth)
     return {**figs, "report": md}
+
+
+__all__ = ["plot_alpha", "plot_curves", "plot_pairs", "write_markdown", "write_report"]

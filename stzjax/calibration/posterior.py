@@ -1,0 +1,209 @@
+"""Post-processing of a posterior: predictions at the observed points, InferenceData, predictive curves on a
+dense grid, and the element table checked against direct solves."""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from numpyro.infer import Predictive
+
+from ..forward import make_forward
+from .adapter import AUTO_TOL_FRACTION, auto_mask, stz_params_from
+from .fit import MAPResult
+from .nuts import NutsResult
+from .priors import GLOBAL_SITES
+from .spec import ModelSpec, parameter_sites, predict_points
+
+
+def sampled_names(spec: ModelSpec) -> list[str]:
+    """Posterior variables of the summary: the globals, noise sds, alpha-law and per-pressure alpha."""
+    names = list(GLOBAL_SITES)
+    if spec.alpha_law == "power":
+        names += ["log10_alpha_ref", "alpha_n"]
+    names.append("log10_alpha")
+    if spec.fit_sigma_soft:
+        names.append("sigma_soft")
+    if spec.fit_sigma_comp:
+        names.append("sigma_comp")
+    return names
+
+
+def prior_draws(spec: ModelSpec, num_samples: int = 4000, seed: int = 0) -> dict:
+    """Prior draws of every latent/deterministic parameter (closed form: the forward model does not
+    change the prior, and it is never solved here)."""
+    closed = spec.closed()
+    pred = Predictive(closed.model, num_samples=num_samples, return_sites=parameter_sites(closed))
+    d = jax.jit(lambda k: pred(k, y_soft=None, y_comp=None))(jax.random.PRNGKey(seed + 7))
+    return {k: np.asarray(v) for k, v in d.items()}
+
+
+def posterior_predictions(spec: ModelSpec, samples: dict) -> dict:
+    """Mean predictions at the observed points for every posterior draw, computed once after sampling
+    (one jitted vmap for the closed form, lax.map for the ODE models) instead of as deterministic sites
+    inside the sampled model: {'mu_soft': (chains, draws, n_soft), 'mu_comp': (..., n_comp), 'ok': (..., n)}."""
+    data = spec.data
+    names = [k for k in sampled_names(spec) if k in samples]
+    lead = samples["chi0"].shape[:2]
+    flat = {k: jnp.asarray(np.asarray(samples[k]).reshape((-1,) + np.shape(samples[k])[2:])) for k in names}
+
+    def one(v):
+        return predict_points(spec, v, data.cond_idx, data.f)
+
+    fn = jax.vmap(one) if spec.forward.vectorizable else (lambda d: jax.lax.map(one, d))
+    soft, comp, ok = (np.asarray(x) for x in jax.jit(fn)(flat))
+    ns = data.n_soft
+    return {"mu_soft": soft[:, :ns].reshape(lead + (ns,)), "mu_comp": comp[:, ns:].reshape(lead + (data.n_comp,)),
+            "ok": ok.reshape(lead + (-1,))}
+
+
+def point_sigma(spec: ModelSpec, samples: dict, family: str):
+    """Noise sd of every point of a family ("soft" or "comp") for every draw: the file's sigma where given,
+    else the draw's family sd."""
+    file_sigma = spec.data.sigma_soft if family == "soft" else spec.data.sigma_comp
+    have = np.isfinite(file_sigma)
+    name = f"sigma_{family}"
+    if name in samples:
+        return np.where(have, file_sigma, samples[name][..., None])
+    return np.broadcast_to(file_sigma, samples["chi0"].shape + file_sigma.shape)
+
+
+def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = None, seed: int = 0,
+                      predictions: dict | None = None):
+    """arviz InferenceData with posterior, sample_stats, observed_data, posterior_predictive,
+    log_likelihood (from the recorded mean predictions: the forward model is not re-solved), prior."""
+    import arviz as az
+    from scipy.stats import norm
+
+    s = nuts.samples
+    data = spec.data
+    names = sampled_names(spec)
+    posterior = {k: s[k] for k in names}
+    pred = predictions if predictions is not None else posterior_predictions(spec, s)
+    rng = np.random.default_rng(seed)
+    pp, ll, obs = {}, {}, {}
+    fams = [("soft", data.y_soft)] + ([("comp", data.y_comp)] if data.n_comp else [])
+    for fam, y in fams:
+        mu = pred[f"mu_{fam}"]
+        sd = point_sigma(spec, s, fam)
+        pp[f"y_{fam}"] = mu + sd * rng.standard_normal(mu.shape)
+        ll[f"y_{fam}"] = norm.logpdf(y, mu, sd)
+        obs[f"y_{fam}"] = y
+    ex = nuts.extra
+    stats = {
+        "diverging": ex["diverging"].astype(bool),
+        "energy": ex["energy"],
+        "n_steps": ex["num_steps"],
+        "tree_depth": np.floor(np.log2(np.maximum(ex["num_steps"], 1))).astype(int) + 1,
+        "acceptance_rate": ex["accept_prob"],
+        "step_size": ex["adapt_state.step_size"],
+        "lp": -ex["potential_energy"],
+        "n_solver_failures": s["n_failed"].astype(int),
+    }
+    coords = {"pressure_MPa": data.pressures / 1e6, "soft_point": np.arange(data.n_soft),
+              "comp_point": np.arange(data.n_comp)}
+    dims = {"log10_alpha": ["pressure_MPa"], "y_soft": ["soft_point"],
+            "y_comp": ["comp_point"]}
+    const = {"soft_f_hat": data.f[: data.n_soft], "soft_cond_idx": data.soft_cond_idx,
+             "soft_p_Pa": data.cond_p[data.soft_cond_idx],
+             "soft_is_p": (data.cond_wave[data.soft_cond_idx] == "P").astype(int),
+             "comp_f_hat": data.f[data.n_soft:], "comp_cond_idx": data.comp_cond_idx,
+             "comp_p_Pa": data.cond_p[data.comp_cond_idx],
+             "comp_is_p": (data.cond_wave[data.comp_cond_idx] == "P").astype(int)}
+    cdims = {k: ["soft_point" if k.startswith("soft") else "comp_point"] for k in const}
+    kw = {}
+    if prior is not None:
+        kw["prior"] = {k: v[None] for k, v in prior.items() if k in names}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        idata = az.from_dict(posterior=posterior, sample_stats=stats, posterior_predictive=pp, log_likelihood=ll,
+                             observed_data=obs, constant_data=const, coords=coords, dims={**dims, **cdims}, **kw)
+    idata.posterior.attrs.update({"forward_model": spec.forward.model, "element": spec.forward.element,
+                                  "alpha_law": spec.alpha_law,
+                                  "chain_method": nuts.chain_method})
+    return idata
+
+
+def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | None = None, n_draws: int = 200,
+                      n_grid: int = 40, seed: int = 0) -> dict:
+    """Posterior curves on a dense f grid for every condition row of each family: median, 94 % band of
+    the mean curve and 94 % predictive band (mean + noise). Counts failed solves in this pass."""
+    data = spec.data
+    flat = {k: v.reshape((-1,) + v.shape[2:]) for k, v in samples.items() if not k.startswith("mu_")}
+    n_tot = flat["chi0"].shape[0]
+    rng = np.random.default_rng(seed)
+    pick = np.sort(rng.choice(n_tot, size=min(n_draws, n_tot), replace=False))
+    draws = {k: jnp.asarray(v[pick]) for k, v in flat.items() if k in set(sampled_names(spec))}
+    out = {}
+    fams = [("soft", data.soft_cond_idx, data.f[: data.n_soft])]
+    if data.n_comp:
+        fams.append(("comp", data.comp_cond_idx, data.f[data.n_soft:]))
+    for fam, cidx, f_obs in fams:
+        rows = np.unique(cidx)
+        fg = np.geomspace(f_obs.min() / 1.5, f_obs.max() * 1.5, n_grid)
+        pc = np.repeat(rows, n_grid)
+        pf = np.tile(fg, len(rows))
+        fwd = spec.forward
+        if fwd.model == "auto":
+            ref = map_result.values if map_result is not None else {k: np.median(np.asarray(v), 0) for k, v in draws.items()}
+            grid_data = data.with_points(pc, pf, n_soft=len(pc) if fam == "soft" else 0)
+            sd_fam = point_sigma(spec, {k: np.asarray(v)[None] for k, v in ref.items()}, fam)
+            tol = AUTO_TOL_FRACTION * float(np.median(sd_fam))
+            mask = auto_mask(grid_data, stz_params_from(ref), 10.0 ** np.asarray(ref["log10_alpha"]), tol)
+            fwd = make_forward("auto", spec.forward.element, mask, spec.forward.config)
+        j = 0 if fam == "soft" else 1
+
+        @jax.jit
+        def run(d):
+            def one(v):
+                r = predict_points(spec, v, pc, pf, forward=fwd)
+                return r[j], r[2]
+            return jax.vmap(one)(d) if fwd.vectorizable else jax.lax.map(one, d)
+
+        vals, ok = (np.asarray(x) for x in run(draws))
+        sd = point_sigma(spec, {k: np.asarray(v) for k, v in draws.items()}, fam)
+        sd_draw = np.median(sd, axis=-1, keepdims=True) if sd.ndim > 1 else sd
+        noisy = vals + sd_draw * rng.standard_normal(vals.shape)
+        vals = np.where(ok, vals, np.nan)
+        noisy = np.where(ok, noisy, np.nan)
+        shape = (len(pick), len(rows), n_grid)
+        vals, noisy = vals.reshape(shape), noisy.reshape(shape)
+        q = lambda x, qq: np.nanquantile(x, qq, axis=0)  # noqa: E731
+        out[fam] = {"rows": rows, "f": fg, "median": q(vals, 0.5), "lo": q(vals, 0.03), "hi": q(vals, 0.97),
+                    "pred_lo": q(noisy, 0.03), "pred_hi": q(noisy, 0.97), "n_failed": int(np.sum(~ok)),
+                    "n_evaluated": int(ok.size)}
+    return out
+
+
+def element_check(spec: ModelSpec, samples: dict) -> dict:
+    """Table against direct diffrax solves of the element at every observed point, at the posterior median
+    of every parameter: the largest differences, also in units of the noise sd. One batched direct solve."""
+    names = [k for k in sampled_names(spec) if k in samples]
+    med = {k: np.median(np.asarray(samples[k]).reshape((-1,) + np.shape(samples[k])[2:]), axis=0) for k in names}
+    d = spec.data
+    fw = spec.forward
+    direct = fw.with_element("ode")
+    t = time.perf_counter()
+    both = jax.jit(lambda v: (predict_points(spec, v, d.cond_idx, d.f),
+                              predict_points(spec, v, d.cond_idx, d.f, forward=direct)))
+    tab, ode = ([np.asarray(x) for x in r] for r in both({k: jnp.asarray(v) for k, v in med.items()}))
+    ok = tab[2] & ode[2]
+    out = {"n_points": int(ok.size), "n_direct_failed": int(np.sum(~ode[2]))}
+    one_draw = {k: np.asarray(v)[None] for k, v in med.items()}
+    families = [("softening", "soft", 0, slice(0, d.n_soft))]
+    if d.n_comp:
+        families.append(("compaction", "comp", 1, slice(d.n_soft, None)))
+    for name, fam, j, sl in families:
+        diff = np.abs(tab[j][sl] - ode[j][sl])
+        sd = point_sigma(spec, one_draw, fam).reshape(-1)
+        out[f"max_abs_{name}"] = float(np.max(diff[ok[sl]], initial=0.0))
+        out[f"max_{name}_in_sd"] = float(np.max((diff / sd)[ok[sl]], initial=0.0))
+    out["seconds"] = time.perf_counter() - t
+    return out
+
+
+__all__ = ["element_check", "point_sigma", "posterior_predictions", "predictive_curves", "prior_draws",
+           "sampled_names", "to_inference_data"]

@@ -1,0 +1,89 @@
+"""Priors of the calibration, every number in one frozen dataclass, and the names of the global sites.
+
+The justification of each prior is in stzjax.calibration.model's docstring (the numpyro model).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import numpyro.distributions as dist
+
+ALPHA_LAWS = ("free", "power")
+#: The global (pressure-independent) parameters, in the order tables and plots use.
+GLOBAL_SITES = ("chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM")
+#: Paper values (MODEL.md section 4) in the sampled parameterization.
+PAPER_VALUES = {"chi0": 0.065, "chi1_S": 0.02, "chi1_P": 0.013, "log10_p0": float(np.log10(2.2e31)),
+                "log10_epsM": float(np.log10(1.9e7))}
+LABELS = {
+    "chi0": r"$\chi_0$",
+    "chi1_S": r"$\chi_{1,S}$",
+    "chi1_P": r"$\chi_{1,P}$",
+    "log10_p0": r"$\log_{10}(p_0/\mathrm{Pa})$",
+    "log10_epsM": r"$\log_{10}\epsilon_M$",
+}
+
+
+@dataclass(frozen=True)
+class Priors:
+    """Every prior hyper-parameter (justifications in the module docstring)."""
+
+    chi0_loc: float = 0.1
+    chi0_scale: float = 0.04
+    chi0_low: float = 0.03
+    chi0_high: float = 0.2
+    chi1_loc: float = 0.015
+    chi1_scale: float = 0.015
+    chi1_high: float = 0.1
+    log10_p0_loc: float = 31.0
+    log10_p0_scale: float = 3.0
+    log10_epsM_loc: float = 7.0
+    log10_epsM_scale: float = 1.5
+    alpha_lag_scale: float = 5.0
+    log10_alpha_ref_loc: float = 4.5
+    log10_alpha_ref_scale: float = 1.0
+    alpha_n_loc: float = 0.5
+    alpha_n_scale: float = 0.5
+    alpha_scatter: float = 0.02
+    sigma_soft_scale: float = 0.01
+    sigma_comp_scale: float = 1e-5
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "Priors":
+        if not d:
+            return cls()
+        names = {f.name for f in dataclasses.fields(cls)}
+        bad = sorted(set(d) - names)
+        if bad:
+            raise ValueError(f"unknown prior setting(s) {bad}: choose from {sorted(names)}")
+        return cls(**{k: float(v) for k, v in d.items()})
+
+    def distributions(self) -> dict[str, dist.Distribution]:
+        """Prior of every global site (the per-pressure alpha sites are built in the model)."""
+        chi1 = lambda: dist.TruncatedNormal(self.chi1_loc, self.chi1_scale, low=0.0, high=self.chi1_high)  # noqa: E731
+        return {
+            "chi0": dist.TruncatedNormal(self.chi0_loc, self.chi0_scale, low=self.chi0_low, high=self.chi0_high),
+            "chi1_S": chi1(),
+            "chi1_P": chi1(),
+            "log10_p0": dist.Normal(self.log10_p0_loc, self.log10_p0_scale),
+            "log10_epsM": dist.Normal(self.log10_epsM_loc, self.log10_epsM_scale),
+        }
+
+    def describe(self) -> list[str]:
+        return [
+            f"chi0 ~ TruncatedNormal({self.chi0_loc}, {self.chi0_scale}) on [{self.chi0_low}, {self.chi0_high}]",
+            f"chi1_S, chi1_P ~ TruncatedNormal({self.chi1_loc}, {self.chi1_scale}) on [0, {self.chi1_high}]",
+            f"log10(p0/Pa) ~ Normal({self.log10_p0_loc}, {self.log10_p0_scale})",
+            f"log10 epsM ~ Normal({self.log10_epsM_loc}, {self.log10_epsM_scale})",
+            f"free: w_ref / alpha ~ Normal(0, {self.alpha_lag_scale}) per pressure (alpha = w_ref / |z|)",
+            f"power: log10 alpha_i ~ Normal(log10 alpha_ref - n log10(p_i/p_ref), {self.alpha_scatter}) (fixed scatter, "
+            f"dex), log10 alpha_ref ~ Normal({self.log10_alpha_ref_loc}, {self.log10_alpha_ref_scale}), "
+            f"n ~ Normal({self.alpha_n_loc}, {self.alpha_n_scale})",
+            f"sigma_soft ~ HalfNormal({self.sigma_soft_scale}), sigma_comp ~ HalfNormal({self.sigma_comp_scale}) "
+            "(only where the file gives no sigma)",
+        ]
+
+
+__all__ = ["ALPHA_LAWS", "GLOBAL_SITES", "LABELS", "PAPER_VALUES", "Priors"]

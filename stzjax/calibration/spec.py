@@ -1,0 +1,106 @@
+"""ModelSpec: everything static about one calibration problem (data, forward model, priors, alpha law), the
+numpyro model bound to it (`spec.model`), and what can be read off its trace."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+
+from ..choices import check_choice
+from ..forward import Forward, make_forward
+from .adapter import point_predictions, stz_params_from
+from .model import stz_model
+from .points import CalibrationData
+from .priors import ALPHA_LAWS, Priors
+
+
+@dataclass(frozen=True, eq=False)
+class ModelSpec:
+    """Everything static about one calibration problem; `spec.model` is the numpyro model."""
+
+    data: CalibrationData
+    forward: Forward
+    priors: Priors = Priors()
+    alpha_law: str = "power"
+    #: 'auto' built by build_spec without a mask: the closed-form MAP values (constrained, numpy) the mask was
+    #: computed at (auto_mask); None otherwise.
+    auto_reference: dict | None = None
+
+    def __post_init__(self):
+        check_choice("alpha law", self.alpha_law, ALPHA_LAWS)
+        if self.alpha_law == "power" and self.data.n_pressures < 2:
+            raise ValueError(
+                f"alpha_law='power' needs softening at >= 2 pressures to estimate the exponent n; this dataset has "
+                f"{self.data.n_pressures} ({self.data.pressures / 1e6} MPa). Use alpha_law='free' (one alpha per pressure)."
+            )
+
+    @property
+    def fit_sigma_soft(self) -> bool:
+        return bool(np.any(~np.isfinite(self.data.sigma_soft)))
+
+    @property
+    def fit_sigma_comp(self) -> bool:
+        return self.data.n_comp > 0 and bool(np.any(~np.isfinite(self.data.sigma_comp)))
+
+    def model(self, y_soft=None, y_comp=None):
+        stz_model(self, y_soft=y_soft, y_comp=y_comp)
+
+    def closed(self) -> "ModelSpec":
+        """The same problem with the closed-form forward model (self if it is one already): prior draws and the
+        (un)constraining transforms do not depend on the forward model, and the closed form traces in
+        milliseconds where an ODE model compiles for seconds."""
+        if self.forward.model == "closed":
+            return self
+        return ModelSpec(self.data, make_forward("closed"), self.priors, self.alpha_law)
+
+    @property
+    def observed(self) -> dict:
+        """The observed values as model keyword arguments."""
+        kw = {"y_soft": jnp.asarray(self.data.y_soft)}
+        if self.data.n_comp:
+            kw["y_comp"] = jnp.asarray(self.data.y_comp)
+        return kw
+
+
+def model_trace(spec: ModelSpec) -> dict:
+    """numpyro trace of the model, taken under abstract tracing (jax.make_jaxpr): no op is executed, so
+    this costs milliseconds rather than the seconds of an eager (op-by-op, compile-per-primitive) run.
+    Site values in the returned trace are tracers: use only names, types, shapes."""
+    box = {}
+
+    def traced():
+        tr = numpyro.handlers.trace(numpyro.handlers.seed(spec.model, 0)).get_trace(**spec.observed)
+        box["trace"] = {k: {"type": v["type"], "is_observed": v.get("is_observed", False),
+                            "shape": jnp.shape(v["value"])} for k, v in tr.items()}
+        return 0.0
+
+    jax.make_jaxpr(traced)()
+    return box["trace"]
+
+
+def latent_sites(spec: ModelSpec) -> list[str]:
+    """Names of the sampled (latent) sites, in model order."""
+    return [k for k, s in model_trace(spec).items() if s["type"] == "sample" and not s["is_observed"]]
+
+
+def parameter_sites(spec: ModelSpec) -> list[str]:
+    """The latent sites and the deterministic parameters derived from them (log10_alpha of the free law), in
+    model order; not the solver-failure count n_failed."""
+    return [k for k, s in model_trace(spec).items()
+            if (s["type"] == "sample" and not s["is_observed"]) or (s["type"] == "deterministic" and k != "n_failed")]
+
+
+def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward | None = None):
+    """(softening, compaction, ok) at arbitrary (condition row, f) points for one parameter set.
+
+    forward defaults to spec.forward; an 'auto' forward's mask must then match the points."""
+    params = stz_params_from(values)
+    cond = spec.data.conditions(10.0 ** jnp.asarray(values["log10_alpha"]))
+    return point_predictions(forward or spec.forward, params, cond, f, group=np.asarray(cond_idx))
+
+
+__all__ = ["ModelSpec", "latent_sites", "model_trace", "parameter_sites", "predict_points"]

@@ -1,0 +1,51 @@
+"""Dataset folders: load and validate, write, and generate synthetic data from the model.
+
+A dataset is a folder holding four files (full description with units in data/README.md):
+
+    conditions.csv   wave, p_MPa, v0_m_per_s[, f_drive_Hz]        one row per (wave, pressure)
+    softening.csv    wave, p_MPa, f_hat, dmod_rel[, sigma]        required
+    compaction.csv   wave, p_MPa, f_hat, dV_rel[, sigma]          optional
+    metadata.json    L_mm, rho_kg_per_m3, grain_diameter_mm, provenance, synthetic, generator
+
+`load_dataset` turns a folder into a `Dataset` (SI units, rows sorted by wave S then P, pressure,
+f_hat) or raises a `DataError` naming the file, column and row of every problem it finds.
+`write_dataset` writes a `Dataset` so that `load_dataset` gives it back exactly, bit for bit.
+`generate_synthetic` makes a dataset from a forward model (closed form by default) with Gaussian
+noise; `generate_reconstructed` is the shipped dataset, `reconstructed_path()` (package data,
+stzjax/data/reconstructed; MODEL.md section 7: the paper prints no data, so the shipped curves are
+the paper's model, not measurements).
+
+Numbers travel through text the same way in every path (loader, writer, generator): floats are
+written with `repr` (the shortest string that reads back to the same double) and unit changes by
+powers of ten (MPa -> Pa, mm -> m) are done in decimal arithmetic, so no rounding is added.
+
+Modules (import order, no cycles):
+    containers   Dataset, ConditionTable, Curves, DataError (and the problem collector)
+    text         exact number <-> text conversions
+    read         CSV / JSON reading, validation, load_dataset
+    write        write_dataset
+    synthetic    generate_synthetic, generate_reconstructed, regenerate
+    shipped      reconstructed_path (the package-data folder reconstructed/)
+"""
+
+from __future__ import annotations
+
+from .containers import ConditionTable, Curves, DataError, Dataset
+from .read import load_dataset
+from .shipped import reconstructed_path
+from .synthetic import DEFAULT_SEED, generate_reconstructed, generate_synthetic, regenerate
+from .write import write_dataset
+
+__all__ = [
+    "ConditionTable",
+    "Curves",
+    "DataError",
+    "Dataset",
+    "DEFAULT_SEED",
+    "generate_reconstructed",
+    "generate_synthetic",
+    "load_dataset",
+    "reconstructed_path",
+    "regenerate",
+    "write_dataset",
+]

@@ -1,0 +1,412 @@
+"""Reading a dataset folder: CSV and JSON text -> validated `Dataset` (`load_dataset`).
+
+A dataset is a folder holding four files (full description with units in data/README.md):
+
+    conditions.csv   wave, p_MPa, v0_m_per_s[, f_drive_Hz]        one row per (wave, pressure)
+    softening.csv    wave, p_MPa, f_hat, dmod_rel[, sigma]        required
+    compaction.csv   wave, p_MPa, f_hat, dV_rel[, sigma]          optional
+    metadata.json    L_mm, rho_kg_per_m3, grain_diameter_mm, provenance, synthetic, generator
+
+Every check lives here: a problem is recorded with its file, column and data row, and all of a
+file's problems are raised together as one `DataError`. `assemble` (text tables + metadata ->
+Dataset) is the common back end of the loader, the writer's self-check and the generator, so
+every path parses the same text the same way.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import pathlib
+import warnings
+from collections.abc import Mapping, Sequence
+from decimal import InvalidOperation
+from typing import Any
+
+import numpy as np
+
+from ..params import WAVES
+from .containers import ConditionTable, Curves, DataError, Dataset, Problems, frozen
+from .text import m_from_mm, mpa_text, pa_from_mpa_text
+
+__all__ = [
+    "COMPACTION_FILE",
+    "CONDITIONS_FILE",
+    "CONDITION_COLUMNS",
+    "CONDITION_OPTIONAL",
+    "CURVE_OPTIONAL",
+    "FAMILIES",
+    "METADATA_FILE",
+    "METADATA_KEYS",
+    "SOFTENING_FILE",
+    "Table",
+    "assemble",
+    "check_metadata",
+    "fundamental_omega",
+    "load_dataset",
+    "parse_conditions",
+    "same_pressure",
+]
+
+CONDITIONS_FILE = "conditions.csv"
+SOFTENING_FILE = "softening.csv"
+COMPACTION_FILE = "compaction.csv"
+METADATA_FILE = "metadata.json"
+
+CONDITION_COLUMNS = ("wave", "p_MPa", "v0_m_per_s")
+CONDITION_OPTIONAL = ("f_drive_Hz",)
+# (file, value column) per observable family; both families share the other columns.
+FAMILIES = {"softening": (SOFTENING_FILE, "dmod_rel"), "compaction": (COMPACTION_FILE, "dV_rel")}
+CURVE_OPTIONAL = ("sigma",)
+
+METADATA_KEYS = ("L_mm", "rho_kg_per_m3", "grain_diameter_mm", "provenance", "synthetic", "generator")
+
+#: Relative tolerance within which two p_MPa values (parsed from text) name the same pressure.
+PRESSURE_RTOL = 1e-9
+#: Plausible ranges; a value outside is almost surely in the wrong unit.
+P_MPA_MAX = 1e3
+V0_RANGE = (1.0, 1e4)  # m/s
+L_MM_RANGE = (0.1, 1e4)
+RHO_RANGE = (100.0, 3e4)  # kg/m^3
+GRAIN_MM_RANGE = (1e-3, 100.0)
+
+
+def fundamental_omega(v0, L):
+    """pi v0 / L, rad/s: the drive of a condition with an empty f_drive_Hz. The loader and the
+    writer must evaluate it identically (same op order), so both use this one (numpy, not the
+    jnp `stzjax.params.fundamental_omega`)."""
+    return np.pi * np.asarray(v0, dtype=float) / L
+
+
+# --------------------------------------------------------------------------------------------
+# CSV tables as text
+
+
+@dataclasses.dataclass
+class Table:
+    """A CSV file as text: header and (data row number, {column: cell}) per non-blank row."""
+
+    file: str
+    header: list[str]
+    rows: list[tuple[int, dict[str, str]]]
+
+
+def _read_table(path: pathlib.Path, required: Sequence[str], optional: Sequence[str]) -> Table:
+    """Read a CSV into a `Table`, checking header and shape; raises DataError."""
+    file = str(path)
+    if path.stat().st_size == 0:
+        raise DataError(f"{file}: the file is empty (0 bytes); expected the header "
+                        f"{','.join(required)} and data rows", file=file)
+    # utf-8-sig: spreadsheets often write a byte-order mark that would glue onto the first name.
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        records = list(csv.reader(fh))
+    if not records or not any(cell.strip() for cell in records[0]):
+        raise DataError(f"{file}: the first line must be the header {','.join(required)}", file=file)
+    header = [h.strip() for h in records[0]]
+    problems = Problems()
+    seen = set()
+    for h in header:
+        if h in seen:
+            problems.add(file, h, None, "column appears twice in the header")
+        seen.add(h)
+    for col in required:
+        if col not in header:
+            problems.add(file, col, None, f"missing column (the header has: {', '.join(header)}; "
+                         f"required: {', '.join(required)})")
+    unknown = [h for h in header if h not in required and h not in optional]
+    if unknown:
+        warnings.warn(f"{file}: ignoring unknown column(s) {', '.join(map(repr, unknown))} "
+                      f"(known: {', '.join(list(required) + list(optional))})", stacklevel=3)
+    problems.raise_if_any()
+    rows = []
+    for i, rec in enumerate(records[1:], start=1):
+        if not any(cell.strip() for cell in rec):
+            continue  # blank lines (often a trailing one) carry nothing
+        if len(rec) > len(header) and not any(c.strip() for c in rec[len(header):]):
+            rec = rec[: len(header)]  # trailing commas from spreadsheets
+        if len(rec) != len(header):
+            problems.add(file, None, i, f"has {len(rec)} fields but the header has {len(header)}")
+            continue
+        rows.append((i, {h: cell.strip() for h, cell in zip(header, rec)}))
+    problems.raise_if_any()
+    if not rows:
+        raise DataError(f"{file}: the file has a header but no data rows", file=file)
+    return Table(file, header, rows)
+
+
+# --------------------------------------------------------------------------------------------
+# Cell parsers: each returns the value or None after recording a problem.
+
+
+def _number(cell: str, file, col, row, problems, *, required=True) -> float | None:
+    if cell == "":
+        if required:
+            problems.add(file, col, row, "empty value")
+            return None
+        return math.nan
+    try:
+        x = float(cell)
+    except ValueError:
+        problems.add(file, col, row, f"not a number: {cell!r}")
+        return None
+    if math.isnan(x):
+        problems.add(file, col, row, f"value is NaN ({cell!r})"
+                     + ("" if required else "; leave the cell empty if there is no value"))
+        return None
+    if math.isinf(x):
+        problems.add(file, col, row, f"value is infinite ({cell!r})")
+        return None
+    return x
+
+
+def _wave(cell: str, file, row, problems) -> str | None:
+    w = cell.upper()
+    if w not in WAVES:
+        problems.add(file, "wave", row, f"unknown wave {cell!r}: expected 'S' (shear) or "
+                     "'P' (compressional)")
+        return None
+    return w
+
+
+def _pressure(cell: str, file, row, problems) -> float | None:
+    """p_MPa cell -> Pa, with the unit checks."""
+    x = _number(cell, file, "p_MPa", row, problems)
+    if x is None:
+        return None
+    if x <= 0:
+        problems.add(file, "p_MPa", row, f"pressure must be > 0 MPa, got {cell}")
+        return None
+    if x > P_MPA_MAX:
+        problems.add(file, "p_MPa", row, f"p_MPa = {cell} looks like Pa, not MPa (the column is "
+                     f"in MPa: divide by 1e6); values above {P_MPA_MAX:g} MPa are not plausible")
+        return None
+    try:
+        return pa_from_mpa_text(cell)
+    except InvalidOperation:  # float() accepts a few spellings Decimal does not
+        problems.add(file, "p_MPa", row, f"not a plain decimal number: {cell!r}")
+        return None
+
+
+def same_pressure(a: float, b: float) -> bool:
+    return abs(a - b) <= PRESSURE_RTOL * max(abs(a), abs(b))
+
+
+def _wave_order(wave: str) -> int:
+    return WAVES.index(wave)
+
+
+# --------------------------------------------------------------------------------------------
+# Tables -> containers
+
+
+def parse_conditions(table: Table, L: float) -> tuple[ConditionTable, np.ndarray]:
+    """conditions.csv -> (ConditionTable sorted by (wave, p), pressures (n_p,) Pa)."""
+    file, problems = table.file, Problems()
+    parsed = []  # (row, wave, p, v0, f_drive_Hz or nan, p text)
+    for row, cells in table.rows:
+        wave = _wave(cells["wave"], file, row, problems)
+        p = _pressure(cells["p_MPa"], file, row, problems)
+        v0 = _number(cells["v0_m_per_s"], file, "v0_m_per_s", row, problems)
+        if v0 is not None and not (V0_RANGE[0] <= v0 <= V0_RANGE[1]):
+            hint = "km/s" if v0 < V0_RANGE[0] else "mm/s or cm/s"
+            problems.add(file, "v0_m_per_s", row, f"v0 = {cells['v0_m_per_s']} is outside "
+                         f"{V0_RANGE[0]:g}..{V0_RANGE[1]:g} m/s: wrong units? (looks like {hint})")
+            v0 = None
+        fd = _number(cells.get("f_drive_Hz", ""), file, "f_drive_Hz", row, problems, required=False)
+        if fd is not None and not math.isnan(fd) and fd <= 0:
+            problems.add(file, "f_drive_Hz", row, f"drive frequency must be > 0 Hz (or empty for "
+                         f"the fundamental pi v0 / L), got {cells['f_drive_Hz']}")
+            fd = None
+        if None not in (wave, p, v0, fd):
+            parsed.append((row, wave, p, v0, fd, cells["p_MPa"]))
+    problems.raise_if_any()
+
+    # Pressures within PRESSURE_RTOL are one pressure (alpha is shared by S and P at a pressure);
+    # each takes the smallest value of its cluster so the result does not depend on row order.
+    canon = {}
+    ref = None
+    for p in sorted({r[2] for r in parsed}):
+        if ref is None or not same_pressure(p, ref):
+            ref = p
+        canon[p] = ref
+    first_row = {}
+    for row, wave, p, *_rest, text in parsed:
+        key = (wave, canon[p])
+        if key in first_row:
+            problems.add(file, "p_MPa", row, f"duplicated condition (wave {wave}, p_MPa {text}): "
+                         f"same as data row {first_row[key]}; give each (wave, p) once")
+        else:
+            first_row[key] = row
+    problems.raise_if_any()
+
+    parsed.sort(key=lambda r: (_wave_order(r[1]), canon[r[2]]))
+    wave = np.array([r[1] for r in parsed], dtype="<U1")
+    p = np.array([canon[r[2]] for r in parsed], dtype=float)
+    v0 = np.array([r[3] for r in parsed], dtype=float)
+    fd = np.array([r[4] for r in parsed], dtype=float)
+    omega = np.where(np.isnan(fd), fundamental_omega(v0, L), 2.0 * np.pi * fd)
+    pressures = np.unique(p)
+    idx = np.searchsorted(pressures, p)
+    table_out = ConditionTable(frozen(wave), frozen(p), frozen(v0), frozen(omega),
+                               frozen(idx, np.int64))
+    return table_out, frozen(pressures)
+
+
+def f_hat_problem(f: float, text: str | None = None) -> str | None:
+    """Why f is not a valid normalized drive amplitude f_hat (the rule is 0 < f_hat < 1), or None if it is.
+    The one rule and message of the loader and the CLI; text: the value as written, for the message."""
+    text = repr(f) if text is None else text
+    if not math.isfinite(f):
+        return f"f_hat must be a finite number, got {text}"
+    if f <= 0:
+        return (f"f_hat must be > 0, got {text}: the observable is defined relative to f -> 0, so f_hat = 0 is the "
+                "reference itself (value 0 by definition) and a negative drive means nothing")
+    if f >= 1:
+        return (f"f_hat = {text} is not a plausible normalized (strain-like) drive amplitude (~1e-6..1e-4): "
+                "wrong units?")
+    return None
+
+
+def _parse_curves(table: Table, value_col: str, conditions: ConditionTable,
+                  conditions_file: str) -> Curves:
+    """softening.csv / compaction.csv -> Curves sorted by (wave, p, f_hat)."""
+    file, problems = table.file, Problems()
+    by_wave = {w: [(i, conditions.p[i]) for i in range(len(conditions)) if conditions.wave[i] == w]
+               for w in WAVES}
+    parsed = []  # (row, cond_idx, f_hat, value, sigma)
+    for row, cells in table.rows:
+        wave = _wave(cells["wave"], file, row, problems)
+        p = _pressure(cells["p_MPa"], file, row, problems)
+        f = _number(cells["f_hat"], file, "f_hat", row, problems)
+        if f is not None and f <= 0:
+            problems.add(file, "f_hat", row, f"f_hat must be > 0, got {cells['f_hat']}: the "
+                         f"observable is defined relative to f -> 0, so f_hat = 0 is the reference "
+                         f"itself (value 0 by definition) and a negative drive means nothing")
+            f = None
+        elif f is not None and f >= 1:
+            problems.add(file, "f_hat", row, f"f_hat = {cells['f_hat']} is not a plausible "
+                         f"normalized (strain-like) drive amplitude (~1e-6..1e-4): wrong units?")
+            f = None
+        v = _number(cells[value_col], file, value_col, row, problems)
+        if v is not None and not -1.0 < v < 1.0:
+            problems.add(file, value_col, row, f"{value_col} = {cells[value_col]} is a relative "
+                         f"change (ratio - 1) and must lie in (-1, 1): is it in percent?")
+            v = None
+        s = _number(cells.get("sigma", ""), file, "sigma", row, problems, required=False)
+        if s is not None and not math.isnan(s) and s <= 0:
+            problems.add(file, "sigma", row, f"sigma must be > 0 (leave the cell empty if "
+                         f"unknown), got {cells['sigma']}")
+            s = None
+        if wave is not None and p is not None:
+            match = [i for i, pc in by_wave[wave] if same_pressure(p, pc)]
+            if not match:
+                have = ", ".join(mpa_text(pc) for _, pc in by_wave[wave]) or "none"
+                problems.add(file, "p_MPa", row, f"no condition (wave {wave}, p_MPa "
+                             f"{cells['p_MPa']}) in {conditions_file} (its {wave} pressures, "
+                             f"MPa: {have})")
+            elif None not in (f, v, s):
+                parsed.append((row, match[0], f, v, s))
+    problems.raise_if_any()
+
+    first_row = {}
+    for row, ci, f, *_ in parsed:
+        if (ci, f) in first_row:
+            problems.add(file, "f_hat", row, f"duplicated row (wave {conditions.wave[ci]}, p_MPa "
+                         f"{mpa_text(conditions.p[ci])}, f_hat {f!r}): same as data row "
+                         f"{first_row[(ci, f)]}")
+        else:
+            first_row[(ci, f)] = row
+    problems.raise_if_any()
+
+    parsed.sort(key=lambda r: (r[1], r[2]))  # conditions are sorted by (wave, p) already
+    ci = np.array([r[1] for r in parsed], dtype=np.int64)
+    return Curves(
+        wave=frozen(conditions.wave[ci]),
+        p=frozen(conditions.p[ci]),
+        f_hat=frozen([r[2] for r in parsed], float),
+        value=frozen([r[3] for r in parsed], float),
+        sigma=frozen([r[4] for r in parsed], float),
+        cond_idx=frozen(ci),
+    )
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def check_metadata(meta: Any, file: str) -> None:
+    """Check metadata.json's object (keys, types, plausible units); raises DataError."""
+    problems = Problems()
+    if not isinstance(meta, dict):
+        raise DataError(f"{file}: must hold a JSON object {{...}}, got {type(meta).__name__}", file=file)
+    for key in METADATA_KEYS:
+        if key not in meta:
+            problems.add(file, key, None, f"missing key (required: {', '.join(METADATA_KEYS)})")
+    for key, (lo, hi), hint in (("L_mm", L_MM_RANGE, "m"), ("rho_kg_per_m3", RHO_RANGE, "g/cm^3"),
+                                ("grain_diameter_mm", GRAIN_MM_RANGE, "m")):
+        if key not in meta:
+            continue
+        x = meta[key]
+        if not _is_number(x) or x <= 0:
+            problems.add(file, key, None, f"must be a positive finite number, got {x!r}")
+        elif not lo <= x <= hi:
+            problems.add(file, key, None, f"{x!r} is outside the plausible {lo:g}..{hi:g}: wrong "
+                         f"units? (small values look like {hint})")
+    if "provenance" in meta and not (isinstance(meta["provenance"], str) and meta["provenance"].strip()):
+        problems.add(file, "provenance", None, "must be a non-empty string saying where the data come from")
+    if "synthetic" in meta and not isinstance(meta["synthetic"], bool):
+        problems.add(file, "synthetic", None, f"must be true or false, got {meta['synthetic']!r}")
+    if "generator" in meta and not (meta["generator"] is None or isinstance(meta["generator"], dict)):
+        problems.add(file, "generator", None, "must be an object with the generator settings, or "
+                     f"null for measured data; got {meta['generator']!r}")
+    problems.raise_if_any()
+
+
+def assemble(path, metadata: dict, tables: Mapping[str, Table | None], files: Mapping[str, str]) -> Dataset:
+    """Validated Dataset from metadata and text tables (the common back end of load and generate)."""
+    check_metadata(metadata, files["metadata"])
+    L = m_from_mm(metadata["L_mm"])
+    rho = float(metadata["rho_kg_per_m3"])
+    conditions, pressures = parse_conditions(tables["conditions"], L)
+    soft = _parse_curves(tables["softening"], FAMILIES["softening"][1], conditions, files["conditions"])
+    comp = tables.get("compaction")
+    comp = Curves.empty() if comp is None else _parse_curves(
+        comp, FAMILIES["compaction"][1], conditions, files["conditions"])
+    return Dataset(path, metadata, conditions, soft, comp, pressures, L, rho)
+
+
+# --------------------------------------------------------------------------------------------
+# Public: load
+
+
+def load_dataset(path) -> Dataset:
+    """Load and validate a dataset folder (format: the `stzjax.data.read` docstring and data/README.md).
+
+    Rows may come in any order: the result is sorted by (wave S then P, p, f_hat), nothing is
+    dropped except blank lines. Raises DataError naming file, column and row of each problem.
+    """
+    folder = pathlib.Path(path).expanduser()
+    if not folder.is_dir():
+        raise DataError(f"{folder}: not a dataset folder (expected a directory holding "
+                        f"{CONDITIONS_FILE}, {SOFTENING_FILE}, [{COMPACTION_FILE}], {METADATA_FILE})",
+                        file=folder)
+    folder = folder.resolve()
+    files = {"conditions": folder / CONDITIONS_FILE, "softening": folder / SOFTENING_FILE,
+             "compaction": folder / COMPACTION_FILE, "metadata": folder / METADATA_FILE}
+    for key in ("metadata", "conditions", "softening"):
+        if not files[key].is_file():
+            raise DataError(f"{files[key]}: required file is missing", file=files[key])
+    try:
+        metadata = json.loads(files["metadata"].read_text(encoding="utf-8-sig"))
+    except json.JSONDecodeError as e:
+        raise DataError(f"{files['metadata']}: not valid JSON (line {e.lineno}, column {e.colno}: "
+                        f"{e.msg})", file=files["metadata"]) from None
+    check_metadata(metadata, str(files["metadata"]))
+    tables = {"conditions": _read_table(files["conditions"], CONDITION_COLUMNS, CONDITION_OPTIONAL)}
+    for fam, (_, col) in FAMILIES.items():
+        f = files[fam]
+        if fam == "softening" or f.is_file():
+            tables[fam] = _read_table(f, ("wave", "p_MPa", "f_hat", col), CURVE_OPTIONAL)
+    return assemble(folder, metadata, tables, {k: str(v) for k, v in files.items()})

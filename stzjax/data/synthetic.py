@@ -1,0 +1,310 @@
+"""Synthetic datasets from a forward model: `generate_synthetic`, the shipped reconstruction
+(`generate_reconstructed`, MODEL.md section 7: the paper prints no data, so the shipped curves are
+the paper's model, not measurements) and `regenerate` (rebuild from a dataset's metadata).
+
+The generated rows go through the same text as a written file (`stzjax.data.text`) and the same
+parser (`read.assemble`), so `write_dataset` then `load_dataset` gives back exactly what was
+generated.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import math
+from collections.abc import Callable, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import closed_form
+from ..version import __version__
+from ..params import (
+    DEFAULT_GRAIN_DIAMETER,
+    DEFAULT_L,
+    DEFAULT_RHO,
+    RECON_ALPHA_EXPONENT,
+    RECON_ALPHA_REF,
+    RECON_P_REF,
+    RECON_PRESSURES_MPA,
+    RECON_VP_OVER_VS,
+    RECON_VS_REF,
+    WAVES,
+    STZParams,
+    reconstructed_alpha,
+    reconstructed_v0,
+    take_rows,
+)
+from .containers import Curves, Dataset
+from .read import (
+    COMPACTION_FILE,
+    CONDITION_COLUMNS,
+    CONDITION_OPTIONAL,
+    CONDITIONS_FILE,
+    FAMILIES,
+    METADATA_FILE,
+    SOFTENING_FILE,
+    Table,
+    assemble,
+    check_metadata,
+    parse_conditions,
+    same_pressure,
+)
+from .text import fmt_float, m_from_mm, mm_from_m, mpa_text, pa_from_mpa_text
+
+__all__ = [
+    "DEFAULT_SEED",
+    "RECON_COMP_PRESSURES_MPA",
+    "RECON_F_COMP",
+    "RECON_F_SOFT",
+    "RECON_NOISE_COMP",
+    "RECON_NOISE_SOFT",
+    "generate_reconstructed",
+    "generate_synthetic",
+    "regenerate",
+]
+
+#: Seed of the shipped reconstruction (the paper's arXiv month).
+DEFAULT_SEED = 20221001
+
+
+def _log_grid(lo: float, hi: float, num: int) -> np.ndarray:
+    """geomspace rounded to 15 significant digits: numpy's vectorized pow differs by an ulp between
+    CPUs (and gives 9.999999999999999e-06 for 1e-5); the rounded grid is the same everywhere."""
+    return np.array([float(f"{x:.15g}") for x in np.geomspace(lo, hi, num)])
+
+
+RECON_F_SOFT = _log_grid(1e-6, 1e-4, 13)
+RECON_F_COMP = _log_grid(1e-6, 3e-5, 10)
+RECON_COMP_PRESSURES_MPA = (0.141,)
+RECON_NOISE_SOFT = 0.002
+RECON_NOISE_COMP = 2e-6
+
+
+def _qualname(fn: Callable) -> str:
+    return f"{fn.__module__}.{fn.__qualname__}"
+
+
+def _resolve(name: str) -> Callable:
+    module, _, attr = name.rpartition(".")
+    return getattr(importlib.import_module(module), attr)
+
+
+def _params_dict(params: STZParams) -> dict:
+    return {f.name: float(getattr(params, f.name)) for f in dataclasses.fields(params)}
+
+
+def _grid(f, name: str) -> list[float]:
+    f = sorted(float(x) for x in np.atleast_1d(np.asarray(f, dtype=float)))
+    if not f or not all(0 < x < 1 and math.isfinite(x) for x in f) or len(set(f)) != len(f):
+        raise ValueError(f"{name} must be distinct finite f_hat values in (0, 1), got {f!r}")
+    return f
+
+
+def generate_synthetic(
+    params: STZParams | None = None,
+    pressures_Pa: Sequence[float] = tuple(p * 1e6 for p in RECON_PRESSURES_MPA),
+    alpha_of_p: Callable | Sequence[float] = reconstructed_alpha,
+    f_soft: Sequence[float] = RECON_F_SOFT,
+    f_comp: Sequence[float] = RECON_F_COMP,
+    comp_pressures_Pa: Sequence[float] = tuple(p * 1e6 for p in RECON_COMP_PRESSURES_MPA),
+    noise_soft: float = RECON_NOISE_SOFT,
+    noise_comp: float = RECON_NOISE_COMP,
+    seed: int = DEFAULT_SEED,
+    waves: Sequence[str] = WAVES,
+    L: float = DEFAULT_L,
+    rho: float = DEFAULT_RHO,
+    v0_of: Callable[[str, float], float] = reconstructed_v0,
+    *,
+    softening_fn: Callable = closed_form.softening,
+    compaction_fn: Callable = closed_form.compaction,
+    grain_diameter: float = DEFAULT_GRAIN_DIAMETER,
+    provenance: str | None = None,
+    extra_generator: Mapping | None = None,
+) -> Dataset:
+    """Synthetic dataset from a forward model plus Gaussian noise (defaults: the reconstruction).
+
+    params: STZ parameters (default STZParams(), the paper's).
+    pressures_Pa: (n_p,) pressures, Pa; a condition per wave and pressure, driven at the
+        fundamental omega = pi v0 / L.
+    alpha_of_p: callable p [Pa] -> alpha [1/s], or (n_p,) alpha values in the order of pressures_Pa.
+    f_soft: softening f_hat grid, used at every pressure and wave.
+    f_comp, comp_pressures_Pa: compaction f_hat grid and the pressures (a subset of pressures_Pa)
+        where compaction is measured, for every wave; empty comp_pressures_Pa gives no compaction.
+    noise_soft, noise_comp: noise sd (dimensionless, like the values); the sigma column is this
+        sd, or empty (NaN) when it is 0.
+    seed: value = model + sd * z with z = numpy.random.default_rng(seed).standard_normal, drawn
+        for all softening rows, then all compaction rows, in file order.
+    waves: subset of ('S', 'P').
+    L, rho: pack height (m) and density (kg/m^3); modulus0 = rho v0^2.
+    v0_of: callable (wave, p [Pa]) -> v0 [m/s].
+    softening_fn, compaction_fn: forward models (params, Condition, f) -> observable.
+
+    The metadata's `generator` records every number needed to rebuild the data (`regenerate`).
+    """
+    params = STZParams() if params is None else params
+    waves = [w for w in WAVES if w in {str(x).upper() for x in waves}]
+    if not waves:
+        raise ValueError("waves must contain 'S' and/or 'P'")
+    # Canonical numbers: the ones the loader would read back from the written text.
+    p_sorted = sorted({pa_from_mpa_text(mpa_text(p)) for p in pressures_Pa})
+    if len(p_sorted) != len(pressures_Pa):
+        raise ValueError(f"pressures_Pa must be distinct, got {list(pressures_Pa)!r}")
+    if callable(alpha_of_p):
+        alpha = [float(alpha_of_p(p)) for p in p_sorted]
+    else:
+        given = np.asarray(alpha_of_p, dtype=float)
+        if given.shape != (len(pressures_Pa),):
+            raise ValueError(f"alpha_of_p has shape {given.shape}; expected ({len(pressures_Pa)},)")
+        order = np.argsort(np.asarray(pressures_Pa, dtype=float))
+        alpha = [float(a) for a in given[order]]
+    if not all(a > 0 and math.isfinite(a) for a in alpha):
+        raise ValueError(f"alpha must be positive and finite, got {alpha!r}")
+    comp_p = []
+    for pc in comp_pressures_Pa:
+        match = [p for p in p_sorted if same_pressure(pc, p)]
+        if not match:
+            raise ValueError(f"compaction pressure {pc!r} Pa is not one of pressures_Pa")
+        comp_p.append(match[0])
+    comp_p = sorted(set(comp_p))
+    f_soft = _grid(f_soft, "f_soft")
+    f_comp = _grid(f_comp, "f_comp") if comp_p else []
+    L_mm = mm_from_m(L)
+    v0 = {w: [float(v0_of(w, p)) for p in p_sorted] for w in waves}
+
+    is_default_model = softening_fn is closed_form.softening and compaction_fn is closed_form.compaction
+    generator = {
+        "function": "stzjax.data.generate_synthetic",
+        "model": "closed form" if is_default_model else "custom",
+        "softening_fn": _qualname(softening_fn),
+        "compaction_fn": _qualname(compaction_fn),
+        "stzjax_version": __version__,
+        "jax_version": jax.__version__,
+        "numpy_version": np.__version__,
+        "seed": int(seed),
+        "params": _params_dict(params),
+        "waves": waves,
+        "pressures_MPa": [float(mpa_text(p)) for p in p_sorted],
+        "alpha_per_s": alpha,
+        "v0_m_per_s": v0,
+        "omega": "fundamental, pi v0 / L (f_drive_Hz empty)",
+        "softening": {"f_hat": f_soft, "noise_sd": float(noise_soft)},
+        "compaction": {"pressures_MPa": [float(mpa_text(p)) for p in comp_p], "f_hat": f_comp,
+                       "noise_sd": float(noise_comp)},
+        "noise": "value = model + noise_sd * z, z = numpy.random.default_rng(seed).standard_normal(n); "
+                 "softening rows first, then compaction rows, each in file order",
+        **dict(extra_generator or {}),
+    }
+    metadata = {
+        "L_mm": L_mm,
+        "rho_kg_per_m3": float(rho),
+        "grain_diameter_mm": mm_from_m(grain_diameter),
+        "provenance": provenance or ("Synthetic: generated by stzjax.data.generate_synthetic from "
+                                     f"the {generator['model']} STZ model with Gaussian noise; not measured."),
+        "synthetic": True,
+        "generator": generator,
+    }
+    files = {"conditions": CONDITIONS_FILE, "softening": SOFTENING_FILE,
+             "compaction": COMPACTION_FILE, "metadata": METADATA_FILE}
+    cond_rows = [(0, {"wave": w, "p_MPa": mpa_text(p), "v0_m_per_s": fmt_float(v0[w][j]),
+                      "f_drive_Hz": ""}) for w in waves for j, p in enumerate(p_sorted)]
+    cond_table = Table(CONDITIONS_FILE, list(CONDITION_COLUMNS + CONDITION_OPTIONAL), cond_rows)
+    # A first pass gives the conditions exactly as they will be read back, for the model to use.
+    check_metadata(metadata, METADATA_FILE)
+    conditions, pressures = parse_conditions(cond_table, m_from_mm(L_mm))
+    skeleton = Dataset(None, metadata, conditions, Curves.empty(), Curves.empty(), pressures,
+                       m_from_mm(L_mm), float(rho))
+    cond = skeleton.make_conditions(np.asarray(alpha))
+
+    rng = np.random.default_rng(seed)
+    tables = {"conditions": cond_table}
+    for fam, grid, sd, fn, at in (("softening", f_soft, noise_soft, softening_fn, p_sorted),
+                                  ("compaction", f_comp, noise_comp, compaction_fn, comp_p)):
+        fname, col = FAMILIES[fam]
+        idx = np.array([i for i in range(len(conditions)) if conditions.p[i] in at
+                        for _ in grid], dtype=np.int64)
+        f = np.array([x for i in range(len(conditions)) if conditions.p[i] in at for x in grid])
+        if len(idx) == 0:
+            tables[fam] = None
+            continue
+        model = np.asarray(fn(params, take_rows(cond, idx), jnp.asarray(f)), dtype=float)
+        value = model + float(sd) * rng.standard_normal(len(idx))
+        sigma = fmt_float(sd if sd > 0 else math.nan)
+        rows = [(i + 1, {"wave": str(conditions.wave[ci]), "p_MPa": mpa_text(conditions.p[ci]),
+                         "f_hat": fmt_float(f[i]), col: fmt_float(value[i]), "sigma": sigma})
+                for i, ci in enumerate(idx)]
+        tables[fam] = Table(fname, ["wave", "p_MPa", "f_hat", col, "sigma"], rows)
+    return assemble(None, metadata, tables, files)
+
+
+def generate_reconstructed(seed: int = DEFAULT_SEED, **overrides) -> Dataset:
+    """The shipped dataset: the paper's closed-form model with its published parameters
+    (STZParams()) at the reconstruction's laws (stzjax.params.RECON_*), plus Gaussian noise.
+
+    overrides: any keyword of `generate_synthetic` (e.g. params=..., noise_soft=0.0).
+    """
+    laws = {
+        "v_s0": "180 (p / 0.141 MPa)^(1/4) m/s",
+        "v_p0": "1.7 v_s0",
+        "alpha": "1e5 (p / 0.141 MPa)^(-1/2) 1/s",
+        "omega": "2 pi v0 / (2 L): the fundamental, lambda = 2 L",
+        "f_hat_softening": "numpy.geomspace(1e-6, 1e-4, 13) to 15 significant digits, at every pressure and wave",
+        "f_hat_compaction": "numpy.geomspace(1e-6, 3e-5, 10) to 15 significant digits, at p = 0.141 MPa, S and P",
+        "constants": {"p_ref_MPa": RECON_P_REF / 1e6, "vs_ref_m_per_s": RECON_VS_REF,
+                      "vp_over_vs": RECON_VP_OVER_VS, "alpha_ref_per_s": RECON_ALPHA_REF,
+                      "alpha_exponent": RECON_ALPHA_EXPONENT},
+        "note": "the laws describe the defaults; the numeric fields above are authoritative",
+    }
+    provenance = (
+        "RECONSTRUCTED, NOT MEASURED. The paper (Lieou, Laurent, Johnson, Jia, arXiv 2209.02146) "
+        "prints no data values, wave speeds or alpha(p) (MODEL.md section 7). These curves are its "
+        "closed-form STZ model with its published parameters, evaluated at assumed wave-speed and "
+        "alpha(p) laws and the stated magnitudes, plus Gaussian noise; made by "
+        "stzjax.data.generate_reconstructed (data/make_reconstructed.py)."
+    )
+    kw = {"provenance": provenance, "extra_generator": {"function": "stzjax.data.generate_reconstructed",
+                                                        "reconstruction_laws": laws}}
+    kw.update(overrides)
+    return generate_synthetic(seed=seed, **kw)
+
+
+def regenerate(metadata: Mapping) -> Dataset:
+    """Rebuild a synthetic dataset from its metadata (the `generator` settings and provenance).
+
+    The data equal the original's up to the last-bit rounding of the model's transcendental
+    functions, which may differ between jax versions and CPUs; the noise is reproduced exactly
+    (same numpy Generator stream). The version strings in the result are the current ones.
+    """
+    g = metadata.get("generator")
+    if not isinstance(g, Mapping):
+        raise ValueError("metadata has no generator settings: measured data cannot be regenerated")
+    pressures = [pa_from_mpa_text(repr(float(p))) for p in g["pressures_MPa"]]
+    v0 = g["v0_m_per_s"]
+
+    def v0_of(wave, p):
+        return v0[wave][next(j for j, q in enumerate(pressures) if same_pressure(p, q))]
+
+    known = {"function", "model", "softening_fn", "compaction_fn", "stzjax_version", "jax_version",
+             "numpy_version", "seed", "params", "waves", "pressures_MPa", "alpha_per_s",
+             "v0_m_per_s", "omega", "softening", "compaction", "noise"}
+    return generate_synthetic(
+        STZParams(**g["params"]),
+        pressures_Pa=pressures,
+        alpha_of_p=g["alpha_per_s"],
+        f_soft=g["softening"]["f_hat"],
+        f_comp=g["compaction"]["f_hat"],
+        comp_pressures_Pa=[pa_from_mpa_text(repr(float(p))) for p in g["compaction"]["pressures_MPa"]],
+        noise_soft=g["softening"]["noise_sd"],
+        noise_comp=g["compaction"]["noise_sd"],
+        seed=g["seed"],
+        waves=g["waves"],
+        L=m_from_mm(metadata["L_mm"]),
+        rho=metadata["rho_kg_per_m3"],
+        v0_of=v0_of,
+        softening_fn=_resolve(g["softening_fn"]),
+        compaction_fn=_resolve(g["compaction_fn"]),
+        grain_diameter=m_from_mm(metadata["grain_diameter_mm"]),
+        provenance=metadata["provenance"],
+        extra_generator={k: v for k, v in g.items() if k not in known or k == "function"},
+    )

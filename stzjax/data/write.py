@@ -1,0 +1,105 @@
+"""Writing a `Dataset` as a folder that `load_dataset` reads back exactly, bit for bit.
+
+Numbers are written through `stzjax.data.text` (the shortest round-tripping text, exact decimal
+unit changes), and the text tables are parsed back in memory (`read.assemble`) before anything is
+written, so the files on disk are checked to give back the dataset.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import pathlib
+import warnings
+
+import jax
+import numpy as np
+
+from .containers import Curves, Dataset
+from .read import (
+    COMPACTION_FILE,
+    CONDITION_COLUMNS,
+    CONDITION_OPTIONAL,
+    CONDITIONS_FILE,
+    FAMILIES,
+    METADATA_FILE,
+    SOFTENING_FILE,
+    Table,
+    assemble,
+    fundamental_omega,
+)
+from .text import fmt_float, hz_text, m_from_mm, mpa_text
+
+__all__ = ["write_dataset"]
+
+
+def _write_table(path: pathlib.Path, table: Table) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(table.header)
+        for _, row in table.rows:
+            w.writerow([row[h] for h in table.header])
+
+
+def _tables_of(ds: Dataset) -> dict[str, Table]:
+    """Dataset -> text tables, the exact inverse of the parsers for datasets they produced."""
+    c = ds.conditions
+    fundamental = fundamental_omega(c.v0, ds.L)
+    rows = []
+    for i in range(len(c)):
+        fd = "" if c.omega[i] == fundamental[i] else hz_text(float(c.omega[i]))
+        rows.append((i + 1, {"wave": str(c.wave[i]), "p_MPa": mpa_text(c.p[i]),
+                             "v0_m_per_s": fmt_float(c.v0[i]), "f_drive_Hz": fd}))
+    tables = {"conditions": Table(CONDITIONS_FILE, list(CONDITION_COLUMNS + CONDITION_OPTIONAL), rows)}
+    for fam, (fname, col) in FAMILIES.items():
+        cv: Curves = getattr(ds, fam)
+        if fam == "compaction" and len(cv) == 0:
+            tables[fam] = None
+            continue
+        rows = [(i + 1, {"wave": str(cv.wave[i]), "p_MPa": mpa_text(cv.p[i]),
+                         "f_hat": fmt_float(cv.f_hat[i]), col: fmt_float(cv.value[i]),
+                         "sigma": fmt_float(cv.sigma[i])}) for i in range(len(cv))]
+        tables[fam] = Table(fname, ["wave", "p_MPa", "f_hat", col, "sigma"], rows)
+    return tables
+
+
+def _json_default(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, (np.ndarray, jax.Array)):
+        return np.asarray(x).tolist()
+    raise TypeError(f"metadata value {x!r} of type {type(x).__name__} is not JSON-serializable")
+
+
+def write_dataset(path, dataset: Dataset) -> None:
+    """Write `dataset` into folder `path` (created if needed; the four files are overwritten).
+
+    `load_dataset(path) == dataset` holds exactly for any dataset that `load_dataset` or
+    `generate_synthetic` produced. The dataset is validated before anything is written (a
+    DataError names the in-memory table). With no compaction points, a stale compaction.csv in
+    the folder is removed, because it would otherwise be read back as data.
+    """
+    ds = dataset
+    if m_from_mm(ds.metadata.get("L_mm", math.nan)) != ds.L or ds.metadata.get("rho_kg_per_m3") != ds.rho:
+        raise ValueError(f"Dataset.L = {ds.L!r} m / rho = {ds.rho!r} disagree with metadata L_mm = "
+                         f"{ds.metadata.get('L_mm')!r} / rho_kg_per_m3 = "
+                         f"{ds.metadata.get('rho_kg_per_m3')!r}; the metadata is what gets written")
+    tables = _tables_of(ds)
+    text_meta = json.dumps(ds.metadata, indent=2, allow_nan=False, default=_json_default) + "\n"
+    back = assemble(None, json.loads(text_meta), tables,
+                     {"conditions": CONDITIONS_FILE, "softening": SOFTENING_FILE,
+                      "compaction": COMPACTION_FILE, "metadata": METADATA_FILE})
+    if back != ds:
+        warnings.warn("write_dataset: the dataset is not exactly representable in the file format "
+                      "(it was not produced by load_dataset / generate_synthetic); loading the "
+                      "written folder gives a dataset equal to within float rounding", stacklevel=2)
+    folder = pathlib.Path(path).expanduser()
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / METADATA_FILE).write_text(text_meta, encoding="utf-8")
+    for fam, table in tables.items():
+        target = folder / (CONDITIONS_FILE if fam == "conditions" else FAMILIES[fam][0])
+        if table is None:
+            target.unlink(missing_ok=True)
+        else:
+            _write_table(target, table)

@@ -1,0 +1,105 @@
+"""The observables of one model evaluation, and the three evaluators that produce them.
+
+Every evaluator has the signature `(params, cond, f) -> Observables`, shapes broadcast of (cond, f):
+
+    closed_observables   the paper's closed form (never fails)
+    element_observables  the driven element's periodic steady state, solved with diffrax (stzjax.solve)
+    table_observables    the nonlinear element's steady state from its Chebyshev table (stzjax.element_table)
+
+chi, x_hat and compaction follow from a model's modulus ratio, softening and m_hat in one place
+(`from_steady_state`). Choosing between evaluators, per point and by name, is stzjax.forward's job.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from . import closed_form as cf
+from . import element_table
+from .orbit import SolverConfig
+from .params import Condition, STZParams, take_rows
+from .results import Result
+from .solve import steady_state
+
+
+class Observables(eqx.Module):
+    """Observables at drive f (dimensionless unless stated); shapes broadcast of (cond, f).
+
+    chi: compactivity; x_hat: amplitude of Omega s / chi; modulus_ratio: mu/mu0;
+    softening: mu(f)/mu(0) - 1; m_hat: amplitude of m; compaction: V(f)/V(0) - 1;
+    result: 0 (Result.OK) where the model evaluated cleanly (always 0 for the closed form), else a
+    stzjax.results.Result code (values there are finite placeholders).
+    """
+
+    chi: Array
+    x_hat: Array
+    modulus_ratio: Array
+    softening: Array
+    m_hat: Array
+    compaction: Array
+    result: Array
+
+    @property
+    def ok(self) -> Array:
+        """True where the point evaluated cleanly and its softening and compaction are finite."""
+        return (jnp.asarray(self.result) == Result.OK) & jnp.isfinite(self.softening) & jnp.isfinite(self.compaction)
+
+
+def from_steady_state(params: STZParams, cond: Condition, f, modulus_ratio, softening, m_hat, result) -> Observables:
+    """Observables from a model's modulus ratio, softening and m_hat (chi, x_hat, compaction follow)."""
+    return Observables(
+        chi=cf.chi(params, cond, f),
+        x_hat=cf.x_hat(params, cond, f),
+        modulus_ratio=modulus_ratio,
+        softening=softening,
+        m_hat=m_hat,
+        compaction=cf.compaction_from_m_hat(params, cond, f, m_hat),
+        result=result,
+    )
+
+
+def closed_observables(params: STZParams, cond: Condition, f) -> Observables:
+    """The paper's closed form (Eqs. 7-11)."""
+    f = jnp.asarray(f, dtype=float)
+    ratio = cf.modulus_ratio(params, cond, f)
+    return from_steady_state(params, cond, f, ratio, cf.softening(params, cond, f), cf.m_hat_linear(params, cond, f),
+                             jnp.zeros(jnp.shape(ratio), dtype=jnp.int32))
+
+
+def table_observables(params: STZParams, cond: Condition, f, group=None) -> Observables:
+    """The nonlinear element's steady state from stzjax.element_table; result is Result.OUTSIDE_TABLE where
+    (cond, f) lies outside the table's domain. group: None, or an (n,) int array when cond holds one row
+    per experimental condition and point i belongs to row group[i] (the table is then evaluated per
+    condition once)."""
+    f = jnp.asarray(f, dtype=float)
+    ss = element_table.steady_state(params, cond, f, group=group)
+    return from_steady_state(params, take_rows(cond, group), f, ss.modulus_ratio, ss.softening, ss.m_hat, ss.result)
+
+
+def element_observables(params: STZParams, cond: Condition, f, model: str = "nonlinear",
+                        config: SolverConfig | None = None, **options) -> Observables:
+    """Observables from the driven element's periodic steady state (stress drive, stzjax.solve).
+
+    model: "nonlinear" or "linear". config / options: a stzjax.orbit.SolverConfig and field overrides.
+    The reference state f -> 0 is the closed form at f = 0, which every element model reaches in that
+    limit (tested), so softening = ratio(f) / ratio_closed(0) - 1.
+    """
+    config = SolverConfig.from_options(config, **options)
+    f = jnp.asarray(f, dtype=float)
+    shape = jnp.broadcast_shapes(f.shape, *(jnp.shape(x) for x in jax.tree_util.tree_leaves(cond)))
+    if shape == ():
+        ss = steady_state(params, cond, f, model=model, drive="stress", config=config)
+    else:
+        # The element solves one (cond, f) at a time: broadcast, flatten, vmap, reshape.
+        flat = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype=float), shape).reshape(-1)  # noqa: E731
+        one = lambda c, fi: steady_state(params, c, fi, model=model, drive="stress", config=config)  # noqa: E731
+        ss = jax.vmap(one)(jax.tree_util.tree_map(flat, cond), flat(f))
+        ss = jax.tree_util.tree_map(lambda x: x.reshape(shape), ss)
+    softening = ss.modulus_ratio / cf.modulus_ratio(params, cond, 0.0) - 1.0
+    return from_steady_state(params, cond, f, ss.modulus_ratio, softening, ss.m_hat, ss.result)
+
+
+__all__ = ["Observables", "closed_observables", "element_observables", "from_steady_state", "table_observables"]

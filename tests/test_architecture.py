@@ -1,0 +1,127 @@
+"""The layering the docs promise: no import cycle among stzjax's modules, no private name imported from
+another module, an explicit __all__ in every module, and docs/ARCHITECTURE.md naming every module.
+
+Imports are read with ast (module-level and function-level alike: a lazy import is still an edge)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "stzjax"
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+MODULES = {_module_name(p): p for p in sorted(PKG.rglob("*.py"))}
+
+
+def _resolve(mod: str, is_pkg: bool, level: int, name: str | None) -> str:
+    base = mod.split(".")
+    if not is_pkg:
+        base = base[:-1]
+    if level > 1:
+        base = base[: len(base) - (level - 1)]
+    return ".".join(base + ([name] if name else []))
+
+
+def _imports(mod: str):
+    """(target module, imported names) for every import in mod that lands inside stzjax."""
+    path = MODULES[mod]
+    tree = ast.parse(path.read_text(), filename=str(path))
+    is_pkg = path.name == "__init__.py"
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.startswith("stzjax"):
+                    yield a.name, []
+        elif isinstance(node, ast.ImportFrom):
+            target = _resolve(mod, is_pkg, node.level, node.module) if node.level else (node.module or "")
+            if not target.startswith("stzjax"):
+                continue
+            names = [a.name for a in node.names]
+            # `from . import x` / `from .pkg import mod`: the edge goes to the submodule
+            subs = [n for n in names if f"{target}.{n}" in MODULES]
+            for n in subs:
+                yield f"{target}.{n}", []
+            rest = [n for n in names if n not in subs]
+            if rest or not subs:
+                yield target, rest
+
+
+def _graph() -> dict[str, set[str]]:
+    g = {}
+    for mod in MODULES:
+        edges = set()
+        for target, _ in _imports(mod):
+            if target in MODULES and target != mod:
+                edges.add(target)
+        g[mod] = edges
+    return g
+
+
+def test_no_import_cycle():
+    """A package importing its own submodules (re-exports) is not a cycle; anything else is."""
+    g = _graph()
+
+    def is_reexport(a, b):
+        return MODULES[a].name == "__init__.py" and b.startswith(a + ".")
+
+    state: dict[str, int] = {}
+    stack: list[str] = []
+    cycles = []
+
+    def visit(m):
+        state[m] = 1
+        stack.append(m)
+        for n in sorted(g[m]):
+            if is_reexport(m, n) or (MODULES[n].name == "__init__.py" and m.startswith(n + ".")):
+                continue
+            if state.get(n) == 1:
+                cycles.append(stack[stack.index(n):] + [n])
+            elif n not in state:
+                visit(n)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(g):
+        if m not in state:
+            visit(m)
+    assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_no_private_name_imported_across_modules():
+    bad = []
+    for mod in MODULES:
+        for target, names in _imports(mod):
+            if target == mod:
+                continue
+            bad += [f"{mod} imports {target}.{n}" for n in names if n.startswith("_") and n != "__version__"]
+            if target.rsplit(".", 1)[-1].startswith("_") and target in MODULES and not target.endswith("__init__"):
+                if not target.startswith(mod.rsplit(".", 1)[0] + "."):
+                    bad.append(f"{mod} imports private module {target}")
+    assert not bad, bad
+
+
+@pytest.mark.parametrize("mod", sorted(m for m in MODULES if not m.rsplit(".", 1)[-1].startswith("_")
+                                       and m not in ("stzjax.cli",)))
+def test_module_declares_its_public_api(mod):
+    tree = ast.parse(MODULES[mod].read_text())
+    names = {t.id for node in tree.body if isinstance(node, (ast.Assign, ast.AnnAssign))
+             for t in (node.targets if isinstance(node, ast.Assign) else [node.target]) if isinstance(t, ast.Name)}
+    assert "__all__" in names, f"{mod} has no __all__"
+
+
+def test_architecture_doc_lists_every_module():
+    doc = (ROOT / "docs" / "ARCHITECTURE.md").read_text()
+    missing = [m for m in MODULES if m != "stzjax" and f"`{m.split('.', 1)[1].replace('.', '/')}" not in doc]
+    assert not missing, f"docs/ARCHITECTURE.md does not name {missing}"
