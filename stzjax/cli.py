@@ -3,7 +3,8 @@
     stzjax predict --wave S --p-MPa 0.141 --f 1e-6 1e-5 1e-4 [--model closed] [--element table|ode] [--json]
     stzjax scene softening|compaction|hysteresis|resonance [--data DIR] [--out PNG]
     stzjax fit [DATASET] [--model closed|linear|nonlinear|auto] [--element table|ode]
-    stzjax calibrate [DATASET] [--config TOML] [--model ...] [--element ...] [--out DIR]
+    stzjax calibrate [DATASET] [--config TOML] [--model ...] [--element ...] [--out DIR] [--strict]
+    stzjax compare [DATASET] [--models closed,nonlinear,auto] [--out DIR]
     stzjax bench [--quick]
 
 Global options: -v / -q (more / less logging on stderr). Long commands show progress bars on a
@@ -49,7 +50,8 @@ def cmd_predict(args) -> int:
     import jax
     import jax.numpy as jnp
 
-    from . import forward
+    from . import fidelity, forward
+    from .data import f_hat_problem
     from .params import STZParams, make_condition, reconstructed_alpha, reconstructed_v0
     from .results import describe_result
 
@@ -57,9 +59,11 @@ def cmd_predict(args) -> int:
         raise SystemExit(f"--p-MPa must be > 0, got {args.p_MPa}")
     if args.p_MPa > 1e3:
         raise SystemExit(f"--p-MPa {args.p_MPa} looks like Pa: give the pressure in MPa")
+    for x in args.f:
+        problem = f_hat_problem(float(x))
+        if problem is not None:
+            raise SystemExit(f"--f values: {problem}")
     f = np.asarray(args.f, dtype=float)
-    if np.any(~np.isfinite(f)) or np.any(f < 0):
-        raise SystemExit(f"--f values must be finite and >= 0, got {args.f}")
     p = args.p_MPa * 1e6
     L = args.L_mm * 1e-3
     v0 = args.v0 if args.v0 is not None else float(reconstructed_v0(args.wave, p))
@@ -70,15 +74,19 @@ def cmd_predict(args) -> int:
     except ValueError as e:
         raise SystemExit(str(e)) from None
     params = STZParams(**_param_overrides(args.param))
+    tol = {"softening": args.tol, "compaction": args.tol_compaction}
     try:
-        mask = forward.auto_mask(params, cond, f, args.tol) if args.model == "auto" else None
+        mask = forward.auto_mask(params, cond, f, tol) if args.model == "auto" else None
         fwd = forward.make_forward(args.model, args.element, mask)
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
     obs = jax.jit(fwd.__call__)(params, cond, jnp.asarray(f))
+    bounds = {k: np.asarray(v) for k, v in fidelity.error_bounds(params, cond, jnp.asarray(f)).items()}
+    valid, why = prediction_validity(fwd, obs, bounds, tol, mask)
     failed = np.asarray(obs.result) != 0
     columns = ("chi", "x_hat", "modulus_ratio", "softening", "m_hat", "compaction")
     table = {c: np.asarray(getattr(obs, c)).tolist() for c in columns}
+    finite_or_none = lambda a: [float(x) if np.isfinite(x) else None for x in np.asarray(a).tolist()]  # noqa: E731
     if args.json:
         doc = {
             "model": args.model,
@@ -90,22 +98,61 @@ def cmd_predict(args) -> int:
             "f_hat": f.tolist(),
             **table,
             "result": np.asarray(obs.result).tolist(),
+            "valid": valid.tolist(),
+            "fidelity_bound": {"softening": finite_or_none(bounds["softening"]),
+                               "compaction": finite_or_none(bounds["compaction"])},
+            "tolerance": tol,
         }
         json.dump(doc, sys.stdout, indent=2)
         print()
     else:
         print(f"# model={fwd.label} wave={args.wave} p={args.p_MPa:g} MPa v0={v0:.6g} m/s "
               f"alpha={alpha:.6g} 1/s omega={float(cond.omega):.6g} rad/s (alpha/omega={alpha / float(cond.omega):.3g})")
-        print(f"{'f_hat':>12s} " + " ".join(f"{c:>14s}" for c in columns))
+        print(f"{'f_hat':>12s} " + " ".join(f"{c:>14s}" for c in columns) + f" {'fidelity_bound':>14s}")
         for i, fi in enumerate(f):
+            mark = "   FAILED" if failed[i] else ("   INVALID" if not valid[i] else "")
             print(f"{fi:12.4e} " + " ".join(f"{table[c][i]:14.6e}" for c in columns)
-                  + ("   FAILED" if failed[i] else ""))
+                  + f" {bounds['softening'][i]:14.3e}" + mark)
+    bad = ~valid & ~failed
+    if np.any(bad):
+        print(f"WARNING: the {fwd.label} model is outside its validity at "
+              + ", ".join(f"f={x:g} ({why[i]})" for i, x in enumerate(f) if bad[i])
+              + "; use --model auto or --model nonlinear there", file=sys.stderr)
     if np.any(failed):
         codes = sorted(set(np.asarray(obs.result)[failed].tolist()))
         print("solve failed at " + ", ".join(f"f={x:g}" for x in f[failed]) + ": "
               + "; ".join(describe_result(c) for c in codes), file=sys.stderr)
         return 3
     return 0
+
+
+def prediction_validity(fwd, obs, bounds: dict, tol: dict, mask=None):
+    """(valid, reason) per point: the closed form (closed, linear, and auto where it kept the closed form) is
+    valid where its error bounds are within tol and m_hat <= 1 (|m| <= 1 is physics; the linearization can exceed
+    it); an element evaluation is valid where it solved (result 0)."""
+    x_hat = np.asarray(obs.x_hat).reshape(-1)
+    n = x_hat.size
+    flat = lambda a: np.broadcast_to(np.asarray(a), np.shape(obs.x_hat)).reshape(-1)  # noqa: E731
+    soft_b, comp_b, m_hat, ok = flat(bounds["softening"]), flat(bounds["compaction"]), flat(obs.m_hat), \
+        flat(obs.result) == 0
+    closed_at = np.ones(n, bool) if fwd.model in ("closed", "linear") else np.zeros(n, bool)
+    if fwd.model == "auto":
+        closed_at = ~np.asarray(mask, bool).reshape(-1)
+    valid = ok.copy()
+    why = [""] * n
+    for i in np.nonzero(closed_at)[0]:
+        reasons = []
+        if not soft_b[i] <= tol["softening"]:
+            reasons.append(f"softening error bound {soft_b[i]:.2g} > tol {tol['softening']:g}" if np.isfinite(soft_b[i])
+                           else f"x_hat = {x_hat[i]:.3g} > 1, the closed form is not trusted")
+        elif not comp_b[i] <= tol["compaction"]:
+            reasons.append(f"compaction error bound {comp_b[i]:.2g} > tol {tol['compaction']:g}")
+        if m_hat[i] > 1.0:
+            reasons.append(f"m_hat = {m_hat[i]:.3g} > 1 is impossible (|m| <= 1)")
+        if reasons:
+            valid[i] = False
+            why[i] = "; ".join(reasons)
+    return valid.reshape(np.shape(obs.x_hat)), why
 
 
 def cmd_scene(args) -> int:
@@ -187,11 +234,50 @@ def cmd_calibrate(args) -> int:
     out = args.out or cfg.out_dir or "results/calibration"
     res = run_calibration(ds, cfg, out_dir=out)
     print(f"report: {Path(out) / 'report.md'}")
+    return _warn(res, args.strict)
+
+
+def _warn(res, strict: bool) -> int:
+    """Loud stderr warnings, the model's misfit apart from the sampler's trouble; the --strict exit code
+    (5: the model does not fit, 4: the sampler diagnostics failed, 0 otherwise or without --strict)."""
+    code = 0
+    if res.fit is not None and not res.fit.ok:
+        bar = "!" * 78
+        others = " or ".join(f"--model {m}" for m in ("auto", "nonlinear", "closed") if m != res.spec.forward.model)
+        print(f"{bar}\nWARNING: THE {res.model.upper()} MODEL DOES NOT FIT THE DATA (not a sampler problem: longer "
+              f"chains will not fix it).\n{res.fit.verdict()}\nTry {others}, or `stzjax compare` to see which model "
+              f"the data prefer.\n{bar}", file=sys.stderr)
+        code = 5
+    if res.fit is not None and res.fit.validity["n_flagged"]:
+        print(f"WARNING: {res.fit.validity['n_flagged']} data points lie outside the closed form's validity at the "
+              "posterior (see the report); rerun with --model auto or --model nonlinear", file=sys.stderr)
     if not res.diagnostics.ok:
         print("WARNING: sampler diagnostics failed (see the report); the posterior may not be trustworthy",
               file=sys.stderr)
-        return 4 if args.strict else 0
-    return 0
+        code = code or 4
+    return code if strict else 0
+
+
+def cmd_compare(args) -> int:
+    from .calibration.compare import compare_models
+
+    cfg = calibration_config(args)
+    ds = _dataset_arg(args.dataset or cfg.dataset)
+    _check_calibration_args(cfg, ds)
+    models = [m.strip() for m in args.models.split(",") if m.strip()]
+    for m in models:
+        if m not in MODELS:
+            raise SystemExit(f"error: unknown model {m!r} in --models: choose from {', '.join(MODELS)}")
+    out = Path(args.out)
+    try:
+        res = compare_models(ds, models, cfg, out_dir=out)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+    print(res.table.to_string())
+    print(f"verdict: {res.verdict()}")
+    print(f"written: {out / 'compare.md'}")
+    codes = [_warn(r, args.strict) for r in res.results.values()]
+    return max(codes)
 
 
 def cmd_bench(args) -> int:
@@ -225,7 +311,10 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--rho", type=float, default=2400.0, help="density in modulus = rho v^2, kg/m^3")
     _model_args(pr)
     pr.add_argument("--tol", type=float, default=1e-4,
-                    help="auto: absolute tolerance of the closed form's softening/compaction (default 1e-4)")
+                    help="absolute tolerance of the closed form's softening error (validity, and auto's choice; "
+                         "default 1e-4)")
+    pr.add_argument("--tol-compaction", dest="tol_compaction", type=float, default=1e-7,
+                    help="absolute tolerance of the closed form's compaction error dV/V (default 1e-7)")
     pr.add_argument("--param", nargs="*", metavar="NAME=VALUE", help="override STZ parameters, e.g. chi0=0.07")
     pr.add_argument("--json", action="store_true", help="print JSON instead of a table")
     pr.set_defaults(func=cmd_predict)
@@ -237,7 +326,8 @@ def build_parser() -> argparse.ArgumentParser:
     sc.set_defaults(func=cmd_scene)
 
     for name, func, text in (("fit", cmd_fit, "MAP fit (optax, multiple restarts) of the STZ parameters"),
-                             ("calibrate", cmd_calibrate, "MAP + NUTS posterior + arviz report")):
+                             ("calibrate", cmd_calibrate, "MAP + NUTS posterior + arviz report"),
+                             ("compare", cmd_compare, "calibrate several models on the same data, compare by LOO")):
         c = sub.add_parser(name, help=text)
         c.add_argument("dataset", nargs="?", help="dataset folder (default: the shipped reconstruction)")
         c.add_argument("--config", help="TOML file of CalibrationConfig fields (flags given here override it)")
@@ -252,12 +342,18 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "fit":
             c.add_argument("--json", action="store_true", help="also print the MAP as JSON")
         else:
-            c.add_argument("--out", default=None, help="report folder (default results/calibration)")
+            if name == "compare":
+                c.add_argument("--models", default="closed,nonlinear,auto",
+                               help="comma-separated models to compare (default closed,nonlinear,auto)")
+                c.add_argument("--out", default="results/compare", help="output folder (default results/compare)")
+            else:
+                c.add_argument("--out", default=None, help="report folder (default results/calibration)")
             c.add_argument("--warmup", dest="num_warmup", type=int, default=None, help="NUTS warmup (default 1000)")
             c.add_argument("--samples", dest="num_samples", type=int, default=None,
                            help="NUTS draws per chain (default 1000)")
             c.add_argument("--chains", dest="num_chains", type=int, default=None, help="NUTS chains (default 4)")
-            c.add_argument("--strict", action="store_true", help="exit 4 when R-hat/ESS/divergence checks fail")
+            c.add_argument("--strict", action="store_true",
+                           help="exit 5 when the model does not fit the data, 4 when R-hat/ESS/divergence checks fail")
 
     be = sub.add_parser("bench", help="speed/accuracy studies: work-precision charts and the fidelity map")
     be.add_argument("--quick", action="store_true", help="small grids (<= 5 min)")

@@ -261,3 +261,94 @@ def test_closed_form_fits_element_data_worse(nonlinear_recovery):
     closed = fit_map(build_spec(path, "closed", alpha_law="power"), n_restarts=8)
     assert res.map.log_density - closed.log_density > 50.0, (res.map.log_density, closed.log_density)
 
+
+# ---- Does the model fit? (calibration.checks, calibration.compare) ------------------------------------------
+#: Short chains: the fit checks and LOO need a posterior, not a converged tail (the recovery tests check that).
+SHORT = dict(num_warmup=200, num_samples=200, num_chains=2, seed=0, alpha_law="power", n_restarts=8,
+             n_curve_draws=20, figures=False, verbose=False)
+
+
+@pytest.fixture(scope="module")
+def closed_on_element_data(nonlinear_recovery):
+    from stzjax.calibration import run_calibration
+
+    _, _, path = nonlinear_recovery
+    return run_calibration(path, model="closed", **SHORT)
+
+
+def test_fit_verdict_on_element_data(nonlinear_recovery, closed_on_element_data, capsys):
+    """Data made by direct element solves (drives up to 1e-4, pressures down to 0.071 MPa): the closed form's
+    verdict fails and names the failing curves and the points outside its validity; the nonlinear model's passes."""
+    res_nl = nonlinear_recovery[0]
+    assert res_nl.fit.ok, res_nl.fit.verdict()
+    fit = closed_on_element_data.fit
+    assert not fit.ok
+    failing = [c for c in fit.curves if c["fails"]]
+    assert len(failing) >= 3, fit.failures
+    # the misfit sits at low pressure, where the drive is strongest relative to the closed form's validity
+    assert min(c["p_MPa"] for c in failing) < 0.2
+    assert fit.validity["n_flagged"] > 0 and all(q["share"] >= 0.5 for q in fit.validity["flagged"])
+    assert "does not describe the data" in fit.verdict()
+    # The CLI's warning says model misfit, not sampler trouble, and --strict exits 5 on it.
+    from stzjax.cli import _warn
+
+    assert _warn(closed_on_element_data, strict=True) == 5
+    err = capsys.readouterr().err
+    assert "DOES NOT FIT THE DATA (not a sampler problem" in err
+    text_section = "\n".join(__import__("stzjax.calibration.report", fromlist=["x"]).fit_section(
+        closed_on_element_data))
+    assert "THE MODEL DOES NOT FIT THE DATA" in text_section and "Failing curves" in text_section
+
+
+def test_compare_prefers_nonlinear_on_element_data(nonlinear_recovery, closed_on_element_data, tmp_path):
+    from stzjax.calibration.compare import ComparisonResult, compare_table, write_comparison
+
+    results = {"closed": closed_on_element_data, "nonlinear": nonlinear_recovery[0]}
+    res = ComparisonResult(compare_table(results), results)
+    assert res.preferred == "nonlinear" and res.margin_dse > 4.0, res.table
+    assert "the data prefer nonlinear over closed" in res.verdict()
+    files = write_comparison(res, tmp_path)
+    for k in ("csv", "json", "markdown", "png"):
+        assert files[k].exists(), k
+    assert "prefer nonlinear" in files["markdown"].read_text()
+
+
+@pytest.fixture(scope="module")
+def nonlinear_on_closed_data(recovery):
+    from stzjax.calibration import run_calibration
+
+    res, _ = recovery
+    return run_calibration(res.spec.data.dataset, model="nonlinear", **SHORT)
+
+
+def test_closed_data_closed_verdict_passes_and_is_preferred(recovery, nonlinear_on_closed_data):
+    from stzjax.calibration.compare import ComparisonResult, compare_table
+
+    res_cf, _ = recovery
+    assert res_cf.fit.ok, res_cf.fit.verdict()
+    results = {"closed": res_cf, "nonlinear": nonlinear_on_closed_data}
+    res = ComparisonResult(compare_table(results), results)
+    assert res.preferred == "closed", res.table
+    assert res.margin_dse > 2.0, res.table
+
+
+def test_small_drives_neither_model_preferred():
+    """At small drives (x_hat < 0.3 everywhere) the closed form and the element agree far inside the noise:
+    LOO must not prefer either beyond 2 dse."""
+    from stzjax import closed_form as cf
+    from stzjax.calibration import run_calibration
+    from stzjax.calibration.compare import ComparisonResult, compare_table
+
+    pressures = [0.283e6, 0.566e6, 1.131e6]
+    ds = generate_synthetic(TRUTH_PARAMS, pressures_Pa=pressures, alpha_of_p=truth_alpha,
+                            f_soft=np.geomspace(1e-6, 4e-6, 8), f_comp=np.geomspace(1e-6, 4e-6, 6),
+                            comp_pressures_Pa=[0.566e6], seed=5)
+    cond = ds.make_conditions(jnp.asarray(truth_alpha(ds.pressures)))
+    assert float(np.max(cf.x_hat(TRUTH_PARAMS, cond, 4e-6))) < 0.3
+    # the weakly informative small-drive posterior makes long NUTS trajectories: shorter chains still give LOO
+    results = {m: run_calibration(ds, model=m, **dict(SHORT, num_warmup=150, num_samples=150))
+               for m in ("closed", "nonlinear")}
+    res = ComparisonResult(compare_table(results), results)
+    assert abs(res.margin_dse) <= 2.0, res.table
+    assert "do not distinguish" in res.verdict()
+    assert all(r.fit.ok for r in results.values())

@@ -144,6 +144,118 @@ def plot_pairs(res, path: Path, truth: dict | None = None, max_points: int = 150
     return path
 
 
+def plot_residuals(res, path: Path) -> Path:
+    """Standardized residuals (data - posterior-mean prediction) / noise sd against f_hat: one row per
+    observable family, one panel per wave, one colour per pressure; +-2 and +-4 sd marked."""
+    plt = _plt()
+    fit = res.fit
+    fams = list(fit.residuals)
+    waves = ("S", "P")
+    fig, axes = plt.subplots(len(fams), 2, figsize=(10, 3.4 * len(fams)), squeeze=False, sharex=True)
+    pressures = np.unique(np.concatenate([fit.points[f]["p_MPa"] for f in fams]))
+    cmap = plt.get_cmap("viridis")
+    colour = {p: cmap(i / max(len(pressures) - 1, 1)) for i, p in enumerate(pressures)}
+    for r, fam in enumerate(fams):
+        z, pts = fit.residuals[fam], fit.points[fam]
+        for c, wave in enumerate(waves):
+            ax = axes[r, c]
+            for p in pressures:
+                sel = (pts["wave"] == wave) & (pts["p_MPa"] == p)
+                if np.any(sel):
+                    ax.plot(pts["f_hat"][sel], z[sel], "o-", ms=4, lw=0.8, color=colour[p], label=f"{p:.3g} MPa")
+            for lvl, ls in ((2, ":"), (4, "--")):
+                ax.axhline(lvl, color="grey", ls=ls, lw=0.8)
+                ax.axhline(-lvl, color="grey", ls=ls, lw=0.8)
+            ax.axhline(0, color="k", lw=0.6)
+            ax.set_xscale("log")
+            ax.set_title(f"{fam}, {wave} waves")
+            ax.set_ylabel("residual / noise sd (-)")
+            if r == len(fams) - 1:
+                ax.set_xlabel(r"drive amplitude $\hat f$ (-)")
+            if c == 1 and r == 0:
+                ax.legend(fontsize=7, title="pressure", title_fontsize=7)
+    fig.suptitle(f"Standardized residuals, {res.model} model (dotted: 2 sd, dashed: 4 sd)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_loo_pit(res, path: Path) -> Path:
+    """LOO-PIT calibration plot (arviz.plot_loo_pit, ECDF difference with its 94 % band)."""
+    import warnings
+
+    import arviz as az
+
+    from .checks import pointwise_inference_data
+
+    plt = _plt()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ax = az.plot_loo_pit(pointwise_inference_data(res.idata), y="y", ecdf=True, figsize=(7.5, 4.5))
+    fig = ax.figure
+    ax.set_xlabel("LOO probability integral transform (-)")
+    ax.set_ylabel("ECDF - uniform (-)")
+    ax.set_title(f"LOO-PIT over all points, {res.model} model\n(inside the band: calibrated predictive "
+                 "distributions)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def fit_section(res) -> list:
+    """The "Does the model fit the data?" section of the report."""
+    from .checks import OUTLIER_SD, PARETO_K_BAD, VERDICT_RULE
+
+    fit = res.fit
+    lines = ["## Does the model fit the data?", ""]
+    if fit.ok:
+        lines += [f"**{fit.verdict()}.**", ""]
+    else:
+        lines += [f"> **WARNING: THE MODEL DOES NOT FIT THE DATA.** {fit.verdict()}.", ">",
+                  "> The curves miss the data systematically: this is a property of the model, not of the sampler, "
+                  "and longer chains will not fix it. Try another forward model ("
+                  + " or ".join(f"`--model {m}`" for m in ("auto", "nonlinear", "closed") if m != res.spec.forward.model)
+                  + "; `stzjax compare` says which one the data prefer).", ""]
+    lines += [f"Rule: {VERDICT_RULE}.", ""]
+    bad = [c for c in fit.curves if c["fails"]]
+    show = bad if bad else sorted(fit.curves, key=lambda c: c["p_value"])[:3]
+    lines += [("Failing curves:" if bad else "Lowest posterior predictive p-values:"), "",
+              "| family | wave | p (MPa) | points | chi-square | p-value | beyond " f"{OUTLIER_SD:g} sd | max abs residual (sd) |",
+              "|---|---|---|---|---|---|---|---|"]
+    for c in show:
+        lines.append(f"| {c['family']} | {c['wave']} | {c['p_MPa']:.4g} | {c['n']} | {c['chi2']:.1f} | "
+                     f"{c['p_value']:.3g} | {c['n_beyond']} | {c['max_abs_residual']:.2f} |")
+    lines += ["", f"Overall: chi-square {fit.overall['chi2']:.1f} over {fit.overall['n']} points, posterior "
+              f"predictive p = {fit.overall['p_value']:.3f} (per-curve threshold {fit.curve_alpha:.2g}).", ""]
+    v = fit.validity
+    if v["n_flagged"]:
+        lines += [f"**Outside the closed form's validity:** at {v['n_flagged']} of {v['n_closed_points']} points "
+                  f"evaluated with the closed form, its error bound (stzjax.fidelity) exceeds noise sd / 3 in at "
+                  f"least {v['share']:.0%} of {v['n_draws']} posterior draws. Rerun with `--model auto` or "
+                  "`--model nonlinear`.", "",
+                  "| family | wave | p (MPa) | f_hat | share of draws | median bound / sd |", "|---|---|---|---|---|---|"]
+        for q in v["flagged"][:40]:
+            lines.append(f"| {q['family']} | {q['wave']} | {q['p_MPa']:.4g} | {q['f_hat']:.3g} | {q['share']:.2f} | "
+                         f"{q['median_bound_over_sd']:.3g} |")
+        if v["n_flagged"] > 40:
+            lines.append(f"| ... {v['n_flagged'] - 40} more (checks.json) | | | | | |")
+        lines += [""]
+    elif v["n_closed_points"]:
+        lines += [f"Every point evaluated with the closed form is inside its validity (bound <= noise sd / 3 in "
+                  f"more than {1 - v['share']:.0%} of {v['n_draws']} posterior draws).", ""]
+    loo = fit.loo
+    if loo and "error" not in loo:
+        lines += [f"PSIS-LOO: elpd_loo {loo['elpd_loo']:.1f} (se {loo['se']:.1f}), p_loo {loo['p_loo']:.1f}; "
+                  f"{loo['n_bad_k']} points with Pareto k > {PARETO_K_BAD}"
+                  + (": " + ", ".join(loo["bad_k"][:10]) + (" ..." if loo["n_bad_k"] > 10 else "") if loo["n_bad_k"]
+                     else "") + ".", ""]
+    elif loo:
+        lines += [f"PSIS-LOO could not be computed: {loo['error']}", ""]
+    return lines
+
+
 def _fmt_table(summ) -> str:
     cols = ["mean", "sd", "hdi_3%", "hdi_97%", "r_hat", "ess_bulk", "ess_tail"]
     lines = ["| parameter | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
@@ -161,10 +273,17 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
               f"({', '.join(f'{p / 1e6:.3f}' for p in d.pressures)} MPa), {d.n_comp} compaction points."]
     if getattr(ds, "metadata", {}).get("synthetic"):
         lines += ["", "**The data are synthetic/reconstructed, not measured** (see the dataset's provenance)."]
-    lines += ["", "## Convergence", ""]
+    lines += [""]
+    if getattr(res, "fit", None) is not None:
+        lines += fit_section(res)
+    lines += ["## Convergence (did the sampler explore the posterior?)", ""]
     if not diag.ok:
         lines += ["> **WARNING: the sampler diagnostics FAILED; do not trust these numbers without a longer or "
-                  "reparameterized run.**", ">"] + [f"> - {f}" for f in diag.failures] + [""]
+                  "reparameterized run.**", ">"] + [f"> - {f}" for f in diag.failures]
+        if getattr(res, "fit", None) is not None and not res.fit.ok:
+            lines += [">", "> The model also misses the data (above): a posterior of a misfitting model is often hard "
+                      "to sample. Fix the model first; longer chains of the wrong model will not help."]
+        lines += [""]
     lines += [f"- chains: {res.nuts.samples['chi0'].shape[0]} x {res.nuts.samples['chi0'].shape[1]} draws "
               f"({res.nuts.chain_method}); divergences: {diag.n_divergent}",
               f"- R-hat max {diag.max_rhat:.4f} (threshold {RHAT_MAX}); ESS bulk min {diag.min_ess_bulk:.0f}, "
@@ -202,7 +321,8 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
     lines += ["## Priors", ""] + [f"- {t}" for t in res.spec.priors.describe()] + [""]
     lines += ["## Figures", ""] + [f"![{k}]({Path(v).name})" for k, v in figs.items()] + [""]
     lines += ["Files: `posterior.nc` (arviz InferenceData: posterior, sample_stats, observed_data, "
-              "posterior_predictive, log_likelihood, prior, constant_data), `summary.csv`.", ""]
+              "posterior_predictive, log_likelihood, prior, constant_data), `summary.csv`, `checks.json` (the fit "
+              "checks: verdict, per-curve p-values, residuals, LOO, validity).", ""]
     path.write_text("\n".join(lines))
     return path
 
@@ -217,8 +337,13 @@ def write_report(res, out_dir, figures: bool = True, truth: dict | None = None) 
             figs["compaction"] = plot_curves(res, "compaction", out / "compaction.png")
         figs["alpha_of_p"] = plot_alpha(res, out / "alpha_of_p.png", truth)
         figs["pairs"] = plot_pairs(res, out / "pairs.png", truth)
+        if getattr(res, "fit", None) is not None:
+            figs["residuals"] = plot_residuals(res, out / "residuals.png")
+            if res.fit.loo and "error" not in res.fit.loo:
+                figs["loo_pit"] = plot_loo_pit(res, out / "loo_pit.png")
     md = write_markdown(res, out / "report.md", figs, truth)
     return {**figs, "report": md}
 
 
-__all__ = ["plot_alpha", "plot_curves", "plot_pairs", "write_markdown", "write_report"]
+__all__ = ["fit_section", "plot_alpha", "plot_curves", "plot_loo_pit", "plot_pairs", "plot_residuals", "write_markdown",
+           "write_report"]

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..data import load_dataset, reconstructed_path
 from . import diagnostics as dg
+from .checks import FitCheck, fit_checks
 from .build import build_spec
 from .config import CalibrationConfig
 from .fit import MAPResult, fit_map
@@ -39,6 +40,8 @@ class CalibrationResult:
     out_dir: Path | None = None
     files: dict = field(default_factory=dict)
     config: CalibrationConfig | None = None
+    #: Does the model fit the data? (calibration.checks: residuals, posterior predictive p-values, LOO, validity)
+    fit: FitCheck | None = None
 
     @property
     def model(self) -> str:
@@ -69,14 +72,16 @@ def _map(spec: ModelSpec, cfg: CalibrationConfig) -> MAPResult:
 
 
 def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, out_dir=None, truth: dict | None = None,
-                    use_nonlinear=None, verbose: bool = True, **options) -> CalibrationResult:
+                    use_nonlinear=None, closed_reference: dict | None = None, verbose: bool = True,
+                    **options) -> CalibrationResult:
     """Calibrate the STZ model against a dataset (a folder path or a loaded Dataset; default: config.dataset,
     else the shipped reconstruction).
 
     config: a CalibrationConfig (default CalibrationConfig()); options: its fields applied on top (e.g.
     model="nonlinear", num_samples=500). Writes to out_dir (default config.out_dir; None writes nothing):
     posterior.nc (arviz InferenceData), summary.csv, report.md and PNG figures. `truth` (synthetic data):
-    parameter values to mark in the figures and report. use_nonlinear: a ready 'auto' mask.
+    parameter values to mark in the figures and report. use_nonlinear: a ready 'auto' mask; closed_reference:
+    the values of a closed-form MAP of these data (auto computes its mask there instead of fitting one).
     verbose: log the MAP, the summary and the timings (logging, logger "stzjax.calibration", INFO).
     """
     cfg = (config or CalibrationConfig()).replace(**options) if options else (config or CalibrationConfig())
@@ -90,7 +95,7 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
         dataset = load_dataset(dataset)
     t = time.perf_counter()
     spec = build_spec(dataset, cfg.model, alpha_law=cfg.alpha_law, priors=cfg.priors, use_nonlinear=use_nonlinear,
-                      element=cfg.element, solver=cfg.solver)
+                      element=cfg.element, solver=cfg.solver, closed_reference=closed_reference)
     timings["setup_s"] = time.perf_counter() - t
     m = _map(spec, cfg)
     timings["map_s"] = m.wall_s
@@ -115,16 +120,20 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
     ident = dg.identifiability(post_flat, prior, names, alpha_over_w=a_over_w)
     curves = predictive_curves(spec, nuts.samples, m, n_draws=cfg.n_curve_draws, seed=cfg.seed)
     timings["postprocess_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    fit = fit_checks(spec, idata, nuts.samples, preds)
+    timings["fit_checks_s"] = time.perf_counter() - t
     check = None
     if spec.forward.model != "closed" and spec.forward.element == "table":
         check = element_check(spec, nuts.samples)
         timings["element_check_s"] = check["seconds"]
-    res = CalibrationResult(spec, m, nuts, idata, summ, diag, ident, curves, timings, check, config=cfg)
+    res = CalibrationResult(spec, m, nuts, idata, summ, diag, ident, curves, timings, check, config=cfg, fit=fit)
     import pandas as pd
 
     with pd.option_context("display.width", 160, "display.max_columns", 20):
         say("%s", summ[["mean", "sd", "hdi_3%", "hdi_97%", "r_hat", "ess_bulk", "ess_tail"]])
     say("%s", diag.text())
+    say("Does the model fit the data? %s", fit.verdict())
     if check is not None:
         say("element table vs direct solves at the posterior median: max |d softening| %.2e (%.3f noise sd)",
             check["max_abs_softening"], check["max_softening_in_sd"])
@@ -138,7 +147,7 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
 
 
 def write_outputs(res: CalibrationResult, out: Path, truth: dict | None = None) -> dict:
-    """posterior.nc, summary.csv and the report (figures, report.md) into out; each file is written to a
+    """posterior.nc, summary.csv, checks.json (the fit checks) and the report (figures, report.md) into out; each file is written to a
     temporary name first and renamed, so an interrupted run never leaves a truncated file in place."""
     from .report import write_report
 
@@ -153,6 +162,13 @@ def write_outputs(res: CalibrationResult, out: Path, truth: dict | None = None) 
     res.summary.to_csv(tmp)
     tmp.replace(out / "summary.csv")
     res.files["summary"] = out / "summary.csv"
+    if res.fit is not None:
+        import json
+
+        tmp = out / ".checks.json.partial"
+        tmp.write_text(json.dumps(res.fit.to_dict(), indent=1))
+        tmp.replace(out / "checks.json")
+        res.files["checks"] = out / "checks.json"
     figures = True if res.config is None else res.config.figures
     res.files.update(write_report(res, out, figures=figures, truth=truth))
     return res.files

@@ -31,7 +31,7 @@ Modules (import order, no cycles):
 from __future__ import annotations
 
 from .containers import ConditionTable, Curves, DataError, Dataset
-from .read import load_dataset
+from .read import f_hat_problem, load_dataset
 from .shipped import reconstructed_path
 from .synthetic import DEFAULT_SEED, generate_reconstructed, generate_synthetic, regenerate
 from .write import write_dataset
@@ -42,6 +42,7 @@ __all__ = [
     "DataError",
     "Dataset",
     "DEFAULT_SEED",
+    "f_hat_problem",
     "generate_reconstructed",
     "generate_synthetic",
     "load_dataset",

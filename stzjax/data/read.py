@@ -44,6 +44,7 @@ __all__ = [
     "Table",
     "assemble",
     "check_metadata",
+    "f_hat_problem",
     "fundamental_omega",
     "load_dataset",
     "parse_conditions",
@@ -280,14 +281,8 @@ def _parse_curves(table: Table, value_col: str, conditions: ConditionTable,
         wave = _wave(cells["wave"], file, row, problems)
         p = _pressure(cells["p_MPa"], file, row, problems)
         f = _number(cells["f_hat"], file, "f_hat", row, problems)
-        if f is not None and f <= 0:
-            problems.add(file, "f_hat", row, f"f_hat must be > 0, got {cells['f_hat']}: the "
-                         f"observable is defined relative to f -> 0, so f_hat = 0 is the reference "
-                         f"itself (value 0 by definition) and a negative drive means nothing")
-            f = None
-        elif f is not None and f >= 1:
-            problems.add(file, "f_hat", row, f"f_hat = {cells['f_hat']} is not a plausible "
-                         f"normalized (strain-like) drive amplitude (~1e-6..1e-4): wrong units?")
+        if f is not None and f_hat_problem(f, cells["f_hat"]) is not None:
+            problems.add(file, "f_hat", row, f_hat_problem(f, cells["f_hat"]))
             f = None
         v = _number(cells[value_col], file, value_col, row, problems)
         if v is not None and not -1.0 < v < 1.0:

@@ -1,7 +1,9 @@
 """Compaction scene (Fig. 3 for S waves, S-Fig. 2 for P waves): dV/V against f-hat at 0.141 MPa.
 
 The closed form uses the linear m_hat, which exceeds 1 at large drive (the linearization
-failing); the nonlinear element's m_hat stays below 1. Both are drawn, with the data points.
+failing); the nonlinear element's m_hat stays below 1. Both are drawn, with the data points; the drive
+range where the closed form is outside its validity (its compaction error bound, stzjax.fidelity, above
+VALIDITY_TOL, or m_hat > 1) is shaded.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import forward
+from .. import fidelity, forward
 from ..data import Dataset, load_dataset, reconstructed_path
 from ..params import STZParams, reconstructed_alpha, take_rows
 from ..results import check_result_codes
@@ -27,6 +29,21 @@ class CompactionScene:
     f_grid: np.ndarray
     closed: dict
     nonlinear: dict | None
+    #: (n_rows, n_f) True where the closed form is within its validity (bound <= VALIDITY_TOL and m_hat <= 1)
+    closed_valid: np.ndarray | None = None
+
+
+#: Absolute tolerance on dV/V for the closed form's validity mark (a tenth of the smallest drawn change).
+VALIDITY_TOL = 1e-7
+
+
+@jax.jit
+def _closed_valid(params, conds, f):
+    def one(c, fi):
+        b = fidelity.error_bounds(params, c, fi)
+        return (b["compaction"] <= VALIDITY_TOL) & (forward.closed_observables(params, c, fi).m_hat <= 1.0)
+
+    return jax.vmap(jax.vmap(one, (None, 0)), (0, None))(conds, f)
 
 
 @jax.jit
@@ -57,7 +74,8 @@ def compute(dataset: Dataset | None = None, params: STZParams | None = None, alp
     if nonlinear:
         nl = _pick(_nonlinear(params, conds, jnp.asarray(f_grid)))
         check_result_codes(nl["result"], "compaction scene (nonlinear element)")
-    return CompactionScene(ds, rows, f_grid, closed, nl)
+    valid = np.asarray(_closed_valid(params, conds, jnp.asarray(f_grid)))
+    return CompactionScene(ds, rows, f_grid, closed, nl, valid)
 
 
 def plot(scene: CompactionScene):
@@ -83,6 +101,11 @@ def plot(scene: CompactionScene):
             ax.errorbar(ds.compaction.f_hat[sel], 1e6 * ds.compaction.value[sel],
                         yerr=None if np.all(np.isnan(sig)) else 1e6 * np.nan_to_num(sig), fmt="o", ms=4,
                         color="k", mfc="white", capsize=2, lw=0.8, label="data")
+        if scene.closed_valid is not None and not scene.closed_valid[j].all():
+            bad = scene.f_grid[~scene.closed_valid[j]]
+            for a in (ax, axm):
+                a.axvspan(bad.min(), bad.max(), color="0.85", zorder=0,
+                          label="closed form outside its validity" if a is ax else None)
         ax.set_xscale("log")
         ax.set_ylabel(r"$\Delta V/V(\hat f\to 0)$ ($10^{-6}$)")
         ax.set_title(f"{'shear (S)' if wave == 'S' else 'compressional (P)'} waves, p = {p_mpa:g} MPa"
@@ -110,5 +133,5 @@ def render(out_path, dataset: Dataset | None = None, params: STZParams | None = 
 
 
 __all__ = [
-    "CompactionScene", "compute", "plot", "render"
+    "CompactionScene", "VALIDITY_TOL", "compute", "plot", "render"
 ]

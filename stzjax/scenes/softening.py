@@ -90,6 +90,9 @@ def plot(scene: SofteningScene):
             ax.plot(scene.f_grid, 100 * scene.curves[k], color=c, lw=1.8, label=f"{p_mpa:g} MPa")
             if scene.nonlinear[k].any():
                 ax.plot(scene.f_grid, 100 * scene.closed[k], color=c, lw=0.9, ls=":")
+                # where the closed form leaves its validity (the fidelity rule), the element takes over
+                i = int(np.argmax(scene.nonlinear[k]))
+                ax.plot(scene.f_grid[i], 100 * scene.closed[k][i], marker="x", ms=6, color=c, ls="none")
             rows = ds.softening.cond_idx == k
             if np.any(rows):
                 sig = ds.softening.sigma[rows]
@@ -103,7 +106,7 @@ def plot(scene: SofteningScene):
         ax.set_title(f"{'shear (S)' if wave == 'S' else 'compressional (P)'} waves"
                      f" — {'Fig. 2' if wave == 'S' else 'S-Fig. 1'}")
         ax.grid(True, which="both", alpha=0.25)
-        ax.legend(title="pressure p (dotted: closed form, Eq. 8,\nwhere it leaves the tolerance)", fontsize=8,
+        ax.legend(title="pressure p (dotted: closed form, Eq. 8, past x:\nwhere it leaves its validity)", fontsize=8,
                   title_fontsize=7, loc="lower left")
     synthetic = bool(ds.metadata.get("synthetic", False))
     fig.suptitle("Softening: points = " + ("reconstructed data (synthetic, not measured)" if synthetic

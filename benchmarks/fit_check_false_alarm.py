@@ -1,0 +1,93 @@
+"""No false alarm: how often does a model's own verdict ("Does the model fit the data?") fail on data drawn
+from that model's posterior predictive?
+
+    .venv/bin/python benchmarks/fit_check_false_alarm.py [--model closed] [--reps 30] [--out benchmarks/results]
+
+1. Calibrate `--model` on the shipped data (MAP + NUTS 4 x (1000 + 1000), the defaults).
+2. Draw `--reps` datasets from its posterior predictive: a random posterior draw each, its mean predictions at
+   the observed points plus the file's noise sd times a standard normal (the posterior_predictive group).
+3. Recalibrate the same model on each (NUTS 2 x (300 + 300): the checks need a posterior, not a long tail)
+   and record the verdict, the overall and the smallest per-curve posterior predictive p-value.
+
+Target (issue: no false alarm): the verdict passes in >= 95 % of the replications. Results are appended to
+the JSON after every replication, so an interrupted run keeps what it did (rerun with --resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def replicate(ds, idata, rng):
+    """A dataset whose values are one posterior predictive draw (softening first, then compaction)."""
+    pp_soft = np.asarray(idata.posterior_predictive["y_soft"]).reshape(-1, len(ds.softening.value))
+    i = int(rng.integers(pp_soft.shape[0]))
+    soft = dataclasses.replace(ds.softening, value=pp_soft[i])
+    comp = ds.compaction
+    if len(comp):
+        pp_comp = np.asarray(idata.posterior_predictive["y_comp"]).reshape(-1, len(comp.value))
+        comp = dataclasses.replace(comp, value=pp_comp[i])
+    return dataclasses.replace(ds, softening=soft, compaction=comp, path=None), i
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--model", default="closed", choices=("closed", "nonlinear", "auto"))
+    ap.add_argument("--reps", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--resume", action="store_true", help="continue the replications already in the result file")
+    a = ap.parse_args(argv)
+
+    import stzjax  # noqa: F401
+    from stzjax.cache import enable_compilation_cache
+    from stzjax.calibration import run_calibration
+    from stzjax.calibration.checks import VERDICT_RULE
+    from stzjax.data import load_dataset, reconstructed_path
+
+    enable_compilation_cache()
+    out = Path(a.out) / f"fit_check_false_alarm_{a.model}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    ds = load_dataset(reconstructed_path())
+    base = run_calibration(ds, model=a.model, seed=a.seed, figures=False, verbose=False, n_curve_draws=20)
+    doc = {"model": a.model, "rule": VERDICT_RULE, "base_fit": base.fit.verdict(),
+           "base_sampler_ok": bool(base.diagnostics.ok), "replications": []}
+    if a.resume and out.exists():
+        doc["replications"] = json.loads(out.read_text())["replications"]
+    rng = np.random.default_rng(a.seed)
+    for r in range(a.reps):
+        rep_ds, draw = replicate(ds, base.idata, rng)  # drawn even when resumed: the same stream either way
+        if r < len(doc["replications"]):
+            continue
+        t = time.perf_counter()
+        res = run_calibration(rep_ds, model=a.model, seed=a.seed + 1 + r, num_warmup=300, num_samples=300,
+                              num_chains=2, n_restarts=8, n_curve_draws=20, figures=False, verbose=False)
+        row = {"rep": r, "posterior_draw": draw, "passes": bool(res.fit.ok), "failures": res.fit.failures,
+               "overall_p": res.fit.overall["p_value"], "min_curve_p": min(c["p_value"] for c in res.fit.curves),
+               "divergences": int(res.diagnostics.n_divergent), "seconds": time.perf_counter() - t}
+        doc["replications"].append(row)
+        n_pass = sum(x["passes"] for x in doc["replications"])
+        doc.update({"n_reps": len(doc["replications"]), "n_pass": n_pass,
+                    "pass_rate": n_pass / len(doc["replications"]), "target_pass_rate": 0.95,
+                    "wall_s": time.perf_counter() - t0})
+        tmp = out.with_suffix(".json.partial")
+        tmp.write_text(json.dumps(doc, indent=1))
+        tmp.replace(out)
+        print(f"rep {r}: {'pass' if row['passes'] else 'FAIL'} (overall p {row['overall_p']:.3f}, min curve p "
+              f"{row['min_curve_p']:.4f}) {row['seconds']:.0f} s; pass rate {doc['pass_rate']:.3f}", flush=True)
+    print(f"{a.model}: verdict passes in {doc['n_pass']}/{doc['n_reps']} replications "
+          f"({doc['pass_rate']:.1%}; target >= 95 %); written {out}")
+    return 0 if doc["pass_rate"] >= 0.95 else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

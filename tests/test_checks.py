@@ -1,0 +1,91 @@
+"""Does the model fit? The verdict rule on hand-made residuals, and the validity flags of `stzjax predict`.
+
+The calibration-level checks (a closed-form calibration of element-made data fails its verdict, the nonlinear
+one passes, and `compare` prefers the right model) are in tests/test_calibration.py, where the calibrations
+they need are already run."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import stzjax  # noqa: F401
+from stzjax import cli
+from stzjax.calibration.checks import OUTLIER_SD, PPC_ALPHA, judge, ppc_pvalue
+
+N_DRAWS, N_POINTS = 4000, 12
+
+
+def _curve(shift_sd: float, seed: int = 0):
+    """A curve of N_POINTS with noise sd 1e-3: posterior draws of the mean scattered by 0.2 sd around the truth,
+    replicated data from them, and observed data = truth + noise + shift_sd sd."""
+    rng = np.random.default_rng(seed)
+    sd = np.full((N_DRAWS, N_POINTS), 1e-3)
+    truth = -np.linspace(1e-3, 5e-2, N_POINTS)
+    mu = truth + 0.2 * sd * rng.standard_normal((N_DRAWS, N_POINTS))
+    y_rep = mu + sd * rng.standard_normal(mu.shape)
+    y = truth + sd[0] * (rng.standard_normal(N_POINTS) + shift_sd)
+    return y, mu, sd, y_rep
+
+
+def _result(shift_sd, seed=0, name=("softening", "S", 0.141)):
+    y, mu, sd, y_rep = _curve(shift_sd, seed)
+    chi2, p = ppc_pvalue(y, mu, sd, y_rep)
+    z = (y - mu.mean(0)) / sd.mean(0)
+    return {"family": name[0], "wave": name[1], "p_MPa": name[2], "p_value": p, "chi2": chi2,
+            "n_beyond": int(np.sum(np.abs(z) > OUTLIER_SD))}
+
+
+def test_perfect_fit_passes_and_p_values_are_not_extreme():
+    curves = [_result(0.0, seed=s, name=("softening", "S", 0.1 * (s + 1))) for s in range(20)]
+    assert judge(curves, overall_p=0.4) == []
+    p = np.array([c["p_value"] for c in curves])
+    # A correct model's posterior predictive p-values spread over (0, 1) (conservative, centred near 0.5).
+    assert 0.2 < np.median(p) < 0.8 and p.min() > PPC_ALPHA / 20
+
+
+def test_shifted_curve_fails_and_is_named():
+    curves = [_result(0.0, seed=s, name=("softening", "S", 0.1 * (s + 1))) for s in range(5)]
+    curves.append(_result(5.0, seed=9, name=("compaction", "P", 0.071)))
+    fails = judge(curves, overall_p=0.0)
+    assert len(fails) == 2, fails  # the shifted curve, and the overall p-value
+    assert fails[0].startswith("compaction P 0.071 MPa") and "beyond 4 sd" in fails[0] and "p = 0" in fails[0]
+    assert "overall" in fails[1]
+    assert [c["fails"] for c in curves] == [False] * 5 + [True]
+
+
+def test_two_outliers_pass_three_fail():
+    base = {"family": "softening", "wave": "S", "p_MPa": 1.0, "p_value": 0.5}
+    assert judge([dict(base, n_beyond=2)], overall_p=0.5) == []
+    assert len(judge([dict(base, n_beyond=3)], overall_p=0.5)) == 1
+
+
+def _predict(capsys, *argv):
+    code = cli.main(["predict", "--wave", "S", "--p-MPa", "0.141", "--json", *argv])
+    out = capsys.readouterr()
+    return code, json.loads(out.out), out.err
+
+
+def test_predict_validity_flags_at_known_x_hat(capsys):
+    # Reconstruction at 0.141 MPa, S waves: x_hat = 0.025 at f = 1e-6 (linear regime), 1.96 at f = 1e-4
+    # (closed form not trusted, and its m_hat = 1.87 > 1 is impossible).
+    code, doc, err = _predict(capsys, "--f", "1e-6", "1e-4")
+    assert code == 0
+    np.testing.assert_allclose(doc["x_hat"], [0.02527, 1.9552], rtol=1e-3)
+    assert doc["valid"] == [True, False]
+    assert doc["fidelity_bound"]["softening"][0] < 1e-4 and doc["fidelity_bound"]["softening"][1] is None
+    assert "outside its validity at f=0.0001" in err and "m_hat = 1.87 > 1" in err
+    # The element (table) is valid at both; auto keeps the closed form at f = 1e-6 only.
+    for extra in (["--model", "nonlinear"], ["--model", "auto"]):
+        code, doc, err = _predict(capsys, "--f", "1e-6", "1e-4", *extra)
+        assert code == 0 and doc["valid"] == [True, True] and "validity" not in err, extra
+        assert doc["m_hat"][1] < 1.0
+
+
+@pytest.mark.parametrize("bad, message", [("0", "f_hat must be > 0"), ("-1e-5", "f_hat must be > 0"),
+                                          ("5", "not a plausible normalized"), ("nan", "finite")])
+def test_predict_rejects_bad_f_with_the_loaders_rule(bad, message):
+    with pytest.raises(SystemExit, match=message):
+        cli.main(["predict", "--wave", "S", "--p-MPa", "0.141", f"--f={bad}"])
