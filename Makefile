@@ -18,8 +18,11 @@ $(STAMP): pyproject.toml constraints.txt
 run: $(STAMP)
 	$(BIN)/stzjax calibrate --out results/calibration
 
+# Two workers (the 2-core target machine), one test file per worker: module-scoped fixtures (the calibrations)
+# are then computed once. JOBS=0 runs in one process.
+JOBS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/stzjax bench --quick

@@ -27,7 +27,7 @@ from .params import (  # noqa: E402
     reconstructed_v0,
 )
 from .results import Result, SolveError  # noqa: E402
-from .version import __version__  # noqa: E402
+from .version import __version__  # noqa: E402, F401  (stzjax.__version__)
 
 __all__ = [
     "ELEMENTS",

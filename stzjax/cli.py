@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .choices import ELEMENTS, MODELS
+from .choices import ELEMENTS, MODELS, check_choice
 
 SCENES = ("softening", "compaction", "hysteresis", "resonance")
 
@@ -265,9 +265,11 @@ def cmd_compare(args) -> int:
     ds = _dataset_arg(args.dataset or cfg.dataset)
     _check_calibration_args(cfg, ds)
     models = [m.strip() for m in args.models.split(",") if m.strip()]
-    for m in models:
-        if m not in MODELS:
-            raise SystemExit(f"error: unknown model {m!r} in --models: choose from {', '.join(MODELS)}")
+    try:
+        for m in models:
+            check_choice("model", m, MODELS)
+    except ValueError as e:
+        raise SystemExit(f"error: --models: {e}") from None
     out = Path(args.out)
     try:
         res = compare_models(ds, models, cfg, out_dir=out)

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from . import closed_form as cf
+from .choices import check_choice
 from .params import Condition, STZParams
 
 MODELS = ("nonlinear", "linear")
@@ -60,10 +61,8 @@ N_AUX = 3  # g, Qc, Qs
 
 
 def check_model_drive(model: str, drive: str) -> None:
-    if model not in MODELS:
-        raise ValueError(f"unknown model {model!r}: expected one of {MODELS}")
-    if drive not in DRIVES:
-        raise ValueError(f"unknown drive {drive!r}: expected one of {DRIVES}")
+    check_choice("element model", model, MODELS)
+    check_choice("drive", drive, DRIVES)
 
 
 class ElementArgs(eqx.Module):

@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from .choices import check_choice
 from .harmonics import observable, periodic_argmax, rate_along_flow, vertex_value
 from .results import Result, first_failure
 
@@ -82,8 +83,7 @@ class SolverConfig(eqx.Module):
     n_grid: int = eqx.field(static=True, default=N_GRID)
 
     def __check_init__(self):
-        if self.method not in METHODS:
-            raise ValueError(f"unknown method {self.method!r}: choose one of {', '.join(METHODS)}")
+        check_choice("method", self.method, METHODS)
 
     def replace(self, **changes) -> "SolverConfig":
         """A copy with `changes` (field names checked; None values for max_steps* mean the default)."""

@@ -59,6 +59,7 @@ import optimistix as optx
 from jax import Array
 
 from . import closed_form as cf
+from .choices import check_choice
 from .element import (
     M_INDEX,
     N_AUX,
@@ -77,6 +78,7 @@ from .params import Condition, STZParams
 from .results import Result, SolveError, describe_result, first_failure
 
 # ----------------------------------------------------------------------------- defaults
+REGIMES = ("nonstiff", "stiff")
 TRANSIENT_DECAY = 30.0  # integrate until exp(-2 pi (alpha / w) n) < exp(-30) ~ 1e-13
 
 
@@ -105,7 +107,7 @@ def default_solver(regime: str = "nonstiff"):
         return dfx.Dopri8()
     if regime == "stiff":
         return dfx.Kvaerno5(root_finder=dfx.with_stepsize_controller_tols(optx.Chord)())
-    raise ValueError(f"unknown regime {regime!r}: expected 'nonstiff' or 'stiff'")
+    check_choice("regime", regime, REGIMES)
 
 
 def _is_concrete(tree) -> bool:

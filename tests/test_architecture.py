@@ -125,3 +125,26 @@ def test_architecture_doc_lists_every_module():
     doc = (ROOT / "docs" / "ARCHITECTURE.md").read_text()
     missing = [m for m in MODULES if m != "stzjax" and f"`{m.split('.', 1)[1].replace('.', '/')}" not in doc]
     assert not missing, f"docs/ARCHITECTURE.md does not name {missing}"
+
+
+def test_architecture_doc_import_graph_is_current():
+    """Each `module -> imports` line of docs/ARCHITECTURE.md's import graph equals the graph read from the code
+    (scenes.* stands for every scene module)."""
+    import re
+
+    g = _graph()
+    doc = (ROOT / "docs" / "ARCHITECTURE.md").read_text()
+    block = doc[doc.index("## Import graph"):]
+    stale = []
+    for mod, edges in g.items():
+        short = mod.replace("stzjax.", "", 1)
+        m = re.search(r"^" + re.escape(short) + r"\s+-> (.*)$", block, re.M)
+        if not m:
+            continue
+        got = sorted(e.replace("stzjax.", "", 1) for e in edges)
+        if "scenes.*" in m.group(1):
+            got = sorted({"scenes.*" if e.startswith("scenes.") and e != "scenes._style" else e for e in got})
+        doc_edges = sorted(x.strip() for x in m.group(1).split(","))
+        if doc_edges != got:
+            stale.append(f"{short}: doc {doc_edges} != code {got}")
+    assert not stale, stale

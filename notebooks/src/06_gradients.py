@@ -23,52 +23,16 @@
 
 
 # %%
-import os
-import io
 from pathlib import Path
-
-import numpy as np
-import pandas as pd
-import matplotlib
-
-matplotlib.use("Agg")  # figures are rendered to PNG and displayed inline by show()
-import matplotlib.pyplot as plt
-from IPython.display import Image, Markdown, display
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+from IPython.display import Image, display
+from nbsetup import FAST, ROOT, fmt, plt, show, stack_conditions  # notebooks/nbsetup.py: display helpers
+
 import stzjax
-
-FAST = os.environ.get("STZJAX_FAST") == "1"  # the test suite sets STZJAX_FAST=1: small grids, few samples
-ROOT = Path.cwd().resolve()
-while not (ROOT / "pyproject.toml").exists() and ROOT != ROOT.parent:
-    ROOT = ROOT.parent
-pd.set_option("display.precision", 4)
-pd.set_option("display.width", 140)
-
-
-def show(fig, dpi=90):
-    """Display a matplotlib figure inline as a PNG and close it."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
-    display(Image(data=buf.getvalue(), format="png"))
-
-
-def fmt(df, formats=None, default="{:.4g}", na="-"):
-    """A copy of df with numeric columns as text (formats: column -> format string) for display."""
-    out, formats = df.copy(), formats or {}
-    for col in out.columns:
-        if pd.api.types.is_numeric_dtype(out[col]) and not pd.api.types.is_bool_dtype(out[col]):
-            f = formats.get(col, default)
-            out[col] = [f.format(v) if np.isfinite(v) else na for v in out[col].astype(float)]
-    return out
-
-
-def stack_conditions(*conds):
-    """Concatenate batched stzjax Conditions (S and P rows in one batch: is_p is a float leaf)."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate([jnp.atleast_1d(x) for x in xs]), *conds)
-
 
 print(f"stzjax {stzjax.__version__}, jax {jax.__version__}, fast mode: {FAST}")
 

@@ -164,11 +164,12 @@ def loo_summary(idata, names: list) -> dict | None:
 
 
 def closed_form_validity(spec: ModelSpec, samples: dict, n_draws: int = VALIDITY_DRAWS, seed: int = 0) -> dict:
-    """Where the model evaluates the closed form (closed: everywhere; auto: outside its mask), the points whose
+    """Where the model evaluates the closed form (closed and linear, which equals it in steady state: everywhere;
+    auto: outside its mask), the points whose
     closed-form error bound exceeds noise sd / 3 in at least VALIDITY_SHARE of n_draws posterior draws."""
     d = spec.data
     fw = spec.forward
-    if fw.model in ("linear", "nonlinear"):
+    if fw.model == "nonlinear":
         closed_at = np.zeros(d.f.shape[0], bool)
     elif fw.model == "auto":
         closed_at = ~np.asarray(fw.use_nonlinear, bool)

@@ -113,7 +113,7 @@ def compare_models(dataset=None, models=("closed", "nonlinear", "auto"), config:
     for m in order:
         log.info("== compare: calibrating the %s model", m)
         t = time.perf_counter()
-        r = run_calibration(ds, cfg.replace(model=m), out_dir=None if out is None else out / m,
+        r = run_calibration(ds, cfg.replace(model=m, out_dir=None if out is None else str(out / m)),
                             closed_reference=closed_ref if m == "auto" else None, verbose=verbose)
         timings[f"{m}_s"] = time.perf_counter() - t
         if m == "closed":
