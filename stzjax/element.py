@@ -184,7 +184,7 @@ def deviation_vector_field():
     with c = r0 sigma, a h = m' / (1 - m c) = (m + Psi)' - Psi_c c', Psi_m = m c / (1 - m c), so
       I_c = 2 pi int (m + Psi) sin - 2 pi r0 int Psi_c cos^2,
       I_s = -2 pi int (m + Psi) cos - 2 pi r0 int Psi_c cos sin    (periodic m: boundary terms vanish).
-    Odd under (tau + 1/2, y -> -y) like vector_field, so solve._shoot applies; m / m_scale is
+    Odd under (tau + 1/2, y -> -y) like vector_field, so stzjax.orbit.shoot applies; m / m_scale is
     deviation_m(t, y, args).
     """
 
