@@ -103,11 +103,9 @@ def default_solver(regime: str = "nonstiff"):
     (three pure quadratures g, Qc, Qs beside u) and the step is rejected over and over: 10-60x more
     steps at the same accuracy. The step bound is in default_controller.
     """
-    if regime == "nonstiff":
+    if check_choice("regime", regime, REGIMES) == "nonstiff":
         return dfx.Dopri8()
-    if regime == "stiff":
-        return dfx.Kvaerno5(root_finder=dfx.with_stepsize_controller_tols(optx.Chord)())
-    check_choice("regime", regime, REGIMES)
+    return dfx.Kvaerno5(root_finder=dfx.with_stepsize_controller_tols(optx.Chord)())
 
 
 def _is_concrete(tree) -> bool:

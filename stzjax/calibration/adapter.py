@@ -10,8 +10,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ..fidelity import needs_nonlinear
 from ..forward import Forward
+from ..forward import auto_mask as auto_mask_of
 from ..params import STZParams, take_rows
 from .points import CalibrationData
 
@@ -58,8 +58,8 @@ def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure, tol=
     f = jnp.asarray(data.f)
     tol = auto_tolerances(data) if tol is None else np.broadcast_to(np.asarray(tol, float), f.shape)
     is_soft = np.arange(f.shape[0]) < data.n_soft
-    m_soft = np.asarray(needs_nonlinear(params, cond, f, jnp.asarray(tol), observables=("softening",)))
-    m_comp = np.asarray(needs_nonlinear(params, cond, f, jnp.asarray(tol), observables=("compaction",)))
+    m_soft = auto_mask_of(params, cond, f, jnp.asarray(tol), ("softening",))
+    m_comp = auto_mask_of(params, cond, f, jnp.asarray(tol), ("compaction",))
     return np.where(is_soft, m_soft, m_comp).astype(bool)
 
 

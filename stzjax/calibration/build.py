@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..choices import check_choice
+from ..choices import check_choice, resolve_element
 from ..data import load_dataset
 from ..forward import make_forward
 from ..orbit import SolverConfig
@@ -30,7 +30,7 @@ def build_spec(dataset, model: str = "closed", *, alpha_law: str = "power", prio
     data = CalibrationData.from_dataset(ds)
     pri = priors if isinstance(priors, Priors) else Priors.from_dict(priors)
     ref = None
-    make_forward(model, element, None if model != "auto" else np.zeros(0, bool))  # the names, checked first
+    resolve_element(model, element)  # the names, checked before the auto MAP
     if model == "auto" and use_nonlinear is None:
         ref = closed_reference
         if ref is None:

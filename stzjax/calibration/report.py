@@ -19,6 +19,13 @@ def _plt():
     return plt
 
 
+def _save(fig, path: Path, dpi: int = 120) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    _plt().close(fig)
+    return path
+
+
 def plot_curves(res, family: str, path: Path) -> Path:
     """Softening (S and P panels, every pressure) or compaction, with 94 % bands."""
     plt = _plt()
@@ -53,10 +60,7 @@ def plot_curves(res, family: str, path: Path) -> Path:
         ax.set_title(f"{family}, {w} waves ({res.model} model)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, title="median, 94% band of mean (dark)\nand predictive (light)", title_fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=120)
 
 
 def plot_alpha(res, path: Path, truth: dict | None = None) -> Path:
@@ -99,10 +103,7 @@ def plot_alpha(res, path: Path, truth: dict | None = None) -> Path:
     ax.set_title(rf"$\alpha(p)$ ({res.model}, {res.alpha_law}); light lines: $3\,\omega$")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=120)
 
 
 def plot_pairs(res, path: Path, truth: dict | None = None, max_points: int = 1500) -> Path:
@@ -138,10 +139,7 @@ def plot_pairs(res, path: Path, truth: dict | None = None, max_points: int = 150
                 ax.set_ylabel(LABELS[names[i]])
             ax.tick_params(labelsize=6)
     fig.suptitle(f"posterior of the global parameters ({res.model}, {res.alpha_law}); red: divergent draws")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
 
 
 def plot_residuals(res, path: Path) -> Path:
@@ -175,10 +173,7 @@ def plot_residuals(res, path: Path) -> Path:
             if c == 1 and r == 0:
                 ax.legend(fontsize=7, title="pressure", title_fontsize=7)
     fig.suptitle(f"Standardized residuals, {res.model} model (dotted: 2 sd, dashed: 4 sd)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=120)
 
 
 def plot_loo_pit(res, path: Path) -> Path:
@@ -189,7 +184,7 @@ def plot_loo_pit(res, path: Path) -> Path:
 
     from .checks import pointwise_inference_data
 
-    plt = _plt()
+    _plt()  # the Agg backend, before arviz draws
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         ax = az.plot_loo_pit(pointwise_inference_data(res.idata), y="y", ecdf=True, figsize=(7.5, 4.5))
@@ -198,10 +193,7 @@ def plot_loo_pit(res, path: Path) -> Path:
     ax.set_ylabel("ECDF - uniform (-)")
     ax.set_title(f"LOO-PIT over all points, {res.model} model\n(inside the band: calibrated predictive "
                  "distributions)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=120)
 
 
 def fit_section(res) -> list:

@@ -84,7 +84,7 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
     the values of a closed-form MAP of these data (auto computes its mask there instead of fitting one).
     verbose: log the MAP, the summary and the timings (logging, logger "stzjax.calibration", INFO).
     """
-    cfg = (config or CalibrationConfig()).replace(**options) if options else (config or CalibrationConfig())
+    cfg = (config or CalibrationConfig()).replace(**options)
     out_dir = cfg.out_dir if out_dir is None else out_dir
     say = log.info if verbose else log.debug
     timings = {}
