@@ -245,3 +245,12 @@ def test_small_drives_neither_model_preferred():
     assert abs(res.margin_dse) <= 2.0, res.table
     assert "do not distinguish" in res.verdict()
     assert all(r.fit.ok for r in results.values())
+
+
+def test_shipped_data_closed_verdict_passes():
+    """No false alarm on the shipped data: the closed form's own curves (with their noise) pass its verdict."""
+    from stzjax.calibration import run_calibration
+
+    res = run_calibration(load_dataset(reconstructed_path()), model="closed", **SHORT)
+    assert res.fit.ok, res.fit.verdict()
+    assert res.fit.overall["p_value"] > 0.01
