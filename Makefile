@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 # Scratch venv of `make lock` (outside the checkout; removed and rebuilt each time).
 LOCK_VENV ?= /tmp/stzjax-lock
 
-.PHONY: run test bench clean lock
+.PHONY: run test bench bench-quick clean lock
 
 # constraints.txt pins every dependency (see its header); pyproject.toml gives the ranges.
 $(STAMP): pyproject.toml constraints.txt
@@ -24,7 +24,12 @@ JOBS ?= 2
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile
 
+# Every study the README quotes, into benchmarks/results/, then the README's tables re-rendered (~30 min).
 bench: $(STAMP)
+	$(BIN)/stzjax bench
+
+# The same studies, small, into a scratch folder (the committed results and the README untouched).
+bench-quick: $(STAMP)
 	$(BIN)/stzjax bench --quick
 
 # Re-resolve pyproject.toml's ranges in a scratch venv and rewrite constraints.txt (its header kept).

@@ -282,9 +282,35 @@ def banner(name, quick):
           f"jax {jax.__version__} on {jax.devices()[0]}, diffrax {dfx.__version__}", flush=True)
 
 
+def commit() -> str:
+    """The checkout's commit, with "+dirty" when tracked files differ from it ("unknown" outside git)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
 def machine():
-    return dict(processor=platform.processor(), machine=platform.machine(), python=sys.version.split()[0],
-                jax=jax.__version__, diffrax=dfx.__version__, device=str(jax.devices()[0]))
+    """Where and with what a result was measured: CPU, cores, Python and package versions, the commit."""
+    import os
+    from importlib.metadata import PackageNotFoundError, version
+
+    def ver(name):
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return None
+
+    return dict(processor=platform.processor(), machine=platform.machine(), cpu_count=os.cpu_count(),
+                python=sys.version.split()[0], jax=jax.__version__, diffrax=dfx.__version__,
+                device=str(jax.devices()[0]), **{k: ver(k) for k in ("stzjax", "numpyro", "scipy", "numpy", "optax")},
+                commit=commit())
 
 
 def document(quick, total_s, section_s, **fields):

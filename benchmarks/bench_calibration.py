@@ -1,25 +1,68 @@
-"""Wall time of a full calibration (MAP + NUTS 4 x (1000 warmup + 1000 draws) + report) on the shipped data.
+"""Wall time of a full calibration (MAP + NUTS 4 x (1000 warmup + 1000 draws) + report) on the shipped data,
+and the sampler's throughput (ESS per second of sampling, compile excluded and stated apart).
 
-    python benchmarks/bench_calibration.py [--alpha-law power|free] [--nonlinear] [--nl-element table|ode]
+    python benchmarks/bench_calibration.py [--quick] [--nonlinear] [--out DIR | --json FILE]
+                                            [--alpha-law power|free] [--nl-element table|ode]
                                             [--nl-warmup N --nl-samples N] [--nl-forward-mode] [--skip-closed]
-                                            [--json results/bench/calibration.json]
     python benchmarks/bench_calibration.py --nl-probe reverse|forward [--nl-element table|ode]
                                             [--json benchmarks/results/calibration_nonlinear_probe_reverse.json]
 
 Prints the total and its breakdown (setup, MAP incl. compilation, NUTS incl. compilation, postprocess,
-report) and the convergence diagnostics; --json also writes them. The issue's target for the closed form
-is <= 60 s total on the project's 2-core CPU (a fresh process: compile times included), and <= 10 min for
---model nonlinear. The nonlinear element is read from its table by default (stzjax.element_table);
---nl-element ode solves it with diffrax at every evaluation (the probe shows why that is not a run).
+report), the convergence diagnostics and the throughput; writes them to DIR/calibration.json (default
+benchmarks/results; --json FILE instead). Throughput (sampling_throughput): the chains continued from their
+last state for the same number of draws, timed after the sampling loop is compiled; targets >= 500 ESS
+bulk/s (closed form) and >= 150 (nonlinear table model), minimum over the parameters. --quick: 2 chains x
+(200 + 200) draws, nonlinear included (for `stzjax bench --quick`; its numbers are not the README's).
+The nonlinear element is read from its table by default (stzjax.element_table); --nl-element ode solves it
+with diffrax at every evaluation (the probe shows why that is not a run).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def sampling_throughput(r) -> dict:
+    """ESS per second of NUTS sampling, compile excluded: the calibration's chains are continued twice from
+    their last state for the same number of draws. The first continuation compiles the sampling loop (its
+    bounds differ from the warmup+sampling loop of the run) and samples; the second only samples (compiled
+    loop from numpyro's cache). ESS (bulk and tail, arviz, minimum over the summary's variables) and time
+    are those of the second continuation; compile_s = first - second."""
+    import arviz as az
+    import jax
+    import numpy as np
+
+    from stzjax.calibration.nuts import EXTRA_FIELDS
+    from stzjax.calibration.posterior import sampled_names
+
+    mcmc, spec = r.nuts.mcmc, r.spec
+    times = []
+    for _ in range(2):
+        mcmc.post_warmup_state = mcmc.last_state
+        t = time.perf_counter()
+        mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS, **spec.observed)
+        jax.block_until_ready(mcmc.get_samples())
+        times.append(time.perf_counter() - t)
+    samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
+    names = [n for n in sampled_names(spec) if n in samples]
+    ds = az.convert_to_dataset({n: samples[n] for n in names})
+    bulk = az.ess(ds, method="bulk")
+    tail = az.ess(ds, method="tail")
+    min_bulk = min(float(np.min(bulk[n].values)) for n in names)
+    min_tail = min(float(np.min(tail[n].values)) for n in names)
+    n_div = int(np.sum(np.asarray(mcmc.get_extra_fields()["diverging"])))
+    draws = int(mcmc.num_samples) * int(mcmc.num_chains)
+    return {"sampling_s": times[1], "first_continuation_s": times[0], "compile_s": max(times[0] - times[1], 0.0),
+            "draws": draws, "min_ess_bulk": min_bulk, "min_ess_tail": min_tail, "n_divergent": n_div,
+            "ess_bulk_per_s": min_bulk / times[1], "ess_tail_per_s": min_tail / times[1],
+            "draws_per_s": draws / times[1]}
 
 
 def _row(name, r, wall):
@@ -30,7 +73,7 @@ def _row(name, r, wall):
             "mean_leapfrog_steps": float(r.nuts.extra["num_steps"].mean()),
             "num_warmup": int(r.nuts.mcmc.num_warmup), "num_samples": int(r.nuts.mcmc.num_samples),
             "num_chains": int(r.nuts.mcmc.num_chains), "map_log_density": float(r.map.log_density),
-            "element_check": r.element_check}
+            "element_check": r.element_check, "throughput": sampling_throughput(r)}
 
 
 def nonlinear_probe(alpha_law: str, mode: str, element: str = "ode", n_grad: int = 2) -> dict:
@@ -73,6 +116,11 @@ def nonlinear_probe(alpha_law: str, mode: str, element: str = "ode", n_grad: int
             "value_compile_plus_run_s": t_vc, "value_s": t_v, "grad_compile_plus_run_s": t_gc, "grad_s": t_g}
 
 
+def _throughput_text(t: dict) -> str:
+    return (f"sampling {t['draws']} draws in {t['sampling_s']:.1f} s: {t['ess_bulk_per_s']:.0f} ESS bulk/s "
+            f"(tail {t['ess_tail_per_s']:.0f}/s), compile {t['compile_s']:.1f} s")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--nonlinear", action="store_true", help="also time model='nonlinear'")
@@ -88,9 +136,17 @@ def main() -> None:
     ap.add_argument("--nl-probe", default=None, choices=("reverse", "forward"),
                     help="instead of a run: time one nonlinear log-density value and gradient and extrapolate")
     ap.add_argument("--nl-leapfrog", type=float, default=13.5, help="leapfrog steps per draw for the extrapolation")
-    ap.add_argument("--out", default=None)
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--quick", action="store_true", help="2 chains x (200 + 200), closed and nonlinear")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"),
+                    help="results folder (calibration.json)")
+    ap.add_argument("--json", default=None, help="results file (overrides --out)")
+    ap.add_argument("--calibration-out", default=None, help="where the calibrations write (default: a temp dir)")
     a = ap.parse_args()
+    if a.quick:
+        a.nonlinear, a.nl_warmup, a.nl_samples, a.nl_chains = True, 200, 200, 2
+    if a.json is None and not a.nl_probe:
+        a.json = str(Path(a.out) / "calibration.json")
+    closed_kw = {"num_warmup": 200, "num_samples": 200, "num_chains": 2} if a.quick else {}
     from stzjax.calibration import run_calibration
 
     if a.nl_probe:
@@ -107,15 +163,17 @@ def main() -> None:
             Path(a.json).parent.mkdir(parents=True, exist_ok=True)
             Path(a.json).write_text(json.dumps(r, indent=2))
         return
-    out = a.out or tempfile.mkdtemp(prefix="bench_calib_")
+    out = a.calibration_out or tempfile.mkdtemp(prefix="bench_calib_")
     rows = []
     if not a.skip_closed:
         t = time.perf_counter()
-        r = run_calibration(None, model="closed", out_dir=f"{out}/closed", alpha_law=a.alpha_law, verbose=False)
+        r = run_calibration(None, model="closed", out_dir=f"{out}/closed", alpha_law=a.alpha_law, verbose=False,
+                            **closed_kw)
         wall = time.perf_counter() - t
         rows.append(_row(f"closed {a.alpha_law}", r, wall))
         print(f"closed {a.alpha_law}: total {wall:.1f} s (" + ", ".join(f"{k} {v:.1f}" for k, v in r.timings.items())
-              + f"); mean leapfrog steps {rows[-1]['mean_leapfrog_steps']:.1f}; {r.diagnostics.text()}", flush=True)
+              + f"); mean leapfrog steps {rows[-1]['mean_leapfrog_steps']:.1f}; {r.diagnostics.text()}; "
+              + _throughput_text(rows[-1]["throughput"]), flush=True)
     if a.nonlinear:
         nl_kw = {}
         if a.nl_forward_mode:
@@ -133,10 +191,20 @@ def main() -> None:
         wall = time.perf_counter() - t
         rows.append(_row(f"nonlinear ({a.nl_element}) {a.alpha_law}", r, wall))
         print(f"nonlinear ({a.nl_element} element) {a.alpha_law} ({a.nl_chains} x {a.nl_warmup}+{a.nl_samples}): total {wall:.1f} s ("
-              + ", ".join(f"{k} {v:.1f}" for k, v in r.timings.items()) + f"); {r.diagnostics.text()}", flush=True)
-    if a.json:
-        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(rows, indent=2))
+              + ", ".join(f"{k} {v:.1f}" for k, v in r.timings.items()) + f"); {r.diagnostics.text()}; "
+              + _throughput_text(rows[-1]["throughput"]), flush=True)
+    probes = []
+    if a.nonlinear and not a.quick:
+        # one log-density gradient of the nonlinear model: the table against direct element solves
+        for element in ("table", "ode"):
+            probes.append(nonlinear_probe(a.alpha_law, "reverse", element))
+            print(f"probe ({element} element): one gradient {min(probes[-1]['grad_s']):.4g} s", flush=True)
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    from _common import machine
+
+    doc = {"mode": "quick" if a.quick else "full", "machine": machine(), "runs": rows, "probes": probes}
+    Path(a.json).write_text(json.dumps(doc, indent=2))
+    print(f"written: {a.json}")
 
 
 if __name__ == "__main__":

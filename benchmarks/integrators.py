@@ -1,7 +1,7 @@
 """Work-precision of the integrators ("one steady period"): diffrax solvers vs scipy peers on the driven STZ element.
 
     .venv/bin/python benchmarks/integrators.py [--quick] [--out benchmarks/results]
-    .venv/bin/python benchmarks/integrators.py --replot benchmarks/results/integrators_full.json --prefix work_precision_full
+    .venv/bin/python benchmarks/integrators.py --replot benchmarks/results/integrators.json
 
 Problem and reference: see _common.py. Task, identical for every method: from the periodic steady initial
 state y0 = [u*, 0, 0, 0], integrate the nondimensional element (time in periods, state [u, g, Qc, Qs],

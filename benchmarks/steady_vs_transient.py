@@ -2,7 +2,7 @@
 against scipy LSODA on the plain transient.
 
     .venv/bin/python benchmarks/steady_vs_transient.py [--quick] [--out benchmarks/results]
-    .venv/bin/python benchmarks/steady_vs_transient.py --replot benchmarks/results/steady_vs_transient_full.json --prefix work_precision_full
+    .venv/bin/python benchmarks/steady_vs_transient.py --replot benchmarks/results/steady_vs_transient.json
 
 Problem and reference: see _common.py (the nonlinear element only). stzjax.steady_state(method="shooting" |
 "transient") end to end (Newton iterations included), nonlinear, with the default solver of the regime and a

@@ -10,7 +10,16 @@ Importing stzjax turns on float64 (`jax_enable_x64`): the observables are differ
 order 1e-6 between numbers of order 1, and the ODE tolerances go to 1e-12.
 """
 
-import jax
+import os
+
+# equinox's runtime checks (diffrax's saveat.ts checks among them) are host callbacks by default, and jax's
+# persistent compilation cache refuses every program with a host callback: no element solve was ever cached
+# on disk. As NaN they are plain array code (every stzjax solve already turns a non-finite state into a
+# result code). Only when the user has not chosen, and only if equinox is not imported yet (it reads the
+# variable once, at import).
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

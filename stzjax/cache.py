@@ -18,8 +18,11 @@ import jax
 
 ENV = "STZJAX_CACHE_DIR"
 OFF = ("", "0", "off", "none", "false")
-#: Compiles shorter than this are not worth a disk entry (jax's own default is 1 s).
-MIN_COMPILE_SECONDS = 0.2
+#: Every compile is stored (jax's own default keeps only those over 1 s). numpyro initializes NUTS by running
+#: the model op by op under vmap: ~430 small compiles of ~0.1 s each, 40 s of a NUTS start that a threshold
+#: never stored (measured on the shipped closed-form calibration: first NUTS call 60 s without them on disk,
+#: 17 s with them; the MAP's 13 s became 2 s).
+MIN_COMPILE_SECONDS = 0.0
 
 
 def cache_dir() -> Path | None:

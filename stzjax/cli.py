@@ -5,7 +5,7 @@
     stzjax fit [DATASET] [--model closed|linear|nonlinear|auto] [--element table|ode]
     stzjax calibrate [DATASET] [--config TOML] [--model ...] [--element ...] [--out DIR] [--strict]
     stzjax compare [DATASET] [--models closed,nonlinear,auto] [--out DIR]
-    stzjax bench [--quick]
+    stzjax bench [--quick] [--out DIR] [--only SCRIPT ...]
 
 Global options: -v / -q (more / less logging on stderr). Long commands show progress bars on a
 terminal (--progress / --no-progress to force). Compiled code is cached on disk (stzjax.cache;
@@ -80,7 +80,10 @@ def cmd_predict(args) -> int:
         fwd = forward.make_forward(args.model, args.element, mask)
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
-    obs = jax.jit(fwd.__call__)(params, cond, jnp.asarray(f))
+    # The direct element is called on concrete values: it then picks each point's solver and form by its
+    # stiffness (stzjax.solve.steady_state_batch), which a jit of the whole call would hide.
+    call = fwd if not fwd.vectorizable else jax.jit(fwd.__call__)
+    obs = call(params, cond, jnp.asarray(f))
     bounds = {k: np.asarray(v) for k, v in fidelity.error_bounds(params, cond, jnp.asarray(f)).items()}
     valid, why = prediction_validity(fwd, obs, bounds, tol, mask)
     failed = np.asarray(obs.result) != 0
@@ -282,17 +285,54 @@ def cmd_compare(args) -> int:
     return max(codes)
 
 
-def cmd_bench(args) -> int:
+#: `stzjax bench`: the studies whose results the README quotes, in order (script, flags of a full run).
+BENCH_STUDIES = (("speed.py", ()), ("work_precision.py", ()), ("fidelity_map.py", ()),
+                 ("bench_calibration.py", ("--nonlinear",)), ("main_job.py", ()))
+
+
+def _run_script(path: Path, argv: list) -> None:
+    """Run a benchmark script as __main__ in this process (sharing its compiled code); its exit status 0 is
+    not the end of the bench, any other is."""
     import runpy
+
+    sys.argv = [str(path), *argv]
+    try:
+        runpy.run_path(str(path), run_name="__main__")
+    except SystemExit as e:
+        if e.code not in (None, 0):
+            raise SystemExit(f"error: benchmarks/{path.name} exited with {e.code}") from None
+
+
+def cmd_bench(args) -> int:
+    import tempfile
 
     root = Path(__file__).resolve().parent.parent / "benchmarks"
     if not root.is_dir():
         raise SystemExit(f"error: benchmarks/ not found next to the package ({root}); run from a source checkout")
-    flags = ["--quick"] if args.quick else []
-    for script in ("work_precision.py", "fidelity_map.py"):
-        print(f"== benchmarks/{script} {' '.join(flags)}", flush=True)
-        sys.argv = [str(root / script), *flags, "--out", args.out]
-        runpy.run_path(str(root / script), run_name="__main__")
+    # A quick run's numbers are not the README's: it never overwrites the committed results unless told to.
+    out = Path(args.out) if args.out else (Path(tempfile.mkdtemp(prefix="stzjax-bench-quick-")) if args.quick
+                                           else root / "results")
+    out.mkdir(parents=True, exist_ok=True)
+    only = set(args.only or [s for s, _ in BENCH_STUDIES])
+    unknown = only - {s for s, _ in BENCH_STUDIES}
+    if unknown:
+        raise SystemExit(f"error: --only: unknown studies {sorted(unknown)}; choose from "
+                         f"{[s for s, _ in BENCH_STUDIES]}")
+    argv0 = sys.argv
+    try:
+        for script, flags in BENCH_STUDIES:
+            if script not in only:
+                continue
+            argv = [*flags, *(["--quick"] if args.quick else []), "--out", str(out)]
+            print(f"== benchmarks/{script} {' '.join(argv)}", flush=True)
+            _run_script(root / script, argv)
+        print("== benchmarks/render.py", flush=True)
+        # The README's tables are rendered from the committed results folder only.
+        readme = root.parent / "README.md" if out.resolve() == (root / "results").resolve() else None
+        _run_script(root / "render.py", ["--results", str(out), *(["--write", str(readme)] if readme else [])])
+    finally:
+        sys.argv = argv0
+    print(f"results: {out}")
     return 0
 
 
@@ -357,9 +397,12 @@ def build_parser() -> argparse.ArgumentParser:
             c.add_argument("--strict", action="store_true",
                            help="exit 5 when the model does not fit the data, 4 when R-hat/ESS/divergence checks fail")
 
-    be = sub.add_parser("bench", help="speed/accuracy studies: work-precision charts and the fidelity map")
-    be.add_argument("--quick", action="store_true", help="small grids (<= 5 min)")
-    be.add_argument("--out", default="benchmarks/results")
+    be = sub.add_parser("bench", help="the speed and accuracy studies whose results the README quotes")
+    be.add_argument("--quick", action="store_true", help="small grids, few draws (minutes); writes to a scratch "
+                    "folder unless --out is given")
+    be.add_argument("--out", default=None, help="results folder (default: benchmarks/results; --quick: a new "
+                    "temporary folder). The README's tables are re-rendered when it is benchmarks/results")
+    be.add_argument("--only", nargs="+", metavar="SCRIPT", help="run only these studies (e.g. speed.py)")
     be.set_defaults(func=cmd_bench)
     return ap
 

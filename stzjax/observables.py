@@ -22,7 +22,7 @@ from . import element_table
 from .orbit import SolverConfig
 from .params import Condition, STZParams, take_rows
 from .results import Result
-from .solve import steady_state
+from .solve import steady_state, steady_state_batch
 
 
 class Observables(eqx.Module):
@@ -93,11 +93,7 @@ def element_observables(params: STZParams, cond: Condition, f, model: str = "non
     if shape == ():
         ss = steady_state(params, cond, f, model=model, drive="stress", config=config)
     else:
-        # The element solves one (cond, f) at a time: broadcast, flatten, vmap, reshape.
-        flat = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype=float), shape).reshape(-1)  # noqa: E731
-        one = lambda c, fi: steady_state(params, c, fi, model=model, drive="stress", config=config)  # noqa: E731
-        ss = jax.vmap(one)(jax.tree_util.tree_map(flat, cond), flat(f))
-        ss = jax.tree_util.tree_map(lambda x: x.reshape(shape), ss)
+        ss = steady_state_batch(params, cond, f, model=model, drive="stress", config=config)
     softening = ss.modulus_ratio / cf.modulus_ratio(params, cond, 0.0) - 1.0
     return from_steady_state(params, cond, f, ss.modulus_ratio, softening, ss.m_hat, ss.result)
 

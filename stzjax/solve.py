@@ -6,6 +6,8 @@ Public API
 steady_state(params, cond, f, *, model, drive, config=SolverConfig(), **options) -> SteadyState
     (jit-compiled, vmappable, differentiable w.r.t. params and cond leaves; options are SolverConfig
     fields, e.g. rtol=1e-8, method="transient")
+steady_state_batch(params, cond, f, *, model, drive, config, batch_size=16) -> SteadyState
+    (many points: sorted by stiffness, each regime on its own solver, chunks of neighbours)
 check_result(ss) -> None     raises SolveError naming each failed (wave, p, f, alpha/w) and why
 loop(params, cond, f, *, model, drive, n=256) -> (t, s, gamma, m) over one steady period
 default_solver(regime), default_controller(regime, rtol, atol), resolve_config(config): the solver
@@ -31,6 +33,17 @@ the local vertex u - u'^2 / (2 u'') is taken from the vector field there (envelo
 value to O(dt^3) and exact gradient to O(dt^2)). Full-period Fourier projections are twice the
 half-period ones. Cost: about 1 + (Newton iterations, 1-3) x 1/3 half-period solves of work.
 
+Stiff regime: the deviation form
+--------------------------------
+In the standard form h = sinh x - m cosh x is a difference of two numbers of size cosh x: the rounding of m
+is amplified alpha cosh(x) / w times, and at stiffness 1e5 Kvaerno5 already reports max_steps at rtol 1e-10
+(tests/test_stiff_element.py, at the library before this form was used here). form="auto" (the
+default) therefore integrates the stress-driven nonlinear element in deviation form
+(element.deviation_vector_field: the lag d = (tanh x - m) / m_scale, h = d cosh x a product) whenever it
+shoots on an implicit solver, i.e. wherever choose_regime says "stiff"; Qc, Qs are then K times its
+projections Pc, Ps. tests/test_stiff_element.py checks it against an independent solver at stiffness 1e5,
+1e7 and the element table's edge (3.9e9). The linear model and the strain drive keep the standard form.
+
 Plain transient (method="transient", the reference, stzjax.orbit.transient)
 -------------------------------------------------------------------------
 From m = 0 (and s = 0) for n_transient_periods (default ceil(30 w / (2 pi alpha)) in [4, 4000], an
@@ -50,6 +63,8 @@ check_result to raise.
 
 from __future__ import annotations
 
+import functools
+
 import diffrax as dfx
 import equinox as eqx
 import jax
@@ -67,6 +82,8 @@ from .element import (
     TWO_PI,
     amplitude,
     check_model_drive,
+    deviation_m,
+    deviation_vector_field,
     element_args,
     initial_guess,
     stiffness_ratio,
@@ -74,11 +91,12 @@ from .element import (
 )
 from .harmonics import dissipation_per_cycle, moduli_from_projections
 from .orbit import SolverConfig, shoot, solve_segment, transient
-from .params import Condition, STZParams
+from .params import Condition, STZParams, take_rows
 from .results import Result, SolveError, describe_result, first_failure
 
 # ----------------------------------------------------------------------------- defaults
 REGIMES = ("nonstiff", "stiff")
+FORMS = ("auto", "standard", "deviation")
 TRANSIENT_DECAY = 30.0  # integrate until exp(-2 pi (alpha / w) n) < exp(-30) ~ 1e-13
 
 
@@ -89,7 +107,7 @@ TRANSIENT_DECAY = 30.0  # integrate until exp(-2 pi (alpha / w) n) < exp(-30) ~ 
 STIFF_THRESHOLD = 1000.0
 
 
-def default_solver(regime: str = "nonstiff"):
+def default_solver(regime: str = "nonstiff", rtol: float | None = None):
     """Default diffrax solver per regime (measured: benchmarks/work_precision.py).
 
     nonstiff (stiffness_ratio = alpha cosh(x_hat) / w below STIFF_THRESHOLD): Dopri8. stzjax
@@ -101,11 +119,15 @@ def default_solver(regime: str = "nonstiff"):
     stiff: Kvaerno5 (L-stable ESDIRK) with an optimistix Chord root finder (tolerances from the
     step-size controller). diffrax's default VeryChord fails to converge on this element's state
     (three pure quadratures g, Qc, Qs beside u) and the step is rejected over and over: 10-60x more
-    steps at the same accuracy. The step bound is in default_controller.
+    steps at the same accuracy. The step bound is in default_controller. With rtol given, Chord runs at
+    10 rtol (atol 0.1 rtol): at the controller's own tolerance it cannot converge past stiffness ~1e6
+    (rounding of the stage values), and every step is rejected (element_table.node_solver, measured there).
     """
     if check_choice("regime", regime, REGIMES) == "nonstiff":
         return dfx.Dopri8()
-    return dfx.Kvaerno5(root_finder=dfx.with_stepsize_controller_tols(optx.Chord)())
+    if rtol is None:
+        return dfx.Kvaerno5(root_finder=dfx.with_stepsize_controller_tols(optx.Chord)())
+    return dfx.Kvaerno5(root_finder=optx.Chord(rtol=10.0 * rtol, atol=0.1 * rtol))
 
 
 def _is_concrete(tree) -> bool:
@@ -118,8 +140,12 @@ def choose_regime(params: STZParams, cond: Condition, f, threshold: float = STIF
     if not _is_concrete((params, cond, f)):
         raise TypeError("choose_regime needs concrete inputs (it inspects the values); call it outside "
                         "jax.jit / jax.vmap and pass the solver it implies to steady_state")
-    r = np.asarray(stiffness_ratio(params, cond, jnp.asarray(f, dtype=float)))
+    r = np.asarray(_stiffness(params, cond, jnp.asarray(f, dtype=float)))
     return "stiff" if np.nanmax(r) > threshold else "nonstiff"
+
+
+#: element.stiffness_ratio as one compiled call (eagerly it is ~10 dispatches, ~0.5 ms per single solve)
+_stiffness = jax.jit(stiffness_ratio)
 
 
 def choose_solver(params: STZParams, cond: Condition, f, rtol: float = None, atol: float = None):
@@ -128,17 +154,51 @@ def choose_solver(params: STZParams, cond: Condition, f, rtol: float = None, ato
     regime = choose_regime(params, cond, f)
     rtol = SolverConfig.rtol if rtol is None else rtol
     atol = SolverConfig.atol if atol is None else atol
-    return default_solver(regime), default_controller(regime, rtol, atol)
+    return default_solver(regime, rtol), default_controller(regime, rtol, atol)
 
 
 def choose_config(params: STZParams, cond: Condition, f, config: SolverConfig | None = None) -> SolverConfig:
     """config with the solver and controller of choose_regime(params, cond, f) where both are unset
     (concrete inputs only: call it outside jax.jit / jax.vmap)."""
-    config = SolverConfig() if config is None else config
+    config = _DEFAULT_CONFIG if config is None else config
     if config.solver is not None or config.controller is not None:
         return config
-    solver, controller = choose_solver(params, cond, f, config.rtol, config.atol)
-    return config.replace(solver=solver, controller=controller)
+    return regime_config(config, choose_regime(params, cond, f))
+
+
+_DEFAULT_CONFIG = SolverConfig()
+_REGIME_CONFIGS: dict = {}
+_OPTION_CONFIGS: dict = {}
+
+
+def _config_of(config: SolverConfig | None, options: dict) -> SolverConfig:
+    """SolverConfig.from_options(config, **options), memoized (building the module costs ~0.25 ms per call)."""
+    if config is None and not options:
+        return _DEFAULT_CONFIG
+    try:
+        key = (config, tuple(sorted(options.items())))
+        return _OPTION_CONFIGS[key]
+    except TypeError:  # unhashable (array) options
+        return SolverConfig.from_options(config, **options)
+    except KeyError:
+        out = _OPTION_CONFIGS[key] = SolverConfig.from_options(config, **options)
+        return out
+
+
+def regime_config(config: SolverConfig, regime: str) -> SolverConfig:
+    """config with the default solver and controller of `regime` at config's rtol / atol. Memoized: building
+    the equinox modules costs ~0.3 ms, a third of a single solve."""
+    try:
+        return _REGIME_CONFIGS[(config, regime)]
+    except TypeError:  # unhashable config
+        pass
+    except KeyError:
+        out = config.replace(solver=default_solver(regime, config.rtol),
+                             controller=default_controller(regime, config.rtol, config.atol))
+        _REGIME_CONFIGS[(config, regime)] = out
+        return out
+    return config.replace(solver=default_solver(regime, config.rtol),
+                          controller=default_controller(regime, config.rtol, config.atol))
 
 
 def default_controller(regime: str = "nonstiff", rtol: float = SolverConfig.rtol, atol: float = SolverConfig.atol):
@@ -214,14 +274,35 @@ class SteadyState(eqx.Module):
     omega: Array
 
 
-def _steady_state_impl(params, cond, f, model: str, drive: str, config: SolverConfig) -> SteadyState:
+def resolve_form(form: str, model: str, drive: str, config: SolverConfig) -> str:
+    """The element form steady_state integrates: "deviation" (element.deviation_vector_field) or
+    "standard" (element.vector_field). "auto": deviation for the stress-driven nonlinear element when
+    shooting with an implicit solver (the stiff regime, where the standard form's h = sinh x - m cosh x
+    loses digits to cancellation), standard otherwise. config must be resolved (solver set)."""
+    check_choice("form", form, FORMS)
+    deviation_ok = model == "nonlinear" and drive == "stress" and config.method == "shooting"
+    if form == "deviation" and not deviation_ok:
+        raise ValueError("form 'deviation' exists for the stress-driven nonlinear element with method "
+                         f"'shooting' only, not model={model!r}, drive={drive!r}, method={config.method!r}")
+    if form == "auto":
+        return "deviation" if deviation_ok and regime_of(config.solver) == "stiff" else "standard"
+    return form
+
+
+def _steady_state_impl(params, cond, f, model: str, drive: str, config: SolverConfig, form: str) -> SteadyState:
     check_model_drive(model, drive)
     f = jnp.asarray(f, dtype=float)
     config = resolve_config(config)
+    form = resolve_form(form, model, drive, config)
     args = element_args(params, cond, f, model)
     vf = vector_field(model, drive)
     n_dyn, ext = N_DYN[drive], M_INDEX[drive]
-    if config.method == "shooting":
+    if form == "deviation":
+        # state [d, Pc, Ps], d = (tanh x - m) / m_scale = -u at tau = 0 (x = 0); Qc, Qs = K (Pc, Ps)
+        guess = -initial_guess(params, cond, f, model, drive, args)
+        out = shoot(deviation_vector_field(), args, guess, 2, deviation_m, config)
+        qc, qs = 2.0 * args.K * out.y_half[1], 2.0 * args.K * out.y_half[2]
+    elif config.method == "shooting":
         guess = initial_guess(params, cond, f, model, drive, args)
         out = shoot(vf, args, guess, N_AUX, ext, config)
         qc, qs = 2.0 * out.y_half[n_dyn + 1], 2.0 * out.y_half[n_dyn + 2]
@@ -263,7 +344,7 @@ def _check_float64(*trees) -> None:
 
 
 def steady_state(params: STZParams, cond: Condition, f, *, model: str = "nonlinear", drive: str = "stress",
-                 config: SolverConfig | None = None, **options) -> SteadyState:
+                 config: SolverConfig | None = None, form: str = "auto", **options) -> SteadyState:
     """Periodic steady state of one element (scalar cond and f; jax.vmap for batches).
 
     model: "nonlinear" (Eqs. 4-5) or "linear" (linearized). drive: "stress" (s = modulus0 f sin wt;
@@ -273,6 +354,8 @@ def steady_state(params: STZParams, cond: Condition, f, *, model: str = "nonline
     m = 0 for n_transient_periods, default ceil(30 w / (2 pi alpha)) clipped to [4, 4000], then one
     period; solver, controller, tolerances, max steps, adjoint, Newton settings). options: SolverConfig
     fields applied on top of config (e.g. rtol=1e-8, solver=diffrax.Tsit5(), method="transient").
+    form: "auto" (deviation form where the solve is stiff, see the module docstring), "standard" or
+    "deviation" (stress-driven nonlinear element, shooting only).
 
     Solver default (solver and controller both unset): with concrete inputs, choose_solver(params, cond,
     f, rtol, atol), i.e. Kvaerno5 + the stiff controller where stiffness_ratio > STIFF_THRESHOLD anywhere
@@ -281,21 +364,99 @@ def steady_state(params: STZParams, cond: Condition, f, *, model: str = "nonline
     beyond, it reports max_steps): call choose_config outside and pass it. float32 inputs (or
     jax_enable_x64 off) raise TypeError. chi = closed_form.chi(params, cond, f) is fixed during the solve.
 
-    Compiled with eqx.filter_jit: Python floats are static, so pass f (and any swept value) as a jax
-    array to avoid a recompile per value. Batches: jax.vmap(lambda c, f: steady_state(params, c, f)).
+    Compiled once per (model, drive, config, form) with jax.jit; params, cond and f are traced (a new
+    value, Python float or array, does not recompile; a new shape does). Batches: jax.vmap(lambda c, f: steady_state(params, c, f)).
     Under vmap every element runs as many Newton iterations / steps as the slowest one: group
     conditions of similar stiffness (alpha cosh(x_hat) / w, element.stiffness_ratio) in one batch.
     """
     _check_float64(params, cond, f)
-    config = SolverConfig.from_options(config, **options)
+    config = _config_of(config, options)
     if _is_concrete((params, cond, f)):
         config = choose_config(params, cond, f, config)
-    return _steady_state_jit(params, cond, f, model=model, drive=drive, config=config)
+    return _compiled(_steady_state_impl, model, drive, config, form)(params, cond, f)
 
 
-@eqx.filter_jit
-def _steady_state_jit(params, cond, f, *, model, drive, config) -> SteadyState:
-    return _steady_state_impl(params, cond, f, model, drive, config)
+_COMPILED: dict = {}
+
+
+def _compiled(impl, *static):
+    """impl(params, cond, f, *static) as one jax.jit per distinct static tuple (model, drive, config, form,
+    ...), kept in a dict: a call then costs jax.jit's C++ dispatch (~tens of us) instead of
+    eqx.filter_jit's partition and hashing of the config per call (~1 ms, measured on the single-solve
+    benchmark, benchmarks/speed.py). Python floats in params / cond are traced, not static (no recompile per
+    value). A config that cannot be hashed (an array field) goes through eqx.filter_jit instead."""
+    key = (impl, *static)
+    try:
+        fn = _COMPILED.get(key)
+    except TypeError:  # unhashable config (arrays inside): the config becomes an argument of one filter_jit
+        return functools.partial(_filter_compiled(impl, len(static)), static=static)
+    if fn is None:
+        fn = _COMPILED[key] = jax.jit(lambda params, cond, f: impl(params, cond, f, *static))
+    return fn
+
+
+@functools.cache
+def _filter_compiled(impl, n_static: int):
+    """One eqx.filter_jit of impl taking its static tuple as an argument (arrays in it traced, the rest
+    static), for configs that cannot key _COMPILED: a new array value then does not recompile."""
+    return eqx.filter_jit(lambda params, cond, f, static: impl(params, cond, f, *static))
+
+
+def steady_state_batch(params: STZParams, cond: Condition, f, *, model: str = "nonlinear", drive: str = "stress",
+                       config: SolverConfig | None = None, form: str = "auto", batch_size: int = 16,
+                       **options) -> SteadyState:
+    """steady_state at many points: cond's leaves and f broadcast together (any shape; the SteadyState's
+    fields have that shape). params are shared by all points.
+
+    Under jax.vmap every element of a batch runs as many steps as its slowest one, and the stiffness
+    (element.stiffness_ratio) of a data set's points spans decades. So, with concrete inputs and the
+    solver left to the defaults: the points are sorted by stiffness, split by regime (each on its own
+    solver and form, as steady_state would choose for it alone), and solved in vmapped chunks of up to
+    batch_size neighbours, one compiled call per chunk: a chunk costs what its stiffest member costs. Traced inputs (inside jax.jit) cannot be inspected: then all points are one
+    vmapped batch on config's solver (nonstiff default). config / options / form: as steady_state.
+    batch_size: the widest chunk (a power of two); chunks are compiled once per (regime, width)."""
+    _check_float64(params, cond, f)
+    config = SolverConfig.from_options(config, **options)
+    f = jnp.asarray(f, dtype=float)
+    shape = jnp.broadcast_shapes(f.shape, *(jnp.shape(x) for x in jax.tree.leaves(cond)))
+    flat = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype=float), shape).reshape(-1)  # noqa: E731
+    cond_flat, f_flat = jax.tree.map(flat, cond), flat(f)
+    n = f_flat.shape[0]
+    if not _is_concrete((params, cond, f)):
+        ss = _compiled(_batch_impl, model, drive, config, form, n)(params, cond_flat, f_flat)
+        return jax.tree.map(lambda x: x.reshape(shape), ss)
+    if config.solver is None and config.controller is None:
+        ratio = np.asarray(_stiffness(params, cond_flat, f_flat))
+        order = np.argsort(ratio, kind="stable")
+        stiff = ratio[order] > STIFF_THRESHOLD
+        groups = [(order[~stiff], "nonstiff"), (order[stiff], "stiff")]
+    else:
+        groups = [(np.arange(n), None)]
+    idx_all, parts = [], []
+    for idx, regime in groups:
+        if idx.size == 0:
+            continue
+        cfg = config if regime is None else regime_config(config, regime)
+        # One compiled chunk of `width` points per regime, called chunk by chunk (the last one padded with
+        # its own last point): every data set, of any size, reuses the same few programs, and each chunk
+        # costs what its stiffest member costs. Widths are powers of two up to batch_size.
+        width = min(batch_size, 1 << int(np.ceil(np.log2(idx.size))))
+        solve_chunk = _compiled(_batch_impl, model, drive, cfg, form, width)
+        for start in range(0, idx.size, width):
+            sel = idx[start:start + width]
+            padded = jnp.asarray(np.concatenate([sel, np.full(width - sel.size, sel[-1])]))
+            out = solve_chunk(params, take_rows(cond_flat, padded), f_flat[padded])
+            parts.append(jax.tree.map(lambda x, n=sel.size: x[:n], out))
+        idx_all.append(idx)
+    inverse = jnp.asarray(np.argsort(np.concatenate(idx_all)))
+    ss = jax.tree.map(lambda *xs: jnp.concatenate(xs)[inverse].reshape(shape), *parts)
+    return ss
+
+
+def _batch_impl(params, cond, f, model, drive, config, form, width) -> SteadyState:
+    """jax.vmap of the steady state over `width` points (the width is part of the compile key)."""
+    del width
+    return jax.vmap(lambda c, fi: _steady_state_impl(params, c, fi, model, drive, config, form))(cond, f)
 
 
 def check_result(ss: SteadyState) -> None:
@@ -362,7 +523,7 @@ def _loop_jit(params, cond, f, *, model, drive, n, config):
 
 __all__ = [
     "STIFF_THRESHOLD", "SolverConfig", "SteadyState", "check_result", "choose_config", "choose_regime",
-    "choose_solver", "default_controller", "default_solver", "default_transient_periods", "loop", "regime_of",
-    "resolve_config", "rhs_per_step", "steady_state",
+    "choose_solver", "default_controller", "regime_config", "default_solver", "default_transient_periods", "loop", "regime_of",
+    "resolve_config", "resolve_form", "rhs_per_step", "steady_state", "steady_state_batch",
 ]
 

@@ -320,3 +320,51 @@ def test_failures_are_flagged_not_nan():
     with pytest.raises(SolveError, match="Newton"):
         check_result(ss)
     assert "max_steps" in describe_result(Result.MAX_STEPS)
+
+
+# ----------------------------------------------------------------------------- stiff-safe form and batches
+def test_form_selection():
+    """form="auto" takes the deviation form exactly for the stress-driven nonlinear element shooting on an
+    implicit solver (the stiff regime). Its values are checked against an independent solver in
+    tests/test_stiff_element.py, and the form itself against the standard element in
+    tests/test_element_table.py::test_deviation_form_equals_standard_element."""
+    resolve = stzjax.solve.resolve_form
+    stiff = stzjax.solve.resolve_config(stzjax.SolverConfig(solver=stzjax.solve.default_solver("stiff", 1e-10)))
+    nonstiff = stzjax.solve.resolve_config(stzjax.SolverConfig())
+    assert resolve("auto", "nonlinear", "stress", stiff) == "deviation"
+    assert resolve("auto", "nonlinear", "stress", nonstiff) == "standard"
+    assert resolve("auto", "linear", "stress", stiff) == "standard"
+    assert resolve("auto", "nonlinear", "strain", stiff) == "standard"
+    assert resolve("auto", "nonlinear", "stress", stiff.replace(method="transient")) == "standard"
+    assert resolve("standard", "nonlinear", "stress", stiff) == "standard"
+    assert resolve("deviation", "nonlinear", "stress", nonstiff) == "deviation"
+
+
+def test_deviation_form_refused_where_it_does_not_exist():
+    cond = make_cond("S", 0.141e6, 3.0)
+    with pytest.raises(ValueError, match="deviation.*stress-driven nonlinear"):
+        steady_state(P, cond, jnp.asarray(1e-5), drive="strain", form="deviation")
+    with pytest.raises(ValueError, match="unknown form"):
+        steady_state(P, cond, jnp.asarray(1e-5), form="fast")
+
+
+def test_batch_sorted_by_stiffness_matches_single_solves():
+    """steady_state_batch reorders the points by stiffness and solves each regime on its own solver;
+    the answer must come back in the caller's order and equal the single solves (which choose their
+    solver alone). Mixed batch: a nonstiff point, a stiff one (stiffness ~1e5, deviation form) and a
+    repeated point, in an order that the sort changes."""
+    conds = [make_cond("S", 0.141e6, 3.0), make_cond("S", 0.071e6, 3e3), make_cond("S", 0.141e6, 3.0),
+             make_cond("S", 0.141e6, 3.0)]
+    fs = jnp.array([1e-4, 1e-4, 1e-6, 1e-5])
+    ratios = [float(stzjax.element.stiffness_ratio(P, c, fi)) for c, fi in zip(conds, fs)]
+    assert ratios[1] > 1e4 > 1e2 > max(ratios[0], ratios[2], ratios[3]), ratios
+    # batch_size 2: the three nonstiff points run as two chunks of width 2 (the second padded), the stiff one
+    # as a chunk of width 1
+    batch = stzjax.solve.steady_state_batch(P, stack(conds), fs, batch_size=2)
+    assert batch.modulus_ratio.shape == (4,)
+    for i, (c, fi) in enumerate(zip(conds, fs)):
+        one = steady_state(P, c, fi)
+        assert int(one.result) == 0 and int(batch.result[i]) == 0
+        # the same solver and tolerances: agreement is to the last Newton correction (~1e-14 achieved)
+        for k in ("modulus_ratio", "loss", "m_hat"):
+            assert float(getattr(batch, k)[i]) == pytest.approx(float(getattr(one, k)), rel=1e-12, abs=1e-15), (i, k)

@@ -1,0 +1,210 @@
+"""The README's performance tables, rendered from the results files (so that README and results cannot drift).
+
+    python benchmarks/render.py [--results benchmarks/results]                 # print the tables
+    python benchmarks/render.py --write README.md                              # replace the README's blocks
+    python benchmarks/render.py --check README.md                              # exit 1 if they differ
+
+Each table sits in the README between `<!-- bench:NAME -->` and `<!-- /bench:NAME -->`; only those blocks
+are rewritten. Every number in them is read from one results file (named under each table, with the commit
+and machine it was measured on); nothing here measures or derives a timing. `stzjax bench` runs the studies
+and then this script. tests/test_bench_render.py checks that the committed README matches the committed
+results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def _load(results: Path, name: str) -> dict:
+    path = results / name
+    if not path.is_file():
+        raise SystemExit(f"error: {path} not found: run `stzjax bench` (or the study that writes it) first")
+    return json.loads(path.read_text())
+
+
+def _ms(seconds) -> str:
+    if seconds is None:
+        return "-"
+    ms = 1e3 * float(seconds)
+    return f"{ms:.3g}" if ms < 100 else f"{ms:.0f}"
+
+
+def _x(ratio) -> str:
+    return "-" if ratio is None else (f"{ratio:.2g}x" if ratio < 10 else f"{ratio:.0f}x")
+
+
+def _met(flag) -> str:
+    return "met" if flag else "**not met**"
+
+
+def _source(name: str, doc: dict) -> str:
+    m = doc.get("machine", {})
+    commit = str(m.get("commit", "unknown"))[:12]
+    cores = m.get("cpu_count")
+    where = f"{m.get('machine', '?')} CPU" + (f", {cores} cores" if cores else "")
+    return f"_Source: `benchmarks/results/{name}` ({doc.get('mode', '?')} run, commit `{commit}`, {where})._"
+
+
+# ----------------------------------------------------------------------------- blocks
+def calibration_block(results: Path) -> str:
+    doc = _load(results, "calibration.json")
+    lines = ["| run | chains x (warmup + draws) | total, s | MAP, s | NUTS (compile incl.), s | sampling, s "
+             "| sampling compile, s | min ESS bulk / s | min ESS tail / s | divergences | R-hat max | target ESS/s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in doc["runs"]:
+        t = r["throughput"]
+        target = 500 if r["run"].startswith("closed") else 150
+        lines.append(
+            f"| {r['run']} | {r['num_chains']} x ({r['num_warmup']} + {r['num_samples']}) | {r['total_s']:.1f} "
+            f"| {r['map_s']:.1f} | {r['nuts_s']:.1f} | {t['sampling_s']:.2f} | {t['compile_s']:.1f} "
+            f"| {t['ess_bulk_per_s']:.0f} | {t['ess_tail_per_s']:.0f} | {r['n_divergent']} | {r['max_rhat']:.3f} "
+            f"| >= {target}: {_met(t['ess_bulk_per_s'] >= target)} |")
+    for pr in doc.get("probes", []):
+        lines.append("")
+        lines.append(f"One log-density gradient of the nonlinear model over the {pr['n_points']} shipped points "
+                     f"({pr['element']} element, reverse mode, compiled): {_ms(min(pr['grad_s']))} ms "
+                     f"(value {_ms(pr['value_s'])} ms; first call with compilation {pr['grad_compile_plus_run_s']:.1f} s).")
+    return "\n".join(lines + ["", _source("calibration.json", doc)])
+
+
+def main_job_block(results: Path) -> str:
+    doc = _load(results, "main_job.json")
+    runs = ", ".join(f"{r['cache']} {r['wall_s']:.1f} s" for r in doc["runs"])
+    return "\n".join([
+        f"`{doc['command']}` as a fresh process, new cache folder: cold {doc['cold_s']:.1f} s, warm "
+        f"{doc['warm_s']:.1f} s (runs: {runs}; target warm <= {doc['target_warm_s']:g} s: {_met(doc['met'])}; "
+        f"cache {doc['cache_mb']:.0f} MB; identical summaries: {doc['same_summary']}).",
+        "", _source("main_job.json", doc)])
+
+
+def work_precision_block(results: Path) -> str:
+    doc = _load(results, "integrators.json")
+    lines = ["| model | alpha/w | f | fastest (us) | stzjax default (us) | best scipy (us) | best scipy / stzjax default |",
+             "|---|---|---|---|---|---|---|"]
+    for r in doc["summary"]:
+        default = r["default"].split(" [")[0]
+        lines.append(
+            f"| {r['model']} | {r['alpha_over_w']:g} | {r['f']:g} | {r['fastest'].split(' [')[0]} "
+            f"{1e6 * r['fastest_time_s']:.0f} "
+            f"| {default} {1e6 * r['default_time_s']:.0f} | {r['best_scipy'].replace('scipy ', '')} "
+            f"{1e6 * r['best_scipy_time_s']:.0f} | {r['scipy_over_default']:.2g} |")
+    return "\n".join(lines + ["", _source("integrators.json", doc)])
+
+
+def _get(d, *keys):
+    for k in keys:
+        if not isinstance(d, dict) or d.get(k) is None:
+            return None
+        d = d[k]
+    return d
+
+
+def speed_block(results: Path) -> str:
+    doc = _load(results, "speed.json")
+    head = ["| point | stiffness | stzjax default, ms | stzjax tuned, ms (rtol) | best scipy transient, ms (rtol) "
+            "| scipy shooting, ms (rtol) | best scipy / stzjax tuned (default) | shooting / stzjax tuned (default) "
+            "| gradient / forward | scipy FD gradient / stzjax gradient |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    rows = []
+    for pt in doc["points"]:
+        sz, st, sh, gr = pt.get("stzjax", {}), pt.get("scipy_transient", {}), pt.get("scipy_shooting", {}), pt.get("gradient")
+        best = st.get("best") or {}
+        d, t = sz.get("default", {}), sz.get("tuned") or {}
+        vt, vs = pt.get("vs_transient") or {}, pt.get("vs_shooting") or {}
+
+        def pair(v):
+            return f"{_x(v.get('speedup'))} ({_x(v.get('speedup_of_default'))})" if v else "-"
+
+        fd = None
+        if gr and gr.get("scipy_fd_over_jacrev") is not None:
+            fd = gr["scipy_fd_over_jacrev"]
+        grad = f"{gr['best_ratio']:.2g} ({gr['best_variant']})" if gr and gr.get("best_ratio") else "-"
+        failed = "" if d.get("result", 0) == 0 else f" **result {d['result']}**"
+        rows.append(
+            f"| {pt['name']} | {pt['stiffness_ratio']:.3g} | {_ms(d.get('time_s'))}{failed} "
+            f"| {_ms(t.get('time_s'))} ({t.get('rtol', '-'):g}) "
+            f"| {best.get('method', 'none met')} {_ms(best.get('time_s'))} ({best.get('rtol', '-')}) "
+            f"| {_ms(sh.get('time_s_interleaved'))} ({sh.get('rtol', '-')}) | {pair(vt)} | {pair(vs)} | {grad} "
+            f"| {_x(fd)} |")
+    tg = doc["targets"]
+    sh = doc.get("shipped", {})
+    tb = doc.get("table", {})
+    single = tg["single_le_1ms"]
+    lines = head + rows + [
+        "",
+        f"Targets ({doc.get('target_error', 1e-6):g} relative error, max over modulus ratio, loss and m_hat; "
+        "single unbatched calls, medians of interleaved repeats, compilation excluded):",
+        f"- one unbatched solve <= 1 ms at every shipped point: {_met(single['met'])} (median {single['median_ms']:.2f} "
+        f"ms, max {single['max_ms']:.1f} ms at {single['max_point']}; {single['n_over']} of {single['n_points']} "
+        "points over 1 ms)",
+        f"- >= 10x faster than the best scipy method (plain transient): {_met(tg['speedup_ge_10x_vs_scipy_transient']['met'])}; "
+        f"than scipy running the same shooting: {_met(tg['speedup_ge_10x_vs_scipy_shooting']['met'])} (columns above)",
+        f"- gradient <= 3x forward: {_met(tg['gradient_le_3x_forward']['met'])} (column above)",
+        f"- vmapped batch of {sh.get('n_points', '?')} shipped points <= 2x the sum of their single solves: "
+        f"{_met(tg['batch_le_2x_sum_of_singles']['met'])} ({tg['batch_le_2x_sum_of_singles']['ratio']:.2f}x: "
+        f"{_ms(_get(sh, 'batch', 'median_s'))} ms against {_ms(sh.get('sum_of_single_medians_s'))} ms)",
+        f"- the table >= 1e5 points/s with gradient: {_met(tg['table_ge_1e5_points_per_s_with_gradient']['met'])} "
+        f"({_get(tb, 'points_per_s', 'value_and_grad'):.3g} points/s value and gradient, "
+        f"{_get(tb, 'points_per_s', 'forward'):.3g} forward only, {tb.get('n_points')} points per call)",
+    ]
+    return "\n".join(lines + ["", _source("speed.json", doc)])
+
+
+BLOCKS = {"speed": speed_block, "calibration": calibration_block, "main-job": main_job_block,
+          "work-precision": work_precision_block}
+
+
+def render(results: Path) -> dict[str, str]:
+    return {name: fn(results) for name, fn in BLOCKS.items()}
+
+
+def replace_blocks(text: str, blocks: dict[str, str], file: str) -> str:
+    for name, body in blocks.items():
+        pattern = re.compile(rf"(<!-- bench:{re.escape(name)} -->\n)(.*?)(<!-- /bench:{re.escape(name)} -->)", re.S)
+        if not pattern.search(text):
+            raise SystemExit(f"error: {file} has no block <!-- bench:{name} --> ... <!-- /bench:{name} -->")
+        text = pattern.sub(lambda m: m.group(1) + body + "\n" + m.group(3), text)
+    return text
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--results", default=str(RESULTS), help="folder of the results files")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--write", metavar="README", help="rewrite the blocks of this file")
+    g.add_argument("--check", metavar="README", help="exit 1 when the blocks of this file differ from the results")
+    a = ap.parse_args(argv)
+    target = a.write or a.check
+    if target is None:  # printing a (possibly partial) results folder: skip what it lacks
+        for name, fn in BLOCKS.items():
+            try:
+                print(f"<!-- bench:{name} -->\n{fn(Path(a.results))}\n<!-- /bench:{name} -->\n")
+            except SystemExit as e:
+                print(f"({name}: {e})\n")
+        return 0
+    blocks = render(Path(a.results))
+    text = Path(target).read_text()
+    new = replace_blocks(text, blocks, target)
+    if a.check:
+        if new != text:
+            print(f"{target}: the performance tables differ from {a.results}; run python benchmarks/render.py "
+                  f"--write {target}", file=sys.stderr)
+            return 1
+        print(f"{target}: the performance tables match {a.results}")
+        return 0
+    Path(target).write_text(new)
+    print(f"rewrote {len(blocks)} blocks of {target}")
+    return 0
+
+
+if __name__ == "__main__":
+    code = main()
+    if code:
+        raise SystemExit(code)
