@@ -10,7 +10,8 @@ and the sampler's throughput (ESS per second of sampling, compile excluded and s
 Prints the total and its breakdown (setup, MAP incl. compilation, NUTS incl. compilation, postprocess,
 report), the convergence diagnostics and the throughput; writes them to DIR/calibration.json (default
 benchmarks/results; --json FILE instead). Throughput (sampling_throughput): the chains continued from their
-last state for the same number of draws, timed after the sampling loop is compiled; targets >= 500 ESS
+last state for N and for 2N draws, the time per draw from the difference (the fixed cost of a numpyro run,
+tracing and compilation, cancels) and the ESS of the 2N continuation; targets >= 500 ESS
 bulk/s (closed form) and >= 150 (nonlinear table model), minimum over the parameters. --quick: 2 chains x
 (200 + 200) draws, nonlinear included (for `stzjax bench --quick`; its numbers are not the README's).
 The nonlinear element is read from its table by default (stzjax.element_table); --nl-element ode solves it
@@ -30,11 +31,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def sampling_throughput(r) -> dict:
-    """ESS per second of NUTS sampling, compile excluded: the calibration's chains are continued twice from
-    their last state for the same number of draws. The first continuation compiles the sampling loop (its
-    bounds differ from the warmup+sampling loop of the run) and samples; the second only samples (compiled
-    loop from numpyro's cache). ESS (bulk and tail, arviz, minimum over the summary's variables) and time
-    are those of the second continuation; compile_s = first - second."""
+    """ESS per second of NUTS sampling, compile excluded: the calibration's chains are continued from their last
+    state twice, for N (the run's draws per chain) and for 2N draws. Each continuation is its own numpyro run
+    and pays the same fixed cost (tracing the sampler, loading it from the compilation cache), so the time per
+    draw is (t_2N - t_N) / N, and compile_s = t_N - N x that. ESS (bulk and tail, arviz, minimum over the
+    summary's variables) is that of the 2N-draw continuation; ess_*_per_s = ESS / (2N x time per draw)."""
     import arviz as az
     import jax
     import numpy as np
@@ -43,26 +44,31 @@ def sampling_throughput(r) -> dict:
     from stzjax.calibration.posterior import sampled_names
 
     mcmc, spec = r.nuts.mcmc, r.spec
+    n = int(mcmc.num_samples)
     times = []
-    for _ in range(2):
+    for k in (n, 2 * n):
+        mcmc.num_samples = k
         mcmc.post_warmup_state = mcmc.last_state
         t = time.perf_counter()
         mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS, **spec.observed)
         jax.block_until_ready(mcmc.get_samples())
         times.append(time.perf_counter() - t)
+    mcmc.num_samples = n
+    per_draw = max(times[1] - times[0], 1e-9) / n
+    sampling_s = 2 * n * per_draw
     samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
-    names = [n for n in sampled_names(spec) if n in samples]
-    ds = az.convert_to_dataset({n: samples[n] for n in names})
-    bulk = az.ess(ds, method="bulk")
-    tail = az.ess(ds, method="tail")
-    min_bulk = min(float(np.min(bulk[n].values)) for n in names)
-    min_tail = min(float(np.min(tail[n].values)) for n in names)
+    names = [v for v in sampled_names(spec) if v in samples]
+    ds = az.convert_to_dataset({v: samples[v] for v in names})
+    bulk, tail = az.ess(ds, method="bulk"), az.ess(ds, method="tail")
+    min_bulk = min(float(np.min(bulk[v].values)) for v in names)
+    min_tail = min(float(np.min(tail[v].values)) for v in names)
     n_div = int(np.sum(np.asarray(mcmc.get_extra_fields()["diverging"])))
-    draws = int(mcmc.num_samples) * int(mcmc.num_chains)
-    return {"sampling_s": times[1], "first_continuation_s": times[0], "compile_s": max(times[0] - times[1], 0.0),
-            "draws": draws, "min_ess_bulk": min_bulk, "min_ess_tail": min_tail, "n_divergent": n_div,
-            "ess_bulk_per_s": min_bulk / times[1], "ess_tail_per_s": min_tail / times[1],
-            "draws_per_s": draws / times[1]}
+    draws = 2 * n * int(mcmc.num_chains)
+    return {"continuation_s": {"N": times[0], "2N": times[1]}, "draws_per_chain": [n, 2 * n],
+            "sampling_s": sampling_s, "compile_s": max(times[0] - n * per_draw, 0.0), "draws": draws,
+            "min_ess_bulk": min_bulk, "min_ess_tail": min_tail, "n_divergent": n_div,
+            "ess_bulk_per_s": min_bulk / sampling_s, "ess_tail_per_s": min_tail / sampling_s,
+            "draws_per_s": draws / sampling_s}
 
 
 def _row(name, r, wall):
@@ -117,8 +123,9 @@ def nonlinear_probe(alpha_law: str, mode: str, element: str = "ode", n_grad: int
 
 
 def _throughput_text(t: dict) -> str:
-    return (f"sampling {t['draws']} draws in {t['sampling_s']:.1f} s: {t['ess_bulk_per_s']:.0f} ESS bulk/s "
-            f"(tail {t['ess_tail_per_s']:.0f}/s), compile {t['compile_s']:.1f} s")
+    return (f"sampling {t['draws']} draws in {t['sampling_s']:.2f} s: {t['ess_bulk_per_s']:.0f} ESS bulk/s "
+            f"(tail {t['ess_tail_per_s']:.0f}/s), fixed cost per numpyro run (trace, compile or cache load) "
+            f"{t['compile_s']:.1f} s")
 
 
 def main() -> None:

@@ -55,8 +55,8 @@ def _source(name: str, doc: dict) -> str:
 # ----------------------------------------------------------------------------- blocks
 def calibration_block(results: Path) -> str:
     doc = _load(results, "calibration.json")
-    lines = ["| run | chains x (warmup + draws) | total, s | MAP, s | NUTS (compile incl.), s | sampling, s "
-             "| sampling compile, s | min ESS bulk / s | min ESS tail / s | divergences | R-hat max | target ESS/s |",
+    lines = ["| run | chains x (warmup + draws) | total, s | MAP, s | NUTS (compile incl.), s | sampling 2N draws, s "
+             "| fixed cost per run, s | min ESS bulk / s | min ESS tail / s | divergences | R-hat max | target ESS/s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in doc["runs"]:
         t = r["throughput"]
