@@ -283,7 +283,7 @@ def banner(name, quick):
 
 
 def commit() -> str:
-    """The checkout's commit, with "+dirty" when tracked files differ from it ("unknown" outside git)."""
+    """The checkout's commit, with "+dirty" when tracked source files differ from it ("unknown" outside git)."""
     import subprocess
 
     root = Path(__file__).resolve().parent.parent
@@ -293,7 +293,10 @@ def commit() -> str:
                                capture_output=True, text=True, check=True)
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    # the results and the README's rendered tables are what a bench run itself rewrites: not a source change
+    changed = [ln[3:] for ln in dirty.stdout.splitlines() if ln.strip()]
+    source = [f for f in changed if not (f.startswith("benchmarks/results/") or f == "README.md")]
+    return head.stdout.strip() + ("+dirty" if source else "")
 
 
 def machine():
