@@ -73,7 +73,8 @@ import numpy as np
 from scipy.optimize import brentq, root_scalar
 
 import stzjax
-from _common import ATOL_FACTOR, P_REF, REF_RTOL, TARGET, NumpyElement, banner, document, parse_args, rel, scipy_solve, write
+from _common import (ATOL_FACTOR, P_REF, REF_RTOL, TARGET, NumpyElement, banner, document, parse_args, rel,
+                     scipy_solve, timed, write)
 from stzjax import element_table, solve
 from stzjax.calibration.points import CalibrationData
 from stzjax.cache import enable_compilation_cache
@@ -248,18 +249,6 @@ def err_of(obs, ref):
     return None if obs is None else max(rel(o, r) for o, r in zip(obs, ref))
 
 
-def first_and_median(fn, n):
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    ts = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return out, first, statistics.median(ts)
-
-
 def interleaved(fns, rounds, budget_s=0.05, cap_s=8.0):
     """Side-by-side timing: `rounds` passes over fns (after one warm-up call each); in a pass each fn is called k
     times, k ~ budget_s / its warm-up time (1..10), so fast sides get more samples; a fn whose samples already
@@ -300,7 +289,7 @@ def reference(pt):
 
 # ============================================================================ 1-3. single solves
 def stz_rung(pt, rtol, ref):
-    ss, first, t = first_and_median(stz_solve(pt, rtol), 3)
+    ss, first, t = timed(stz_solve(pt, rtol), 3)
     code, e = int(ss.result), err_of(stz_obs(ss), ref)
     return dict(rtol=DEFAULT_RTOL if rtol is None else rtol, error=e, result=code, met=code == 0 and e <= TARGET,
                 search_time_s=t, first_call_s=first, n_steps=int(ss.n_steps))

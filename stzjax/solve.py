@@ -187,18 +187,15 @@ def _config_of(config: SolverConfig | None, options: dict) -> SolverConfig:
 
 def regime_config(config: SolverConfig, regime: str) -> SolverConfig:
     """config with the default solver and controller of `regime` at config's rtol / atol. Memoized: building
-    the equinox modules costs ~0.3 ms, a third of a single solve."""
+    the equinox modules costs ~0.3 ms, a third of a single solve (an unhashable config is built each time)."""
     try:
         return _REGIME_CONFIGS[(config, regime)]
-    except TypeError:  # unhashable config
-        pass
-    except KeyError:
+    except (KeyError, TypeError) as missing:
         out = config.replace(solver=default_solver(regime, config.rtol),
                              controller=default_controller(regime, config.rtol, config.atol))
-        _REGIME_CONFIGS[(config, regime)] = out
+        if isinstance(missing, KeyError):
+            _REGIME_CONFIGS[(config, regime)] = out
         return out
-    return config.replace(solver=default_solver(regime, config.rtol),
-                          controller=default_controller(regime, config.rtol, config.atol))
 
 
 def default_controller(regime: str = "nonstiff", rtol: float = SolverConfig.rtol, atol: float = SolverConfig.atol):
