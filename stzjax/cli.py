@@ -1,7 +1,7 @@
 """Command line: a thin layer over the library.
 
     stzjax predict --wave S --p-MPa 0.141 --f 1e-6 1e-5 1e-4 [--model closed] [--element table|ode] [--json]
-    stzjax scene softening|compaction|hysteresis|resonance [--data DIR] [--out PNG]
+    stzjax scene softening|compaction|hysteresis|resonance|compaction-steps [--data DIR] [--out PNG]
     stzjax fit [DATASET] [--model closed|linear|nonlinear|auto] [--element table|ode]
     stzjax calibrate [DATASET] [--config TOML] [--model ...] [--element ...] [--out DIR] [--strict]
     stzjax compare [DATASET] [--models closed,nonlinear,auto] [--out DIR]
@@ -24,7 +24,7 @@ import numpy as np
 
 from .choices import ELEMENTS, MODELS, check_choice
 
-SCENES = ("softening", "compaction", "hysteresis", "resonance")
+SCENES = ("softening", "compaction", "hysteresis", "resonance", "compaction-steps")
 
 
 def _param_overrides(items):
@@ -171,6 +171,10 @@ def cmd_scene(args) -> int:
         path = scene.render(out, ds)
     elif args.name == "hysteresis":
         from .scenes import hysteresis as scene
+
+        path = scene.render(out)
+    elif args.name == "compaction-steps":
+        from .scenes import compaction_steps as scene
 
         path = scene.render(out)
     else:

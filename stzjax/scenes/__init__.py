@@ -2,4 +2,4 @@
 `plot(result) -> matplotlib Figure`; `render(out_path, ...)` writes the PNG."""
 
 #: The scene modules (import each by name: stzjax.scenes.softening, ...).
-__all__ = ["compaction", "hysteresis", "resonance", "softening"]
+__all__ = ["compaction", "compaction_steps", "hysteresis", "resonance", "softening"]
