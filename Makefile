@@ -18,11 +18,12 @@ $(STAMP): pyproject.toml constraints.txt
 run: $(STAMP)
 	$(BIN)/stzjax calibrate --out results/calibration
 
-# Two workers (the 2-core target machine), one test file per worker: module-scoped fixtures (the calibrations)
-# are then computed once. JOBS=0 runs in one process.
+# Two workers (the 2-core target machine). --dist loadgroup: a file whose tests share module-scoped fixtures
+# (the calibrations) is marked xdist_group and runs whole on one worker, so they are computed once; the other
+# tests (the notebooks among them) are spread one by one. JOBS=0 runs in one process.
 JOBS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup
 
 # Every study the README quotes, into benchmarks/results/, then the README's tables re-rendered (~30 min).
 bench: $(STAMP)

@@ -7,7 +7,8 @@ and the sampler's throughput (ESS per second of sampling, compile excluded and s
     python benchmarks/bench_calibration.py --nl-probe reverse|forward [--nl-element table|ode]
                                             [--json benchmarks/results/calibration_nonlinear_probe_reverse.json]
 
-Prints the total and its breakdown (setup, MAP incl. compilation, NUTS incl. compilation, postprocess,
+The closed form runs twice, with parallel chains (a CPU device per chain, pmap: what the CLI does) and with
+vectorized chains (vmap on one device), side by side. Prints the total and its breakdown (setup, MAP incl. compilation, NUTS incl. compilation, postprocess,
 report), the convergence diagnostics and the throughput; writes them to DIR/calibration.json (default
 benchmarks/results; --json FILE instead). Throughput (sampling_throughput): the chains continued from their
 last state for N and for 2N draws, the time per draw from the difference (the fixed cost of a numpyro run,
@@ -79,7 +80,8 @@ def _row(name, r, wall):
             "mean_leapfrog_steps": float(r.nuts.extra["num_steps"].mean()),
             "num_warmup": int(r.nuts.mcmc.num_warmup), "num_samples": int(r.nuts.mcmc.num_samples),
             "num_chains": int(r.nuts.mcmc.num_chains), "map_log_density": float(r.map.log_density),
-            "element_check": r.element_check, "throughput": sampling_throughput(r)}
+            "element_check": r.element_check, "chain_method": r.nuts.chain_method,
+            "throughput": sampling_throughput(r)}
 
 
 def nonlinear_probe(alpha_law: str, mode: str, element: str = "ode", n_grad: int = 2) -> dict:
@@ -154,6 +156,9 @@ def main() -> None:
     if a.json is None and not a.nl_probe:
         a.json = str(Path(a.out) / "calibration.json")
     closed_kw = {"num_warmup": 200, "num_samples": 200, "num_chains": 2} if a.quick else {}
+    from stzjax.calibration.nuts import request_host_devices
+
+    request_host_devices(max(4, a.nl_chains))  # as the CLI does: a CPU device per chain, before jax starts
     from stzjax.calibration import run_calibration
 
     if a.nl_probe:
@@ -172,13 +177,14 @@ def main() -> None:
         return
     out = a.calibration_out or tempfile.mkdtemp(prefix="bench_calib_")
     rows = []
-    if not a.skip_closed:
+    # the closed form with each chain method, side by side: what the CLI does (parallel) and one device (vectorized)
+    for method in () if a.skip_closed else ("parallel", "vectorized"):
         t = time.perf_counter()
-        r = run_calibration(None, model="closed", out_dir=f"{out}/closed", alpha_law=a.alpha_law, verbose=False,
-                            **closed_kw)
+        r = run_calibration(None, model="closed", out_dir=f"{out}/closed_{method}", alpha_law=a.alpha_law,
+                            verbose=False, chain_method=method, **closed_kw)
         wall = time.perf_counter() - t
-        rows.append(_row(f"closed {a.alpha_law}", r, wall))
-        print(f"closed {a.alpha_law}: total {wall:.1f} s (" + ", ".join(f"{k} {v:.1f}" for k, v in r.timings.items())
+        rows.append(_row(f"closed {a.alpha_law}, {method} chains", r, wall))
+        print(f"closed {a.alpha_law} ({method} chains): total {wall:.1f} s (" + ", ".join(f"{k} {v:.1f}" for k, v in r.timings.items())
               + f"); mean leapfrog steps {rows[-1]['mean_leapfrog_steps']:.1f}; {r.diagnostics.text()}; "
               + _throughput_text(rows[-1]["throughput"]), flush=True)
     if a.nonlinear:
@@ -196,7 +202,7 @@ def main() -> None:
                             num_warmup=a.nl_warmup, num_samples=a.nl_samples, num_chains=a.nl_chains, n_restarts=8,
                             verbose=False, element=a.nl_element, **nl_kw)
         wall = time.perf_counter() - t
-        rows.append(_row(f"nonlinear ({a.nl_element}) {a.alpha_law}", r, wall))
+        rows.append(_row(f"nonlinear ({a.nl_element}) {a.alpha_law}, {r.nuts.chain_method} chains", r, wall))
         print(f"nonlinear ({a.nl_element} element) {a.alpha_law} ({a.nl_chains} x {a.nl_warmup}+{a.nl_samples}): total {wall:.1f} s ("
               + ", ".join(f"{k} {v:.1f}" for k, v in r.timings.items()) + f"); {r.diagnostics.text()}; "
               + _throughput_text(rows[-1]["throughput"]), flush=True)

@@ -157,8 +157,27 @@ def speed_block(results: Path) -> str:
     return "\n".join(lines + ["", _source("speed.json", doc)])
 
 
+def chi_dynamics_block(results: Path) -> str:
+    doc = _load(results, "chi_dynamics.json")
+    av, sp = doc["averaging"], doc["speed"]
+    lines = ["| averaged model | resolved reference | error at tau_chi = 30 / 100 / 300 / 1000 periods | log-log slope "
+             "(first-order averaging: 1) | C = error / ratio | extrapolated to the shipped ratio |",
+             "|---|---|---|---|---|---|"]
+    for c in av["cases"]:
+        errs = " / ".join(f"{r['error']:.2g}" for r in c["rows"])
+        lines.append(f"| {c['averaged_model']} | {c['resolved_model']} element | {errs} | {c['slope']:.3f} "
+                     f"| {c['C']:.2g} | {c['shipped_error_estimate']:.2g} |")
+    lines += ["", f"Error: max |dV/V(averaged) - dV/V(resolved)| over the run, relative to the compaction change. "
+              f"Shipped ratio (drive period / fastest chi relaxation on the 10-step staircase): {av['shipped_ratio']:.2g}. "
+              f"10-step staircase over 1e4 s of lab time ({sp['closed']['n_save']} save times), after compilation: "
+              + ", ".join(f"{m} {1e3 * sp[m]['median_s']:.0f} ms (first call {sp[m]['first_call_s']:.1f} s)"
+                          for m in ("closed", "auto") if m in sp)
+              + f"; target <= {sp['target_s']:g} s: {_met(sp['closed_meets_target'])}."]
+    return "\n".join(lines + ["", _source("chi_dynamics.json", doc)])
+
+
 BLOCKS = {"speed": speed_block, "calibration": calibration_block, "main-job": main_job_block,
-          "work-precision": work_precision_block}
+          "work-precision": work_precision_block, "chi-dynamics": chi_dynamics_block}
 
 
 def render(results: Path) -> dict[str, str]:

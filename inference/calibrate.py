@@ -18,6 +18,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from stzjax.cache import enable_compilation_cache
     from stzjax.calibration import CalibrationConfig, run_calibration
+    from stzjax.calibration.nuts import request_host_devices
     from stzjax.cli import configure_logging
 
     try:
@@ -26,6 +27,7 @@ def main(argv=None) -> int:
         raise SystemExit(f"error: {e}") from None
     configure_logging()
     enable_compilation_cache()
+    request_host_devices(cfg.num_chains)  # a chain per CPU device (calibration.nuts), before jax starts
     res = run_calibration(cfg.dataset, cfg, out_dir=cfg.out_dir or "results/calibration")
     print(f"report: {res.files.get('report')}")
     return 0 if res.diagnostics.ok else 2

@@ -1,5 +1,6 @@
 """Display helpers shared by the notebooks (imported by their first cell; no physics here).
 
+Importing it turns on stzjax's persistent compilation cache (stzjax.cache).
 FAST: True when the test suite runs the notebooks (STZJAX_FAST=1: small grids, few samples).
 ROOT: the repository root (the folder holding pyproject.toml). show(fig): a figure inline as PNG.
 fmt(df): numeric columns as text for display. stack_conditions(*conds): S and P rows in one batch.
@@ -21,7 +22,12 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from IPython.display import Image, display  # noqa: E402
 
+from stzjax.cache import enable_compilation_cache  # noqa: E402
+
 FAST = os.environ.get("STZJAX_FAST") == "1"
+# Compiled solves and NUTS kernels from disk (the CLI and the tests use the same folder): a rerun skips
+# the compiles that dominate a notebook's first execution.
+enable_compilation_cache()
 ROOT = Path.cwd().resolve()
 while not (ROOT / "pyproject.toml").exists() and ROOT != ROOT.parent:
     ROOT = ROOT.parent

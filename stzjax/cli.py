@@ -291,7 +291,7 @@ def cmd_compare(args) -> int:
 
 #: `stzjax bench`: the studies whose results the README quotes, in order (script, flags of a full run).
 BENCH_STUDIES = (("speed.py", ()), ("work_precision.py", ()), ("fidelity_map.py", ()),
-                 ("bench_calibration.py", ("--nonlinear",)), ("main_job.py", ()))
+                 ("bench_calibration.py", ("--nonlinear",)), ("main_job.py", ()), ("chi_dynamics.py", ()))
 
 
 def _run_script(path: Path, argv: list) -> None:
@@ -427,6 +427,20 @@ def _progress_args(parser):
     g.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
 
 
+def _chains_wanted(args) -> int:
+    """The number of NUTS chains a command will run (its --chains, its config's num_chains, else the default),
+    asked for as CPU devices before jax starts; commands that sample nothing get the default."""
+    from .calibration import CalibrationConfig
+
+    chains = getattr(args, "num_chains", None)
+    if chains is None and getattr(args, "config", None):
+        try:
+            chains = CalibrationConfig.from_toml(args.config).num_chains
+        except (OSError, ValueError):
+            chains = None  # the command itself reports the bad config
+    return int(chains or CalibrationConfig().num_chains)
+
+
 def configure_logging(verbose: int = 0, quiet: bool = False) -> None:
     """Log lines of the stzjax loggers to stderr: WARNING with -q, INFO by default, DEBUG with -vv."""
     level = logging.WARNING if quiet else (logging.DEBUG if verbose >= 2 else logging.INFO)
@@ -442,8 +456,10 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     configure_logging(args.verbose, args.quiet)
     from .cache import enable_compilation_cache
+    from .calibration.nuts import request_host_devices
 
     enable_compilation_cache()
+    request_host_devices(_chains_wanted(args))
     return int(args.func(args) or 0)
 
 

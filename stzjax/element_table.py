@@ -176,11 +176,16 @@ def chebyshev_coefficients(values: np.ndarray) -> np.ndarray:
 
 
 def _cheb_basis(t, n: int) -> Array:
-    """T_0..T_{n-1} at t, shape t.shape + (n,) (three-term recurrence: smooth, differentiable at |t| = 1)."""
-    out = [jnp.ones_like(t), t]
-    for _ in range(n - 2):
-        out.append(2.0 * t * out[-1] - out[-2])
-    return jnp.stack(out[:n], axis=-1)
+    """T_0..T_{n-1} at t, shape t.shape + (n,) (three-term recurrence: smooth, differentiable at |t| = 1).
+    A lax.scan, not an unrolled loop: XLA on CPU ran the unrolled recurrence and its stack 3-4x slower."""
+    t = jnp.asarray(t)
+
+    def step(carry, _):
+        prev, cur = carry
+        return (cur, 2.0 * t * cur - prev), prev
+
+    _, out = jax.lax.scan(step, (jnp.ones_like(t), t), None, length=n)
+    return jnp.moveaxis(out, 0, -1)
 
 
 class ElementTable(eqx.Module):
@@ -215,26 +220,20 @@ def logratios(table: ElementTable, log10_aw, x_hat, r0, group=None):
 
     group=None: the inputs broadcast together. group: (n,) int array giving the group (experimental
     condition) of each point; then log10_aw has one value per group, shape (k,), and x_hat, r0 have shape
-    (n,). The alpha/w series is contracted once per group instead of once per point (the calibration's
-    176 points share 12 conditions: ~10x fewer operations)."""
+    (n,). The contraction runs per point: contracting the alpha/w series once per group first has ~10x fewer
+    operations, but neither a gather of the per-group partial sums nor a padded batched matmul over the groups
+    was faster on CPU XLA (the gather made a log-density gradient over the 176 shipped points 6x slower)."""
     la = jnp.asarray(log10_aw, dtype=float)
-    x_hat, r0 = jnp.broadcast_arrays(jnp.asarray(x_hat, dtype=float), jnp.asarray(r0, dtype=float))
-    if group is None:
-        la, x_hat, r0 = jnp.broadcast_arrays(la, x_hat, r0)
-        la_pts = la
-    else:
-        la_pts = la[jnp.asarray(group)]
-    inside = (la_pts >= LOG10_AW[0]) & (x_hat <= X_HAT_MAX) & (r0 >= 0.0) & (r0 <= R0_MAX)
+    if group is not None:
+        la = la[jnp.asarray(group)]
+    la, x_hat, r0 = jnp.broadcast_arrays(la, jnp.asarray(x_hat, dtype=float), jnp.asarray(r0, dtype=float))
+    inside = (la >= LOG10_AW[0]) & (x_hat <= X_HAT_MAX) & (r0 >= 0.0) & (r0 <= R0_MAX)
     s = jnp.clip(x_hat, 0.0, X_HAT_MAX) / X_HAT_MAX
     na, nx, nr = table.coeffs.shape[1:]
     Ba = _cheb_basis(jnp.clip(_to_t(la, *LOG10_AW), -1.0, 1.0), na)
     Bx = _cheb_basis(2.0 * s - 1.0, nx)
     Br = _cheb_basis(jnp.clip(_to_t(r0, 0.0, R0_MAX), -1.0, 1.0), nr)
-    if group is None:
-        T = jnp.einsum("kijl,...i,...j,...l->...k", table.coeffs, Ba, Bx, Br)
-    else:
-        per_group = jnp.einsum("kijl,gi->gjlk", table.coeffs, Ba)  # (k groups, Nx, Nr, 3)
-        T = jnp.einsum("njlk,nj,nl->nk", per_group[jnp.asarray(group)], Bx, Br)
+    T = jnp.einsum("kijl,...i,...j,...l->...k", table.coeffs, Ba, Bx, Br)
     L = s[..., None] * T
     return L[..., 0], L[..., 1], L[..., 2], inside
 

@@ -15,6 +15,9 @@ from stzjax.choices import MODELS
 from stzjax.data import DataError, generate_synthetic, load_dataset, reconstructed_path, write_dataset
 from stzjax.params import STZParams
 
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_calibration")
+
 TRUTH_PARAMS = STZParams(chi0=0.07, chi1_S=0.025, chi1_P=0.011, log10_p0=30.8, epsM=3.0e7)
 
 

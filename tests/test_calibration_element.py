@@ -12,6 +12,9 @@ from stzjax.calibration import build_spec
 from stzjax.data import generate_synthetic, write_dataset
 from test_calibration import SHORT, TRUTH_PARAMS, truth_alpha
 
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_calibration_element")
+
 
 def _element_softening(params, cond, f):
     from stzjax.forward import element_observables

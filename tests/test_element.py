@@ -23,6 +23,9 @@ from stzjax import closed_form as cf
 from stzjax.results import Result, SolveError, describe_result
 from stzjax.solve import check_result, loop, steady_state
 
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_element")
+
 P = stzjax.STZParams()
 
 # (wave, p [Pa], f, alpha / w): spans f in [1e-6, 1e-4], p in [0.071, 2.263] MPa, alpha/w in [0.05, 30]

@@ -10,6 +10,9 @@ import pytest
 from stzjax import fidelity
 from stzjax.params import Condition, STZParams, fundamental_omega, reconstructed_v0
 
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_fidelity")
+
 PARAMS = STZParams()
 N = 48
 

@@ -11,6 +11,9 @@ from stzjax.data import load_dataset, reconstructed_path
 from stzjax.params import STZParams, reconstructed_alpha
 from stzjax.scenes import softening
 
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_scenes")
+
 
 @pytest.fixture(scope="module")
 def dataset():

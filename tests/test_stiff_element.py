@@ -55,6 +55,9 @@ from stzjax.params import Condition, STZParams, make_condition
 from stzjax.results import describe_result
 from stzjax.solve import steady_state
 
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_stiff_element")
+
 TWO_PI = 2.0 * math.pi
 SQRT3 = math.sqrt(3.0)
 

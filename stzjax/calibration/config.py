@@ -22,6 +22,9 @@ from ..orbit import SolverConfig
 from .priors import ALPHA_LAWS, Priors
 
 
+CHAIN_METHODS = ("parallel", "vectorized")
+
+
 @dataclass(frozen=True)
 class CalibrationConfig:
     """How to calibrate: forward model, alpha law, priors, MAP and NUTS settings, outputs.
@@ -29,6 +32,8 @@ class CalibrationConfig:
     model, element: stzjax.choices (element None: the model's default, the table for nonlinear/auto).
     alpha_law: "power" (hierarchical power law alpha(p), the default) or "free" (one alpha per pressure).
     num_warmup, num_samples, num_chains, seed, target_accept_prob, forward_mode_differentiation: NUTS.
+    chain_method: "parallel" (a chain per device, pmap), "vectorized" (vmap on one device) or None (parallel
+    when there is a device per chain and the forward model is plain array code: calibration.nuts).
     n_restarts: MAP restarts from prior draws; map_steps: Adam steps (None: 2000, or 200 for a polish);
     map_from_closed: start the MAP from the closed-form MAP and polish it (None: for direct ODE solves).
     n_curve_draws: posterior draws behind the predictive curves of the report; figures: write PNGs.
@@ -46,6 +51,7 @@ class CalibrationConfig:
     seed: int = 0
     target_accept_prob: float = 0.9
     forward_mode_differentiation: bool = False
+    chain_method: str | None = None
     n_restarts: int = 16
     map_steps: int | None = None
     map_from_closed: bool | None = None
@@ -65,6 +71,8 @@ class CalibrationConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "num_warmup" else 1):
                 raise ValueError(f"{name} must be an integer >= {0 if name == 'num_warmup' else 1}, got {v!r}")
+        if self.chain_method is not None:
+            check_choice("chain method", self.chain_method, CHAIN_METHODS)
         if not 0.0 < float(self.target_accept_prob) < 1.0:
             raise ValueError(f"target_accept_prob must be in (0, 1), got {self.target_accept_prob!r}")
         if isinstance(self.priors, dict):
@@ -104,4 +112,4 @@ class CalibrationConfig:
         return cls.from_dict(doc, where=str(path))
 
 
-__all__ = ["CalibrationConfig"]
+__all__ = ["CHAIN_METHODS", "CalibrationConfig"]

@@ -10,7 +10,14 @@ posterior directions (chi0 / epsM / chi1 combinations) have variances ~1e-7 in t
 space, and that shrinkage inflated them a hundredfold, which forced step sizes ~0.1 and ~40 leapfrog
 steps per draw (~3x slower).
 Chains are vectorized on one device; pmap ("parallel") when there are >= num_chains devices
-(not with direct element solves: pmap is known to fail with implicit diffrax solvers).
+(not with direct element solves: pmap is known to fail with implicit diffrax solvers). On a CPU, XLA makes one
+device unless asked for more: `request_host_devices`, called by the CLI, inference/calibrate.py and the tests
+before jax starts, asks for one per chain. A chain per device is traced once, without vmap's batching of the
+whole NUTS step, which was most of a NUTS run's wall time on the shipped closed-form calibration (NUTS 11.5 s
+vectorized against 2.5 s parallel, the main job 27 s against 15 s, warm compilation cache, this 2-core CPU;
+benchmarks/main_job.py). Parallel and vectorized chains are the same algorithm on the same keys; their draws
+differ by rounding amplified along the trajectories, and their posteriors agree within Monte Carlo error
+(tests/test_calibration.py).
 numpyro builds its potential function from the kernel's init_strategy even when init_params are
 given, and its default (init_to_uniform: unconstrained values in (-2, 2), i.e. log10 alpha < 2) lies
 outside the element table's domain: the strategy is the MAP's values (init_to_value), else the
@@ -19,6 +26,7 @@ prior median.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 
@@ -52,6 +60,23 @@ class NutsResult:
         return int(np.sum(self.samples.get("n_failed", np.zeros(1)) > 0))
 
 
+#: XLA's flag for the number of CPU devices (read once, when jax starts its backends).
+HOST_DEVICE_FLAG = "--xla_force_host_platform_device_count"
+
+
+def request_host_devices(n: int) -> bool:
+    """Ask XLA for n CPU devices (so that n chains can run in parallel), by XLA_FLAGS. Takes effect only before
+    jax has started its backends, and never overrides a device count already in XLA_FLAGS; returns whether the
+    request was made. The devices share the machine's cores: on one device nothing changes but the count."""
+    from jax._src import xla_bridge  # no public way to ask whether the backends have started
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if n < 2 or HOST_DEVICE_FLAG in flags or xla_bridge.backends_are_initialized():
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {HOST_DEVICE_FLAG}={int(n)}".strip()
+    return True
+
+
 def choose_chain_method(num_chains: int, vectorizable: bool) -> str:
     """'parallel' (pmap) when there is a device per chain and the forward model is plain array code;
     'vectorized' otherwise (pmap fails on implicit diffrax solvers: closure conversion)."""
@@ -83,6 +108,10 @@ def run_nuts(
     if num_chains < 1 or num_samples < 1:
         raise ValueError("num_chains and num_samples must be >= 1")
     method = chain_method or choose_chain_method(num_chains, spec.forward.vectorizable)
+    if method == "parallel" and num_chains > jax.device_count():
+        raise ValueError(f"chain_method='parallel' needs a device per chain: {num_chains} chains, "
+                         f"{jax.device_count()} device(s); on a CPU call request_host_devices({num_chains}) before "
+                         f"jax starts (or set XLA_FLAGS={HOST_DEVICE_FLAG}={num_chains}), or use 'vectorized'")
     imm = None
     if laplace_mass and dense_mass and hasattr(init, "inverse_mass_matrix"):
         imm = jnp.asarray(init.inverse_mass_matrix())
@@ -114,5 +143,5 @@ def run_nuts(
 
 
 __all__ = [
-    "EXTRA_FIELDS", "NutsResult", "choose_chain_method", "run_nuts"
+    "EXTRA_FIELDS", "HOST_DEVICE_FLAG", "NutsResult", "choose_chain_method", "request_host_devices", "run_nuts"
 ]

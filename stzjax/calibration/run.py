@@ -106,7 +106,7 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
     nuts = run_nuts(spec, init=m, num_warmup=cfg.num_warmup, num_samples=cfg.num_samples, num_chains=cfg.num_chains,
                     seed=cfg.seed, progress_bar=progress_enabled(cfg.progress),
                     target_accept_prob=cfg.target_accept_prob,
-                    forward_mode_differentiation=cfg.forward_mode_differentiation)
+                    forward_mode_differentiation=cfg.forward_mode_differentiation, chain_method=cfg.chain_method)
     timings["nuts_s"] = nuts.wall_s
     t = time.perf_counter()
     prior = prior_draws(spec, seed=cfg.seed)

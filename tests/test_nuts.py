@@ -1,0 +1,67 @@
+"""NUTS chains across CPU devices (calibration.nuts): the device request before jax starts, and parallel (pmap)
+chains sampling the same posterior as vectorized ones."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+import stzjax  # noqa: F401  (float64)
+from stzjax.calibration import build_spec, fit_map
+from stzjax.calibration.nuts import HOST_DEVICE_FLAG, request_host_devices, run_nuts
+from stzjax.calibration.priors import GLOBAL_SITES
+from stzjax.data import load_dataset, reconstructed_path
+
+PROBE = ("from stzjax.calibration.nuts import request_host_devices as r; import os, jax; "
+         "print(r(3), jax.device_count(), os.environ.get('XLA_FLAGS', ''))")
+
+
+def _probe(xla_flags=None):
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    if xla_flags is not None:
+        env["XLA_FLAGS"] = xla_flags
+    out = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    made, count, *flags = out.stdout.split(maxsplit=2)
+    return made, int(count), " ".join(flags).strip()
+
+
+def test_request_host_devices_before_jax_starts_and_never_overrides():
+    made, count, flags = _probe()
+    assert (made, count) == ("True", 3) and flags == f"{HOST_DEVICE_FLAG}=3"
+    # a device count the user already set wins
+    made, count, flags = _probe(f"{HOST_DEVICE_FLAG}=2")
+    assert (made, count) == ("False", 2) and flags == f"{HOST_DEVICE_FLAG}=2"
+    # other flags are kept
+    made, count, flags = _probe("--xla_cpu_enable_fast_math=false")
+    assert (made, count) == ("True", 3) and flags == f"--xla_cpu_enable_fast_math=false {HOST_DEVICE_FLAG}=3"
+    # in this process jax has started: no request, XLA_FLAGS untouched
+    jax.numpy.ones(1).block_until_ready()
+    before = os.environ.get("XLA_FLAGS")
+    assert request_host_devices(8) is False and os.environ.get("XLA_FLAGS") == before
+
+
+@pytest.mark.skipif(jax.device_count() < 2, reason="needs >= 2 devices (tests/conftest.py asks for 4 CPU devices)")
+def test_parallel_and_vectorized_chains_sample_the_same_posterior():
+    """The shipped closed-form calibration, 2 chains x (300 + 300) each way: every global parameter's posterior
+    mean agrees within 4 combined Monte Carlo standard errors (the draws themselves differ: rounding is amplified
+    along NUTS trajectories), and the sds within 15 %."""
+    from numpyro.diagnostics import effective_sample_size
+
+    spec = build_spec(load_dataset(reconstructed_path()), "closed", alpha_law="power")
+    m = fit_map(spec, n_restarts=4, seed=0)
+    runs = {method: run_nuts(spec, init=m, num_warmup=300, num_samples=300, num_chains=2, seed=1,
+                             chain_method=method) for method in ("parallel", "vectorized")}
+    assert runs["parallel"].chain_method == "parallel" and runs["vectorized"].chain_method == "vectorized"
+    for r in runs.values():
+        assert r.n_divergent == 0
+    for k in GLOBAL_SITES:
+        a, b = (runs[method].samples[k] for method in ("parallel", "vectorized"))
+        mcse = [np.std(x) / np.sqrt(float(effective_sample_size(x))) for x in (a, b)]
+        assert abs(a.mean() - b.mean()) <= 4.0 * np.hypot(*mcse), (k, a.mean(), b.mean(), mcse)
+        assert np.std(a) == pytest.approx(np.std(b), rel=0.15), k
