@@ -36,7 +36,10 @@ def sampling_throughput(r) -> dict:
     state twice, for N (the run's draws per chain) and for 2N draws. Each continuation is its own numpyro run
     and pays the same fixed cost (tracing the sampler, loading it from the compilation cache), so the time per
     draw is (t_2N - t_N) / N, and compile_s = t_N - N x that. ESS (bulk and tail, arviz, minimum over the
-    summary's variables) is that of the 2N-draw continuation; ess_*_per_s = ESS / (2N x time per draw)."""
+    summary's variables) is that of the 2N-draw continuation; ess_*_per_s = ESS / (2N x time per draw).
+    The pair is run twice and the second pair is timed: each continuation length is its own program, and the
+    first pair compiles them (with parallel chains a 2N continuation of the closed form samples in well under a
+    second, less than the spread of two first-time compiles)."""
     import arviz as az
     import jax
     import numpy as np
@@ -47,13 +50,14 @@ def sampling_throughput(r) -> dict:
     mcmc, spec = r.nuts.mcmc, r.spec
     n = int(mcmc.num_samples)
     times = []
-    for k in (n, 2 * n):
+    for k in (n, 2 * n, n, 2 * n):
         mcmc.num_samples = k
         mcmc.post_warmup_state = mcmc.last_state
         t = time.perf_counter()
         mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS, **spec.observed)
         jax.block_until_ready(mcmc.get_samples())
         times.append(time.perf_counter() - t)
+    first_pair, times = times[:2], times[2:]
     mcmc.num_samples = n
     per_draw = max(times[1] - times[0], 1e-9) / n
     sampling_s = 2 * n * per_draw
@@ -65,7 +69,8 @@ def sampling_throughput(r) -> dict:
     min_tail = min(float(np.min(tail[v].values)) for v in names)
     n_div = int(np.sum(np.asarray(mcmc.get_extra_fields()["diverging"])))
     draws = 2 * n * int(mcmc.num_chains)
-    return {"continuation_s": {"N": times[0], "2N": times[1]}, "draws_per_chain": [n, 2 * n],
+    return {"continuation_s": {"N": times[0], "2N": times[1]},
+            "first_continuation_s": {"N": first_pair[0], "2N": first_pair[1]}, "draws_per_chain": [n, 2 * n],
             "sampling_s": sampling_s, "compile_s": max(times[0] - n * per_draw, 0.0), "draws": draws,
             "min_ess_bulk": min_bulk, "min_ess_tail": min_tail, "n_divergent": n_div,
             "ess_bulk_per_s": min_bulk / sampling_s, "ess_tail_per_s": min_tail / sampling_s,
