@@ -13,9 +13,9 @@ Chains are vectorized on one device; pmap ("parallel") when there are >= num_cha
 (not with direct element solves: pmap is known to fail with implicit diffrax solvers). On a CPU, XLA makes one
 device unless asked for more: `request_host_devices`, called by the CLI, inference/calibrate.py and the tests
 before jax starts, asks for one per chain. A chain per device is traced once, without vmap's batching of the
-whole NUTS step, which was most of a NUTS run's wall time on the shipped closed-form calibration (NUTS 11.5 s
-vectorized against 2.5 s parallel, the main job 27 s against 15 s, warm compilation cache, this 2-core CPU;
-benchmarks/main_job.py). Parallel and vectorized chains are the same algorithm on the same keys; their draws
+whole NUTS step, which was most of a NUTS run's wall time on the shipped closed-form calibration (NUTS with
+compilation 3.1 s parallel against 11.5 s vectorized, side by side, warm compilation cache, this 2-core CPU:
+benchmarks/results/calibration.json). Parallel and vectorized chains are the same algorithm on the same keys; their draws
 differ by rounding amplified along the trajectories, and their posteriors agree within Monte Carlo error
 (tests/test_calibration.py).
 numpyro builds its potential function from the kernel's init_strategy even when init_params are
