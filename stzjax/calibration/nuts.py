@@ -17,7 +17,7 @@ whole NUTS step, which was most of a NUTS run's wall time on the shipped closed-
 compilation 3.1 s parallel against 11.5 s vectorized, side by side, warm compilation cache, this 2-core CPU:
 benchmarks/results/calibration.json). Parallel and vectorized chains are the same algorithm on the same keys; their draws
 differ by rounding amplified along the trajectories, and their posteriors agree within Monte Carlo error
-(tests/test_calibration.py).
+(tests/test_nuts.py).
 numpyro builds its potential function from the kernel's init_strategy even when init_params are
 given, and its default (init_to_uniform: unconstrained values in (-2, 2), i.e. log10 alpha < 2) lies
 outside the element table's domain: the strategy is the MAP's values (init_to_value), else the
