@@ -204,8 +204,9 @@ def test_auto_mask_nontrivial_and_forward_matches_parts(auto_spec):
 
 
 # ---- Does the model fit? (calibration.checks, calibration.compare) ------------------------------------------
-#: Short chains: the fit checks and LOO need a posterior, not a converged tail (the recovery tests check that).
-SHORT = dict(num_warmup=200, num_samples=200, num_chains=2, seed=0, alpha_law="power", n_restarts=8,
+#: Short chains: the fit checks and LOO need a posterior, not a converged tail (the recovery tests check that);
+#: 500 Adam steps for the MAP that starts NUTS (its warmup adapts from there; the default 2000 is the recovery's).
+SHORT = dict(num_warmup=200, num_samples=200, num_chains=2, seed=0, alpha_law="power", n_restarts=8, map_steps=500,
              n_curve_draws=20, figures=False, verbose=False)
 
 

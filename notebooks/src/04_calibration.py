@@ -48,7 +48,7 @@ from stzjax.calibration import build_spec, fit_map, run_calibration
 from stzjax.params import reconstructed_alpha
 
 warnings.filterwarnings("ignore", category=FutureWarning)
-settings = (dict(num_warmup=60, num_samples=60, num_chains=2, n_restarts=2, n_curve_draws=30) if FAST
+settings = (dict(num_warmup=60, num_samples=60, num_chains=2, n_restarts=2, map_steps=300, n_curve_draws=30) if FAST
             else dict(num_warmup=1000, num_samples=1000, num_chains=4, n_restarts=32, n_curve_draws=200))
 out_dir = Path(tempfile.mkdtemp(prefix="stzjax_calibration_"))
 print(settings)
