@@ -206,10 +206,22 @@ def _radau_reference(wave, p, f, ratio):
         return [alpha * h * (1.0 - y[0] * s / s0), dg, dg * np.cos(w * t), dg * np.sin(w * t)]
 
     T = 2 * math.pi / w
-    n = max(4, math.ceil(30.0 / (2 * math.pi * ratio)))
-    tr = solve_ivp(lambda t, y: [dm(t, y)], (0.0, n * T), [0.0], method="Radau", rtol=1e-10, atol=1e-14,
-                   jac=jac)
-    last = solve_ivp(full, (n * T, (n + 1) * T), [tr.y[0, -1], 0.0, 0.0, 0.0], method="Radau", rtol=1e-10,
+    # The transient from m = 0, in blocks of 8 periods, until the period map has converged: with the last two
+    # changes of m(kT) d1, d2 and their ratio rho, what is left of the transient is ~ d2 rho / (1 - rho); stop
+    # below 1e-13. At most the linear decay's bound exp(-30) (m relaxes at least at rate alpha).
+    n_max = max(4, math.ceil(30.0 / (2 * math.pi * ratio)))
+    m_k, n = 0.0, 0
+    while n < n_max:
+        ts = T * np.arange(n + 1, min(n + 8, n_max) + 1)
+        tr = solve_ivp(lambda t, y: [dm(t, y)], (n * T, ts[-1]), [m_k], method="Radau", rtol=1e-10, atol=1e-14,
+                       jac=jac, t_eval=ts)
+        ms = np.concatenate([[m_k], tr.y[0]])
+        m_k, n = float(ms[-1]), n + ts.size
+        d = np.abs(np.diff(ms))
+        rho = d[-1] / d[-2] if ms.size > 2 and d[-2] > 0 else 1.0
+        if rho < 1.0 and d[-1] * rho / (1.0 - rho) < 1e-13:
+            break
+    last = solve_ivp(full, (n * T, (n + 1) * T), [m_k, 0.0, 0.0, 0.0], method="Radau", rtol=1e-10,
                      atol=1e-14, dense_output=True)
     qc = last.y[2, -1]
     ts = np.linspace(n * T, (n + 1) * T, 2001)
