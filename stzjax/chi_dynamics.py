@@ -46,7 +46,7 @@ from .fidelity import needs_nonlinear
 from .orbit import SolverConfig, result_from_diffrax
 from .params import Condition, STZParams
 from .results import Result, check_result_codes, first_failure
-from .solve import choose_config, steady_state
+from .solve import choose_config, is_concrete, steady_state
 
 #: Default rate: tau_chi = 1e3 s at f_ref = 1e-5 (the paper's f_crit). The paper gives no number; with it the
 #: relaxation time spans ~30 s (f = 3e-5) .. ~5e4 s (f = 2e-6) on the reconstruction's S condition at 0.141 MPa.
@@ -247,10 +247,6 @@ def with_chi(params: STZParams, chi) -> STZParams:
     return eqx.tree_at(lambda p: (p.chi0, p.chi1_S, p.chi1_P), params, (jnp.asarray(chi, dtype=float), z, z))
 
 
-def _concrete(tree) -> bool:
-    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
-
-
 def chi_bounds(params: STZParams, cond: Condition, drive: Drive, chi_init) -> tuple[Array, Array]:
     """[lo, hi] that chi cannot leave: the hull of chi_init, chi0 and the levels' chi_ss (each level moves chi
     monotonically toward its chi_ss, the recovery toward chi0)."""
@@ -279,7 +275,7 @@ def element_factors(params: STZParams, cond: Condition, drive: Drive, model: str
     chi_init = cf.chi(params, cond, 0.0) if chi_init is None else jnp.asarray(chi_init, dtype=float)
     if config is None:
         config = SolverConfig()
-        if _concrete((params, cond, drive, chi_init)):
+        if is_concrete((params, cond, drive, chi_init)):
             lo, _ = chi_bounds(params, cond, drive, chi_init)
             config = choose_config(with_chi(params, lo), cond, jnp.max(drive.levels), config)
     tol = AUTO_TOL if tol is None else tol
@@ -417,7 +413,7 @@ def bucketed(drive: Drive, t_save) -> tuple[Drive, Array]:
 
 
 def _check_times(drive: Drive, t_save) -> None:
-    if not _concrete((drive, t_save)):
+    if not is_concrete((drive, t_save)):
         return
     t, ts = np.asarray(drive.times), np.asarray(t_save)
     if ts.ndim != 1 or ts.size == 0:

@@ -130,14 +130,15 @@ def default_solver(regime: str = "nonstiff", rtol: float | None = None):
     return dfx.Kvaerno5(root_finder=optx.Chord(rtol=10.0 * rtol, atol=0.1 * rtol))
 
 
-def _is_concrete(tree) -> bool:
+def is_concrete(tree) -> bool:
+    """True when no leaf of tree is a jax tracer (the inputs are values: solver choices can look at them)."""
     return not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
 
 
 def choose_regime(params: STZParams, cond: Condition, f, threshold: float = STIFF_THRESHOLD) -> str:
     """"stiff" if the largest element.stiffness_ratio over the (batched) inputs exceeds threshold,
     else "nonstiff". Needs concrete (not traced) inputs: call it outside jit / vmap."""
-    if not _is_concrete((params, cond, f)):
+    if not is_concrete((params, cond, f)):
         raise TypeError("choose_regime needs concrete inputs (it inspects the values); call it outside "
                         "jax.jit / jax.vmap and pass the solver it implies to steady_state")
     r = np.asarray(_stiffness(params, cond, jnp.asarray(f, dtype=float)))
@@ -368,7 +369,7 @@ def steady_state(params: STZParams, cond: Condition, f, *, model: str = "nonline
     """
     _check_float64(params, cond, f)
     config = _config_of(config, options)
-    if _is_concrete((params, cond, f)):
+    if is_concrete((params, cond, f)):
         config = choose_config(params, cond, f, config)
     return _compiled(_steady_state_impl, model, drive, config, form)(params, cond, f)
 
@@ -419,7 +420,7 @@ def steady_state_batch(params: STZParams, cond: Condition, f, *, model: str = "n
     flat = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype=float), shape).reshape(-1)  # noqa: E731
     cond_flat, f_flat = jax.tree.map(flat, cond), flat(f)
     n = f_flat.shape[0]
-    if not _is_concrete((params, cond, f)):
+    if not is_concrete((params, cond, f)):
         ss = _compiled(_batch_impl, model, drive, config, form, n)(params, cond_flat, f_flat)
         return jax.tree.map(lambda x: x.reshape(shape), ss)
     if config.solver is None and config.controller is None:
@@ -520,7 +521,7 @@ def _loop_jit(params, cond, f, *, model, drive, n, config):
 
 __all__ = [
     "STIFF_THRESHOLD", "SolverConfig", "SteadyState", "check_result", "choose_config", "choose_regime",
-    "choose_solver", "default_controller", "regime_config", "default_solver", "default_transient_periods", "loop", "regime_of",
+    "choose_solver", "default_controller", "regime_config", "default_solver", "default_transient_periods", "is_concrete", "loop", "regime_of",
     "resolve_config", "resolve_form", "rhs_per_step", "steady_state", "steady_state_batch",
 ]
 
