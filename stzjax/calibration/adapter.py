@@ -1,5 +1,6 @@
 """The calibration's view of the forward model: site values -> STZParams, and (softening, compaction, ok)
-at the observed points through stzjax.forward (one batched call; points grouped by condition row).
+at the observed points through stzjax.forward (one batched call; points grouped by condition row), and the
+compaction time series through stzjax.chi_dynamics (`series_predictions`).
 
 `auto_mask` is the calibration's use of the fidelity rule: softening points test the softening bound,
 compaction points the compaction bound, each against noise sd / 3 (AUTO_TOL_FRACTION).
@@ -7,9 +8,11 @@ compaction points the compaction bound, each against noise sd / 3 (AUTO_TOL_FRAC
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..chi_dynamics import ChiLaw, series_dV_rel
 from ..forward import Forward
 from ..forward import auto_mask as auto_mask_of
 from ..params import STZParams, take_rows
@@ -33,6 +36,17 @@ def point_predictions(forward: Forward, params: STZParams, cond, f, group=None):
     obs = forward(params, cond, jnp.asarray(f), group=group)
     ok = obs.ok
     return jnp.where(ok, obs.softening, 0.0), jnp.where(ok, obs.compaction, 0.0), ok
+
+
+def series_predictions(params: STZParams, cond, law: ChiLaw, data: CalibrationData):
+    """(dV_rel, ok) at the compaction time-series rows, each (n_series,), in data order: the closed-form averaged
+    chi law solved exactly per level (stzjax.chi_dynamics.series_dV_rel), vmapped over the conditions with a
+    series; cond: the batched Condition of every condition row. ok False: the law's root was not found (a
+    rejected proposal, as a failed solve)."""
+    rows = take_rows(cond, data.series_rows)
+    dv, ok = jax.vmap(lambda c, plan: series_dV_rel(params, c, law, plan))(rows, data.series_plan)
+    take = jnp.asarray(data.series_take)
+    return dv.reshape(-1)[take], ok.reshape(-1)[take]
 
 
 def auto_tolerances(data: CalibrationData, sigma_soft=None, sigma_comp=None) -> np.ndarray:
@@ -63,4 +77,5 @@ def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure, tol=
     return np.where(is_soft, m_soft, m_comp).astype(bool)
 
 
-__all__ = ["AUTO_TOL_FRACTION", "auto_mask", "auto_tolerances", "point_predictions", "stz_params_from"]
+__all__ = ["AUTO_TOL_FRACTION", "auto_mask", "auto_tolerances", "point_predictions", "series_predictions",
+           "stz_params_from"]

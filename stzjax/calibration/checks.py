@@ -47,7 +47,17 @@ VERDICT_RULE = (f"a curve (family, wave, pressure) fails when its posterior pred
                 f"lie beyond {OUTLIER_SD:g} noise sd of the posterior-mean prediction; the data fail when any curve "
                 f"fails or the overall p-value is below {OVERALL_ALPHA}")
 
-FAMILIES = (("soft", "softening", "y_soft"), ("comp", "compaction", "y_comp"))
+FAMILIES = (("soft", "softening", "y_soft"), ("comp", "compaction", "y_comp"),
+            ("series", "compaction_time", "y_series"))
+
+
+def family_points(d, family: str) -> tuple[np.ndarray, np.ndarray]:
+    """(condition row, f_hat) of every point of a family ("soft", "comp", "series"), in data order."""
+    if family == "soft":
+        return d.soft_cond_idx, d.f[: d.n_soft]
+    if family == "comp":
+        return d.comp_cond_idx, d.f[d.n_soft:]
+    return d.series_cond_idx, d.series_f
 
 
 @dataclass
@@ -94,8 +104,9 @@ class FitCheck:
                       "residuals": self.residuals, "points": self.points})
 
 
-def point_name(family: str, wave: str, p_mpa: float, f_hat: float) -> str:
-    return f"{family} {wave} {p_mpa:.4g} MPa f_hat={f_hat:.3g}"
+def point_name(family: str, wave: str, p_mpa: float, f_hat: float, t_s: float | None = None) -> str:
+    at = "" if t_s is None else f" t={t_s:.4g} s"
+    return f"{family} {wave} {p_mpa:.4g} MPa{at} f_hat={f_hat:.3g}"
 
 
 def judge(curves: list, overall_p: float, curve_alpha: float | None = None) -> list:
@@ -165,8 +176,9 @@ def loo_summary(idata, names: list) -> dict | None:
 
 def closed_form_validity(spec: ModelSpec, samples: dict, n_draws: int = VALIDITY_DRAWS, seed: int = 0) -> dict:
     """Where the model evaluates the closed form (closed and linear, which equals it in steady state: everywhere;
-    auto: outside its mask), the points whose
-    closed-form error bound exceeds noise sd / 3 in at least VALIDITY_SHARE of n_draws posterior draws."""
+    auto: outside its mask; the compaction time series: always, with the steady compaction bound at the drive in
+    force), the points whose closed-form error bound exceeds noise sd / 3 in at least VALIDITY_SHARE of n_draws
+    posterior draws."""
     d = spec.data
     fw = spec.forward
     if fw.model == "nonlinear":
@@ -175,30 +187,36 @@ def closed_form_validity(spec: ModelSpec, samples: dict, n_draws: int = VALIDITY
         closed_at = ~np.asarray(fw.use_nonlinear, bool)
     else:
         closed_at = np.ones(d.f.shape[0], bool)
+    closed_at = np.concatenate([closed_at, np.ones(d.n_series, bool)])
+    cond_idx = np.concatenate([d.cond_idx, d.series_cond_idx])
+    f_all = np.concatenate([d.f, d.series_f])
     flat = {k: _flat(v) for k, v in samples.items() if k in ("chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM",
-                                                              "log10_alpha", "sigma_soft", "sigma_comp")}
+                                                              "log10_alpha", "sigma_soft", "sigma_comp",
+                                                              "sigma_series")}
     n_tot = flat["chi0"].shape[0]
     pick = np.sort(np.random.default_rng(seed).choice(n_tot, size=min(n_draws, n_tot), replace=False))
     draws = {k: jnp.asarray(v[pick]) for k, v in flat.items()}
-    is_soft = np.arange(d.f.shape[0]) < d.n_soft
+    is_soft = np.arange(f_all.shape[0]) < d.n_soft
+    is_series = np.arange(f_all.shape[0]) >= d.f.shape[0]
 
     @jax.jit
     def bounds(v):
-        cond = take_rows(d.conditions(10.0 ** v["log10_alpha"]), d.cond_idx)
-        b = error_bounds(stz_params_from(v), cond, jnp.asarray(d.f))
+        cond = take_rows(d.conditions(10.0 ** v["log10_alpha"]), cond_idx)
+        b = error_bounds(stz_params_from(v), cond, jnp.asarray(f_all))
         return jnp.where(jnp.asarray(is_soft), b["softening"], b["compaction"])
 
     bound = np.asarray(jax.vmap(bounds)(draws))  # (draws, n)
     sd = np.concatenate([_point_sd(d.sigma_soft, flat.get("sigma_soft"), pick),
-                         _point_sd(d.sigma_comp, flat.get("sigma_comp"), pick)], axis=-1)
+                         _point_sd(d.sigma_comp, flat.get("sigma_comp"), pick),
+                         _point_sd(d.sigma_series, flat.get("sigma_series"), pick)], axis=-1)
     share = np.mean(bound > AUTO_TOL_FRACTION * sd, axis=0)
     flagged = np.nonzero(closed_at & (share >= VALIDITY_SHARE))[0]
     out = []
     for i in flagged:
-        fam = "softening" if is_soft[i] else "compaction"
-        ci = d.cond_idx[i]
+        fam = "softening" if is_soft[i] else "compaction_time" if is_series[i] else "compaction"
+        ci = cond_idx[i]
         out.append({"family": fam, "wave": str(d.cond_wave[ci]), "p_MPa": float(d.cond_p[ci] / 1e6),
-                    "f_hat": float(d.f[i]), "share": float(share[i]),
+                    "f_hat": float(f_all[i]), "share": float(share[i]),
                     "median_bound_over_sd": float(np.median(bound[:, i] / sd[:, i]))})
     return {"n_draws": int(len(pick)), "share": VALIDITY_SHARE, "tol_fraction": AUTO_TOL_FRACTION,
             "n_closed_points": int(closed_at.sum()), "n_flagged": len(out), "flagged": out}
@@ -225,13 +243,15 @@ def fit_checks(spec: ModelSpec, idata, samples: dict, predictions: dict) -> FitC
         mu = _flat(predictions[f"mu_{fam}"])
         sd = _flat(point_sigma(spec, samples, fam))
         y_rep = _flat(idata.posterior_predictive[var])
-        cidx = d.soft_cond_idx if fam == "soft" else d.comp_cond_idx
-        f = d.f[: d.n_soft] if fam == "soft" else d.f[d.n_soft:]
+        cidx, f = family_points(d, fam)
         wave, p_mpa = d.cond_wave[cidx].astype(str), d.cond_p[cidx] / 1e6
         z = (y - mu.mean(0)) / sd.mean(0)
         residuals[label] = z
         points[label] = {"wave": wave, "p_MPa": p_mpa, "f_hat": f}
-        names += [point_name(label, w, p, fi) for w, p, fi in zip(wave, p_mpa, f)]
+        t = d.series_t if fam == "series" else [None] * len(f)
+        if fam == "series":
+            points[label]["t_s"] = d.series_t
+        names += [point_name(label, w, p, fi, ti) for w, p, fi, ti in zip(wave, p_mpa, f, t)]
         t_obs_all = t_obs_all + np.sum(((y - mu) / sd) ** 2, axis=-1)
         t_rep_all = t_rep_all + np.sum(((y_rep - mu) / sd) ** 2, axis=-1)
         for row in np.unique(cidx):
@@ -250,6 +270,6 @@ def fit_checks(spec: ModelSpec, idata, samples: dict, predictions: dict) -> FitC
                     loo=loo_summary(idata, names), validity=validity, failures=failures, curve_alpha=curve_alpha)
 
 
-__all__ = ["FAMILIES", "FitCheck", "OUTLIER_COUNT", "OUTLIER_SD", "OVERALL_ALPHA", "PARETO_K_BAD", "PPC_ALPHA",
+__all__ = ["FAMILIES", "FitCheck", "family_points", "OUTLIER_COUNT", "OUTLIER_SD", "OVERALL_ALPHA", "PARETO_K_BAD", "PPC_ALPHA",
            "VALIDITY_DRAWS", "VALIDITY_SHARE", "VERDICT_RULE", "closed_form_validity", "fit_checks", "judge",
            "loo_summary", "point_name", "pointwise_inference_data", "ppc_pvalue"]

@@ -67,7 +67,7 @@ class MAPResult:
                  f"{self.wall_s:.1f} s"]
         for k in GLOBAL_SITES:
             lines.append(f"  {k:>12s} = {float(self.values[k]):.6g}")
-        for k in ("sigma_soft", "sigma_comp", "log10_alpha_ref", "alpha_n"):
+        for k in ("sigma_soft", "sigma_comp", "log10_alpha_ref", "alpha_n", "log10_tau_chi", "sigma_series"):
             if k in self.values:
                 lines.append(f"  {k:>12s} = {float(self.values[k]):.6g}")
         for p, a in zip(self.spec.data.pressures, np.atleast_1d(self.values["log10_alpha"])):
@@ -89,6 +89,10 @@ def paper_start(spec: ModelSpec) -> dict:
         d["sigma_soft"] = 0.5 * spec.priors.sigma_soft_scale
     if spec.fit_sigma_comp:
         d["sigma_comp"] = 0.5 * spec.priors.sigma_comp_scale
+    if spec.data.n_series:
+        d["log10_tau_chi"] = spec.priors.log10_tau_chi_loc
+    if spec.fit_sigma_series:
+        d["sigma_series"] = 0.5 * spec.priors.sigma_series_scale
     return d
 
 

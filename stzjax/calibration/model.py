@@ -6,6 +6,7 @@ The model is composed of short functions, one per block (numpyro-examples style)
     alpha_per_pressure -> log10 alpha at every pressure ("free" or hierarchical "power" law)
     forward model      -> (softening, compaction, ok) at every observed point, one batched call
     softening_likelihood / compaction_likelihood -> one Normal per observed point
+    chi_law            -> with a compaction time series: its rate log10_tau_chi, and series_likelihood
 
 Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Priors`):
 
@@ -42,6 +43,12 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
   bounded-below-only alpha at the lowest pressure (alpha/w ~ 5.5) still had a sharp lower data wall and gave
   1-4 divergences per 4000 draws; tau = 0.02 ties it to the law and gave none. Set alpha_scatter larger for a
   looser law (expect some divergences), or use "free".
+* log10(tau_chi / s) ~ Normal(3, 1.5), only with a compaction time series (compaction_time.csv): chi's linear
+  relaxation time at the reference drive f_ref = 1e-5 (stzjax.chi_dynamics.ChiLaw, MODEL.md section 8), one
+  for every condition; sampled in log space (it spans decades). The paper gives no number; Fig. 1(d)'s
+  relaxation runs over ~1e2..1e4 s, and the prior's 95 % range 1 s .. 1e6 s covers any plausible lab rate.
+  The series is always predicted by the closed-form averaged law, solved exactly per drive level
+  (chi_dynamics.relaxed_chi), whatever the forward model of the steady curves.
 * noise: the file's sigma where given; otherwise one sd per observable family,
   sigma_soft ~ HalfNormal(0.01) (a resonance-frequency resolution of ~0.1-0.5 % in modulus),
   sigma_comp ~ HalfNormal(1e-5) (sub-micrometre height resolution over an 18.5 mm pack).
@@ -65,8 +72,9 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
+from ..chi_dynamics import ChiLaw
 from ..params import STZParams
-from .adapter import point_predictions, stz_params_from
+from .adapter import point_predictions, series_predictions, stz_params_from
 from .points import CalibrationData
 from .priors import Priors
 
@@ -117,13 +125,28 @@ def compaction_likelihood(mu, sigma, y):
         numpyro.sample("y_comp", dist.Normal(mu, sigma), obs=y)
 
 
-def stz_model(spec, y_soft=None, y_comp=None):
-    """Joint model of all softening curves (every pressure, S and P) and the compaction curves."""
+def series_likelihood(mu, sigma, y):
+    with numpyro.plate("series_point", mu.shape[0]):
+        numpyro.sample("y_series", dist.Normal(mu, sigma), obs=y)
+
+
+def chi_law(priors: Priors) -> ChiLaw:
+    """The chi law's rate, tau_chi at f_ref (s), sampled in log space (the other law settings: defaults)."""
+    return ChiLaw(log10_tau_chi=numpyro.sample("log10_tau_chi",
+                                               dist.Normal(priors.log10_tau_chi_loc, priors.log10_tau_chi_scale)))
+
+
+def stz_model(spec, y_soft=None, y_comp=None, y_series=None):
+    """Joint model of all softening curves (every pressure, S and P), the compaction curves and the compaction
+    time series."""
     data, priors = spec.data, spec.priors
     params = global_parameters(priors)
     log10_alpha = alpha_per_pressure(priors, data, spec.alpha_law)
     cond = data.conditions(10.0 ** log10_alpha)
     soft, comp, ok = point_predictions(spec.forward, params, cond, data.f, group=data.cond_idx)
+    if data.n_series:
+        series, ok_series = series_predictions(params, cond, chi_law(priors), data)
+        ok = jnp.concatenate([ok, ok_series])
     n_failed = numpyro.deterministic("n_failed", jnp.sum(~ok))
     # A failed solve is a rejected proposal, not a data point.
     numpyro.factor("solver_failure", jnp.where(n_failed > 0, -jnp.inf, 0.0))
@@ -131,7 +154,10 @@ def stz_model(spec, y_soft=None, y_comp=None):
     softening_likelihood(soft[:ns], noise_sd("sigma_soft", data.sigma_soft, priors.sigma_soft_scale), y_soft)
     if data.n_comp:
         compaction_likelihood(comp[ns:], noise_sd("sigma_comp", data.sigma_comp, priors.sigma_comp_scale), y_comp)
+    if data.n_series:
+        series_likelihood(jnp.where(ok_series, series, 0.0),
+                          noise_sd("sigma_series", data.sigma_series, priors.sigma_series_scale), y_series)
 
 
-__all__ = ["ALPHA_LAG_FLOOR", "alpha_per_pressure", "compaction_likelihood", "global_parameters", "noise_sd",
-           "softening_likelihood", "stz_model"]
+__all__ = ["ALPHA_LAG_FLOOR", "alpha_per_pressure", "chi_law", "compaction_likelihood", "global_parameters",
+           "noise_sd", "series_likelihood", "softening_likelihood", "stz_model"]

@@ -1,4 +1,5 @@
-"""A Dataset flattened into the static arrays the calibration needs (softening points first, then compaction)."""
+"""A Dataset flattened into the static arrays the calibration needs (softening points first, then compaction;
+the compaction time series apart, as per-condition plans of stzjax.chi_dynamics)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..chi_dynamics import SeriesPlan, series_plan, stack_plans
 
 
 @dataclass(frozen=True, eq=False)
@@ -29,6 +32,15 @@ class CalibrationData:
     y_comp: np.ndarray
     sigma_soft: np.ndarray  # NaN where the file gives none
     sigma_comp: np.ndarray
+    # compaction time series (empty without compaction_time.csv): m conditions with a series, n_series rows
+    series_rows: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))  # (m,) condition rows
+    series_plan: SeriesPlan | None = None  # stacked (m, ...) plans of stzjax.chi_dynamics
+    series_take: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))  # (n_series,) into (m*n_obs)
+    series_cond_idx: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))  # (n_series,)
+    series_t: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))  # (n_series,) s
+    series_f: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))  # (n_series,) drive in force
+    y_series: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))  # (n_series,) dV_rel
+    sigma_series: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))  # NaN where none
 
     @property
     def n_pressures(self) -> int:
@@ -37,6 +49,10 @@ class CalibrationData:
     @property
     def n_comp(self) -> int:
         return len(self.y_comp)
+
+    @property
+    def n_series(self) -> int:
+        return len(self.y_series)
 
     @property
     def soft_cond_idx(self) -> np.ndarray:
@@ -69,6 +85,19 @@ class CalibrationData:
         """A view whose points are (cond_idx, f), the first n_soft of them softening (e.g. a dense f grid)."""
         return dataclasses.replace(self, cond_idx=np.asarray(cond_idx), f=np.asarray(f), n_soft=int(n_soft))
 
+    def with_series(self, rows, times, levels) -> "CalibrationData":
+        """A view whose time series are (times[j] (s), levels[j]) at condition rows[j] (e.g. a dense time grid for
+        the predictive curves); observed values and sigmas are NaN."""
+        t = [np.asarray(x, float) for x in times]
+        f = [np.asarray(x, float) for x in levels]
+        n_max = max(len(x) for x in t)
+        take = np.concatenate([j * n_max + np.arange(len(x)) for j, x in enumerate(t)])
+        nan = np.full(len(take), np.nan)
+        return dataclasses.replace(
+            self, series_rows=np.asarray(rows, int), series_plan=stack_plans([series_plan(a, b) for a, b in zip(t, f)]),
+            series_take=take, series_cond_idx=np.concatenate([np.full(len(x), r) for r, x in zip(rows, t)]),
+            series_t=np.concatenate(t), series_f=np.concatenate(f), y_series=nan, sigma_series=nan)
+
     def conditions(self, alpha_per_pressure):
         """Batched Condition (k,) for traced alpha (1/s) per pressure."""
         return self.dataset.make_conditions(alpha_per_pressure)
@@ -84,6 +113,7 @@ class CalibrationData:
         comp_f = np.asarray(comp.f_hat, float) if n_comp else np.zeros(0)
         comp_y = np.asarray(comp.value, float) if n_comp else np.zeros(0)
         comp_s = np.asarray(comp.sigma, float) if n_comp else np.zeros(0)
+        series = _series_fields(ds)
         return cls(
             dataset=ds,
             pressures=np.asarray(ds.pressures, float),
@@ -98,7 +128,27 @@ class CalibrationData:
             y_comp=comp_y,
             sigma_soft=np.asarray(soft.sigma, float),
             sigma_comp=comp_s,
+            **series,
         )
+
+
+def _series_fields(ds) -> dict:
+    """The series fields of CalibrationData from ds.compaction_time (none: the empty defaults)."""
+    ts = getattr(ds, "compaction_time", None)
+    if ts is None or len(ts) == 0:
+        return {}
+    rows = np.unique(np.asarray(ts.cond_idx, int))
+    plans, take, n_obs = [], [], 0
+    per = [ts.of_condition(r) for r in rows]
+    n_max = max(len(t) for t, *_ in per)
+    for j, (t, f, *_rest) in enumerate(per):
+        plans.append(series_plan(t, f))
+        take.append(j * n_max + np.arange(len(t)))
+        n_obs += len(t)
+    return {"series_rows": rows, "series_plan": stack_plans(plans), "series_take": np.concatenate(take),
+            "series_cond_idx": np.asarray(ts.cond_idx, int), "series_t": np.asarray(ts.t_s, float),
+            "series_f": np.asarray(ts.f_hat, float), "y_series": np.asarray(ts.value, float),
+            "sigma_series": np.asarray(ts.sigma, float)}
 
 
 __all__ = ["CalibrationData"]

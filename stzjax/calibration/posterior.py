@@ -16,7 +16,7 @@ from .adapter import AUTO_TOL_FRACTION, auto_mask, stz_params_from
 from .fit import MAPResult
 from .nuts import NutsResult
 from .priors import GLOBAL_SITES
-from .spec import ModelSpec, parameter_sites, predict_points
+from .spec import ModelSpec, parameter_sites, predict_points, predict_series
 
 
 def sampled_names(spec: ModelSpec) -> list[str]:
@@ -29,6 +29,10 @@ def sampled_names(spec: ModelSpec) -> list[str]:
         names.append("sigma_soft")
     if spec.fit_sigma_comp:
         names.append("sigma_comp")
+    if spec.data.n_series:
+        names.append("log10_tau_chi")
+    if spec.fit_sigma_series:
+        names.append("sigma_series")
     return names
 
 
@@ -37,14 +41,15 @@ def prior_draws(spec: ModelSpec, num_samples: int = 4000, seed: int = 0) -> dict
     change the prior, and it is never solved here)."""
     closed = spec.closed()
     pred = Predictive(closed.model, num_samples=num_samples, return_sites=parameter_sites(closed))
-    d = jax.jit(lambda k: pred(k, y_soft=None, y_comp=None))(jax.random.PRNGKey(seed + 7))
+    d = jax.jit(lambda k: pred(k, y_soft=None, y_comp=None, y_series=None))(jax.random.PRNGKey(seed + 7))
     return {k: np.asarray(v) for k, v in d.items()}
 
 
 def posterior_predictions(spec: ModelSpec, samples: dict) -> dict:
     """Mean predictions at the observed points for every posterior draw, computed once after sampling
     (one jitted vmap for the closed form, lax.map for the ODE models) instead of as deterministic sites
-    inside the sampled model: {'mu_soft': (chains, draws, n_soft), 'mu_comp': (..., n_comp), 'ok': (..., n)}."""
+    inside the sampled model: {'mu_soft': (chains, draws, n_soft), 'mu_comp': (..., n_comp), 'ok': (..., n)}, and
+    with a compaction time series 'mu_series' (..., n_series) and 'ok_series'."""
     data = spec.data
     names = [k for k in sampled_names(spec) if k in samples]
     lead = samples["chi0"].shape[:2]
@@ -56,14 +61,24 @@ def posterior_predictions(spec: ModelSpec, samples: dict) -> dict:
     fn = jax.vmap(one) if spec.forward.vectorizable else (lambda d: jax.lax.map(one, d))
     soft, comp, ok = (np.asarray(x) for x in jax.jit(fn)(flat))
     ns = data.n_soft
-    return {"mu_soft": soft[:, :ns].reshape(lead + (ns,)), "mu_comp": comp[:, ns:].reshape(lead + (data.n_comp,)),
-            "ok": ok.reshape(lead + (-1,))}
+    out = {"mu_soft": soft[:, :ns].reshape(lead + (ns,)), "mu_comp": comp[:, ns:].reshape(lead + (data.n_comp,)),
+           "ok": ok.reshape(lead + (-1,))}
+    if data.n_series:
+        mu, ok_s = (np.asarray(x) for x in jax.jit(jax.vmap(lambda v: predict_series(spec, v)))(flat))
+        out["mu_series"] = mu.reshape(lead + (-1,))
+        out["ok_series"] = ok_s.reshape(lead + (-1,))
+    return out
+
+
+def family_sigma(data, family: str) -> np.ndarray:
+    """The file's sigma column of a family ("soft", "comp", "series"), NaN where none."""
+    return {"soft": data.sigma_soft, "comp": data.sigma_comp, "series": data.sigma_series}[family]
 
 
 def point_sigma(spec: ModelSpec, samples: dict, family: str):
-    """Noise sd of every point of a family ("soft" or "comp") for every draw: the file's sigma where given,
-    else the draw's family sd."""
-    file_sigma = spec.data.sigma_soft if family == "soft" else spec.data.sigma_comp
+    """Noise sd of every point of a family ("soft", "comp" or "series") for every draw: the file's sigma where
+    given, else the draw's family sd."""
+    file_sigma = family_sigma(spec.data, family)
     have = np.isfinite(file_sigma)
     name = f"sigma_{family}"
     if name in samples:
@@ -85,7 +100,8 @@ def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = No
     pred = predictions if predictions is not None else posterior_predictions(spec, s)
     rng = np.random.default_rng(seed)
     pp, ll, obs = {}, {}, {}
-    fams = [("soft", data.y_soft)] + ([("comp", data.y_comp)] if data.n_comp else [])
+    fams = [("soft", data.y_soft)] + ([("comp", data.y_comp)] if data.n_comp else []) + (
+        [("series", data.y_series)] if data.n_series else [])
     for fam, y in fams:
         mu = pred[f"mu_{fam}"]
         sd = point_sigma(spec, s, fam)
@@ -104,16 +120,20 @@ def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = No
         "n_solver_failures": s["n_failed"].astype(int),
     }
     coords = {"pressure_MPa": data.pressures / 1e6, "soft_point": np.arange(data.n_soft),
-              "comp_point": np.arange(data.n_comp)}
+              "comp_point": np.arange(data.n_comp), "series_point": np.arange(data.n_series)}
     dims = {"log10_alpha": ["pressure_MPa"], "y_soft": ["soft_point"],
-            "y_comp": ["comp_point"]}
+            "y_comp": ["comp_point"], "y_series": ["series_point"]}
     const = {"soft_f_hat": data.f[: data.n_soft], "soft_cond_idx": data.soft_cond_idx,
              "soft_p_Pa": data.cond_p[data.soft_cond_idx],
              "soft_is_p": (data.cond_wave[data.soft_cond_idx] == "P").astype(int),
              "comp_f_hat": data.f[data.n_soft:], "comp_cond_idx": data.comp_cond_idx,
              "comp_p_Pa": data.cond_p[data.comp_cond_idx],
              "comp_is_p": (data.cond_wave[data.comp_cond_idx] == "P").astype(int)}
-    cdims = {k: ["soft_point" if k.startswith("soft") else "comp_point"] for k in const}
+    if data.n_series:
+        const.update({"series_t_s": data.series_t, "series_f_hat": data.series_f,
+                      "series_cond_idx": data.series_cond_idx, "series_p_Pa": data.cond_p[data.series_cond_idx],
+                      "series_is_p": (data.cond_wave[data.series_cond_idx] == "P").astype(int)})
+    cdims = {k: [k.split("_")[0] + "_point"] for k in const}
     kw = {}
     if prior is not None:
         kw["prior"] = {k: v[None] for k, v in prior.items() if k in names}
@@ -175,7 +195,47 @@ def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | No
         out[fam] = {"rows": rows, "f": fg, "median": q(vals, 0.5), "lo": q(vals, 0.03), "hi": q(vals, 0.97),
                     "pred_lo": q(noisy, 0.03), "pred_hi": q(noisy, 0.97), "n_failed": int(np.sum(~ok)),
                     "n_evaluated": int(ok.size)}
+    if data.n_series:
+        out["series"] = _series_curves(spec, draws, rng, n_grid)
     return out
+
+
+def dense_series_times(t_s, f_hat, n_per_level: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """(t, f) of a time series refined for plotting: its rows, plus in every level of its drive n_per_level
+    times log-spaced from the level's start (first: its earliest positive row time, or 1e-4 of the level)."""
+    from ..chi_dynamics import drive_at, series_drive
+
+    t_s, f_hat = np.asarray(t_s, float), np.asarray(f_hat, float)
+    drive = series_drive(t_s, f_hat)
+    starts = np.asarray(drive.times)
+    ends = np.append(starts[1:], t_s[-1])
+    extra = []
+    for t0, t1 in zip(starts, ends):
+        if t1 <= t0:
+            continue
+        el = t_s[(t_s > t0) & (t_s <= t1)] - t0
+        first = min(el.min(), 1e-4 * (t1 - t0)) if el.size else 1e-4 * (t1 - t0)
+        extra.append(t0 + np.geomspace(first, t1 - t0, n_per_level)[:-1])
+    t = np.unique(np.concatenate([t_s] + extra))
+    return t, np.asarray(drive_at(drive, t))
+
+
+def _series_curves(spec: ModelSpec, draws: dict, rng, n_grid: int) -> dict:
+    """Posterior bands of the compaction time series on a dense time grid per condition (as predictive_curves)."""
+    data = spec.data
+    rows = np.asarray(data.series_rows)
+    dense = [dense_series_times(data.series_t[data.series_cond_idx == r], data.series_f[data.series_cond_idx == r],
+                                n_grid) for r in rows]
+    grid_data = data.with_series(rows, [t for t, _ in dense], [f for _, f in dense])
+    vals, ok = (np.asarray(x) for x in jax.jit(jax.vmap(lambda v: predict_series(spec, v, grid_data)))(draws))
+    sd = point_sigma(spec, {k: np.asarray(v) for k, v in draws.items()}, "series")
+    sd_draw = np.median(sd, axis=-1, keepdims=True) if sd.ndim > 1 else sd
+    noisy = np.where(ok, vals + sd_draw * rng.standard_normal(vals.shape), np.nan)
+    vals = np.where(ok, vals, np.nan)
+    q = lambda x, qq: np.nanquantile(x, qq, axis=0)  # noqa: E731
+    return {"rows": rows, "t": grid_data.series_t, "cond_idx": grid_data.series_cond_idx, "f": grid_data.series_f,
+            "median": q(vals, 0.5), "lo": q(vals, 0.03), "hi": q(vals, 0.97), "pred_lo": q(noisy, 0.03),
+            "pred_hi": q(noisy, 0.97), "n_failed": int(np.sum(~ok)), "n_evaluated": int(ok.size)}
 
 
 def element_check(spec: ModelSpec, samples: dict) -> dict:
@@ -205,5 +265,5 @@ def element_check(spec: ModelSpec, samples: dict) -> dict:
     return out
 
 
-__all__ = ["element_check", "point_sigma", "posterior_predictions", "predictive_curves", "prior_draws",
+__all__ = ["dense_series_times", "element_check", "family_sigma", "point_sigma", "posterior_predictions", "predictive_curves", "prior_draws",
            "sampled_names", "to_inference_data"]

@@ -23,6 +23,7 @@ LABELS = {
     "chi1_P": r"$\chi_{1,P}$",
     "log10_p0": r"$\log_{10}(p_0/\mathrm{Pa})$",
     "log10_epsM": r"$\log_{10}\epsilon_M$",
+    "log10_tau_chi": r"$\log_{10}(\tau_\chi/\mathrm{s})$",
 }
 
 
@@ -49,6 +50,9 @@ class Priors:
     alpha_scatter: float = 0.02
     sigma_soft_scale: float = 0.01
     sigma_comp_scale: float = 1e-5
+    log10_tau_chi_loc: float = 3.0
+    log10_tau_chi_scale: float = 1.5
+    sigma_series_scale: float = 1e-5
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "Priors":
@@ -81,8 +85,10 @@ class Priors:
             f"power: log10 alpha_i ~ Normal(log10 alpha_ref - n log10(p_i/p_ref), {self.alpha_scatter}) (fixed scatter, "
             f"dex), log10 alpha_ref ~ Normal({self.log10_alpha_ref_loc}, {self.log10_alpha_ref_scale}), "
             f"n ~ Normal({self.alpha_n_loc}, {self.alpha_n_scale})",
-            f"sigma_soft ~ HalfNormal({self.sigma_soft_scale}), sigma_comp ~ HalfNormal({self.sigma_comp_scale}) "
-            "(only where the file gives no sigma)",
+            f"sigma_soft ~ HalfNormal({self.sigma_soft_scale}), sigma_comp ~ HalfNormal({self.sigma_comp_scale}), "
+            f"sigma_series ~ HalfNormal({self.sigma_series_scale}) (only where the file gives no sigma)",
+            f"with compaction_time.csv: log10(tau_chi / s) ~ Normal({self.log10_tau_chi_loc}, "
+            f"{self.log10_tau_chi_scale}) (chi's relaxation time at f_ref = 1e-5, one for every condition)",
         ]
 
 

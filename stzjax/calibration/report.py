@@ -63,6 +63,36 @@ def plot_curves(res, family: str, path: Path) -> Path:
     return _save(fig, path, dpi=120)
 
 
+def plot_series(res, path: Path) -> Path:
+    """The compaction time series: data, posterior median, 94 % bands of the mean and predictive, and the drive
+    (step line, right axis), one panel per condition with a series."""
+    plt = _plt()
+    d = res.spec.data
+    c = res.curves["series"]
+    rows = list(c["rows"])
+    fig, axes = plt.subplots(len(rows), 1, figsize=(8.5, 4.2 * len(rows)), squeeze=False)
+    for ax, r in zip(axes[:, 0], rows):
+        g = c["cond_idx"] == r
+        t = c["t"][g]
+        ax.fill_between(t, c["pred_lo"][g], c["pred_hi"][g], color="C0", alpha=0.15, lw=0, label="94% predictive band")
+        ax.fill_between(t, c["lo"][g], c["hi"][g], color="C0", alpha=0.4, lw=0, label="94% band of the mean")
+        ax.plot(t, c["median"][g], color="C0", lw=1.3, label="posterior median")
+        sel = d.series_cond_idx == r
+        sig = d.sigma_series[sel]
+        ax.errorbar(d.series_t[sel], d.y_series[sel], yerr=np.where(np.isfinite(sig), sig, np.nan), fmt="o", ms=2.5,
+                    color="k", elinewidth=0.5, label="data")
+        ax.set_xlabel("time t (s)")
+        ax.set_ylabel(r"$\Delta V/V$ (dimensionless)")
+        ax.set_title(f"compaction under the drive, {d.cond_wave[r]} waves, {d.cond_p[r] / 1e6:.3g} MPa ({res.model} "
+                     "model; closed-form chi law)", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower left")
+        ax2 = ax.twinx()
+        ax2.step(t, c["f"][g], where="post", color="C3", lw=0.9, alpha=0.7)
+        ax2.set_ylabel(r"drive $\hat f$ (dimensionless, red)", color="C3")
+    return _save(fig, path, dpi=120)
+
+
 def plot_alpha(res, path: Path, truth: dict | None = None) -> Path:
     """alpha(p) with 94 % HDI bars on log axes (paper Fig. 4), w_S(p), w_P(p) and bounded-only marks."""
     plt = _plt()
@@ -149,26 +179,30 @@ def plot_residuals(res, path: Path) -> Path:
     fit = res.fit
     fams = list(fit.residuals)
     waves = ("S", "P")
-    fig, axes = plt.subplots(len(fams), 2, figsize=(10, 3.4 * len(fams)), squeeze=False, sharex=True)
+    fig, axes = plt.subplots(len(fams), 2, figsize=(10, 3.4 * len(fams)), squeeze=False)
     pressures = np.unique(np.concatenate([fit.points[f]["p_MPa"] for f in fams]))
     cmap = plt.get_cmap("viridis")
     colour = {p: cmap(i / max(len(pressures) - 1, 1)) for i, p in enumerate(pressures)}
     for r, fam in enumerate(fams):
         z, pts = fit.residuals[fam], fit.points[fam]
+        in_time = "t_s" in pts
         for c, wave in enumerate(waves):
             ax = axes[r, c]
             for p in pressures:
                 sel = (pts["wave"] == wave) & (pts["p_MPa"] == p)
                 if np.any(sel):
-                    ax.plot(pts["f_hat"][sel], z[sel], "o-", ms=4, lw=0.8, color=colour[p], label=f"{p:.3g} MPa")
+                    x = np.maximum(pts["t_s"][sel], 1e-3) if in_time else pts["f_hat"][sel]
+                    ax.plot(x, z[sel], "o-", ms=4, lw=0.8, color=colour[p], label=f"{p:.3g} MPa")
             for lvl, ls in ((2, ":"), (4, "--")):
                 ax.axhline(lvl, color="grey", ls=ls, lw=0.8)
                 ax.axhline(-lvl, color="grey", ls=ls, lw=0.8)
             ax.axhline(0, color="k", lw=0.6)
-            ax.set_xscale("log")
+            ax.set_xscale("linear" if in_time else "log")
             ax.set_title(f"{fam}, {wave} waves")
             ax.set_ylabel("residual / noise sd (-)")
-            if r == len(fams) - 1:
+            if in_time:
+                ax.set_xlabel("time t (s)")
+            elif r == len(fams) - 1:
                 ax.set_xlabel(r"drive amplitude $\hat f$ (-)")
             if c == 1 and r == 0:
                 ax.legend(fontsize=7, title="pressure", title_fontsize=7)
@@ -262,7 +296,9 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
     lines = [f"# STZ calibration report ({res.model} forward model, alpha law: {res.alpha_law})", ""]
     ds = d.dataset
     lines += [f"Dataset: `{getattr(ds, 'path', None)}` -- {d.n_soft} softening points at {d.n_pressures} pressures "
-              f"({', '.join(f'{p / 1e6:.3f}' for p in d.pressures)} MPa), {d.n_comp} compaction points."]
+              f"({', '.join(f'{p / 1e6:.3f}' for p in d.pressures)} MPa), {d.n_comp} compaction points"
+              + (f", {d.n_series} compaction time-series rows at {len(d.series_rows)} condition(s) (chi law: the "
+                 "closed-form averaged law of MODEL.md section 8, rate log10_tau_chi)" if d.n_series else "") + "."]
     if getattr(ds, "metadata", {}).get("synthetic"):
         lines += ["", "**The data are synthetic/reconstructed, not measured** (see the dataset's provenance)."]
     lines += [""]
@@ -327,6 +363,8 @@ def write_report(res, out_dir, figures: bool = True, truth: dict | None = None) 
         figs["softening"] = plot_curves(res, "softening", out / "softening.png")
         if res.spec.data.n_comp:
             figs["compaction"] = plot_curves(res, "compaction", out / "compaction.png")
+        if res.spec.data.n_series:
+            figs["compaction_time"] = plot_series(res, out / "compaction_time.png")
         figs["alpha_of_p"] = plot_alpha(res, out / "alpha_of_p.png", truth)
         figs["pairs"] = plot_pairs(res, out / "pairs.png", truth)
         if getattr(res, "fit", None) is not None:
@@ -337,5 +375,5 @@ def write_report(res, out_dir, figures: bool = True, truth: dict | None = None) 
     return {**figs, "report": md}
 
 
-__all__ = ["fit_section", "plot_alpha", "plot_curves", "plot_loo_pit", "plot_pairs", "plot_residuals", "write_markdown",
-           "write_report"]
+__all__ = ["fit_section", "plot_alpha", "plot_curves", "plot_loo_pit", "plot_pairs", "plot_residuals", "plot_series",
+           "write_markdown", "write_report"]

@@ -12,7 +12,8 @@ import numpyro
 
 from ..choices import check_choice
 from ..forward import Forward, make_forward
-from .adapter import point_predictions, stz_params_from
+from ..chi_dynamics import ChiLaw
+from .adapter import point_predictions, series_predictions, stz_params_from
 from .model import stz_model
 from .points import CalibrationData
 from .priors import ALPHA_LAWS, Priors
@@ -46,8 +47,12 @@ class ModelSpec:
     def fit_sigma_comp(self) -> bool:
         return self.data.n_comp > 0 and bool(np.any(~np.isfinite(self.data.sigma_comp)))
 
-    def model(self, y_soft=None, y_comp=None):
-        stz_model(self, y_soft=y_soft, y_comp=y_comp)
+    @property
+    def fit_sigma_series(self) -> bool:
+        return self.data.n_series > 0 and bool(np.any(~np.isfinite(self.data.sigma_series)))
+
+    def model(self, y_soft=None, y_comp=None, y_series=None):
+        stz_model(self, y_soft=y_soft, y_comp=y_comp, y_series=y_series)
 
     def closed(self) -> "ModelSpec":
         """The same problem with the closed-form forward model (self if it is one already): prior draws and the
@@ -63,6 +68,8 @@ class ModelSpec:
         kw = {"y_soft": jnp.asarray(self.data.y_soft)}
         if self.data.n_comp:
             kw["y_comp"] = jnp.asarray(self.data.y_comp)
+        if self.data.n_series:
+            kw["y_series"] = jnp.asarray(self.data.y_series)
         return kw
 
 
@@ -103,4 +110,13 @@ def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward 
     return point_predictions(forward or spec.forward, params, cond, f, group=np.asarray(cond_idx))
 
 
-__all__ = ["ModelSpec", "latent_sites", "model_trace", "parameter_sites", "predict_points"]
+def predict_series(spec: ModelSpec, values: dict, data: CalibrationData | None = None):
+    """(dV_rel, ok) at the compaction time-series rows of `data` (default spec.data; e.g. a dense time grid from
+    CalibrationData.with_series) for one parameter set (values must hold log10_tau_chi)."""
+    data = spec.data if data is None else data
+    cond = data.conditions(10.0 ** jnp.asarray(values["log10_alpha"]))
+    law = ChiLaw(log10_tau_chi=values["log10_tau_chi"])
+    return series_predictions(stz_params_from(values), cond, law, data)
+
+
+__all__ = ["ModelSpec", "latent_sites", "model_trace", "parameter_sites", "predict_points", "predict_series"]

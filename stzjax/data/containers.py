@@ -15,7 +15,7 @@ import numpy as np
 
 from ..params import Condition
 
-__all__ = ["ConditionTable", "Curves", "DataError", "Dataset", "MAX_LISTED_PROBLEMS", "Problems", "frozen"]
+__all__ = ["ConditionTable", "Curves", "DataError", "Dataset", "MAX_LISTED_PROBLEMS", "Problems", "Series", "frozen"]
 
 MAX_LISTED_PROBLEMS = 20
 
@@ -126,6 +126,45 @@ class Curves:
 
 
 @dataclasses.dataclass(frozen=True)
+class Series:
+    """Time series of one observable (compaction under a drive history): n rows, sorted by (wave S|P, p, t_s);
+    at most one series per condition.
+
+    wave: (n,) str, 'S' or 'P'.
+    p: (n,) float, confining pressure, Pa.
+    t_s: (n,) float, time, s (strictly increasing within a condition).
+    f_hat: (n,) float, drive in force at t_s (dimensionless, >= 0; 0 = drive off). The drive is piecewise
+        constant and changes at each row whose f_hat differs from the row before (stzjax.chi_dynamics.series_drive).
+    value: (n,) float, dV_rel = V(t)/V(f -> 0) - 1 (dimensionless), the reference the pack at rest.
+    sigma: (n,) float, one-sd error of `value`, NaN where none given.
+    cond_idx: (n,) int, row of `Dataset.conditions`.
+    """
+
+    wave: np.ndarray
+    p: np.ndarray
+    t_s: np.ndarray
+    f_hat: np.ndarray
+    value: np.ndarray
+    sigma: np.ndarray
+    cond_idx: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    __eq__ = _fields_equal
+
+    @classmethod
+    def empty(cls) -> Series:
+        f = frozen([], float)
+        return cls(frozen([], "<U1"), f, f, f, f, f, frozen([], np.int64))
+
+    def of_condition(self, row: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(t_s, f_hat, value, sigma) of the series at condition `row` (empty arrays if none)."""
+        sel = self.cond_idx == row
+        return self.t_s[sel], self.f_hat[sel], self.value[sel], self.sigma[sel]
+
+
+@dataclasses.dataclass(frozen=True)
 class ConditionTable:
     """The k experimental conditions (one per wave and pressure), sorted by (wave S|P, p).
 
@@ -163,6 +202,7 @@ class Dataset:
     conditions: the k conditions; softening / compaction points refer to them by `cond_idx`.
     softening: the softening curves (at least one point).
     compaction: the compaction curves (len 0 when the folder has no compaction.csv).
+    compaction_time: the compaction time series under a drive history (len 0 without compaction_time.csv).
     pressures: (n_p,) sorted unique pressures of the conditions, Pa.
     L: pack height, m (from metadata L_mm).
     rho: density for modulus = rho v0^2, kg/m^3 (metadata rho_kg_per_m3; the paper's rho_G).
@@ -176,6 +216,7 @@ class Dataset:
     pressures: np.ndarray
     L: float
     rho: float
+    compaction_time: Series = dataclasses.field(default_factory=Series.empty)
 
     def __eq__(self, other):
         if not isinstance(other, Dataset):
@@ -185,6 +226,7 @@ class Dataset:
             and self.conditions == other.conditions
             and self.softening == other.softening
             and self.compaction == other.compaction
+            and self.compaction_time == other.compaction_time
             and _arrays_equal(self.pressures, other.pressures)
             and self.L == other.L
             and self.rho == other.rho
@@ -194,7 +236,7 @@ class Dataset:
         return (
             f"Dataset(path={str(self.path)!r}, conditions={len(self.conditions)}, "
             f"pressures={len(self.pressures)}, softening={len(self.softening)}, "
-            f"compaction={len(self.compaction)}, synthetic={self.metadata.get('synthetic')!r})"
+            f"compaction={len(self.compaction)}, compaction_time={len(self.compaction_time)}, synthetic={self.metadata.get('synthetic')!r})"
         )
 
     def make_conditions(self, alpha_per_pressure) -> Condition:

@@ -5,6 +5,7 @@ A dataset is a folder holding four files (full description with units in data/RE
     conditions.csv   wave, p_MPa, v0_m_per_s[, f_drive_Hz]        one row per (wave, pressure)
     softening.csv    wave, p_MPa, f_hat, dmod_rel[, sigma]        required
     compaction.csv   wave, p_MPa, f_hat, dV_rel[, sigma]          optional
+    compaction_time.csv  wave, p_MPa, t_s, f_hat, dV_rel[, sigma] optional: dV/V against time under a drive history
     metadata.json    L_mm, rho_kg_per_m3, grain_diameter_mm, provenance, synthetic, generator
 
 Every check lives here: a problem is recorded with its file, column and data row, and all of a
@@ -28,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..params import WAVES
-from .containers import ConditionTable, Curves, DataError, Dataset, Problems, frozen
+from .containers import ConditionTable, Curves, DataError, Dataset, Problems, Series, frozen
 from .text import m_from_mm, mpa_text, pa_from_mpa_text
 
 __all__ = [
@@ -40,6 +41,8 @@ __all__ = [
     "FAMILIES",
     "METADATA_FILE",
     "METADATA_KEYS",
+    "SERIES_COLUMNS",
+    "SERIES_FILE",
     "SOFTENING_FILE",
     "Table",
     "assemble",
@@ -55,6 +58,10 @@ CONDITIONS_FILE = "conditions.csv"
 SOFTENING_FILE = "softening.csv"
 COMPACTION_FILE = "compaction.csv"
 METADATA_FILE = "metadata.json"
+SERIES_FILE = "compaction_time.csv"
+SERIES_COLUMNS = ("wave", "p_MPa", "t_s", "f_hat", "dV_rel")
+#: |t_s| above this (s, ~30 years) is not a plausible lab time: wrong units?
+T_S_MAX = 1e9
 
 CONDITION_COLUMNS = ("wave", "p_MPa", "v0_m_per_s")
 CONDITION_OPTIONAL = ("f_drive_Hz",)
@@ -327,6 +334,71 @@ def _parse_curves(table: Table, value_col: str, conditions: ConditionTable,
     )
 
 
+def _series_f_hat_problem(f: float, text: str) -> str | None:
+    """The f_hat rule of a time series: the drive in force, 0 (off) allowed, else as f_hat_problem."""
+    return None if f == 0 else f_hat_problem(f, text)
+
+
+def _parse_series(table: Table, conditions: ConditionTable, conditions_file: str) -> Series:
+    """compaction_time.csv -> Series sorted by (wave, p, t_s)."""
+    file, problems = table.file, Problems()
+    by_wave = {w: [(i, conditions.p[i]) for i in range(len(conditions)) if conditions.wave[i] == w]
+               for w in WAVES}
+    parsed = []  # (row, cond_idx, t, f_hat, value, sigma)
+    for row, cells in table.rows:
+        wave = _wave(cells["wave"], file, row, problems)
+        p = _pressure(cells["p_MPa"], file, row, problems)
+        t = _number(cells["t_s"], file, "t_s", row, problems)
+        if t is not None and abs(t) > T_S_MAX:
+            problems.add(file, "t_s", row, f"t_s = {cells['t_s']} s is beyond {T_S_MAX:g} s (30 years): wrong units? "
+                         "(the column is in seconds)")
+            t = None
+        f = _number(cells["f_hat"], file, "f_hat", row, problems)
+        if f is not None and _series_f_hat_problem(f, cells["f_hat"]) is not None:
+            problems.add(file, "f_hat", row, _series_f_hat_problem(f, cells["f_hat"]) + " (0 = drive off)")
+            f = None
+        v = _number(cells["dV_rel"], file, "dV_rel", row, problems)
+        if v is not None and not -1.0 < v < 1.0:
+            problems.add(file, "dV_rel", row, f"dV_rel = {cells['dV_rel']} is a relative change (ratio - 1) and must "
+                         "lie in (-1, 1): is it in percent?")
+            v = None
+        s = _number(cells.get("sigma", ""), file, "sigma", row, problems, required=False)
+        if s is not None and not math.isnan(s) and s <= 0:
+            problems.add(file, "sigma", row, f"sigma must be > 0 (leave the cell empty if unknown), got {cells['sigma']}")
+            s = None
+        if wave is not None and p is not None:
+            match = [i for i, pc in by_wave[wave] if same_pressure(p, pc)]
+            if not match:
+                have = ", ".join(mpa_text(pc) for _, pc in by_wave[wave]) or "none"
+                problems.add(file, "p_MPa", row, f"no condition (wave {wave}, p_MPa {cells['p_MPa']}) in "
+                             f"{conditions_file} (its {wave} pressures, MPa: {have})")
+            elif None not in (t, f, v, s):
+                parsed.append((row, match[0], t, f, v, s))
+    problems.raise_if_any()
+
+    first_row = {}
+    for row, ci, t, *_ in parsed:
+        if (ci, t) in first_row:
+            problems.add(file, "t_s", row, f"duplicated time (wave {conditions.wave[ci]}, p_MPa "
+                         f"{mpa_text(conditions.p[ci])}, t_s {t!r}): same as data row {first_row[(ci, t)]}; a "
+                         "condition has one series, one row per time")
+        else:
+            first_row[(ci, t)] = row
+    problems.raise_if_any()
+
+    parsed.sort(key=lambda r: (r[1], r[2]))
+    ci = np.array([r[1] for r in parsed], dtype=np.int64)
+    return Series(
+        wave=frozen(conditions.wave[ci]),
+        p=frozen(conditions.p[ci]),
+        t_s=frozen([r[2] for r in parsed], float),
+        f_hat=frozen([r[3] for r in parsed], float),
+        value=frozen([r[4] for r in parsed], float),
+        sigma=frozen([r[5] for r in parsed], float),
+        cond_idx=frozen(ci),
+    )
+
+
 def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
@@ -369,7 +441,9 @@ def assemble(path, metadata: dict, tables: Mapping[str, Table | None], files: Ma
     comp = tables.get("compaction")
     comp = Curves.empty() if comp is None else _parse_curves(
         comp, FAMILIES["compaction"][1], conditions, files["conditions"])
-    return Dataset(path, metadata, conditions, soft, comp, pressures, L, rho)
+    series = tables.get("compaction_time")
+    series = Series.empty() if series is None else _parse_series(series, conditions, files["conditions"])
+    return Dataset(path, metadata, conditions, soft, comp, pressures, L, rho, series)
 
 
 # --------------------------------------------------------------------------------------------
@@ -385,11 +459,12 @@ def load_dataset(path) -> Dataset:
     folder = pathlib.Path(path).expanduser()
     if not folder.is_dir():
         raise DataError(f"{folder}: not a dataset folder (expected a directory holding "
-                        f"{CONDITIONS_FILE}, {SOFTENING_FILE}, [{COMPACTION_FILE}], {METADATA_FILE})",
+                        f"{CONDITIONS_FILE}, {SOFTENING_FILE}, [{COMPACTION_FILE}], [{SERIES_FILE}], {METADATA_FILE})",
                         file=folder)
     folder = folder.resolve()
     files = {"conditions": folder / CONDITIONS_FILE, "softening": folder / SOFTENING_FILE,
-             "compaction": folder / COMPACTION_FILE, "metadata": folder / METADATA_FILE}
+             "compaction": folder / COMPACTION_FILE, "compaction_time": folder / SERIES_FILE,
+             "metadata": folder / METADATA_FILE}
     for key in ("metadata", "conditions", "softening"):
         if not files[key].is_file():
             raise DataError(f"{files[key]}: required file is missing", file=files[key])
@@ -404,4 +479,6 @@ def load_dataset(path) -> Dataset:
         f = files[fam]
         if fam == "softening" or f.is_file():
             tables[fam] = _read_table(f, ("wave", "p_MPa", "f_hat", col), CURVE_OPTIONAL)
+    if files["compaction_time"].is_file():
+        tables["compaction_time"] = _read_table(files["compaction_time"], SERIES_COLUMNS, CURVE_OPTIONAL)
     return assemble(folder, metadata, tables, {k: str(v) for k, v in files.items()})

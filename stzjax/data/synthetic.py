@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import json
 import math
 from collections.abc import Callable, Mapping, Sequence
 
@@ -37,6 +38,7 @@ from ..params import (
     take_rows,
 )
 from .containers import Curves, Dataset
+from .write import dataset_tables, series_table
 from .read import (
     COMPACTION_FILE,
     CONDITION_COLUMNS,
@@ -44,6 +46,7 @@ from .read import (
     CONDITIONS_FILE,
     FAMILIES,
     METADATA_FILE,
+    SERIES_FILE,
     SOFTENING_FILE,
     Table,
     assemble,
@@ -60,6 +63,7 @@ __all__ = [
     "RECON_F_SOFT",
     "RECON_NOISE_COMP",
     "RECON_NOISE_SOFT",
+    "add_compaction_series",
     "generate_reconstructed",
     "generate_synthetic",
     "regenerate",
@@ -238,6 +242,91 @@ def generate_synthetic(
     return assemble(None, metadata, tables, files)
 
 
+def _round15(x) -> list[float]:
+    return [float(f"{v:.15g}") for v in np.asarray(x, dtype=float)]
+
+
+def series_times(n_levels: int, hold_s: float, points_per_level: int = 16, first_s: float = 1.0) -> np.ndarray:
+    """Sample times (s) of a staircase of n_levels held hold_s each from t = 0: each change of level, then
+    points_per_level - 1 log-spaced from first_s after it up to (not including) the next change; and the end."""
+    t = []
+    for k in range(n_levels):
+        t += [k * hold_s] + list(k * hold_s + np.geomspace(first_s, hold_s, points_per_level)[:-1])
+    return np.array(_round15(t + [n_levels * hold_s]))
+
+
+def add_compaction_series(
+    dataset: Dataset,
+    params: STZParams,
+    alpha_per_pressure: Sequence[float],
+    law=None,
+    *,
+    wave: str = "S",
+    p_Pa: float | None = None,
+    levels: Sequence[float] | None = None,
+    hold_s: float | None = None,
+    points_per_level: int = 16,
+    first_s: float = 1.0,
+    noise_sd: float = RECON_NOISE_COMP,
+    seed: int = DEFAULT_SEED + 1,
+) -> Dataset:
+    """`dataset` with a synthetic compaction time series added at one condition (wave, p_Pa): a drive staircase
+    (levels, each held hold_s seconds; default Fig. 1(d)'s, stzjax.chi_dynamics.fig1d_staircase) from the pack
+    at rest, sampled at `series_times`, dV/V of the closed-form averaged law (stzjax.chi_dynamics.averaged_history,
+    diffrax at rtol 1e-10) plus N(0, noise_sd^2) noise (numpy default_rng(seed)); sigma = noise_sd (empty if 0).
+
+    params, alpha_per_pressure ((n_p,), 1/s, in the order of dataset.pressures) and law (a ChiLaw, default
+    ChiLaw()) are the truth. p_Pa: default the dataset's median pressure. The settings are recorded in the
+    metadata's generator["compaction_time"] (a list: call again for another condition), so `regenerate` rebuilds
+    it. Raises ValueError if the condition does not exist or already has a series."""
+    from .. import chi_dynamics as cd  # the data layer needs the dynamics only here
+
+    law = cd.ChiLaw() if law is None else law
+    levels = list(cd.FIG1D_LEVELS if levels is None else levels)
+    hold_s = float(cd.FIG1D_HOLD_S if hold_s is None else hold_s)
+    ds = dataset
+    wave = str(wave).upper()
+    p = float(np.median(ds.pressures)) if p_Pa is None else float(p_Pa)
+    rows = [i for i in range(len(ds.conditions)) if ds.conditions.wave[i] == wave and same_pressure(ds.conditions.p[i], p)]
+    if not rows:
+        raise ValueError(f"no condition (wave {wave}, p = {p!r} Pa) in the dataset")
+    row = rows[0]
+    if np.any(ds.compaction_time.cond_idx == row):
+        raise ValueError(f"condition (wave {wave}, p = {p!r} Pa) already has a compaction time series")
+    alpha = np.asarray(alpha_per_pressure, dtype=float)
+    cond = take_rows(ds.make_conditions(alpha), np.array([row]))
+    cond = jax.tree.map(lambda x: x[0], cond)
+    t = series_times(len(levels), hold_s, points_per_level, first_s)
+    drive = cd.staircase(levels, hold_s)
+    hist = cd.averaged_history(params, cond, drive, t, law, rtol=1e-10, atol=1e-14, max_steps=1 << 17)
+    cd.check_history(hist, "synthetic compaction time series")
+    value = np.asarray(hist.dV_rel, dtype=float) + float(noise_sd) * np.random.default_rng(seed).standard_normal(len(t))
+    f = np.asarray(hist.f_hat, dtype=float)
+    sigma = fmt_float(noise_sd if noise_sd > 0 else math.nan)
+    old = ds.compaction_time
+    new_rows = [(i + 1, {"wave": wave, "p_MPa": mpa_text(ds.conditions.p[row]), "t_s": fmt_float(t[i]),
+                         "f_hat": fmt_float(f[i]), "dV_rel": fmt_float(value[i]), "sigma": sigma}) for i in range(len(t))]
+    old_table = series_table(old)
+    table_rows = (old_table.rows if old_table else []) + [(len(old) + r, c) for r, c in new_rows]
+    settings = {"wave": wave, "p_MPa": float(mpa_text(ds.conditions.p[row])), "levels": [float(x) for x in levels],
+                "hold_s": hold_s, "points_per_level": int(points_per_level), "first_s": float(first_s),
+                "noise_sd": float(noise_sd), "seed": int(seed), "alpha_per_s": [float(a) for a in alpha],
+                "params": _params_dict(params),
+                "law": {"log10_tau_chi": float(law.log10_tau_chi), "f_ref": float(law.f_ref),
+                        "recovery_rate": float(law.recovery_rate)},
+                "model": "closed-form averaged law, stzjax.chi_dynamics.averaged_history (Kvaerno5, rtol 1e-10)"}
+    meta = json.loads(json.dumps(ds.metadata))
+    if not isinstance(meta.get("generator"), dict):
+        meta["generator"] = {}
+    meta["generator"].setdefault("compaction_time", []).append(settings)
+    meta["synthetic"] = True
+    tables = dataset_tables(ds)
+    tables["compaction_time"] = Table(SERIES_FILE, ["wave", "p_MPa", "t_s", "f_hat", "dV_rel", "sigma"], table_rows)
+    files = {"conditions": CONDITIONS_FILE, "softening": SOFTENING_FILE, "compaction": COMPACTION_FILE,
+             "compaction_time": SERIES_FILE, "metadata": METADATA_FILE}
+    return assemble(ds.path, meta, tables, files)
+
+
 def generate_reconstructed(seed: int = DEFAULT_SEED, **overrides) -> Dataset:
     """The shipped dataset: the paper's closed-form model with its published parameters
     (STZParams()) at the reconstruction's laws (stzjax.params.RECON_*), plus Gaussian noise.
@@ -287,8 +376,8 @@ def regenerate(metadata: Mapping) -> Dataset:
 
     known = {"function", "model", "softening_fn", "compaction_fn", "stzjax_version", "jax_version",
              "numpy_version", "seed", "params", "waves", "pressures_MPa", "alpha_per_s",
-             "v0_m_per_s", "omega", "softening", "compaction", "noise"}
-    return generate_synthetic(
+             "v0_m_per_s", "omega", "softening", "compaction", "noise", "compaction_time"}
+    ds = generate_synthetic(
         STZParams(**g["params"]),
         pressures_Pa=pressures,
         alpha_of_p=g["alpha_per_s"],
@@ -308,3 +397,12 @@ def regenerate(metadata: Mapping) -> Dataset:
         provenance=metadata["provenance"],
         extra_generator={k: v for k, v in g.items() if k not in known or k == "function"},
     )
+    for st in g.get("compaction_time", []):
+        from .. import chi_dynamics as cd
+
+        law = cd.ChiLaw(**st["law"])
+        ds = add_compaction_series(ds, STZParams(**st["params"]), st["alpha_per_s"], law, wave=st["wave"],
+                                   p_Pa=pa_from_mpa_text(repr(float(st["p_MPa"]))), levels=st["levels"],
+                                   hold_s=st["hold_s"], points_per_level=st["points_per_level"],
+                                   first_s=st["first_s"], noise_sd=st["noise_sd"], seed=st["seed"])
+    return ds

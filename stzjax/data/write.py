@@ -24,6 +24,8 @@ from .read import (
     CONDITIONS_FILE,
     FAMILIES,
     METADATA_FILE,
+    SERIES_COLUMNS,
+    SERIES_FILE,
     SOFTENING_FILE,
     Table,
     assemble,
@@ -31,7 +33,7 @@ from .read import (
 )
 from .text import fmt_float, hz_text, m_from_mm, mpa_text
 
-__all__ = ["write_dataset"]
+__all__ = ["dataset_tables", "series_table", "write_dataset"]
 
 
 def _write_table(path: pathlib.Path, table: Table) -> None:
@@ -42,7 +44,7 @@ def _write_table(path: pathlib.Path, table: Table) -> None:
             w.writerow([row[h] for h in table.header])
 
 
-def _tables_of(ds: Dataset) -> dict[str, Table]:
+def dataset_tables(ds: Dataset) -> dict[str, Table]:
     """Dataset -> text tables, the exact inverse of the parsers for datasets they produced."""
     c = ds.conditions
     fundamental = fundamental_omega(c.v0, ds.L)
@@ -61,7 +63,18 @@ def _tables_of(ds: Dataset) -> dict[str, Table]:
                          "f_hat": fmt_float(cv.f_hat[i]), col: fmt_float(cv.value[i]),
                          "sigma": fmt_float(cv.sigma[i])}) for i in range(len(cv))]
         tables[fam] = Table(fname, ["wave", "p_MPa", "f_hat", col, "sigma"], rows)
+    tables["compaction_time"] = series_table(ds.compaction_time)
     return tables
+
+
+def series_table(series) -> Table | None:
+    """A Series as the text table of compaction_time.csv (None when empty)."""
+    if len(series) == 0:
+        return None
+    rows = [(i + 1, {"wave": str(series.wave[i]), "p_MPa": mpa_text(series.p[i]), "t_s": fmt_float(series.t_s[i]),
+                     "f_hat": fmt_float(series.f_hat[i]), "dV_rel": fmt_float(series.value[i]),
+                     "sigma": fmt_float(series.sigma[i])}) for i in range(len(series))]
+    return Table(SERIES_FILE, list(SERIES_COLUMNS) + ["sigma"], rows)
 
 
 def _json_default(x):
@@ -77,19 +90,19 @@ def write_dataset(path, dataset: Dataset) -> None:
 
     `load_dataset(path) == dataset` holds exactly for any dataset that `load_dataset` or
     `generate_synthetic` produced. The dataset is validated before anything is written (a
-    DataError names the in-memory table). With no compaction points, a stale compaction.csv in
-    the folder is removed, because it would otherwise be read back as data.
+    DataError names the in-memory table). With no compaction points (or no compaction time series), a stale
+    compaction.csv (compaction_time.csv) in the folder is removed, because it would otherwise be read back as data.
     """
     ds = dataset
     if m_from_mm(ds.metadata.get("L_mm", math.nan)) != ds.L or ds.metadata.get("rho_kg_per_m3") != ds.rho:
         raise ValueError(f"Dataset.L = {ds.L!r} m / rho = {ds.rho!r} disagree with metadata L_mm = "
                          f"{ds.metadata.get('L_mm')!r} / rho_kg_per_m3 = "
                          f"{ds.metadata.get('rho_kg_per_m3')!r}; the metadata is what gets written")
-    tables = _tables_of(ds)
+    tables = dataset_tables(ds)
     text_meta = json.dumps(ds.metadata, indent=2, allow_nan=False, default=_json_default) + "\n"
     back = assemble(None, json.loads(text_meta), tables,
                      {"conditions": CONDITIONS_FILE, "softening": SOFTENING_FILE,
-                      "compaction": COMPACTION_FILE, "metadata": METADATA_FILE})
+                      "compaction": COMPACTION_FILE, "compaction_time": SERIES_FILE, "metadata": METADATA_FILE})
     if back != ds:
         warnings.warn("write_dataset: the dataset is not exactly representable in the file format "
                       "(it was not produced by load_dataset / generate_synthetic); loading the "
@@ -97,8 +110,9 @@ def write_dataset(path, dataset: Dataset) -> None:
     folder = pathlib.Path(path).expanduser()
     folder.mkdir(parents=True, exist_ok=True)
     (folder / METADATA_FILE).write_text(text_meta, encoding="utf-8")
+    names = {"conditions": CONDITIONS_FILE, "compaction_time": SERIES_FILE, **{k: v[0] for k, v in FAMILIES.items()}}
     for fam, table in tables.items():
-        target = folder / (CONDITIONS_FILE if fam == "conditions" else FAMILIES[fam][0])
+        target = folder / names[fam]
         if table is None:
             target.unlink(missing_ok=True)
         else:

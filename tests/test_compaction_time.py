@@ -1,0 +1,231 @@
+"""The compaction time series (issue 15 item 5): the data family compaction_time.csv (load, write, regenerate,
+validation), the exact per-level solution of the closed-form chi law (stzjax.chi_dynamics.relaxed_chi) against an
+independent diffrax integration of the same law (averaged_history), its gradients, its convergence flag, and the
+calibration's recovery of the rate log10_tau_chi from a synthetic drive staircase."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stzjax  # noqa: F401  (float64)
+from stzjax import chi_dynamics as cd
+from stzjax import closed_form as cf
+from stzjax.calibration import CalibrationConfig
+from stzjax.calibration.adapter import stz_params_from
+from stzjax.calibration.posterior import sampled_names
+from stzjax.calibration.run import run_calibration
+from stzjax.calibration.spec import predict_series
+from stzjax.data import (DataError, add_compaction_series, generate_reconstructed, generate_synthetic, load_dataset,
+                         regenerate, write_dataset)
+from stzjax.data.synthetic import series_times
+from stzjax.params import STZParams, reconstructed_condition
+
+pytestmark = pytest.mark.xdist_group("test_compaction_time")
+
+PARAMS = STZParams()
+COND = reconstructed_condition("S", 0.141e6)
+#: up, down, drive off and on again: every kind of level change
+LEVELS = [2e-6, 1e-5, 3e-5, 1e-5, 0.0, 2e-5]
+
+
+def _series(levels=LEVELS, hold=1e3, per_level=20):
+    t = series_times(len(levels), hold, per_level, first_s=1e-2)
+    f = np.asarray(cd.drive_at(cd.staircase(levels, hold), jnp.asarray(t)))
+    return t, f
+
+
+@pytest.mark.parametrize("log10_tau", [-1.0, 1.0, 3.0, 5.0])
+def test_exact_solution_matches_diffrax_integration_of_the_same_law(log10_tau):
+    """relaxed_chi (quadrature + Newton per level) against averaged_history (Kvaerno5 at rtol 1e-12, no code in
+    common but the law's closed-form pieces), on a staircase that rises, falls, stops and restarts, for rates from
+    far faster to far slower than the hold time."""
+    t, f = _series()
+    law = cd.ChiLaw(log10_tau_chi=log10_tau)
+    ref = cd.averaged_history(PARAMS, COND, cd.series_drive(t, f), t, law, rtol=1e-12, atol=1e-15, max_steps=1 << 17)
+    cd.check_history(ref)
+    plan = cd.series_plan(t, f)
+    chi, ok = cd.relaxed_chi(PARAMS, COND, law, plan)
+    dv, ok_dv = cd.series_dV_rel(PARAMS, COND, law, plan)
+    assert bool(jnp.all(ok)) and bool(jnp.all(ok_dv))
+    # measured <= 2.2e-11 in chi (the reference's tolerance; chi ~ 0.07); dV/V to 1.4e-8 of its span
+    np.testing.assert_allclose(np.asarray(chi), np.asarray(ref.chi), rtol=0, atol=2e-10)
+    span = float(np.ptp(np.asarray(ref.dV_rel)))
+    assert span > 1e-6  # the slowest rate moves chi little: the span is then mostly the m_hat jumps
+    assert float(np.max(np.abs(np.asarray(dv) - np.asarray(ref.dV_rel)))) < 2e-7 * span
+    # drive off holds chi (P = 0, no recovery): equal to the last bit over that level
+    off = f == 0.0
+    assert np.ptp(np.asarray(chi)[off]) == 0.0
+
+
+def test_iteration_flag_is_honest_and_the_quadrature_is_converged():
+    """Wherever _relax reports convergence its root agrees with a 48-node quadrature iterated 60 times to 1e-12 in
+    chi (a chi ~ 0.08); beyond DELTA_MAX it never reports convergence."""
+    d0 = np.concatenate([np.linspace(-11, -0.01, 30), np.linspace(0.01, 11, 30)])
+    D, T = (jnp.asarray(x) for x in np.meshgrid(d0, np.geomspace(1e-4, 1e4, 25)))
+    a = 0.08
+    got, ok = (np.asarray(x) for x in cd._relax(D, T, a))
+    nodes, steps = cd.QUAD_NODES, cd.NEWTON_STEPS
+    try:
+        cd.QUAD_NODES, cd.NEWTON_STEPS = 48, 60
+        ref, ok_ref = (np.asarray(x) for x in cd._relax(D, T, a))
+    finally:
+        cd.QUAD_NODES, cd.NEWTON_STEPS = nodes, steps
+    inside = np.abs(np.asarray(D)) <= cd.DELTA_MAX
+    assert ok_ref[inside].all()
+    chi_err = np.abs(got - ref) * a**2  # d chi = chi^2 d delta
+    # measured max 4e-17 where converged; the share converged inside DELTA_MAX: 0.999
+    assert chi_err[ok & inside].max() < 1e-12
+    assert ok[inside].mean() > 0.99
+    assert not ok[~inside].any()
+
+
+def test_gradients_match_central_differences():
+    """The implicit-function derivative (the iteration carries no gradient) against central differences."""
+    t, f = _series(per_level=8)
+    plan = cd.series_plan(t, f)
+
+    def total(x):
+        p = eqx.tree_at(lambda q: (q.chi0, q.chi1_S, q.log10_p0), PARAMS, (x[1], x[2], x[3]))
+        return jnp.sum(1e6 * cd.series_dV_rel(p, COND, cd.ChiLaw(log10_tau_chi=x[0]), plan)[0])
+
+    x = np.array([2.5, 0.066, 0.02, float(PARAMS.log10_p0)])
+    g = np.asarray(jax.grad(total)(jnp.asarray(x)))
+    for i, h in enumerate((1e-5, 1e-7, 1e-7, 1e-5)):
+        e = np.zeros(4)
+        e[i] = h
+        fd = float(total(jnp.asarray(x + e)) - total(jnp.asarray(x - e))) / (2 * h)
+        # measured agreement 6e-9 .. 3e-11 relative
+        assert g[i] == pytest.approx(fd, rel=1e-6)
+
+
+def test_recovery_rate_is_refused_by_the_exact_path():
+    t, f = _series(per_level=4)
+    with pytest.raises(ValueError, match="recovery_rate"):
+        cd.relaxed_chi(PARAMS, COND, cd.ChiLaw(recovery_rate=1e-3), cd.series_plan(t, f))
+
+
+TRUTH_LOG10_TAU = 2.3
+TRUTH_PARAMS = STZParams(chi0=0.07, chi1_S=0.025, chi1_P=0.011, log10_p0=30.8, epsM=3.0e7)
+PRESSURES = (0.071e6, 0.141e6, 0.566e6)
+
+
+def truth_alpha(p):
+    return 6.0e4 * (np.asarray(p) / 0.3e6) ** (-0.7)
+
+
+@pytest.fixture(scope="module")
+def staircase_data():
+    """Synthetic steady curves at three pressures (not the paper's parameters) plus a Fig. 1(d) staircase at S
+    0.141 MPa (8 rows per level), every noise seed fixed in advance."""
+    ds = generate_synthetic(TRUTH_PARAMS, pressures_Pa=PRESSURES, alpha_of_p=truth_alpha, seed=11)
+    return add_compaction_series(ds, TRUTH_PARAMS, truth_alpha(ds.pressures), cd.ChiLaw(log10_tau_chi=TRUTH_LOG10_TAU),
+                                 p_Pa=0.141e6, points_per_level=8, seed=12)
+
+
+def test_series_file_round_trips_and_regenerates(staircase_data, tmp_path):
+    ds = staircase_data
+    ts = ds.compaction_time
+    assert len(ts) == 81 and set(ts.wave) == {"S"}
+    assert np.all(np.diff(ts.t_s) > 0)
+    write_dataset(tmp_path / "d", ds)
+    assert (tmp_path / "d" / "compaction_time.csv").is_file()
+    assert load_dataset(tmp_path / "d") == ds
+    back = regenerate(ds.metadata)
+    assert back == ds
+    # without a series a written folder loses a stale compaction_time.csv
+    write_dataset(tmp_path / "d", generate_reconstructed())
+    assert not (tmp_path / "d" / "compaction_time.csv").exists()
+    assert len(load_dataset(tmp_path / "d").compaction_time) == 0
+
+
+def _folder_with_series(tmp_path, rows, name="bad"):
+    folder = tmp_path / name
+    write_dataset(folder, generate_reconstructed())
+    with open(folder / "compaction_time.csv", "w", newline="") as fh:
+        csv.writer(fh, lineterminator="\n").writerows(rows)
+    return folder
+
+
+HEADER = ["wave", "p_MPa", "t_s", "f_hat", "dV_rel", "sigma"]
+
+
+def test_unsorted_rows_are_sorted_and_drive_off_is_allowed(tmp_path):
+    rows = [HEADER, ["S", "0.141", "20", "0", "-2e-6", ""], ["S", "0.141", "0", "1e-5", "0", "1e-6"],
+            ["S", "0.141", "10", "1e-5", "-1e-6", "1e-6"]]
+    ts = load_dataset(_folder_with_series(tmp_path, rows)).compaction_time
+    np.testing.assert_array_equal(ts.t_s, [0.0, 10.0, 20.0])
+    np.testing.assert_array_equal(ts.f_hat, [1e-5, 1e-5, 0.0])
+    assert np.isnan(ts.sigma[2])
+
+
+@pytest.mark.parametrize("cell,value,column,words", [
+    (("S", "0.141", "10", "1e-5", "-1e-6", ""), ("t_s", "nan"), "t_s", "NaN"),
+    (("S", "0.141", "10", "1e-5", "-1e-6", ""), ("f_hat", "-1e-6"), "f_hat", "> 0"),
+    (("S", "0.141", "10", "1e-5", "-1e-6", ""), ("dV_rel", "-5"), "dV_rel", "percent"),
+    (("S", "0.141", "10", "1e-5", "-1e-6", ""), ("p_MPa", "-0.1"), "p_MPa", "> 0"),
+    (("S", "0.141", "10", "1e-5", "-1e-6", ""), ("p_MPa", "0.5"), "p_MPa", "no condition"),
+    (("S", "0.141", "10", "1e-5", "-1e-6", ""), ("t_s", "3e10"), "t_s", "wrong units"),
+    (("S", "0.141", "10", "1e-5", "-1e-6", ""), ("t_s", "0"), "t_s", "duplicated time"),
+])
+def test_bad_rows_name_file_column_and_row(tmp_path, cell, value, column, words):
+    row = dict(zip(HEADER, cell))
+    row[value[0]] = value[1]
+    rows = [HEADER, ["S", "0.141", "0", "1e-5", "0", ""], [row[h] for h in HEADER]]
+    folder = _folder_with_series(tmp_path, rows)
+    with pytest.raises(DataError) as e:
+        load_dataset(folder)
+    err = e.value
+    assert err.file.endswith("compaction_time.csv") and err.column == column and err.row == 2, str(err)
+    assert words in str(err) and "data row 2 (line 3)" in str(err)
+
+
+def test_missing_column_is_named(tmp_path):
+    rows = [["wave", "p_MPa", "f_hat", "dV_rel"], ["S", "0.141", "1e-5", "0"]]
+    with pytest.raises(DataError, match="compaction_time.csv.*column 't_s'.*missing column"):
+        load_dataset(_folder_with_series(tmp_path, rows))
+
+
+@pytest.fixture(scope="module")
+def calibrated(staircase_data, tmp_path_factory):
+    """A closed-form calibration of the staircase data: fewer and shorter chains (2 x (400 + 400)), restarts (4) and
+    MAP steps (300) than the defaults, to keep the suite's time; the sampler and its adaptation are the default."""
+    out = tmp_path_factory.mktemp("staircase")
+    cfg = CalibrationConfig(num_warmup=400, num_samples=400, num_chains=2, n_restarts=4, map_steps=300,
+                            n_curve_draws=50)
+    return run_calibration(staircase_data, cfg, out_dir=out), out
+
+
+def test_calibration_recovers_the_rate_and_reports_the_series(calibrated):
+    res, out = calibrated
+    s = res.nuts.samples["log10_tau_chi"].reshape(-1)
+    lo, hi = np.quantile(s, [0.03, 0.97])
+    assert lo < TRUTH_LOG10_TAU < hi, (lo, hi)
+    # the prior (Normal(3, 1.5)) is ~100x wider than the posterior: the series identifies the rate
+    assert s.std() < 0.05
+    assert res.diagnostics.ok, res.diagnostics.failures
+    assert res.fit.ok, res.fit.verdict()
+    assert "compaction_time" in res.fit.residuals and len(res.fit.residuals["compaction_time"]) == 81
+    idata = res.idata
+    assert idata.observed_data["y_series"].shape == (81,)
+    assert idata.log_likelihood["y_series"].shape[-1] == 81
+    assert "log10_tau_chi" in res.summary.index
+    assert (out / "compaction_time.png").stat().st_size > 20_000
+    assert "compaction time-series rows" in (out / "report.md").read_text()
+    # the series' last row (1e3 s into the top level, ~30 relaxation times) is the steady compaction of the closed
+    # form at the same parameters (two code paths: relaxed_chi against closed_form.compaction at chi_ss)
+    med = {k: np.median(np.asarray(v).reshape((-1,) + np.shape(v)[2:]), 0) for k, v in res.nuts.samples.items()
+           if k in sampled_names(res.spec)}
+    assert json.loads((out / "checks.json").read_text())["ok"]
+    mu, ok = predict_series(res.spec, {k: jnp.asarray(v) for k, v in med.items()})
+    assert bool(jnp.all(ok))
+    cond = res.spec.data.conditions(10.0 ** jnp.asarray(med["log10_alpha"]))
+    c = jax.tree.map(lambda x: x[int(res.spec.data.series_rows[0])], cond)
+    steady = float(cf.compaction(stz_params_from(med), c, res.spec.data.series_f[-1]))
+    assert float(mu[-1]) == pytest.approx(steady, rel=1e-6)
