@@ -27,7 +27,6 @@ from stzjax.data import (DataError, add_compaction_series, generate_reconstructe
 from stzjax.data.synthetic import series_times
 from stzjax.params import STZParams, reconstructed_condition
 
-pytestmark = pytest.mark.xdist_group("test_compaction_time")
 
 PARAMS = STZParams()
 COND = reconstructed_condition("S", 0.141e6)
@@ -202,6 +201,7 @@ def calibrated(staircase_data, tmp_path_factory):
     return run_calibration(staircase_data, cfg, out_dir=out), out
 
 
+@pytest.mark.xdist_group("test_compaction_time")  # the module-scoped calibration is computed on one worker
 def test_calibration_recovers_the_rate_and_reports_the_series(calibrated):
     res, out = calibrated
     s = res.nuts.samples["log10_tau_chi"].reshape(-1)

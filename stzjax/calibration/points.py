@@ -88,15 +88,9 @@ class CalibrationData:
     def with_series(self, rows, times, levels) -> "CalibrationData":
         """A view whose time series are (times[j] (s), levels[j]) at condition rows[j] (e.g. a dense time grid for
         the predictive curves); observed values and sigmas are NaN."""
-        t = [np.asarray(x, float) for x in times]
-        f = [np.asarray(x, float) for x in levels]
-        n_max = max(len(x) for x in t)
-        take = np.concatenate([j * n_max + np.arange(len(x)) for j, x in enumerate(t)])
-        nan = np.full(len(take), np.nan)
-        return dataclasses.replace(
-            self, series_rows=np.asarray(rows, int), series_plan=stack_plans([series_plan(a, b) for a, b in zip(t, f)]),
-            series_take=take, series_cond_idx=np.concatenate([np.full(len(x), r) for r, x in zip(rows, t)]),
-            series_t=np.concatenate(t), series_f=np.concatenate(f), y_series=nan, sigma_series=nan)
+        arrays = series_arrays(rows, times, levels)
+        nan = np.full(len(arrays["series_t"]), np.nan)
+        return dataclasses.replace(self, **arrays, y_series=nan, sigma_series=nan)
 
     def conditions(self, alpha_per_pressure):
         """Batched Condition (k,) for traced alpha (1/s) per pressure."""
@@ -132,23 +126,28 @@ class CalibrationData:
         )
 
 
+def series_arrays(rows, times, levels) -> dict:
+    """The static series fields of CalibrationData for series (times[j] (s) sorted, levels[j]) at condition
+    rows[j]: the stacked plans and where each row sits in the (m, n_obs) stack."""
+    t = [np.asarray(x, float) for x in times]
+    f = [np.asarray(x, float) for x in levels]
+    n_max = max(len(x) for x in t)
+    return {"series_rows": np.asarray(rows, int), "series_plan": stack_plans([series_plan(a, b) for a, b in zip(t, f)]),
+            "series_take": np.concatenate([j * n_max + np.arange(len(x)) for j, x in enumerate(t)]),
+            "series_cond_idx": np.concatenate([np.full(len(x), r) for r, x in zip(rows, t)]),
+            "series_t": np.concatenate(t), "series_f": np.concatenate(f)}
+
+
 def _series_fields(ds) -> dict:
     """The series fields of CalibrationData from ds.compaction_time (none: the empty defaults)."""
     ts = getattr(ds, "compaction_time", None)
     if ts is None or len(ts) == 0:
         return {}
     rows = np.unique(np.asarray(ts.cond_idx, int))
-    plans, take, n_obs = [], [], 0
     per = [ts.of_condition(r) for r in rows]
-    n_max = max(len(t) for t, *_ in per)
-    for j, (t, f, *_rest) in enumerate(per):
-        plans.append(series_plan(t, f))
-        take.append(j * n_max + np.arange(len(t)))
-        n_obs += len(t)
-    return {"series_rows": rows, "series_plan": stack_plans(plans), "series_take": np.concatenate(take),
-            "series_cond_idx": np.asarray(ts.cond_idx, int), "series_t": np.asarray(ts.t_s, float),
-            "series_f": np.asarray(ts.f_hat, float), "y_series": np.asarray(ts.value, float),
-            "sigma_series": np.asarray(ts.sigma, float)}
+    # rows are sorted by (condition, time): the stack's order is the file's
+    return {**series_arrays(rows, [t for t, *_ in per], [f for _, f, *_ in per]),
+            "y_series": np.asarray(ts.value, float), "sigma_series": np.asarray(ts.sigma, float)}
 
 
-__all__ = ["CalibrationData"]
+__all__ = ["CalibrationData", "series_arrays"]
