@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from numpyro.infer import Predictive
 
+from ..chi_dynamics import drive_at, series_drive
 from ..forward import make_forward
 from .adapter import AUTO_TOL_FRACTION, auto_mask, stz_params_from
 from .fit import MAPResult
@@ -203,8 +204,6 @@ def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | No
 def dense_series_times(t_s, f_hat, n_per_level: int = 40) -> tuple[np.ndarray, np.ndarray]:
     """(t, f) of a time series refined for plotting: its rows, plus in every level of its drive n_per_level
     times log-spaced from the level's start (first: its earliest positive row time, or 1e-4 of the level)."""
-    from ..chi_dynamics import drive_at, series_drive
-
     t_s, f_hat = np.asarray(t_s, float), np.asarray(f_hat, float)
     drive = series_drive(t_s, f_hat)
     starts = np.asarray(drive.times)

@@ -126,37 +126,24 @@ class Curves:
 
 
 @dataclasses.dataclass(frozen=True)
-class Series:
-    """Time series of one observable (compaction under a drive history): n rows, sorted by (wave S|P, p, t_s);
-    at most one series per condition.
+class Series(Curves):
+    """Time series of one observable (compaction under a drive history): the fields of Curves plus t_s, sorted by
+    (wave S|P, p, t_s); at most one series per condition.
 
-    wave: (n,) str, 'S' or 'P'.
-    p: (n,) float, confining pressure, Pa.
     t_s: (n,) float, time, s (strictly increasing within a condition).
-    f_hat: (n,) float, drive in force at t_s (dimensionless, >= 0; 0 = drive off). The drive is piecewise
-        constant and changes at each row whose f_hat differs from the row before (stzjax.chi_dynamics.series_drive).
-    value: (n,) float, dV_rel = V(t)/V(f -> 0) - 1 (dimensionless), the reference the pack at rest.
-    sigma: (n,) float, one-sd error of `value`, NaN where none given.
-    cond_idx: (n,) int, row of `Dataset.conditions`.
+    f_hat: the drive in force at t_s (dimensionless, >= 0; 0 = drive off). The drive is piecewise constant and
+        changes at each row whose f_hat differs from the row before (stzjax.chi_dynamics.series_drive).
+    value: dV_rel = V(t)/V(f -> 0) - 1 (dimensionless), the reference the pack at rest.
     """
 
-    wave: np.ndarray
-    p: np.ndarray
     t_s: np.ndarray
-    f_hat: np.ndarray
-    value: np.ndarray
-    sigma: np.ndarray
-    cond_idx: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.t_s)
 
     __eq__ = _fields_equal
 
     @classmethod
     def empty(cls) -> Series:
         f = frozen([], float)
-        return cls(frozen([], "<U1"), f, f, f, f, f, frozen([], np.int64))
+        return cls(frozen([], "<U1"), f, f, f, f, frozen([], np.int64), f)
 
     def of_condition(self, row: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(t_s, f_hat, value, sigma) of the series at condition `row` (empty arrays if none)."""

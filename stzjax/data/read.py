@@ -277,19 +277,33 @@ def f_hat_problem(f: float, text: str | None = None) -> str | None:
     return None
 
 
-def _parse_curves(table: Table, value_col: str, conditions: ConditionTable,
-                  conditions_file: str) -> Curves:
-    """softening.csv / compaction.csv -> Curves sorted by (wave, p, f_hat)."""
+def _series_f_hat_problem(f: float, text: str) -> str | None:
+    """The f_hat rule of a time series: the drive in force, 0 (off) allowed, else as f_hat_problem."""
+    why = None if f == 0 else f_hat_problem(f, text)
+    return None if why is None else why + " (0 = drive off)"
+
+
+def _parse_points(table: Table, value_col: str, conditions: ConditionTable, conditions_file: str,
+                  in_time: bool) -> list[tuple]:
+    """The rows of a curve file (in_time False: one point per (condition, f_hat)) or of a time-series file (in_time
+    True: a t_s column, one point per (condition, t_s), f_hat = 0 allowed) as (row, cond_idx, key, f_hat, value,
+    sigma), key the f_hat or t_s, sorted by (condition, key); every problem recorded with file, column and row."""
     file, problems = table.file, Problems()
     by_wave = {w: [(i, conditions.p[i]) for i in range(len(conditions)) if conditions.wave[i] == w]
                for w in WAVES}
-    parsed = []  # (row, cond_idx, f_hat, value, sigma)
+    f_rule = _series_f_hat_problem if in_time else f_hat_problem
+    parsed = []
     for row, cells in table.rows:
         wave = _wave(cells["wave"], file, row, problems)
         p = _pressure(cells["p_MPa"], file, row, problems)
+        t = _number(cells["t_s"], file, "t_s", row, problems) if in_time else 0.0
+        if t is not None and abs(t) > T_S_MAX:
+            problems.add(file, "t_s", row, f"t_s = {cells['t_s']} s is beyond {T_S_MAX:g} s (30 years): wrong units? "
+                         "(the column is in seconds)")
+            t = None
         f = _number(cells["f_hat"], file, "f_hat", row, problems)
-        if f is not None and f_hat_problem(f, cells["f_hat"]) is not None:
-            problems.add(file, "f_hat", row, f_hat_problem(f, cells["f_hat"]))
+        if f is not None and f_rule(f, cells["f_hat"]) is not None:
+            problems.add(file, "f_hat", row, f_rule(f, cells["f_hat"]))
             f = None
         v = _number(cells[value_col], file, value_col, row, problems)
         if v is not None and not -1.0 < v < 1.0:
@@ -308,95 +322,42 @@ def _parse_curves(table: Table, value_col: str, conditions: ConditionTable,
                 problems.add(file, "p_MPa", row, f"no condition (wave {wave}, p_MPa "
                              f"{cells['p_MPa']}) in {conditions_file} (its {wave} pressures, "
                              f"MPa: {have})")
-            elif None not in (f, v, s):
-                parsed.append((row, match[0], f, v, s))
+            elif None not in (t, f, v, s):
+                parsed.append((row, match[0], t if in_time else f, f, v, s))
     problems.raise_if_any()
 
+    key_col = "t_s" if in_time else "f_hat"
     first_row = {}
-    for row, ci, f, *_ in parsed:
-        if (ci, f) in first_row:
-            problems.add(file, "f_hat", row, f"duplicated row (wave {conditions.wave[ci]}, p_MPa "
-                         f"{mpa_text(conditions.p[ci])}, f_hat {f!r}): same as data row "
-                         f"{first_row[(ci, f)]}")
+    for row, ci, key, *_ in parsed:
+        if (ci, key) in first_row:
+            what = "time" if in_time else "row"
+            extra = "; a condition has one series, one row per time" if in_time else ""
+            problems.add(file, key_col, row, f"duplicated {what} (wave {conditions.wave[ci]}, p_MPa "
+                         f"{mpa_text(conditions.p[ci])}, {key_col} {key!r}): same as data row "
+                         f"{first_row[(ci, key)]}{extra}")
         else:
-            first_row[(ci, f)] = row
+            first_row[(ci, key)] = row
     problems.raise_if_any()
+    return sorted(parsed, key=lambda r: (r[1], r[2]))  # conditions are sorted by (wave, p) already
 
-    parsed.sort(key=lambda r: (r[1], r[2]))  # conditions are sorted by (wave, p) already
+
+def _columns(parsed: list[tuple], conditions: ConditionTable) -> dict:
     ci = np.array([r[1] for r in parsed], dtype=np.int64)
-    return Curves(
-        wave=frozen(conditions.wave[ci]),
-        p=frozen(conditions.p[ci]),
-        f_hat=frozen([r[2] for r in parsed], float),
-        value=frozen([r[3] for r in parsed], float),
-        sigma=frozen([r[4] for r in parsed], float),
-        cond_idx=frozen(ci),
-    )
+    return {"wave": frozen(conditions.wave[ci]), "p": frozen(conditions.p[ci]),
+            "f_hat": frozen([r[3] for r in parsed], float), "value": frozen([r[4] for r in parsed], float),
+            "sigma": frozen([r[5] for r in parsed], float), "cond_idx": frozen(ci)}
 
 
-def _series_f_hat_problem(f: float, text: str) -> str | None:
-    """The f_hat rule of a time series: the drive in force, 0 (off) allowed, else as f_hat_problem."""
-    return None if f == 0 else f_hat_problem(f, text)
+def _parse_curves(table: Table, value_col: str, conditions: ConditionTable,
+                  conditions_file: str) -> Curves:
+    """softening.csv / compaction.csv -> Curves sorted by (wave, p, f_hat)."""
+    return Curves(**_columns(_parse_points(table, value_col, conditions, conditions_file, in_time=False), conditions))
 
 
 def _parse_series(table: Table, conditions: ConditionTable, conditions_file: str) -> Series:
     """compaction_time.csv -> Series sorted by (wave, p, t_s)."""
-    file, problems = table.file, Problems()
-    by_wave = {w: [(i, conditions.p[i]) for i in range(len(conditions)) if conditions.wave[i] == w]
-               for w in WAVES}
-    parsed = []  # (row, cond_idx, t, f_hat, value, sigma)
-    for row, cells in table.rows:
-        wave = _wave(cells["wave"], file, row, problems)
-        p = _pressure(cells["p_MPa"], file, row, problems)
-        t = _number(cells["t_s"], file, "t_s", row, problems)
-        if t is not None and abs(t) > T_S_MAX:
-            problems.add(file, "t_s", row, f"t_s = {cells['t_s']} s is beyond {T_S_MAX:g} s (30 years): wrong units? "
-                         "(the column is in seconds)")
-            t = None
-        f = _number(cells["f_hat"], file, "f_hat", row, problems)
-        if f is not None and _series_f_hat_problem(f, cells["f_hat"]) is not None:
-            problems.add(file, "f_hat", row, _series_f_hat_problem(f, cells["f_hat"]) + " (0 = drive off)")
-            f = None
-        v = _number(cells["dV_rel"], file, "dV_rel", row, problems)
-        if v is not None and not -1.0 < v < 1.0:
-            problems.add(file, "dV_rel", row, f"dV_rel = {cells['dV_rel']} is a relative change (ratio - 1) and must "
-                         "lie in (-1, 1): is it in percent?")
-            v = None
-        s = _number(cells.get("sigma", ""), file, "sigma", row, problems, required=False)
-        if s is not None and not math.isnan(s) and s <= 0:
-            problems.add(file, "sigma", row, f"sigma must be > 0 (leave the cell empty if unknown), got {cells['sigma']}")
-            s = None
-        if wave is not None and p is not None:
-            match = [i for i, pc in by_wave[wave] if same_pressure(p, pc)]
-            if not match:
-                have = ", ".join(mpa_text(pc) for _, pc in by_wave[wave]) or "none"
-                problems.add(file, "p_MPa", row, f"no condition (wave {wave}, p_MPa {cells['p_MPa']}) in "
-                             f"{conditions_file} (its {wave} pressures, MPa: {have})")
-            elif None not in (t, f, v, s):
-                parsed.append((row, match[0], t, f, v, s))
-    problems.raise_if_any()
-
-    first_row = {}
-    for row, ci, t, *_ in parsed:
-        if (ci, t) in first_row:
-            problems.add(file, "t_s", row, f"duplicated time (wave {conditions.wave[ci]}, p_MPa "
-                         f"{mpa_text(conditions.p[ci])}, t_s {t!r}): same as data row {first_row[(ci, t)]}; a "
-                         "condition has one series, one row per time")
-        else:
-            first_row[(ci, t)] = row
-    problems.raise_if_any()
-
-    parsed.sort(key=lambda r: (r[1], r[2]))
-    ci = np.array([r[1] for r in parsed], dtype=np.int64)
-    return Series(
-        wave=frozen(conditions.wave[ci]),
-        p=frozen(conditions.p[ci]),
-        t_s=frozen([r[2] for r in parsed], float),
-        f_hat=frozen([r[3] for r in parsed], float),
-        value=frozen([r[4] for r in parsed], float),
-        sigma=frozen([r[5] for r in parsed], float),
-        cond_idx=frozen(ci),
-    )
+    parsed = _parse_points(table, "dV_rel", conditions, conditions_file, in_time=True)
+    return Series(**_columns(parsed, conditions), t_s=frozen([r[2] for r in parsed], float))
 
 
 def _is_number(x) -> bool:

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import chi_dynamics as cd
 from .. import closed_form
 from ..version import __version__
 from ..params import (
@@ -279,8 +280,6 @@ def add_compaction_series(
     ChiLaw()) are the truth. p_Pa: default the dataset's median pressure. The settings are recorded in the
     metadata's generator["compaction_time"] (a list: call again for another condition), so `regenerate` rebuilds
     it. Raises ValueError if the condition does not exist or already has a series."""
-    from .. import chi_dynamics as cd  # the data layer needs the dynamics only here
-
     law = cd.ChiLaw() if law is None else law
     levels = list(cd.FIG1D_LEVELS if levels is None else levels)
     hold_s = float(cd.FIG1D_HOLD_S if hold_s is None else hold_s)
@@ -398,8 +397,6 @@ def regenerate(metadata: Mapping) -> Dataset:
         extra_generator={k: v for k, v in g.items() if k not in known or k == "function"},
     )
     for st in g.get("compaction_time", []):
-        from .. import chi_dynamics as cd
-
         law = cd.ChiLaw(**st["law"])
         ds = add_compaction_series(ds, STZParams(**st["params"]), st["alpha_per_s"], law, wave=st["wave"],
                                    p_Pa=pa_from_mpa_text(repr(float(st["p_MPa"]))), levels=st["levels"],
