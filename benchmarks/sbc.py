@@ -1,186 +1,485 @@
-"""Simulation-based calibration of the closed-form model (Talts et al. 2018).
+"""Simulation-based calibration (Talts et al. 2018) of the production calibration, closed form or nonlinear table.
 
-For each replication: draw parameters from the prior, simulate a dataset with the shipped design
-(pressures, f grids, file sigma) from the SAME numpyro model, run NUTS on it, and record the rank of the true value among L
-thinned posterior draws. Uniform ranks <=> calibrated inference. Writes per-parameter chi-square
-uniformity p-values, a rank-histogram PNG and a JSON under benchmarks/results/ (sbc.json, sbc_ranks.png).
+Each replication does what a user of `stzjax calibrate` does, on a dataset simulated from the prior:
+  1. draw the parameters from the prior and the data from the SAME numpyro model, with the shipped design
+     (pressures, f grids, the files' sigma); draws the model rejects (a failed solve: outside the table's
+     domain) are redrawn, so the truths follow the prior the posterior uses (the prior truncated to the domain);
+  2. the MAP of that dataset as `calibration.fit_map` finds it (restarts from prior draws plus the paper's values,
+     Adam), and the Laplace inverse Hessian there as the initial dense metric: never the truth;
+  3. NUTS as `calibration.run_nuts` runs it: every chain starts at the MAP (jitter 1e-3), dense metric,
+     target_accept_prob 0.9, max tree depth 10; only warmup and sampling lengths are shorter than production;
+  4. the rank of the true value among L draws thinned evenly from the pooled post-warmup draws.
+Uniform ranks <=> calibrated inference. Per parameter: the ECDF-difference plot with a simultaneous 95 % band
+(Saeilynoja, Buerkner and Vehtari 2022, the simulation method), its Monte Carlo p-value (the share of uniform
+rank sets whose least likely ECDF point is as extreme) and the chi-square p-value of a rank histogram.
+Per replication the divergences, the mean tree size, the worst split R-hat and the MAP's log density are kept.
 
-    python benchmarks/sbc.py [--reps 100] [--alpha-law power] [--prior narrow|default] [--batch 10] [--out benchmarks/results]
+Priors: --prior narrow (the default) centres every prior on the paper's values with a few times the shipped
+posterior's widths (SBC_NARROW), for both the simulation and the inference; --prior default uses the production
+priors (calibration.Priors()). Why the main runs are narrow: the production priors put much of their mass at
+chi0 > 0.09, where the softening saturates at zero drive (kappa(0) >> 1) and the data pin the parameters to
+sharp ridges; there the MAP search often ends far from the mode, NUTS then needs trees of depth 10, and a
+replication costs ~20x more (1.8 against 43 replications per minute here). The production prior is run on a
+subset (sbc_closed_default.json) so that this is measured, not assumed.
+Sampler lengths: 2 chains x (200 warmup + 250 draws) per replication (production: 4 x (1000 + 1000)); the start
+at the MAP with the Laplace metric is what makes the short warmup adequate, and the ranks would show it if not.
 
-Prior: "narrow" (default) is Priors(SBC_NARROW): centred on the paper's values with sds of a few times the
-posterior widths on the shipped data. It is used for BOTH the simulation and the inference, so SBC checks
-the sampler and the model code for that (prior, likelihood) pair. The default priors (chi0 up to 0.2) put
-much of their mass where the modulus is already reduced a hundredfold at zero drive (kappa(0) ~ 100) and the
-softening saturates; SBC there tests a regime no dataset of this experiment is in and costs far more per
-replication. --prior default runs it anyway.
+One replication (simulation aside) is one traced function of (key, data); it is vmapped over --batch
+replications, sharded over the devices when there are several (jax.shard_map: each device runs its own
+replications, so NUTS's while loops on one device never wait for another's), and compiled once. Results are
+appended to sbc_MODEL[_default]_reps.jsonl after every batch: a killed run started again with the same settings resumes
+at the first missing replication (other settings: an error naming the file; --fresh starts over). The summary
+(sbc_MODEL[_default].json) and the figure (..._ecdf.png) are rewritten from all replications at the end, each to a
+temporary name first.
 
-The sampler is numpyro's functional NUTS (numpyro.infer.hmc.hmc with potential_fn): one replication (Laplace
-metric, warmup, sampling of all chains, vmapped) is one traced function of (key, truth, data), vmapped over
---batch replications and jitted ONCE; MCMC.run would recompile for every new start point (~20 s per replication).
-Each chain starts at a draw from the Laplace approximation at the simulated truth (N(truth, H^-1) in unconstrained
-space), with that Laplace covariance as the initial dense metric (a common SBC shortcut that saves the
-per-replication MAP); with adequate warmup the ranks do not depend on the start, and rank non-uniformity would
-show if they did. Ranks are of L draws thinned evenly from the pooled chains x samples post-warmup draws.
+    python benchmarks/sbc.py --model closed --reps 500 --devices 2      # sbc_closed.json
+    python benchmarks/sbc.py --model nonlinear --reps 100 --devices 2   # sbc_nonlinear.json
+    python benchmarks/sbc.py --model closed --prior default --reps 40 --devices 2   # sbc_closed_default.json
+    python benchmarks/sbc.py --tiny --out /tmp/sbc   # seconds: the CI run of this script
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from stzjax.files import write_atomic
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
 SBC_NARROW = dict(chi0_loc=0.065, chi0_scale=0.005, chi1_loc=0.015, chi1_scale=0.004, log10_p0_loc=31.3,
                   log10_p0_scale=0.5, log10_epsM_loc=7.3, log10_epsM_scale=0.3, log10_alpha_ref_loc=4.7,
                   log10_alpha_ref_scale=0.3, alpha_n_loc=0.5, alpha_n_scale=0.1, alpha_lag_scale=1.0)
 
+#: What decides the replications' numbers: a resumed run must match the file's header on all of these.
+SETTINGS = ("model", "prior", "alpha_law", "chains", "warmup", "samples", "L", "restarts", "map_steps", "seed")
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--reps", type=int, default=100)
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--model", default="closed", choices=("closed", "nonlinear"))
+    ap.add_argument("--reps", type=int, default=None, help="replications (default 500 closed, 100 nonlinear)")
+    ap.add_argument("--prior", default="narrow", choices=("default", "narrow"))
     ap.add_argument("--alpha-law", default="power", choices=("free", "power"))
+    ap.add_argument("--chains", type=int, default=2)
     ap.add_argument("--warmup", type=int, default=200)
-    ap.add_argument("--samples", type=int, default=200)
-    ap.add_argument("--chains", type=int, default=4)
+    ap.add_argument("--samples", type=int, default=250)
     ap.add_argument("--L", type=int, default=99, help="thinned posterior draws per rank")
-    ap.add_argument("--bins", type=int, default=10)
+    ap.add_argument("--restarts", type=int, default=16, help="MAP restarts (production: 16)")
+    ap.add_argument("--map-steps", type=int, default=2000, help="Adam steps of the MAP (production: 2000)")
+    ap.add_argument("--bins", type=int, default=10, help="rank histogram bins of the chi-square test")
+    ap.add_argument("--batch", type=int, default=20, help="replications per compiled call (a multiple of the "
+                    "device count)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="benchmarks/results")
-    ap.add_argument("--batch", type=int, default=10, help="replications per compiled, vmapped call")
-    ap.add_argument("--prior", default="narrow", choices=("narrow", "default"))
-    a = ap.parse_args()
+    ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--devices", type=int, default=None, help="CPU only: split the host into this many XLA "
+                    "devices (sets XLA_FLAGS before jax starts) and shard the replications over them")
+    ap.add_argument("--fresh", action="store_true", help="discard the replications already in the out folder")
+    ap.add_argument("--tiny", action="store_true", help="4 replications, short chains: a smoke run (CI)")
+    a = ap.parse_args(argv)
+    if a.tiny:
+        a.reps, a.batch, a.chains, a.warmup, a.samples, a.L = 4, 2, 2, 30, 30, 19
+        a.restarts, a.map_steps, a.bins = 2, 50, 4
+    if a.reps is None:
+        a.reps = 500 if a.model == "closed" else 100
+    for name in ("reps", "batch", "chains", "samples", "L", "restarts", "map_steps", "bins"):
+        if getattr(a, name) < 1:
+            ap.error(f"--{name.replace('_', '-')} must be >= 1")
+    if a.L > a.chains * a.samples:
+        ap.error(f"--L {a.L} exceeds the {a.chains * a.samples} pooled draws (--chains x --samples)")
+    return a
 
+
+# ============================================================================ rank uniformity
+def ecdf_points(ranks: np.ndarray, L: int) -> tuple[np.ndarray, np.ndarray]:
+    """ECDF of ranks in {0..L} at z_i = i / (L + 1), i = 1..L: (z (L,), F (L,)) with F_i = share of ranks < i."""
+    z = np.arange(1, L + 1) / (L + 1)
+    f = (np.asarray(ranks)[:, None] < np.arange(1, L + 1)[None, :]).mean(axis=0)
+    return z, f
+
+
+def _least_likely_point(counts: np.ndarray, n: int, z: np.ndarray) -> np.ndarray:
+    """min over the evaluation points of the two-sided binomial tail probability of the ECDF counts (..., L)."""
+    from scipy.stats import binom
+
+    lo = binom.cdf(counts, n, z)
+    hi = binom.sf(counts - 1, n, z)
+    return np.min(np.minimum(1.0, 2.0 * np.minimum(lo, hi)), axis=-1)
+
+
+def ecdf_band(n: int, L: int, prob: float = 0.95, n_sim: int = 4000, seed: int = 0) -> dict:
+    """Simultaneous `prob` band of the ECDF of n uniform ranks in {0..L} (Saeilynoja et al. 2022, section 2.2,
+    by simulation): gamma is the (1 - prob) quantile, over n_sim uniform rank sets, of the least likely point's
+    tail probability; the band is the binomial (gamma/2, 1 - gamma/2) quantiles at every z_i.
+    Returns z (L,), lower, upper (L,) as ECDF values, gamma, and `null_min` (n_sim,) for p-values."""
+    from scipy.stats import binom
+
+    rng = np.random.default_rng(seed)
+    z = np.arange(1, L + 1) / (L + 1)
+    sims = rng.integers(0, L + 1, size=(n_sim, n))
+    counts = np.stack([np.sum(sims < i, axis=1) for i in range(1, L + 1)], axis=1)
+    null_min = _least_likely_point(counts, n, z)
+    gamma = float(np.quantile(null_min, 1.0 - prob))
+    return {"z": z, "lower": binom.ppf(gamma / 2, n, z) / n, "upper": binom.ppf(1 - gamma / 2, n, z) / n,
+            "gamma": gamma, "null_min": np.sort(null_min)}
+
+
+def ecdf_pvalue(ranks: np.ndarray, L: int, band: dict) -> float:
+    """Monte Carlo p-value of uniformity: the share of simulated uniform rank sets whose least likely ECDF point
+    is at least as unlikely as that of `ranks` (< 0.05 <=> the ECDF leaves the 95 % simultaneous band)."""
+    n = len(ranks)
+    z, f = ecdf_points(ranks, L)
+    stat = _least_likely_point(np.rint(f * n), n, z)
+    null = band["null_min"]
+    return float((np.searchsorted(null, stat, side="right") + 1) / (len(null) + 1))
+
+
+def chisquare_pvalue(ranks: np.ndarray, L: int, bins: int) -> float:
+    from scipy.stats import chisquare
+
+    h, _ = np.histogram(ranks, bins=np.linspace(-0.5, L + 0.5, bins + 1))
+    return float(chisquare(h).pvalue)
+
+
+def split_rhat(x: np.ndarray) -> float:
+    """Split R-hat (Gelman et al., BDA3) of draws x (chains, samples)."""
+    c, s = x.shape
+    h = s // 2
+    x = np.concatenate([x[:, :h], x[:, h:2 * h]], axis=0)
+    w = x.var(axis=1, ddof=1).mean()
+    b = h * x.mean(axis=1).var(ddof=1)
+    if not np.isfinite(w) or w <= 0:
+        return float("nan") if b > 0 else 1.0
+    return float(np.sqrt(((h - 1) / h * w + b / h) / w))
+
+
+# ============================================================================ results file
+def read_replications(path: Path, settings: dict) -> dict:
+    """{rep: record} from a JSONL file whose first line is {"settings": ...}; a last line cut short by a kill
+    is dropped (and cut from the file, so that appends stay valid). Settings that differ are an error."""
+    if not path.exists():
+        return {}
+    lines = path.read_text().splitlines(keepends=True)
+    good, records = [], {}
+    for i, line in enumerate(lines):
+        try:
+            doc = json.loads(line)
+        except json.JSONDecodeError:
+            if i == len(lines) - 1:
+                break
+            raise SystemExit(f"error: {path}: line {i + 1} is not JSON; move the file away or pass --fresh")
+        good.append(line if line.endswith("\n") else line + "\n")
+        if i == 0:
+            if doc.get("settings") != settings:
+                raise SystemExit(f"error: {path} holds replications made with other settings "
+                                 f"({doc.get('settings')}, now {settings}): pass --fresh or another --out")
+        else:
+            records[int(doc["rep"])] = doc
+    if len(good) < len(lines) or (lines and not lines[-1].endswith("\n")):
+        write_atomic(path, lambda t: t.write_text("".join(good)))
+    return records
+
+
+# ============================================================================ the replications
+def build_problem(a):
+    from stzjax.calibration import Priors, build_spec
+    from stzjax.data import load_dataset, reconstructed_path
+
+    priors = Priors() if a.prior == "default" else Priors(**SBC_NARROW)
+    return build_spec(load_dataset(reconstructed_path()), a.model, alpha_law=a.alpha_law, priors=priors)
+
+
+def simulate(spec, reps: int, seed: int) -> tuple[dict, int]:
+    """`reps` (truth, data) pairs from the model's prior predictive, redrawing those the model rejects (n_failed
+    > 0 or non-finite data); returns numpy arrays with a leading replication axis and the number redrawn."""
+    import jax
+    from numpyro.infer import Predictive
+
+    from stzjax.calibration.spec import latent_sites
+
+    keep = latent_sites(spec) + list(spec.observed) + ["n_failed", "log10_alpha"]
+    out, n_rejected, round_ = None, 0, 0
+    while out is None or len(out["n_failed"]) < reps:
+        draw = jax.jit(lambda k: Predictive(spec.model, num_samples=2 * reps, return_sites=keep)(
+            k, **{k2: None for k2 in spec.observed}))(jax.random.fold_in(jax.random.PRNGKey(seed), round_))
+        draw = {k: np.asarray(v) for k, v in draw.items()}
+        good = draw["n_failed"] == 0
+        for k in spec.observed:
+            good &= np.all(np.isfinite(draw[k].reshape(len(good), -1)), axis=1)
+        n_rejected += int(np.sum(~good))
+        draw = {k: v[good] for k, v in draw.items()}
+        out = draw if out is None else {k: np.concatenate([out[k], draw[k]]) for k in out}
+        round_ += 1
+        if round_ > 20:
+            raise SystemExit(f"error: fewer than {reps} prior draws the model accepts in {round_} rounds")
+    return {k: v[:reps] for k, v in out.items()}, n_rejected
+
+
+def replication(spec, a, names_fn):
+    """The traced function of one replication: (key, observed dict) -> ranks' inputs and diagnostics."""
     import jax
     import jax.numpy as jnp
     from jax.flatten_util import ravel_pytree
     from numpyro.infer import Predictive
     from numpyro.infer.hmc import hmc
-    from numpyro.infer.util import constrain_fn, potential_energy, unconstrain_fn
-    from scipy.stats import binom, chisquare
+    from numpyro.infer.util import constrain_fn, log_density, potential_energy, unconstrain_fn
 
-    import stzjax  # noqa: F401
-    from stzjax.calibration import GLOBAL_SITES, Priors, build_spec
+    from stzjax.calibration.fit import floored_inverse, map_optimizer, paper_start
     from stzjax.calibration.spec import latent_sites
-    from stzjax.data import load_dataset, reconstructed_path
 
-    priors = Priors() if a.prior == "default" else Priors(**SBC_NARROW)
-    spec = build_spec(load_dataset(reconstructed_path()), "closed", alpha_law=a.alpha_law, priors=priors)
     sites = latent_sites(spec)
-    pred = Predictive(spec.model, num_samples=a.reps)
-    prior = jax.jit(lambda k: pred(k, y_soft=None, y_comp=None))(jax.random.PRNGKey(a.seed))
-    prior = {k: np.asarray(v) for k, v in prior.items()}
-    names = list(GLOBAL_SITES) + (["log10_alpha_ref", "alpha_n"] if a.alpha_law == "power" else [])
-    n_p = spec.data.n_pressures
-    cols = names + [f"log10_alpha[{i}]" for i in range(n_p)]
-
+    paper = {k: v for k, v in paper_start(spec).items() if k in sites}
     n_iter = a.warmup + a.samples
-    thin_idx = np.linspace(0, a.chains * a.samples - 1, a.L).astype(int)  # over the pooled (chain-major) draws
+    restart_draws = Predictive(spec.model, num_samples=a.restarts, return_sites=sites)
 
-    def one_rep(key, truth, y_soft, y_comp):
-        """Everything of one replication, traced once: Laplace metric at the truth, NUTS warmup + sampling of
-        all chains (vmapped), constrained draws. Data, truth and key are arguments, so no recompilation."""
-        y = {"y_soft": y_soft, "y_comp": y_comp}
-        pe = lambda u: potential_energy(spec.model, (), y, u)  # noqa: E731
-        u = unconstrain_fn(spec.model, (), y, truth)
-        x0, unravel = ravel_pytree(u)
-        h = jax.hessian(lambda x: pe(unravel(x)))(x0)
-        h = 0.5 * (h + h.T)
-        ev, vec = jnp.linalg.eigh(h)
-        ev = jnp.maximum(jnp.abs(ev), 1e-8 * jnp.max(jnp.abs(ev)))
-        imm = (vec / ev) @ vec.T
-        ok = jnp.all(jnp.isfinite(imm))
-        imm = jnp.where(ok, imm, jnp.eye(x0.shape[0]))
-        chol = jnp.where(ok, (vec / jnp.sqrt(ev)), 0.0)
+    def one_rep(key, y):
+        k_restart, k_chain = jax.random.split(key)
+        model_kw = y
+        pe = lambda u: potential_energy(spec.model, (), model_kw, u)  # noqa: E731
+        starts = restart_draws(k_restart, **{k: None for k in y})
+        starts = {k: v.at[0].set(jnp.asarray(paper[k], v.dtype)) if k in paper else v for k, v in starts.items()}
+        u0 = jax.vmap(lambda p: unconstrain_fn(spec.model, (), model_kw, p))(starts)
+        _, unravel = ravel_pytree(jax.tree_util.tree_map(lambda x: x[0], u0))
+        x0 = jax.vmap(lambda u: ravel_pytree(u)[0])(u0)
+
+        def neg_log_density(x):
+            c = constrain_fn(spec.model, (), model_kw, unravel(x))
+            return -log_density(spec.model, (), model_kw, c)[0]
+
+        bx, bl = jax.vmap(map_optimizer(neg_log_density, a.map_steps))(x0)
+        best = jnp.argmin(bl)
+        x_map, map_loss = bx[best], bl[best]
+        imm = floored_inverse(jax.hessian(lambda x: pe(unravel(x)))(x_map))
         init_kernel, sample_kernel = hmc(potential_fn=pe, algo="NUTS")
 
         def chain(k):
-            k_start, k_init = jax.random.split(k)
-            # Start: a draw from the Laplace approximation at the truth (not the truth itself).
-            x_start = x0 + chol @ jax.random.normal(k_start, x0.shape)
+            k_jit, k_init = jax.random.split(k)
+            x_start = x_map + 1e-3 * jax.random.normal(k_jit, x_map.shape)  # run_nuts's init_jitter
             st = init_kernel(unravel(x_start), a.warmup, inverse_mass_matrix=imm, dense_mass=True,
-                             target_accept_prob=0.9, regularize_mass_matrix=False, max_tree_depth=10, rng_key=k_init)
+                             target_accept_prob=0.9, regularize_mass_matrix=False, max_tree_depth=10,
+                             rng_key=k_init)
 
             def step(s, _):
                 s = sample_kernel(s)
-                return s, (s.z, s.diverging, s.num_steps)
+                return s, (s.z, s.diverging, s.num_steps, s.accept_prob)
 
-            _, (zs, div, ns) = jax.lax.scan(step, st, None, length=n_iter)
+            _, (zs, div, ns, acc) = jax.lax.scan(step, st, None, length=n_iter)
             zs = jax.tree_util.tree_map(lambda z: z[a.warmup:], zs)
-            return zs, jnp.sum(div[a.warmup:]), jnp.mean(ns[a.warmup:])
+            return zs, jnp.sum(div[a.warmup:]), jnp.mean(ns[a.warmup:]), jnp.mean(acc[a.warmup:])
 
-        zs, div, ns = jax.vmap(chain)(jax.random.split(key, a.chains))
-        zs = jax.tree_util.tree_map(lambda z: z.reshape((-1,) + z.shape[2:])[thin_idx], zs)  # (L, ...)
-        post = jax.vmap(lambda z: constrain_fn(spec.model, (), y, z, return_deterministic=True))(zs)
-        return post, jnp.sum(div), jnp.mean(ns)
+        zs, div, ns, acc = jax.vmap(chain)(jax.random.split(k_chain, a.chains))
+        post = jax.vmap(jax.vmap(lambda z: constrain_fn(spec.model, (), model_kw, z, return_deterministic=True)))(zs)
+        cols = names_fn(post)  # (chains, samples, n_cols)
+        return {"draws": cols, "divergences": jnp.sum(div), "mean_steps": jnp.mean(ns),
+                "accept_prob": jnp.mean(acc), "map_log_density": -map_loss}
 
-    batched = jax.jit(jax.vmap(one_rep))
-    ranks = np.full((a.reps, len(cols)), -1)
-    n_div = np.zeros(a.reps, int)
-    steps = np.zeros(a.reps)
+    return one_rep
+
+
+def columns(spec) -> tuple[list, callable]:
+    """Names of the ranked quantities and the function stacking them from constrained draws (..., n_cols)."""
+    import jax.numpy as jnp
+
+    from stzjax.calibration import GLOBAL_SITES
+
+    names = list(GLOBAL_SITES) + (["log10_alpha_ref", "alpha_n"] if spec.alpha_law == "power" else [])
+    n_p = spec.data.n_pressures
+    cols = names + [f"log10_alpha[{i}]" for i in range(n_p)]
+
+    def stack(post):
+        return jnp.concatenate([jnp.stack([post[k] for k in names], axis=-1), post["log10_alpha"]], axis=-1)
+
+    return cols, stack
+
+
+def compiled_batch(one_rep, batch: int, example):
+    """jit(vmap(one_rep)) over `batch` replications, sharded over the devices (shard_map) when there are several;
+    returns (callable, compile seconds)."""
+    import jax
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    n_dev = jax.device_count()
+    f = jax.vmap(one_rep)
+    if n_dev > 1:
+        if batch % n_dev:
+            raise SystemExit(f"error: --batch {batch} is not a multiple of the {n_dev} devices")
+        mesh = jax.make_mesh((n_dev,), ("rep",))
+        f = jax.shard_map(f, mesh=mesh, in_specs=PartitionSpec("rep"), out_specs=PartitionSpec("rep"),
+                          check_vma=False)
+        shard = NamedSharding(mesh, PartitionSpec("rep"))
+        example = jax.device_put(example, shard)
     t0 = time.perf_counter()
-    keys = jax.random.split(jax.random.PRNGKey(a.seed + 1000), a.reps)
-    for b0 in range(0, a.reps, a.batch):
-        rs = np.arange(b0, min(b0 + a.batch, a.reps))
-        pad = np.concatenate([rs, np.full(a.batch - len(rs), rs[-1])])  # fixed batch shape: one compilation
-        truth = {k: jnp.asarray(prior[k][pad]) for k in sites}
-        post, div, ns = batched(keys[pad], truth, jnp.asarray(prior["y_soft"][pad]), jnp.asarray(prior["y_comp"][pad]))
-        post = {k: np.asarray(v) for k, v in post.items()}
-        div, ns = np.asarray(div), np.asarray(ns)
-        for j, r in enumerate(rs):
-            n_div[r], steps[r] = int(div[j]), float(ns[j])
-            tv = [float(prior[k][r]) for k in names] + list(np.asarray(prior["log10_alpha"][r]))
-            pv = [post[k][j] for k in names] + [post["log10_alpha"][j][:, i] for i in range(n_p)]
-            ranks[r] = [int(np.sum(p < t)) for p, t in zip(pv, tv)]
-        print(f"{rs[-1] + 1}/{a.reps} replications, {time.perf_counter() - t0:.0f} s, divergences so far "
-              f"{n_div.sum()}, mean leapfrog steps {steps[rs].mean():.1f}", flush=True)
-    wall = time.perf_counter() - t0
+    compiled = jax.jit(f).lower(*example).compile()
+    return compiled, time.perf_counter() - t0, n_dev
+
+
+def run(a) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    import stzjax
+    from stzjax.cache import enable_compilation_cache
+
+    enable_compilation_cache()
+    spec = build_problem(a)
+    cols, stack = columns(spec)
+    settings = {k: getattr(a, k) for k in SETTINGS}
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    edges = np.linspace(-0.5, a.L + 0.5, a.bins + 1)
-    pvals = {}
-    for j, c in enumerate(cols):
-        h, _ = np.histogram(ranks[:, j], bins=edges)
-        pvals[c] = float(chisquare(h).pvalue)
-    allp = np.array(list(pvals.values()))
-    print(f"SBC ({a.prior} prior, {a.alpha_law}): {a.reps} replications x {a.chains} chains x ({a.warmup}+{a.samples}), "
-          f"L={a.L}, {a.bins} bins, total divergences {n_div.sum()} ({np.sum(n_div > 0)} replications with any), "
-          f"{wall:.0f} s")
-    for c in cols:
-        print(f"  {c:>16s}: chi-square uniformity p = {pvals[c]:.3f}")
-    print(f"  min p = {allp.min():.3f}; Bonferroni-corrected min p = {min(1.0, allp.min() * len(allp)):.3f}")
-    stem = "sbc"
-    res = {"prior": a.prior, "priors": priors.__dict__, "alpha_law": a.alpha_law, "reps": a.reps, "chains": a.chains,
-           "warmup": a.warmup, "samples": a.samples, "L": a.L, "bins": a.bins, "wall_s": wall,
-           "p_values": pvals, "min_p": float(allp.min()), "bonferroni_min_p": float(min(1.0, allp.min() * len(allp))),
-           "batch": a.batch, "n_divergent_total": int(n_div.sum()), "reps_with_divergences": int(np.sum(n_div > 0)),
-           "mean_leapfrog_steps": float(steps.mean()), "columns": cols, "ranks": ranks.tolist()}
-    (out / f"{stem}.json").write_text(json.dumps(res, indent=1))
+    reps_path = out / f"{stem(a)}_reps.jsonl"
+    if a.fresh and reps_path.exists():
+        reps_path.unlink()
+    done = read_replications(reps_path, settings)
+    if not reps_path.exists():
+        reps_path.write_text(json.dumps({"settings": settings}) + "\n")
+    sim, n_rejected = simulate(spec, a.reps, a.seed)
+    todo = [r for r in range(a.reps) if r not in done]
+    truths = np.asarray(stack(sim))  # (reps, n_cols)
+    thin = np.linspace(0, a.chains * a.samples - 1, a.L).astype(int)  # evenly over the pooled (chain-major) draws
+    print(f"SBC {a.model} ({a.prior} prior, {a.alpha_law} alpha law): {a.reps} replications, {len(done)} already in "
+          f"{reps_path}, {n_rejected} prior draws redrawn (rejected by the model)", flush=True)
+    compile_s, n_dev, t_run = 0.0, jax.device_count(), 0.0
+    if todo:
+        one_rep = replication(spec, a, stack)
+        obs = list(spec.observed)
 
+        def batch_args(rs):
+            keys = jax.vmap(lambda r: jax.random.fold_in(jax.random.PRNGKey(a.seed + 1), r))(jnp.asarray(rs))
+            return keys, {k: jnp.asarray(sim[k][rs]) for k in obs}
+
+        fn, compile_s, n_dev = compiled_batch(one_rep, a.batch, batch_args(np.resize(np.asarray(todo), a.batch)))
+        print(f"compiled one batch of {a.batch} in {compile_s:.1f} s ({n_dev} device(s))", flush=True)
+        for b0 in range(0, len(todo), a.batch):
+            rs = todo[b0:b0 + a.batch]
+            padded = np.resize(np.asarray(rs), a.batch)  # a fixed batch shape: one compilation
+            t0 = time.perf_counter()
+            res = jax.device_get(fn(*batch_args(padded)))
+            dt = time.perf_counter() - t0
+            t_run += dt
+            lines = []
+            for j, r in enumerate(rs):
+                draws = np.asarray(res["draws"][j])  # (chains, samples, n_cols)
+                pooled = draws.reshape(-1, draws.shape[-1])[thin]
+                truth = truths[r]
+                rec = {"rep": r, "ranks": [int(np.sum(pooled[:, i] < truth[i])) for i in range(len(cols))],
+                       "truth": truth.tolist(), "divergences": int(res["divergences"][j]),
+                       "mean_steps": float(res["mean_steps"][j]), "accept_prob": float(res["accept_prob"][j]),
+                       "max_rhat": float(np.nanmax([split_rhat(draws[..., i]) for i in range(len(cols))])),
+                       "map_log_density": float(res["map_log_density"][j]), "batch_s": dt / len(rs)}
+                lines.append(json.dumps(rec) + "\n")
+                done[r] = rec
+            with reps_path.open("a") as fh:
+                fh.write("".join(lines))
+                fh.flush()
+                os.fsync(fh.fileno())
+            print(f"{len(done)}/{a.reps} replications, {t_run:.0f} s sampling; divergences in this batch "
+                  f"{sum(done[r]['divergences'] for r in rs)}", flush=True)
+    return summarize(a, spec, cols, done, n_rejected, compile_s, t_run, n_dev, stzjax.__version__)
+
+
+def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_s: float, n_dev: int,
+              version: str) -> dict:
+    from stzjax.calibration import Priors
+
+    recs = [done[r] for r in sorted(done)][: a.reps]
+    n = len(recs)
+    ranks = np.array([r["ranks"] for r in recs])
+    band = ecdf_band(n, a.L, seed=a.seed)
+    p_ecdf = {c: ecdf_pvalue(ranks[:, j], a.L, band) for j, c in enumerate(cols)}
+    p_chi2 = {c: chisquare_pvalue(ranks[:, j], a.L, a.bins) for j, c in enumerate(cols)}
+    div = np.array([r["divergences"] for r in recs])
+    rhat = np.array([r["max_rhat"] for r in recs])
+    sampling_s = float(sum(r["batch_s"] for r in recs))
+    doc = {
+        "study": "sbc", "settings": {k: getattr(a, k) for k in SETTINGS}, "reps": n, "batch": a.batch,
+        "devices": n_dev, "columns": cols, "priors": (Priors() if a.prior == "default" else Priors(**SBC_NARROW)).__dict__,
+        "prior_draws_redrawn": n_rejected, "ecdf_band_prob": 0.95, "ecdf_gamma": band["gamma"],
+        "p_ecdf": p_ecdf, "p_chisquare": p_chi2, "min_p_ecdf": float(min(p_ecdf.values())),
+        "params_outside_band": [c for c in cols if p_ecdf[c] < 0.05],
+        "divergences_per_rep": div.tolist(), "n_divergent_total": int(div.sum()),
+        "reps_with_divergences": int(np.sum(div > 0)), "max_rhat_per_rep": rhat.tolist(),
+        "reps_rhat_over_1.01": int(np.sum(rhat > 1.01)),
+        "mean_leapfrog_steps": float(np.mean([r["mean_steps"] for r in recs])),
+        "sampling_s_all_reps": sampling_s, "compile_s_this_run": compile_s, "sampling_s_this_run": run_s,
+        "reps_per_minute": 60.0 * n / sampling_s if sampling_s > 0 else None,
+        "ranks": ranks.tolist(),
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version.split()[0]},
+        "stzjax": version, "commit": _commit(),
+    }
+    out = Path(a.out)
+    write_atomic(out / f"{stem(a)}.json", lambda t: t.write_text(json.dumps(doc, indent=1)))
+    plot(a, cols, ranks, band, p_ecdf, p_chi2, out / f"{stem(a)}_ecdf.png")
+    print(f"SBC {a.model}: {n} replications x {a.chains} chains x ({a.warmup} + {a.samples}), L = {a.L}; divergences "
+          f"{doc['n_divergent_total']} in {doc['reps_with_divergences']} replications; R-hat > 1.01 in "
+          f"{doc['reps_rhat_over_1.01']}; {doc['reps_per_minute'] or 0:.1f} replications per minute of sampling")
+    for c in cols:
+        print(f"  {c:>16s}: ECDF p = {p_ecdf[c]:.3f}   chi-square p = {p_chi2[c]:.3f}")
+    print(f"wrote {out / f'{stem(a)}.json'}, {out / f'{stem(a)}_ecdf.png'}")
+    return doc
+
+
+def stem(a) -> str:
+    """sbc_MODEL (narrow prior) or sbc_MODEL_default (production prior): the files of one study."""
+    return f"sbc_{a.model}" + ("_default" if a.prior == "default" else "")
+
+
+def _commit() -> str | None:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def plot(a, cols, ranks, band, p_ecdf, p_chi2, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    k = len(cols)
-    nc = 4
-    fig, axes = plt.subplots(int(np.ceil(k / nc)), nc, figsize=(3.2 * nc, 2.5 * np.ceil(k / nc)), squeeze=False)
-    lo, hi = binom.ppf([0.005, 0.995], a.reps, 1 / a.bins)
+    k, nc = len(cols), 4
+    nr = int(np.ceil(k / nc))
+    fig, axes = plt.subplots(nr, nc, figsize=(3.3 * nc, 2.6 * nr), squeeze=False, sharex=True)
+    z = band["z"]
     for ax, (j, c) in zip(axes.ravel(), enumerate(cols)):
-        ax.hist(ranks[:, j], bins=edges, color="C0", alpha=0.8)
-        ax.axhspan(lo, hi, color="0.85", zorder=-1)
-        ax.axhline(a.reps / a.bins, color="k", lw=0.8)
-        ax.set_title(f"{c} (p={pvals[c]:.2f})", fontsize=8)
-        ax.set_xlabel(f"rank of truth among {a.L} draws")
-        ax.set_ylabel("replications")
+        _, f = ecdf_points(ranks[:, j], a.L)
+        ax.fill_between(z, band["lower"] - z, band["upper"] - z, step="mid", color="0.85",
+                        label="simultaneous 95 % band")
+        ax.step(z, f - z, where="mid", color="C3" if p_ecdf[c] < 0.05 else "C0", lw=1.2, label="ECDF - uniform")
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_title(f"{c}\nECDF p={p_ecdf[c]:.2f}, chi-square p={p_chi2[c]:.2f}", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("fractional rank of the truth (1)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("ECDF difference (1)")
     for ax in axes.ravel()[k:]:
         ax.axis("off")
-    fig.suptitle(f"SBC rank histograms (closed form, {a.alpha_law}, {a.prior} prior); band: 99% range if uniform")
+    axes[0, 0].legend(fontsize=6, loc="lower left")
+    fig.suptitle(f"SBC, {a.model} model, {a.prior} prior: {len(ranks)} replications, ranks among L = {a.L} draws")
     fig.tight_layout()
-    fig.savefig(out / "sbc_ranks.png", dpi=110)
-    print(f"wrote {out / (stem + '.json')}, {out / 'sbc_ranks.png'}")
+    write_atomic(path, lambda t: fig.savefig(t, dpi=110, format="png"))
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    a = parse_args(argv)
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    if a.devices:
+        from stzjax.calibration.nuts import request_host_devices
+
+        request_host_devices(a.devices)  # before jax starts its backends
+    run(a)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -165,21 +165,35 @@ def laplace_inverse_hessian(spec: ModelSpec, unconstrained: dict, eig_floor: flo
 
     x0, unravel = ravel_pytree({k: jnp.asarray(v) for k, v in unconstrained.items()})
     kw = spec.observed
-    h = np.asarray(jax.jit(jax.hessian(lambda x: potential_energy(spec.model, (), kw, unravel(x))))(x0))
+    h = jax.jit(jax.hessian(lambda x: potential_energy(spec.model, (), kw, unravel(x))))(x0)
+    return np.asarray(floored_inverse(h, eig_floor))
+
+
+def floored_inverse(h, eig_floor: float = 1e-8):
+    """Inverse of the symmetrized Hessian h (d, d) with |eigenvalues| floored at eig_floor * max: positive
+    definite even at a saddle or a flat direction; the identity where h is not finite. Traceable (SBC vmaps it)."""
     h = 0.5 * (h + h.T)
-    if not np.all(np.isfinite(h)):
-        return np.eye(h.shape[0])
-    ev, vec = np.linalg.eigh(h)
-    ev = np.maximum(np.abs(ev), eig_floor * max(np.max(np.abs(ev)), 1e-300))
-    return (vec / ev) @ vec.T
+    finite = jnp.all(jnp.isfinite(h))
+    ev, vec = jnp.linalg.eigh(jnp.where(finite, h, jnp.eye(h.shape[0])))
+    ev = jnp.abs(ev)
+    ev = jnp.maximum(ev, eig_floor * jnp.maximum(jnp.max(ev), 1e-300))
+    return jnp.where(finite, (vec / ev) @ vec.T, jnp.eye(h.shape[0]))
 
 
 def _optimize(spec: ModelSpec, unravel, num_steps: int, lbfgs_steps: int, learning_rate: float):
     """Compiled, vmapped (over restarts) Adam then L-BFGS on the flat unconstrained vector."""
     loss_u = _objective(spec)
+    return jax.jit(jax.vmap(map_optimizer(lambda x: loss_u(unravel(x)), num_steps, lbfgs_steps, learning_rate)))
+
+
+def map_optimizer(loss_flat, num_steps: int, lbfgs_steps: int = 0, learning_rate: float = 0.1):
+    """The MAP search of one restart, as a traceable function x0 (d,) -> (best x (d,), best loss ()):
+    Adam with a cosine-decayed learning rate, then `lbfgs_steps` of optax L-BFGS. loss_flat: the negative log
+    density of a flat unconstrained vector (non-finite values count as +inf, so a failed solve is never the
+    best point). fit_map vmaps it over restarts; benchmarks/sbc.py vmaps it over simulated datasets too."""
 
     def loss(x):
-        v = loss_u(unravel(x))
+        v = loss_flat(x)
         return jnp.where(jnp.isfinite(v), v, jnp.inf)
 
     adam = optax.apply_if_finite(
@@ -218,9 +232,9 @@ def _optimize(spec: ModelSpec, unravel, num_steps: int, lbfgs_steps: int, learni
             bx, bl = jnp.where(v < bl, x, bx), jnp.minimum(v, bl)
         return bx, bl
 
-    return jax.jit(jax.vmap(one))
+    return one
 
 
 __all__ = [
-    "MAPResult", "fit_map", "laplace_inverse_hessian", "paper_start"
+    "MAPResult", "fit_map", "floored_inverse", "laplace_inverse_hessian", "map_optimizer", "paper_start"
 ]
