@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 # Scratch venv of `make lock` (outside the checkout; removed and rebuilt each time).
 LOCK_VENV ?= /tmp/stzjax-lock
 
-.PHONY: run test bench bench-quick clean lock
+.PHONY: run test examples bench bench-quick clean lock
 
 # constraints.txt pins every dependency (see its header); pyproject.toml gives the ranges.
 $(STAMP): pyproject.toml constraints.txt
@@ -21,9 +21,14 @@ run: $(STAMP)
 # Two workers (the 2-core target machine). --dist loadgroup: a file whose tests share module-scoped fixtures
 # (the calibrations) is marked xdist_group and runs whole on one worker, so they are computed once; the other
 # tests (the notebooks among them) are spread one by one. JOBS=0 runs in one process.
+# The end-to-end runs (notebooks, inference/ and benchmarks/ scripts in tiny mode, the installed CLI) are
+# `make examples`: CI runs both.
 JOBS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup -m "not examples"
+
+examples: $(STAMP)
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup -m examples
 
 # Every study the README quotes, into benchmarks/results/, then the README's tables re-rendered (~30 min).
 bench: $(STAMP)

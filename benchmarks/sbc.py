@@ -85,7 +85,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--tiny", action="store_true", help="4 replications, short chains: a smoke run (CI)")
     a = ap.parse_args(argv)
     if a.tiny:
-        a.reps, a.batch, a.chains, a.warmup, a.samples, a.L = 4, 2, 2, 30, 30, 19
+        a.reps = a.reps or 4
+        a.batch, a.chains, a.warmup, a.samples, a.L = 2, 2, 30, 30, 19
         a.restarts, a.map_steps, a.bins = 2, 50, 4
     if a.reps is None:
         a.reps = 500 if a.model == "closed" else 100

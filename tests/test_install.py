@@ -22,7 +22,7 @@ import sys
 import pytest
 
 # one worker runs the whole file: its module fixtures are computed once
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("test_install")]
+pytestmark = [pytest.mark.examples, pytest.mark.xdist_group("test_install")]
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 # Copied to a scratch folder to build from: a build in the checkout would write build/ and

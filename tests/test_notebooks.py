@@ -93,6 +93,7 @@ def test_no_physics_in_code_cells(path):
                                          "instead of writing physics in a notebook")
 
 
+@pytest.mark.examples
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_executes_in_fast_mode(path, monkeypatch):
     from nbclient import NotebookClient

@@ -132,8 +132,18 @@ def compare_models(dataset=None, models=("closed", "nonlinear", "auto"), config:
 
 
 def write_comparison(res: ComparisonResult, out: Path) -> dict:
-    """compare.csv (arviz.compare's table), compare.json, compare.md (the verdict), compare.png."""
-    out.mkdir(parents=True, exist_ok=True)
+    """compare.csv (arviz.compare's table), compare.json, compare.md (the verdict), compare.png; written together
+    through a staging folder (stzjax.files.staged_folder), so an interrupted run leaves the previous set."""
+    from ..files import moved, staged_folder
+
+    final = Path(out)
+    with staged_folder(final) as out:
+        files = _write_comparison_files(res, out)
+    res.files.update(moved(files, out, final))
+    return res.files
+
+
+def _write_comparison_files(res: ComparisonResult, out: Path) -> dict:
     res.table.to_csv(out / "compare.csv")
     (out / "compare.json").write_text(json.dumps(res.to_dict(), indent=1))
     doc = res.to_dict()
@@ -149,9 +159,8 @@ def write_comparison(res: ComparisonResult, out: Path) -> dict:
                      f"{'yes' if r['sampler_ok'] else 'NO'} | {r['total_s']:.0f} |")
     lines += ["", "Reports: " + ", ".join(f"[{m}]({m}/report.md)" for m in res.results), ""]
     (out / "compare.md").write_text("\n".join(lines))
-    res.files.update({"csv": out / "compare.csv", "json": out / "compare.json", "markdown": out / "compare.md",
-                      "png": plot_comparison(res, out / "compare.png")})
-    return res.files
+    return {"csv": out / "compare.csv", "json": out / "compare.json", "markdown": out / "compare.md",
+            "png": plot_comparison(res, out / "compare.png")}
 
 
 def plot_comparison(res: ComparisonResult, path: Path) -> Path:

@@ -147,30 +147,28 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
 
 
 def write_outputs(res: CalibrationResult, out: Path, truth: dict | None = None) -> dict:
-    """posterior.nc, summary.csv, checks.json (the fit checks) and the report (figures, report.md) into out; each file is written to a
-    temporary name first and renamed, so an interrupted run never leaves a truncated file in place."""
+    """posterior.nc, summary.csv, checks.json (the fit checks) and the report (figures, report.md) into out. All of
+    them are written into a staging folder first and moved in together (stzjax.files.staged_folder): an
+    interrupted run leaves out/ with its previous, complete files, never a truncated posterior.nc."""
+    import json
+
+    from ..files import moved, staged_folder
     from .report import write_report
 
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out)
+    files = {}
+    with staged_folder(out) as stage:
+        res.idata.to_netcdf(str(stage / "posterior.nc"))
+        files["netcdf"] = stage / "posterior.nc"
+        res.summary.to_csv(stage / "summary.csv")
+        files["summary"] = stage / "summary.csv"
+        if res.fit is not None:
+            (stage / "checks.json").write_text(json.dumps(res.fit.to_dict(), indent=1))
+            files["checks"] = stage / "checks.json"
+        figures = True if res.config is None else res.config.figures
+        files.update(write_report(res, stage, figures=figures, truth=truth))
     res.out_dir = out
-    nc = out / "posterior.nc"
-    tmp = out / ".posterior.nc.partial"
-    res.idata.to_netcdf(str(tmp))
-    tmp.replace(nc)
-    res.files["netcdf"] = nc
-    tmp = out / ".summary.csv.partial"
-    res.summary.to_csv(tmp)
-    tmp.replace(out / "summary.csv")
-    res.files["summary"] = out / "summary.csv"
-    if res.fit is not None:
-        import json
-
-        tmp = out / ".checks.json.partial"
-        tmp.write_text(json.dumps(res.fit.to_dict(), indent=1))
-        tmp.replace(out / "checks.json")
-        res.files["checks"] = out / "checks.json"
-    figures = True if res.config is None else res.config.figures
-    res.files.update(write_report(res, out, figures=figures, truth=truth))
+    res.files.update(moved(files, stage, out))
     return res.files
 
 

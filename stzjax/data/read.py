@@ -17,6 +17,7 @@ every path parses the same text the same way.
 from __future__ import annotations
 
 import csv
+import io
 import dataclasses
 import json
 import math
@@ -101,15 +102,30 @@ class Table:
     rows: list[tuple[int, dict[str, str]]]
 
 
+def read_utf8(path: pathlib.Path) -> str:
+    """The file's text as UTF-8 (a leading byte-order mark, which spreadsheets often write, is dropped: it would glue
+    onto the first column name); any other encoding is a DataError naming the file and the first bad byte."""
+    raw = path.read_bytes()
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        hint = (" (it starts with a UTF-16 byte-order mark)" if raw[:2] in (b"\xff\xfe", b"\xfe\xff")
+                else "")
+        raise DataError(f"{path}: not UTF-8 text{hint}: byte {e.start} is {raw[e.start:e.start + 1]!r}; save the file "
+                        f"as UTF-8 (CSV UTF-8 in a spreadsheet)", file=path) from None
+
+
 def _read_table(path: pathlib.Path, required: Sequence[str], optional: Sequence[str]) -> Table:
     """Read a CSV into a `Table`, checking header and shape; raises DataError."""
     file = str(path)
     if path.stat().st_size == 0:
         raise DataError(f"{file}: the file is empty (0 bytes); expected the header "
                         f"{','.join(required)} and data rows", file=file)
-    # utf-8-sig: spreadsheets often write a byte-order mark that would glue onto the first name.
-    with open(path, newline="", encoding="utf-8-sig") as fh:
-        records = list(csv.reader(fh))
+    text = read_utf8(path)
+    try:
+        records = list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as e:
+        raise DataError(f"{file}: not a readable CSV file ({e})", file=file) from None
     if not records or not any(cell.strip() for cell in records[0]):
         raise DataError(f"{file}: the first line must be the header {','.join(required)}", file=file)
     header = [h.strip() for h in records[0]]
@@ -411,6 +427,15 @@ def assemble(path, metadata: dict, tables: Mapping[str, Table | None], files: Ma
 # Public: load
 
 
+class _NonJSONNumber(ValueError):
+    pass
+
+
+def _no_constant(token: str):
+    # json.loads accepts the tokens NaN and Infinity, which JSON does not: a value that cannot be written back.
+    raise _NonJSONNumber(token)
+
+
 def load_dataset(path) -> Dataset:
     """Load and validate a dataset folder (format: the `stzjax.data.read` docstring and data/README.md).
 
@@ -430,10 +455,13 @@ def load_dataset(path) -> Dataset:
         if not files[key].is_file():
             raise DataError(f"{files[key]}: required file is missing", file=files[key])
     try:
-        metadata = json.loads(files["metadata"].read_text(encoding="utf-8-sig"))
+        metadata = json.loads(read_utf8(files["metadata"]), parse_constant=_no_constant)
     except json.JSONDecodeError as e:
         raise DataError(f"{files['metadata']}: not valid JSON (line {e.lineno}, column {e.colno}: "
                         f"{e.msg})", file=files["metadata"]) from None
+    except _NonJSONNumber as e:
+        raise DataError(f"{files['metadata']}: {e} is not a JSON number (write null, or leave the key out)",
+                        file=files["metadata"]) from None
     check_metadata(metadata, str(files["metadata"]))
     tables = {"conditions": _read_table(files["conditions"], CONDITION_COLUMNS, CONDITION_OPTIONAL)}
     for fam, (_, col) in FAMILIES.items():

@@ -16,6 +16,7 @@ import warnings
 import jax
 import numpy as np
 
+from ..files import write_atomic, write_text_atomic
 from .containers import Curves, Dataset
 from .read import (
     COMPACTION_FILE,
@@ -37,11 +38,14 @@ __all__ = ["dataset_tables", "series_table", "write_dataset"]
 
 
 def _write_table(path: pathlib.Path, table: Table) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(table.header)
-        for _, row in table.rows:
-            w.writerow([row[h] for h in table.header])
+    def write(tmp):
+        with open(tmp, "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh, lineterminator="\n")
+            w.writerow(table.header)
+            for _, row in table.rows:
+                w.writerow([row[h] for h in table.header])
+
+    write_atomic(path, write)  # an interrupted write leaves the old file, never half a table
 
 
 def dataset_tables(ds: Dataset) -> dict[str, Table]:
@@ -109,7 +113,7 @@ def write_dataset(path, dataset: Dataset) -> None:
                       "written folder gives a dataset equal to within float rounding", stacklevel=2)
     folder = pathlib.Path(path).expanduser()
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / METADATA_FILE).write_text(text_meta, encoding="utf-8")
+    write_text_atomic(folder / METADATA_FILE, text_meta)
     names = {"conditions": CONDITIONS_FILE, "compaction_time": SERIES_FILE, **{k: v[0] for k, v in FAMILIES.items()}}
     for fam, table in tables.items():
         target = folder / names[fam]

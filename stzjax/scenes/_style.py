@@ -18,9 +18,10 @@ def save(fig, out_path):
     """Write fig as a PNG (dpi 150) and close it; returns the path."""
     from pathlib import Path
 
+    from ..files import write_atomic
+
     out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=150, bbox_inches="tight")
+    write_atomic(out, lambda tmp: fig.savefig(tmp, dpi=150, bbox_inches="tight", format="png"))
     plt.close(fig)
     return out
 
