@@ -29,11 +29,18 @@ it into a rejected proposal, like a failed solve.
 
 Build with `python -m stzjax.element_table` (minutes; writes element_table.npz next to this file,
 with its accuracy against direct solves at random points of the domain).
+
+Staleness: the build records fingerprint() in table_info()["fingerprint"]: a sha256 of the node vector field's
+values at fixed inputs and of the build settings (degrees, domain, node solvers and their settings). When the
+code's fingerprint differs from the stored one, the table no longer matches the code that made it: rebuild
+(tests/test_independent_element.py checks this, and recomputes a few nodes).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import hashlib
 import json
 import math
 import time
@@ -48,6 +55,7 @@ import optimistix as optx
 from jax import Array
 
 from . import closed_form as cf
+from .files import write_atomic
 from .element import (TWO_PI, X_CLIP, ElementArgs, compress_amplitude, deviation_m, deviation_vector_field,
                       saturated_scale)
 from .params import Condition, STZParams, take_rows
@@ -202,7 +210,8 @@ def load_table(path=TABLE_PATH) -> ElementTable:
 
 
 def table_info(path=TABLE_PATH) -> dict:
-    """The build record stored with the table (degrees, domain, node tolerance, measured accuracy, time)."""
+    """The build record stored with the table (degrees, domain, node tolerance, measured accuracy, time, and the
+    fingerprint() of the code that built it)."""
     with np.load(path) as z:
         return json.loads(str(z["info"]))
 
@@ -286,6 +295,93 @@ def steady_state(params: STZParams, cond: Condition, f, table: ElementTable | No
     )
 
 
+# ----------------------------------------------------------------------------- staleness fingerprint
+#: Inputs of the fingerprint's vector-field evaluations (a Weyl sequence: fixed, no RNG whose stream could change).
+FINGERPRINT_POINTS = 48
+#: Significant digits each vector-field value is rounded to before hashing: 10, not more, so that the last-bit
+#: differences between machines and XLA versions (a few ulps of tanh, cosh, log1p) cannot flip a digit except by
+#: a ~1e-5 chance per value, while any change of the equations or their coefficients beyond 1e-10 relative shows.
+FINGERPRINT_DIGITS = 10
+
+
+def _settings_of(obj):
+    """A JSON-able description of a solver / controller / config object: its type name and, recursively, its
+    dataclass fields (numbers, strings and None as they are, functions by name)."""
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    if isinstance(obj, (tuple, list)):
+        return [_settings_of(v) for v in obj]
+    if dataclasses.is_dataclass(obj):
+        return {"type": type(obj).__name__,
+                **{f.name: _settings_of(getattr(obj, f.name)) for f in dataclasses.fields(obj)}}
+    if callable(obj):
+        return getattr(obj, "__qualname__", type(obj).__name__)
+    if np.ndim(obj) == 0:
+        try:
+            return float(obj)
+        except (TypeError, ValueError):
+            pass
+    return type(obj).__name__
+
+
+def build_settings() -> dict:
+    """The settings that, with the vector field, determine the table's coefficients (hashed by fingerprint())."""
+    return {
+        "degrees": list(DEGREES), "log10_alpha_over_omega": list(LOG10_AW), "x_hat_max": X_HAT_MAX,
+        "r0_max": R0_MAX, "outputs": list(OUTPUTS), "node_rtol": NODE_RTOL,
+        "node_stiff_threshold": NODE_STIFF_THRESHOLD, "x_clip": X_CLIP, "max_steps": DEFAULT_MAX_STEPS_PERIOD,
+        "node_solvers": {regime: _settings_of(node_solver(regime)) for regime in ("nonstiff", "stiff")},
+        "shooting": _settings_of(SolverConfig()),
+    }
+
+
+def _fingerprint_inputs(n: int = FINGERPRINT_POINTS):
+    """(log10 alpha/w, x_hat, r0, tau, m) at n fixed points spread over the domain: fractional parts of
+    k sqrt(p) for the primes p = 2, 3, 5, 7, 11 (exact in IEEE float64, the same on every machine)."""
+    k = np.arange(1, n + 1, dtype=float)
+    u = [np.mod(k * math.sqrt(p), 1.0) for p in (2.0, 3.0, 5.0, 7.0, 11.0)]
+    return (_from_t(2.0 * u[0] - 1.0, *LOG10_AW), X_HAT_MAX * (0.02 + 0.98 * u[1]), R0_MAX * u[2], u[3],
+            1.98 * u[4] - 0.99)
+
+
+def _fingerprint_values(la, xh, rh, tau, m):
+    """The vector-field values fingerprint() hashes (one flat array)."""
+    a = TWO_PI * 10.0**la
+    m_scale = saturated_scale(jnp.abs(1j * xh * a / (a - 1j * TWO_PI)))  # as solve_logratios
+    args = ElementArgs(a=a, x_hat=xh, K=jnp.ones_like(a), r0=rh, m_scale=m_scale)
+    x = jnp.clip(xh * jnp.sin(TWO_PI * tau), -X_CLIP, X_CLIP)
+    y = jnp.stack([(jnp.tanh(x) - m) / m_scale, jnp.zeros_like(m), jnp.zeros_like(m)], axis=1)
+    axes = ElementArgs(a=0, x_hat=0, K=0, r0=0, m_scale=0)
+    dy = jax.vmap(deviation_vector_field(), in_axes=(0, 0, axes))(tau, y, args)
+    obs = jax.vmap(deviation_m, in_axes=(0, 0, axes))(tau, y, args)
+    return jnp.concatenate([dy.ravel(), obs.ravel(), m_scale.ravel()])
+
+
+def fingerprint() -> str:
+    """sha256 (hex) of the node vector field evaluated at fixed inputs and of build_settings().
+
+    The vector field is element.deviation_vector_field (and element.deviation_m) with the coefficients the node
+    solves use (solve_logratios: a = 2 pi alpha / w, K = 1, m_scale of the linear amplitude), at the
+    _fingerprint_inputs (m in (-0.99, 0.99) sets the state d = (tanh x - m) / m_scale), each value rounded to
+    FINGERPRINT_DIGITS significant digits. build() stores it in table_info()["fingerprint"]; a difference means
+    the table was built by other code: rebuild with `python -m stzjax.element_table`."""
+    # jitted afresh per call (a new closure: jax's jit cache, keyed by the function, would keep the first trace of
+    # the vector field)
+    vals = np.asarray(jax.jit(lambda *z: _fingerprint_values(*z))(*(jnp.asarray(v) for v in _fingerprint_inputs())))
+    digits = [f"{v + 0.0:.{FINGERPRINT_DIGITS - 1}e}" for v in vals.tolist()]  # + 0.0: no "-0"
+    blob = json.dumps({"vector_field": digits, "settings": build_settings()}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _save_table(path, coeffs: np.ndarray, info: dict) -> None:
+    """Write the table atomically (stzjax.files.write_atomic: a reader never sees a half-written table)."""
+    def write(tmp):
+        with open(tmp, "wb") as fh:  # a file object: np.savez would append ".npz" to the temporary's name
+            np.savez_compressed(fh, coeffs=coeffs, info=json.dumps(info))
+
+    write_atomic(path, write)
+
+
 # ----------------------------------------------------------------------------- build
 def random_points(n: int, seed: int = 0):
     """n uniform random points of the domain (log10 alpha/w, x_hat, r0)."""
@@ -294,8 +390,10 @@ def random_points(n: int, seed: int = 0):
 
 
 def build(degrees=DEGREES, n_check: int = 256, path=TABLE_PATH, verbose: bool = True) -> dict:
-    """Solve the nodes, fit the coefficients, measure the error at n_check random points, save."""
+    """Solve the nodes, fit the coefficients, measure the error at n_check random points, save (with the code's
+    fingerprint(), written atomically)."""
     t0 = time.time()
+    code_fingerprint = fingerprint()
     la, xh, rh = node_grid(degrees)
     if verbose:
         print(f"solving {la.size} nodes {degrees} ...", flush=True)
@@ -318,9 +416,9 @@ def build(degrees=DEGREES, n_check: int = 256, path=TABLE_PATH, verbose: bool = 
         n_check=n_check, max_abs_error=dict(zip(OUTPUTS, err.max(axis=0).round(12).tolist())),
         median_abs_error=dict(zip(OUTPUTS, np.median(err, axis=0).round(12).tolist())),
         last_decade_change=dict(zip(OUTPUTS, np.abs(top_end - top).max(axis=0).round(12).tolist())),
-        built=time.strftime("%Y-%m-%d"), seconds=round(time.time() - t0, 1),
+        built=time.strftime("%Y-%m-%d"), seconds=round(time.time() - t0, 1), fingerprint=code_fingerprint,
     )
-    np.savez_compressed(path, coeffs=coeffs, info=json.dumps(info))
+    _save_table(path, coeffs, info)
     if verbose:
         print(json.dumps(info, indent=1))
     return info
@@ -338,8 +436,9 @@ if __name__ == "__main__":
 
 
 __all__ = [
-    "DEGREES", "ElementTable", "LOG10_AW", "NODE_RTOL", "NODE_STIFF_THRESHOLD", "OUTPUTS", "R0_MAX",
-    "TABLE_PATH", "TableSteadyState", "X_HAT_MAX", "build", "chebyshev_coefficients", "chebyshev_nodes",
-    "default_table", "load_table", "logratios", "node_grid", "node_solver", "node_stiffness", "random_points",
-    "solve_logratios", "solve_points", "steady_state", "table_coordinates", "table_info"
+    "DEGREES", "ElementTable", "FINGERPRINT_DIGITS", "FINGERPRINT_POINTS", "LOG10_AW", "NODE_RTOL",
+    "NODE_STIFF_THRESHOLD", "OUTPUTS", "R0_MAX", "TABLE_PATH", "TableSteadyState", "X_HAT_MAX", "build",
+    "build_settings", "chebyshev_coefficients", "chebyshev_nodes", "default_table", "fingerprint", "load_table",
+    "logratios", "node_grid", "node_solver", "node_stiffness", "random_points", "solve_logratios", "solve_points",
+    "steady_state", "table_coordinates", "table_info"
 ]

@@ -30,11 +30,19 @@ def write_atomic(path, write: Callable[[Path], object]) -> Path:
     tmp = Path(tmp)
     try:
         write(tmp)
+        # mkstemp makes the file private (0o600): give it the replaced file's mode, else what open() would give
+        os.chmod(tmp, path.stat().st_mode & 0o777 if path.exists() else 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_text_atomic(path, text: str) -> Path:

@@ -109,38 +109,82 @@ def test_grad_nonlinear_matches_finite_differences(element):
     _grad_check(spec, seed=2, n_draws=1, rel=1e-4 if element == "ode" else 1e-5)
 
 
+def recovery_truth(pressures, p_ref) -> dict:
+    """The generating values in the sampled parameterization, the power law's hyperparameters included."""
+    return {"chi0": 0.07, "chi1_S": 0.025, "chi1_P": 0.011, "log10_p0": 30.8, "log10_epsM": float(np.log10(3e7)),
+            "log10_alpha": np.log10(truth_alpha(pressures)), "log10_alpha_ref": float(np.log10(truth_alpha(p_ref))),
+            "alpha_n": 0.7}
+
+
+#: Every parameter is checked at once (5 globals, 2 hyperparameters, 6 alphas): at the 99 % HDI a calibrated
+#: posterior misses one of 13 with probability ~12 % (independent checks), at 94 % ~55 %. SBC
+#: (benchmarks/sbc.py) is what checks the intervals' coverage; this checks one dataset end to end.
+RECOVERY_HDI = 0.99
+
+
+def assert_recovers_every_parameter(res, truth, prob=RECOVERY_HDI) -> dict:
+    """Each global and hyperparameter inside its `prob` HDI; each alpha(p) as the report states it: inside its HDI
+    where the report calls it identified (or weakly), above the report's 97 % lower bound where it says "bounded
+    below only". Returns {alpha label: the report's verdict}."""
+    from stzjax.calibration.diagnostics import hdi
+
+    names = ["chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM"]
+    names += ["log10_alpha_ref", "alpha_n"] if res.spec.alpha_law == "power" else []
+    for k in names:
+        lo, hi = hdi(res.nuts.samples[k].reshape(-1), prob)[0]
+        assert lo <= truth[k] <= hi, (k, lo, hi, truth[k])
+    rows = {r["parameter"]: r for r in res.identifiability}
+    n_p = res.spec.data.n_pressures
+    h = hdi(res.nuts.samples["log10_alpha"].reshape(-1, n_p), prob)
+    verdicts = {}
+    for i in range(n_p):
+        row, t = rows[f"log10_alpha[{i}]"], truth["log10_alpha"][i]
+        verdicts[row["parameter"]] = row["verdict"]
+        if row["verdict"].startswith("bounded below only"):
+            assert t >= row["q03"], (i, row, t)  # the report's claim: alpha >= 10**q03 (97 %)
+        else:
+            assert h[i, 0] <= t <= h[i, 1], (i, row["verdict"], h[i], t)
+    return verdicts
+
+
 @pytest.fixture(scope="module")
 def recovery(synthetic, tmp_path_factory):
+    """The closed form on closed-form data with the shipped default sampler settings (CalibrationConfig():
+    NUTS 4 x (1000 + 1000), target_accept_prob 0.9, dense Laplace metric, 16 MAP restarts)."""
     from stzjax.calibration import run_calibration
 
     path = tmp_path_factory.mktemp("synthetic") / "data"
     write_dataset(path, synthetic)
-    truth = {"chi0": 0.07, "chi1_S": 0.025, "chi1_P": 0.011, "log10_p0": 30.8, "log10_epsM": float(np.log10(3e7)),
-             "log10_alpha": np.log10(truth_alpha(synthetic.pressures))}
+    truth = recovery_truth(synthetic.pressures, build_spec(synthetic, "closed").data.p_ref)
     out = tmp_path_factory.mktemp("calib")
-    res = run_calibration(path, model="closed", out_dir=out, num_warmup=500, num_samples=500, num_chains=4, seed=0,
-                          alpha_law="power", target_accept_prob=0.95, n_curve_draws=100, truth=truth, verbose=False)
+    res = run_calibration(path, model="closed", out_dir=out, seed=0, n_curve_draws=100, truth=truth, verbose=False)
     print(res.timings, res.diagnostics.text())
     return res, truth
 
 
-def test_recovery_hdi_covers_truth(recovery):
-    from stzjax.calibration.diagnostics import hdi
-
+def test_recovery_covers_every_parameter(recovery):
     res, truth = recovery
-    d = res.spec.data
-    for k in ("chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM"):
-        lo, hi = hdi(res.nuts.samples[k].reshape(-1))[0]
-        assert lo <= truth[k] <= hi, (k, lo, hi, truth[k])
-    la = res.nuts.samples["log10_alpha"]
-    h = hdi(la.reshape(-1, d.n_pressures))
-    w = np.array([d.cond_omega[(d.cond_pidx == i) & (d.cond_wave == "S")][0] for i in range(d.n_pressures)])
-    checked = 0
-    for i in range(d.n_pressures):
-        if 10 ** truth["log10_alpha"][i] / w[i] < 3:
-            assert h[i, 0] <= truth["log10_alpha"][i] <= h[i, 1], (i, h[i], truth["log10_alpha"][i])
-            checked += 1
-    assert checked >= 3
+    verdicts = assert_recovers_every_parameter(res, truth)
+    # the power law ties the alphas together: every one is identified here, so every one was checked two-sided
+    assert all(v == "identified" for v in verdicts.values()), verdicts
+
+
+def test_free_alpha_recovery_two_sided_and_bounded_below(synthetic, tmp_path_factory):
+    """One alpha per pressure (no law between them), default sampler settings: where alpha >> w the report says
+    "bounded below only" and the truth is above its bound; elsewhere the truth is inside the HDI."""
+    from stzjax.calibration import run_calibration
+
+    path = tmp_path_factory.mktemp("synthetic_free") / "data"
+    write_dataset(path, synthetic)
+    res = run_calibration(path, model="closed", alpha_law="free", seed=0, n_curve_draws=20, figures=False,
+                          verbose=False)
+    truth = recovery_truth(synthetic.pressures, res.spec.data.p_ref)
+    verdicts = assert_recovers_every_parameter(res, truth)
+    kinds = [v.startswith("bounded below only") for v in verdicts.values()]
+    assert any(kinds) and sum(not k for k in kinds) >= 3, verdicts  # both branches of the check ran
+    # Not asserted: the sampler's diagnostics. Where alpha >> w the free law's lag z = w / alpha sits near 0 and the
+    # posterior has a funnel there; with seed 0 the default settings give ~130 divergences and R-hat 1.014, which the
+    # report flags (its diagnostics warning), and the intervals above still hold.
 
 
 def test_recovery_diagnostics(recovery):

@@ -245,8 +245,9 @@ def radau():
 def test_scipy_radau_agrees(nonlinear_results, radau):
     for method in ("shooting", "transient"):
         ss = jax.tree.map(lambda x: x[: len(GRID)], nonlinear_results[("stress", method)])
-        assert np.all(rel(ss.modulus_ratio, radau[:, 0]) < 1e-6), (method, rel(ss.modulus_ratio, radau[:, 0]))
-        assert np.all(rel(ss.m_hat, radau[:, 1]) < 1e-6), (method, rel(ss.m_hat, radau[:, 1]))
+        # achieved (both methods): modulus ratio 1.7e-13, m_hat 1.8e-11 relative; tolerances ~6x those
+        assert np.all(rel(ss.modulus_ratio, radau[:, 0]) < 1e-12), (method, rel(ss.modulus_ratio, radau[:, 0]))
+        assert np.all(rel(ss.m_hat, radau[:, 1]) < 1e-10), (method, rel(ss.m_hat, radau[:, 1]))
 
 
 # ----------------------------------------------------------------------------- steady state vs transient

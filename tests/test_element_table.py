@@ -89,8 +89,10 @@ def test_limits_small_drive():
     f = jnp.asarray(1e-8)
     tab = forward.observables(PARAMS, cond, f, model="nonlinear", element="table")
     clo = forward.observables(PARAMS, cond, f, model="closed")
-    np.testing.assert_allclose(float(tab.softening), float(clo.softening), rtol=1e-2)
-    np.testing.assert_allclose(float(tab.m_hat), float(clo.m_hat), rtol=1e-3)
+    # achieved: softening 5.1e-6, m_hat 7.1e-9 relative (the element's own O(x_hat^2) departure from the closed
+    # form, ~1e-6 here, plus the table's fit error); tolerances 4x those
+    np.testing.assert_allclose(float(tab.softening), float(clo.softening), rtol=2e-5)
+    np.testing.assert_allclose(float(tab.m_hat), float(clo.m_hat), rtol=3e-8)
 
 
 def test_outside_domain_is_flagged_not_nan():
