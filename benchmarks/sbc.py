@@ -81,6 +81,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--devices", type=int, default=None, help="CPU only: split the host into this many XLA "
                     "devices (sets XLA_FLAGS before jax starts) and shard the replications over them")
+    ap.add_argument("--summarize", action="store_true", help="run nothing: write the summary and the figure from "
+                    "the replications already in the out folder (a stopped run's partial result)")
     ap.add_argument("--fresh", action="store_true", help="discard the replications already in the out folder")
     ap.add_argument("--tiny", action="store_true", help="4 replications, short chains: a smoke run (CI)")
     a = ap.parse_args(argv)
@@ -341,7 +343,7 @@ def run(a) -> dict:
     if not reps_path.exists():
         reps_path.write_text(json.dumps({"settings": settings}) + "\n")
     sim, n_rejected = simulate(spec, a.reps, a.seed)
-    todo = [r for r in range(a.reps) if r not in done]
+    todo = [] if a.summarize else [r for r in range(a.reps) if r not in done]
     truths = np.asarray(stack(sim))  # (reps, n_cols)
     thin = np.linspace(0, a.chains * a.samples - 1, a.L).astype(int)  # evenly over the pooled (chain-major) draws
     print(f"SBC {a.model} ({a.prior} prior, {a.alpha_law} alpha law): {a.reps} replications, {len(done)} already in "
@@ -382,6 +384,8 @@ def run(a) -> dict:
                 os.fsync(fh.fileno())
             print(f"{len(done)}/{a.reps} replications, {t_run:.0f} s sampling; divergences in this batch "
                   f"{sum(done[r]['divergences'] for r in rs)}", flush=True)
+    if not done:
+        raise SystemExit(f"error: no replications in {reps_path} to summarize")
     return summarize(a, spec, cols, done, n_rejected, compile_s, t_run, n_dev, stzjax.__version__)
 
 
@@ -399,7 +403,8 @@ def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_
     rhat = np.array([r["max_rhat"] for r in recs])
     sampling_s = float(sum(r["batch_s"] for r in recs))
     doc = {
-        "study": "sbc", "settings": {k: getattr(a, k) for k in SETTINGS}, "reps": n, "batch": a.batch,
+        "study": "sbc", "settings": {k: getattr(a, k) for k in SETTINGS}, "reps": n, "reps_planned": a.reps,
+        "complete": n >= a.reps, "batch": a.batch,
         "devices": n_dev, "columns": cols, "priors": (Priors() if a.prior == "default" else Priors(**SBC_NARROW)).__dict__,
         "prior_draws_redrawn": n_rejected, "ecdf_band_prob": 0.95, "ecdf_gamma": band["gamma"],
         "p_ecdf": p_ecdf, "p_chisquare": p_chi2, "min_p_ecdf": float(min(p_ecdf.values())),
@@ -465,7 +470,8 @@ def plot(a, cols, ranks, band, p_ecdf, p_chi2, path: Path) -> None:
     for ax in axes.ravel()[k:]:
         ax.axis("off")
     axes[0, 0].legend(fontsize=6, loc="lower left")
-    fig.suptitle(f"SBC, {a.model} model, {a.prior} prior: {len(ranks)} replications, ranks among L = {a.L} draws")
+    part = "" if len(ranks) >= a.reps else f" (of {a.reps} planned: a partial run)"
+    fig.suptitle(f"SBC, {a.model} model, {a.prior} prior: {len(ranks)} replications{part}, ranks among L = {a.L} draws")
     fig.tight_layout()
     write_atomic(path, lambda t: fig.savefig(t, dpi=110, format="png"))
     plt.close(fig)
