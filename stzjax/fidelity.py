@@ -137,7 +137,45 @@ def closed_form_errors(params: STZParams, cond: Condition, f) -> dict:
     }
 
 
+#: Significant digits of each value fingerprint() hashes (last-bit differences between machines cannot flip them
+#: except by chance ~1e-5 per value; a change of the equations beyond 1e-10 relative shows).
+FINGERPRINT_DIGITS = 10
+
+
+def fingerprint() -> str:
+    """sha256 (hex) of what the fidelity table's G values depend on: the nonlinear stress-driven element's vector
+    field (what element_observables integrates) and the closed form's softening, m_hat and compaction, each at fixed
+    inputs (fractional parts of k sqrt(p), no RNG stream), rounded to FINGERPRINT_DIGITS digits, with OBSERVABLES
+    and X_HAT_MAX. benchmarks/fidelity_map.py --write-table stores it in fidelity_table.json; a difference means
+    the table was made by other code (tests/test_fidelity.py checks it, and recomputes one node's G)."""
+    import hashlib
+    import math
+
+    import jax
+
+    from .element import ElementArgs, vector_field
+    from .params import make_condition
+
+    k = np.arange(1, 25, dtype=float)
+    u = [np.mod(k * math.sqrt(q), 1.0) for q in (2.0, 3.0, 5.0, 7.0, 11.0, 13.0)]
+    args = ElementArgs(a=jnp.asarray(10.0 ** (4 * u[0] - 2)), x_hat=jnp.asarray(3 * u[1]), K=jnp.asarray(1 + u[2]),
+                       r0=jnp.asarray(0.7 * u[3]), m_scale=jnp.asarray(0.05 + 0.9 * u[4]))
+    y = jnp.stack([2 * u[5] - 1, u[2], u[3], u[4]], axis=1)
+    axes = ElementArgs(a=0, x_hat=0, K=0, r0=0, m_scale=0)
+    vf = jax.vmap(vector_field("nonlinear", "stress"), in_axes=(0, 0, axes))(jnp.asarray(u[0]), y, args)
+    params = STZParams()
+    closed = []
+    for wave, p_pa, alpha, f in (("S", 0.071e6, 3e4, 1e-6), ("P", 0.283e6, 1e5, 3e-5), ("S", 1.0e6, 3e3, 1e-4)):
+        cond = make_condition(wave, p_pa, alpha=alpha, modulus0=2400.0 * 200.0**2, omega=2 * math.pi * 5e3)
+        obs = closed_observables(params, cond, jnp.asarray(f))
+        closed += [obs.softening, obs.m_hat, obs.compaction]
+    vals = np.concatenate([np.asarray(vf).ravel(), np.asarray(jnp.stack(closed))])
+    digits = [f"{v + 0.0:.{FINGERPRINT_DIGITS - 1}e}" for v in vals.tolist()]
+    blob = json.dumps({"values": digits, "observables": list(OBSERVABLES), "x_hat_max": X_HAT_MAX}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
 __all__ = [
-    "OBSERVABLES", "SAFETY", "TABLE_PATH", "X_HAT_MAX", "choose_model", "closed_form_errors", "error_bounds",
-    "load_table", "needs_nonlinear"
+    "FINGERPRINT_DIGITS", "OBSERVABLES", "SAFETY", "TABLE_PATH", "X_HAT_MAX", "choose_model", "closed_form_errors",
+    "error_bounds", "fingerprint", "load_table", "needs_nonlinear"
 ]

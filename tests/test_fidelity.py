@@ -62,3 +62,44 @@ def test_unknown_observable_is_rejected(random_points):
     cond, f, _, _ = random_points
     with pytest.raises(ValueError, match="unknown observable"):
         fidelity.needs_nonlinear(PARAMS, cond, f, 1e-3, observables=("tan_delta",))
+
+
+def test_table_matches_the_code_that_made_it():
+    """Staleness: fidelity_table.json records fidelity.fingerprint() of the code that built it (the element's vector
+    field, the closed form, the settings), and one node's G, recomputed here as benchmarks/fidelity_map.py computes
+    it (2 waves x 4 pressures x 8 drives, each a direct element solve), equals the stored value."""
+    import math
+    import sys
+    from pathlib import Path
+
+    tab = fidelity.load_table()
+    assert tab.get("fingerprint") == fidelity.fingerprint(), (
+        "stzjax/fidelity_table.json was made by other code than this (its fingerprint differs): rebuild it with "
+        "`python benchmarks/fidelity_map.py --write-table`")
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from fidelity_map import batch_conditions
+
+    from stzjax import closed_form as cf
+
+    node = 8
+    la = float(tab["log10_alpha_over_omega"][node])
+    rows = [(w, p) for w in ("S", "P") for p in tab["pressures_Pa"]]
+    waves, ps, fs = [], [], []
+    for w, p in rows:
+        c1 = jax.tree_util.tree_map(lambda x: x[0], batch_conditions(np.array([w]), np.array([p]),
+                                                                      alpha_over_omega=np.array([10**la])))
+        x_per_f = float(cf.x_hat(PARAMS, c1, 1e-9)) / 1e-9
+        for x in np.geomspace(1e-3, 1.0, 8):
+            waves.append(w), ps.append(p), fs.append(x / x_per_f)
+    cond = batch_conditions(np.array(waves), np.array(ps), alpha_over_omega=np.full(len(ps), 10**la))
+    err = {k: np.asarray(v) for k, v in
+           jax.jit(jax.vmap(fidelity.closed_form_errors, (None, 0, 0)))(PARAMS, cond, jnp.asarray(fs)).items()}
+    assert np.all(err["result"] == 0)
+    x = err["x_hat"]
+    g_s = float(np.max(err["softening"] / (err["kappa"] * x**2)))
+    g_m = float(np.max(err["m_hat_rel"] / x**2))
+    # achieved: G_s 1.8e-4, G_m 4.8e-9 relative to the stored values (the closed form's error is a difference of
+    # nearly equal numbers, so solver-level changes since the build show at this level); 1e-3 is far inside the
+    # SAFETY margin (25 %) the rule adds to G, and a changed equation moves G by far more
+    assert math.isclose(g_s, tab["g_softening"][node], rel_tol=1e-3), (g_s, tab["g_softening"][node])
+    assert math.isclose(g_m, tab["g_m_hat"][node], rel_tol=1e-7), (g_m, tab["g_m_hat"][node])
