@@ -416,8 +416,10 @@ def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_
         "sampling_s_all_reps": sampling_s, "compile_s_this_run": compile_s, "sampling_s_this_run": run_s,
         "reps_per_minute": 60.0 * n / sampling_s if sampling_s > 0 else None,
         "ranks": ranks.tolist(),
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version.split()[0]},
-        "stzjax": version, "commit": _commit(),
+        "mode": "full" if n >= a.reps else "partial",
+        "machine": {"machine": platform.machine(), "cpu_count": os.cpu_count(), "platform": platform.platform(),
+                    "python": sys.version.split()[0], "commit": _commit()},
+        "stzjax": version,
     }
     out = Path(a.out)
     write_atomic(out / f"{stem(a)}.json", lambda t: t.write_text(json.dumps(doc, indent=1)))
