@@ -58,6 +58,9 @@ SBC_NARROW = dict(chi0_loc=0.065, chi0_scale=0.005, chi1_loc=0.015, chi1_scale=0
                   log10_p0_scale=0.5, log10_epsM_loc=7.3, log10_epsM_scale=0.3, log10_alpha_ref_loc=4.7,
                   log10_alpha_ref_scale=0.3, alpha_n_loc=0.5, alpha_n_scale=0.1, alpha_lag_scale=1.0)
 
+#: A replication "failed" (its sampler visibly did) with any divergence or a split R-hat above this.
+FAILED_RHAT = 1.05
+
 #: What decides the replications' numbers: a resumed run must match the file's header on all of these.
 SETTINGS = ("model", "prior", "alpha_law", "chains", "warmup", "samples", "L", "restarts", "map_steps", "seed")
 
@@ -402,6 +405,11 @@ def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_
     div = np.array([r["divergences"] for r in recs])
     rhat = np.array([r["max_rhat"] for r in recs])
     sampling_s = float(sum(r["batch_s"] for r in recs))
+    # A replication whose sampler visibly failed (what the report's diagnostics would flag): where are its truths?
+    failed = (div > 0) | (rhat > FAILED_RHAT)
+    truths = np.array([r["truth"] for r in recs])
+    median_truth = lambda sel: {c: float(np.median(truths[sel, j])) if sel.any() else None  # noqa: E731
+                                for j, c in enumerate(cols)}
     doc = {
         "study": "sbc", "settings": {k: getattr(a, k) for k in SETTINGS}, "reps": n, "reps_planned": a.reps,
         "complete": n >= a.reps, "batch": a.batch,
@@ -412,6 +420,8 @@ def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_
         "divergences_per_rep": div.tolist(), "n_divergent_total": int(div.sum()),
         "reps_with_divergences": int(np.sum(div > 0)), "max_rhat_per_rep": rhat.tolist(),
         "reps_rhat_over_1.01": int(np.sum(rhat > 1.01)),
+        "failed_rep_rule": f"any divergence or split R-hat > {FAILED_RHAT}", "reps_failed": int(failed.sum()),
+        "median_truth_failed": median_truth(failed), "median_truth_ok": median_truth(~failed),
         "mean_leapfrog_steps": float(np.mean([r["mean_steps"] for r in recs])),
         "sampling_s_all_reps": sampling_s, "compile_s_this_run": compile_s, "sampling_s_this_run": run_s,
         "reps_per_minute": 60.0 * n / sampling_s if sampling_s > 0 else None,
