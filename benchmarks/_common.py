@@ -3,7 +3,8 @@ driver work_precision.py runs all three): the problems, the numpy/scipy element,
 diffrax one-period runner, the timing helper, the command line and the output documents.
 
 Problem: the stress-driven S-wave element (linear and nonlinear, p = 0.141 MPa, reconstruction's v0),
-alpha/w = 0.05, 3 and 300 (stiff: alpha cosh(x_hat) / w = 300 .. 1100), f = 1e-5 and 1e-4 (--quick: 1e-4).
+alpha/w = 0.05, 3 and 300 (stiff: alpha cosh(x_hat) / w = 300 .. 1100), f = 1e-5 and 1e-4 (--quick: 1e-4;
+--tiny: alpha/w = 3 and f = 1e-4 only, one repeat: a smoke run of every code path, its numbers not the README's).
 
 Reference per problem: the periodic steady initial state y0 = [u*, 0, 0, 0] (u = m / m_scale) by half-period
 shooting with scipy DOP853 at rtol 1e-13, the reference time t* of the maximum of m, and the observables
@@ -24,13 +25,15 @@ import sys
 import time
 from pathlib import Path
 
+# stzjax before diffrax/equinox: its EQX_ON_ERROR=nan default (read once, at equinox's import) keeps host
+# callbacks out of the solves, whose compiled code can then be cached on disk, as under `stzjax bench`
+import stzjax
 import diffrax as dfx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy.integrate import solve_ivp
 
-import stzjax
 from stzjax import solve
 from stzjax.element import element_args, initial_guess, stiffness_ratio, vector_field
 
@@ -60,9 +63,14 @@ def regime_of(ratio, f):
     return "nonstiff"
 
 
-def mode_settings(quick):
-    """(drive amplitudes, repeats of a diffrax call, repeats of a scipy call), shared by the three studies."""
-    return ((1e-4,), 5, 3) if quick else ((1e-5, 1e-4), 7, 5)
+MODES = ("full", "quick", "tiny")
+
+
+def mode_settings(mode):
+    """(drive amplitudes, alpha/w regimes, repeats of a diffrax call, repeats of a scipy call), shared by the three
+    studies. mode: "full", "quick" or "tiny" (one nonstiff regime: the tiny run checks code paths, not numbers)."""
+    return {"full": ((1e-5, 1e-4), REGIMES, 7, 5), "quick": ((1e-4,), REGIMES, 5, 3),
+            "tiny": ((1e-4,), (3.0,), 1, 1)}[mode]
 
 
 # ============================================================================ numpy element (scipy peers)
@@ -230,13 +238,16 @@ def rel(a, b):
 
 
 # ============================================================================ problems and references
-def build_problems(fs, quick, models=("linear", "nonlinear")):
-    """{(model, alpha/w, f): {"el": NumpyElement, "ref": reference dict}} and the seconds it took."""
+def build_problems(mode, models=("linear", "nonlinear")):
+    """{(model, alpha/w, f): {"el": NumpyElement, "ref": reference dict}} and the seconds it took (the drive
+    amplitudes and regimes of mode_settings(mode); the Radau cross-check in a full run only)."""
     t0 = time.perf_counter()
+    fs, regimes = mode_settings(mode)[:2]
+    quick = mode != "full"
     problems = {}
     dopri8 = make_period(dfx.Dopri8())
     for model in models:
-        for ratio in REGIMES:
+        for ratio in regimes:
             for f in fs:
                 el = NumpyElement(ratio, f, model)
                 ref = reference(el, ratio, f, model, radau=not quick)
@@ -264,21 +275,61 @@ def references(problems):
 
 
 # ============================================================================ command line, outputs, charts
-def parse_args(doc, argv, quick_help, replot=False):
+TINY_HELP = "the smallest run of every code path (CI smoke test; seconds, its numbers are not the README's)"
+
+
+def add_mode_args(ap, quick_help, tiny_help=TINY_HELP):
+    """--quick / --tiny (exclusive) and --out; out_dir(a) then gives the folder."""
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help=quick_help)
+    g.add_argument("--tiny", action="store_true", help=tiny_help)
+    ap.add_argument("--out", default=None, help="results folder (default benchmarks/results; --tiny: a new "
+                    "temporary folder)")
+
+
+def out_dir(a, name="bench"):
+    """The results folder: --out, else benchmarks/results, except for --tiny, whose numbers must never land
+    among the committed results: a new temporary folder (printed). Created."""
+    if a.out is None:
+        if a.tiny:
+            import tempfile
+
+            a.out = tempfile.mkdtemp(prefix=f"stzjax-{name}-tiny-")
+            print(f"--tiny without --out: writing to {a.out}", flush=True)
+        else:
+            a.out = str(RESULTS)
+    Path(a.out).mkdir(parents=True, exist_ok=True)
+    return Path(a.out)
+
+
+def mode_of(a):
+    return "tiny" if a.tiny else "quick" if a.quick else "full"
+
+
+def tiny_cache(mode):
+    """A tiny run's time is its compiles: they go through the persistent cache (stzjax.cache), as under `stzjax
+    bench`, which enables it for every study; a full or quick run on its own keeps its cold compile times."""
+    if mode == "tiny":
+        from stzjax.cache import enable_compilation_cache
+
+        enable_compilation_cache()
+
+
+def parse_args(doc, argv, quick_help, replot=False, tiny_help=TINY_HELP):
     ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help=quick_help)
-    ap.add_argument("--out", default=str(RESULTS))
+    add_mode_args(ap, quick_help, tiny_help)
     if replot:
         ap.add_argument("--replot", metavar="JSON", help="only redraw the charts (and recompute the table) from a "
                         "saved JSON (with the current defaults' names); the JSON's summary is updated in place")
         ap.add_argument("--prefix", default="work_precision", help="file-name prefix of the charts")
     a = ap.parse_args(argv)
-    Path(a.out).mkdir(parents=True, exist_ok=True)
+    a.mode = mode_of(a)
+    out_dir(a)
     return a
 
 
-def banner(name, quick):
-    print(f"{name} {'--quick' if quick else '(full)'}: {platform.processor() or platform.machine()}, "
+def banner(name, mode):
+    print(f"{name} {'(full)' if mode == 'full' else '--' + mode}: {platform.processor() or platform.machine()}, "
           f"jax {jax.__version__} on {jax.devices()[0]}, diffrax {dfx.__version__}", flush=True)
 
 
@@ -316,9 +367,10 @@ def machine():
                 commit=commit())
 
 
-def document(quick, total_s, section_s, **fields):
-    """A results file: mode, total_s, section_s, machine, then the study's fields."""
-    return dict(mode="quick" if quick else "full", total_s=total_s, section_s=section_s, machine=machine(), **fields)
+def document(mode, total_s, section_s, **fields):
+    """A results file: mode ("full", "quick" or "tiny"), total_s, section_s, machine, then the study's fields."""
+    assert mode in MODES, mode
+    return dict(mode=mode, total_s=total_s, section_s=section_s, machine=machine(), **fields)
 
 
 def write(out, name, doc, charts=""):
@@ -328,17 +380,18 @@ def write(out, name, doc, charts=""):
     return doc
 
 
-def main(doc, argv, name, quick_help, run, replot=None):
-    """A study's command line: run(quick, out), or with --replot JSON replot(saved, out, prefix), after which
+def main(doc, argv, name, quick_help, run, replot=None, tiny_help=TINY_HELP):
+    """A study's command line: run(mode, out), or with --replot JSON replot(saved, out, prefix), after which
     the JSON is written back (replot may update it)."""
-    a = parse_args(doc, argv, quick_help, replot=replot is not None)
+    a = parse_args(doc, argv, quick_help, replot=replot is not None, tiny_help=tiny_help)
     if replot is not None and a.replot:
         saved = json.loads(Path(a.replot).read_text())
         replot(saved, Path(a.out), a.prefix)
         Path(a.replot).write_text(json.dumps(saved, indent=1))
         return
-    banner(name, a.quick)
-    run(a.quick, Path(a.out))
+    tiny_cache(a.mode)
+    banner(name, a.mode)
+    run(a.mode, Path(a.out))
 
 
 def pyplot():

@@ -1,7 +1,7 @@
 """Wall time of a full calibration (MAP + NUTS 4 x (1000 warmup + 1000 draws) + report) on the shipped data,
 and the sampler's throughput (ESS per second of sampling, compile excluded and stated apart).
 
-    python benchmarks/bench_calibration.py [--quick] [--nonlinear] [--out DIR | --json FILE]
+    python benchmarks/bench_calibration.py [--quick | --tiny] [--nonlinear] [--out DIR | --json FILE]
                                             [--alpha-law power|free] [--nl-element table|ode]
                                             [--nl-warmup N --nl-samples N] [--nl-forward-mode] [--skip-closed]
     python benchmarks/bench_calibration.py --nl-probe reverse|forward [--nl-element table|ode]
@@ -14,7 +14,9 @@ benchmarks/results; --json FILE instead). Throughput (sampling_throughput): the 
 last state for N and for 2N draws, the time per draw from the difference (the fixed cost of a numpyro run,
 tracing and compilation, cancels) and the ESS of the 2N continuation; targets >= 500 ESS
 bulk/s (closed form) and >= 150 (nonlinear table model), minimum over the parameters. --quick: 2 chains x
-(200 + 200) draws, nonlinear included (for `stzjax bench --quick`; its numbers are not the README's).
+(200 + 200) draws, nonlinear included (for `stzjax bench --quick`; its numbers are not the README's). --tiny: a smoke
+run (parallel chains only, 2 chains x (20 + 20), 2 MAP restarts, no figures, one continuation pair; for `stzjax
+bench --tiny` and CI), written to a new temporary folder unless --out or --json is given.
 The nonlinear element is read from its table by default (stzjax.element_table); --nl-element ode solves it
 with diffrax at every evaluation (the probe shows why that is not a run).
 """
@@ -31,7 +33,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def sampling_throughput(r) -> dict:
+def sampling_throughput(r, pairs: int = 2) -> dict:
     """ESS per second of NUTS sampling, compile excluded: the calibration's chains are continued from their last
     state twice, for N (the run's draws per chain) and for 2N draws. Each continuation is its own numpyro run
     and pays the same fixed cost (tracing the sampler, loading it from the compilation cache), so the time per
@@ -39,7 +41,7 @@ def sampling_throughput(r) -> dict:
     summary's variables) is that of the 2N-draw continuation; ess_*_per_s = ESS / (2N x time per draw).
     The pair is run twice and the second pair is timed: each continuation length is its own program, and the
     first pair compiles them (with parallel chains a 2N continuation of the closed form samples in well under a
-    second, less than the spread of two first-time compiles)."""
+    second, less than the spread of two first-time compiles). pairs=1 (--tiny): the first pair is the timed one."""
     import arviz as az
     import jax
     import numpy as np
@@ -50,14 +52,14 @@ def sampling_throughput(r) -> dict:
     mcmc, spec = r.nuts.mcmc, r.spec
     n = int(mcmc.num_samples)
     times = []
-    for k in (n, 2 * n, n, 2 * n):
+    for k in (n, 2 * n) * pairs:
         mcmc.num_samples = k
         mcmc.post_warmup_state = mcmc.last_state
         t = time.perf_counter()
         mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS, **spec.observed)
         jax.block_until_ready(mcmc.get_samples())
         times.append(time.perf_counter() - t)
-    first_pair, times = times[:2], times[2:]
+    first_pair, times = times[:2], times[-2:]
     mcmc.num_samples = n
     per_draw = max(times[1] - times[0], 1e-9) / n
     sampling_s = 2 * n * per_draw
@@ -77,7 +79,7 @@ def sampling_throughput(r) -> dict:
             "draws_per_s": draws / sampling_s}
 
 
-def _row(name, r, wall):
+def _row(name, r, wall, pairs=2):
     d = r.diagnostics
     return {"run": name, "total_s": wall, **{k: float(v) for k, v in r.timings.items()},
             "n_divergent": d.n_divergent, "max_rhat": d.max_rhat, "min_ess_bulk": d.min_ess_bulk,
@@ -86,7 +88,7 @@ def _row(name, r, wall):
             "num_warmup": int(r.nuts.mcmc.num_warmup), "num_samples": int(r.nuts.mcmc.num_samples),
             "num_chains": int(r.nuts.mcmc.num_chains), "map_log_density": float(r.map.log_density),
             "element_check": r.element_check, "chain_method": r.nuts.chain_method,
-            "throughput": sampling_throughput(r)}
+            "throughput": sampling_throughput(r, pairs)}
 
 
 def nonlinear_probe(alpha_law: str, mode: str, element: str = "ode", n_grad: int = 2) -> dict:
@@ -150,21 +152,38 @@ def main() -> None:
     ap.add_argument("--nl-probe", default=None, choices=("reverse", "forward"),
                     help="instead of a run: time one nonlinear log-density value and gradient and extrapolate")
     ap.add_argument("--nl-leapfrog", type=float, default=13.5, help="leapfrog steps per draw for the extrapolation")
-    ap.add_argument("--quick", action="store_true", help="2 chains x (200 + 200), closed and nonlinear")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"),
-                    help="results folder (calibration.json)")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="2 chains x (200 + 200), closed and nonlinear")
+    g.add_argument("--tiny", action="store_true", help="2 chains x (20 + 20), 2 restarts, no figures: a smoke run")
+    ap.add_argument("--out", default=None, help="results folder (calibration.json; default benchmarks/results, "
+                    "--tiny: a new temporary folder)")
     ap.add_argument("--json", default=None, help="results file (overrides --out)")
     ap.add_argument("--calibration-out", default=None, help="where the calibrations write (default: a temp dir)")
     a = ap.parse_args()
     if a.quick:
         a.nonlinear, a.nl_warmup, a.nl_samples, a.nl_chains = True, 200, 200, 2
+    if a.tiny:
+        a.nonlinear, a.nl_warmup, a.nl_samples, a.nl_chains = True, 20, 20, 2
+    if a.out is None:  # a tiny run's numbers never land among the committed results
+        a.out = tempfile.mkdtemp(prefix="stzjax-bench-tiny-") if a.tiny and a.json is None else \
+            str(Path(__file__).resolve().parent / "results")
     if a.json is None and not a.nl_probe:
         a.json = str(Path(a.out) / "calibration.json")
     closed_kw = {"num_warmup": 200, "num_samples": 200, "num_chains": 2} if a.quick else {}
+    # tiny: the sampler and the MAP as short as they go, figures off (matplotlib would be most of the run)
+    tiny_kw = {"n_restarts": 2, "n_curve_draws": 20, "figures": False} if a.tiny else {}
+    if a.tiny:
+        closed_kw = {"num_warmup": 20, "num_samples": 20, "num_chains": 2, **tiny_kw}
+    pairs = 1 if a.tiny else 2
     from stzjax.calibration.nuts import request_host_devices
 
     request_host_devices(max(4, a.nl_chains))  # as the CLI does: a CPU device per chain, before jax starts
     from stzjax.calibration import run_calibration
+
+    if a.tiny:  # a smoke run's time is its compiles: through the persistent cache, as under `stzjax bench`
+        from stzjax.cache import enable_compilation_cache
+
+        enable_compilation_cache()
 
     if a.nl_probe:
         r = nonlinear_probe(a.alpha_law, a.nl_probe, a.nl_element)
@@ -182,13 +201,15 @@ def main() -> None:
         return
     out = a.calibration_out or tempfile.mkdtemp(prefix="bench_calib_")
     rows = []
-    # the closed form with each chain method, side by side: what the CLI does (parallel) and one device (vectorized)
-    for method in () if a.skip_closed else ("parallel", "vectorized"):
+    # the closed form with each chain method, side by side: what the CLI does (parallel) and one device (vectorized;
+    # not in --tiny: its vmapped chains are another ~30 s of tracing for the same code path here)
+    methods = ("parallel",) if a.tiny else ("parallel", "vectorized")
+    for method in () if a.skip_closed else methods:
         t = time.perf_counter()
         r = run_calibration(None, model="closed", out_dir=f"{out}/closed_{method}", alpha_law=a.alpha_law,
                             verbose=False, chain_method=method, **closed_kw)
         wall = time.perf_counter() - t
-        rows.append(_row(f"closed {a.alpha_law}, {method} chains", r, wall))
+        rows.append(_row(f"closed {a.alpha_law}, {method} chains", r, wall, pairs))
         print(f"closed {a.alpha_law} ({method} chains): total {wall:.1f} s (" + ", ".join(f"{k} {v:.1f}" for k, v in r.timings.items())
               + f"); mean leapfrog steps {rows[-1]['mean_leapfrog_steps']:.1f}; {r.diagnostics.text()}; "
               + _throughput_text(rows[-1]["throughput"]), flush=True)
@@ -204,15 +225,15 @@ def main() -> None:
                 nl_kw["solver"] = SolverConfig(adjoint=diffrax.ForwardMode())
         t = time.perf_counter()
         r = run_calibration(None, model="nonlinear", out_dir=f"{out}/nonlinear", alpha_law=a.alpha_law,
-                            num_warmup=a.nl_warmup, num_samples=a.nl_samples, num_chains=a.nl_chains, n_restarts=8,
-                            verbose=False, element=a.nl_element, **nl_kw)
+                            num_warmup=a.nl_warmup, num_samples=a.nl_samples, num_chains=a.nl_chains,
+                            **{"n_restarts": 8, **tiny_kw}, verbose=False, element=a.nl_element, **nl_kw)
         wall = time.perf_counter() - t
-        rows.append(_row(f"nonlinear ({a.nl_element}) {a.alpha_law}, {r.nuts.chain_method} chains", r, wall))
+        rows.append(_row(f"nonlinear ({a.nl_element}) {a.alpha_law}, {r.nuts.chain_method} chains", r, wall, pairs))
         print(f"nonlinear ({a.nl_element} element) {a.alpha_law} ({a.nl_chains} x {a.nl_warmup}+{a.nl_samples}): total {wall:.1f} s ("
               + ", ".join(f"{k} {v:.1f}" for k, v in r.timings.items()) + f"); {r.diagnostics.text()}; "
               + _throughput_text(rows[-1]["throughput"]), flush=True)
     probes = []
-    if a.nonlinear and not a.quick:
+    if a.nonlinear and not (a.quick or a.tiny):
         # one log-density gradient of the nonlinear model: the table against direct element solves
         for element in ("table", "ode"):
             probes.append(nonlinear_probe(a.alpha_law, "reverse", element))
@@ -220,7 +241,8 @@ def main() -> None:
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     from _common import machine
 
-    doc = {"mode": "quick" if a.quick else "full", "machine": machine(), "runs": rows, "probes": probes}
+    doc = {"mode": "tiny" if a.tiny else "quick" if a.quick else "full", "machine": machine(), "runs": rows,
+           "probes": probes}
     Path(a.json).write_text(json.dumps(doc, indent=2))
     print(f"written: {a.json}")
 

@@ -1,14 +1,15 @@
 """Benchmark of the nonlinear driven element: periodic steady state (shooting) vs plain long
 transient vs scipy Radau, forward and gradient, side by side in one run.
 
-    .venv/bin/python benchmarks/bench_element.py [--batch 64] [--scipy-points 3] [--solvers]
+    .venv/bin/python benchmarks/bench_element.py [--batch 64] [--scipy-points 3] [--solvers] [--tiny]
 
 Times are per solve. JAX numbers are a vmapped batch (amortized: one jit call over `--batch`
 paper-default S-wave conditions, p in 0.071..2.263 MPa, f in 1e-6..1e-4), best of 3 after compile;
 scipy Radau (rtol 1e-10, analytic Jacobian, plain transient like the JAX reference) is timed per
 point on the first --scipy-points conditions of the same batch. "Matched accuracy": all paths at
 rtol 1e-10; the agreement columns show the observed differences. RHS counts: diffrax n_rhs is nominal
-(steps x stages), scipy's is nfev.
+(steps x stages), scipy's is nfev. --tiny (a smoke run, CI): --batch 2 --scipy-points 1, one timing repeat,
+through the persistent compilation cache (its numbers are not measurements).
 """
 
 from __future__ import annotations
@@ -17,13 +18,13 @@ import argparse
 import math
 import time
 
+import stzjax  # noqa: I001  (before diffrax: its EQX_ON_ERROR=nan default keeps the solves cacheable on disk)
 import diffrax as dfx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy.integrate import solve_ivp
 
-import stzjax
 from stzjax.solve import steady_state
 
 P = stzjax.STZParams()
@@ -36,7 +37,11 @@ def batch_conditions(n):
     return stzjax.reconstructed_condition("S", jnp.asarray(p)), jnp.asarray(f)
 
 
-def best_time(fn, *args, reps=3):
+REPS = 3  # timing repeats after the compile (--tiny: 1)
+
+
+def best_time(fn, *args, reps=None):
+    reps = REPS if reps is None else reps
     out = fn(*args)
     jax.block_until_ready(out)
     ts = []
@@ -82,7 +87,14 @@ def main():
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--scipy-points", type=int, default=3)
     ap.add_argument("--solvers", action="store_true", help="also compare Tsit5 / Dopri8 / Kvaerno5")
+    ap.add_argument("--tiny", action="store_true", help="--batch 2 --scipy-points 1, one repeat: a smoke run (CI)")
     a = ap.parse_args()
+    if a.tiny:
+        global REPS
+        a.batch, a.scipy_points, REPS = 2, 1, 1
+        from stzjax.cache import enable_compilation_cache
+
+        enable_compilation_cache()  # a smoke run's time is its compiles
     cond, f = batch_conditions(a.batch)
     B = a.batch
     print(f"device: {jax.devices()[0]}, batch {B} (S wave, p 0.071-2.263 MPa, f 1e-6-1e-4, paper alpha(p))")

@@ -1,6 +1,6 @@
 """Compactivity dynamics chi(t) (stzjax.chi_dynamics): is the averaging right, and is it fast?
 
-    .venv/bin/python benchmarks/chi_dynamics.py [--quick] [--out benchmarks/results]
+    .venv/bin/python benchmarks/chi_dynamics.py [--quick | --tiny] [--out benchmarks/results]
 
 1. Averaging error against the time-scale ratio. Condition: S wave, p = 0.141 MPa (reconstruction), default
    STZParams. Protocol: from rest (chi0), a staircase f_ref, 2 f_ref, each held 2 tau_chi; tau_chi = T / ratio with T
@@ -9,14 +9,19 @@
    Error: max over 201 strobe times (whole periods) of |dV/V(resolved chi) - dV/V(averaged chi)| / |dV/V change over
    the run|, dV/V from chi by Eq. 11 with the closed-form m_hat (the averaging acts on chi only). Cases: closed form
    vs the linear element at f_ref = 1e-5; the nonlinear element (averaged with element factors, model
-   "nonlinear") vs the resolved nonlinear element at f_ref = 2e-5 (x_hat = 0.45 .. 0.9). Ratios 1/30 .. 1/1000
-   (--quick: 1/30 .. 1/300). Fitted: the log-log slope (first-order averaging predicts 1) and C = error / ratio at
-   the smallest ratio; extrapolated to the shipped rate: C times the largest ratio T / tau(f_k) on the shipped
-   staircase (chi_dynamics.fig1d_staircase with ChiLaw()), whose fastest relaxation is ~30 s.
+   "nonlinear") vs the resolved nonlinear element at f_ref = 2e-5 (x_hat = 0.45 .. 0.9; not in --tiny). Ratios 1/30
+   .. 1/1000 (--quick: 1/30 .. 1/300; --tiny: 1/30 and 1/100, two points for the slope). Fitted: the log-log slope
+   (first-order averaging predicts 1) and C = error / ratio at the smallest ratio; extrapolated to the shipped
+   rate: C times the largest ratio T / tau(f_k) on the shipped staircase (chi_dynamics.fig1d_staircase with
+   ChiLaw()), whose fastest relaxation is ~30 s.
 2. Speed: the shipped 10-step staircase over 1e4 s of lab time, 641 save times (64 log-spaced per step),
    averaged_history with model "closed", after compilation: median of repeated calls (target <= 1 s); the
    compile-or-cache-load time and the solver's steps are recorded. Also model "auto" (the fidelity rule: the
-   nonlinear element's factors at the upper levels), whose element tables are built in every call.
+   nonlinear element's factors at the upper levels), whose element tables are built in every call. --tiny: the
+   closed model only, one call.
+
+--tiny is a smoke run of every code path (its numbers are not the README's): each model's averaged_history and
+element factors take seconds to trace, from the disk cache too, so it keeps the closed form only.
 
 Output: chi_dynamics.json in --out (machine, versions, commit: benchmarks/_common.py).
 """
@@ -66,13 +71,15 @@ def averaging_error(ratio, model, resolved_model, f_ref):
                 "resolved_steps": int(res.n_steps), "resolved_s": t_res, "ok": ok}
 
 
-def averaging_study(quick):
-    ratios = [1 / 30, 1 / 100, 1 / 300] + ([] if quick else [1 / 1000])
+def averaging_study(mode):
+    ratios = {"full": [1 / 30, 1 / 100, 1 / 300, 1 / 1000], "quick": [1 / 30, 1 / 100, 1 / 300],
+              "tiny": [1 / 30, 1 / 100]}[mode]
+    cases = CASES[:1] if mode == "tiny" else CASES
     law, drive = cd.ChiLaw(), cd.fig1d_staircase()
     taus = np.asarray(cd.relaxation_time(PARAMS, COND, law, drive.levels))
     shipped = float(PERIOD / taus.min())
     out = []
-    for model, resolved_model, f_ref in CASES:
+    for model, resolved_model, f_ref in cases:
         rows = [averaging_error(r, model, resolved_model, f_ref) for r in ratios]
         for r in rows:
             print(f"  {model:9s} f_ref={f_ref:.0e} ratio=1/{r['tau_chi_periods']:.0f}: error {r['error']:.3e} "
@@ -91,13 +98,13 @@ def averaging_study(quick):
                 "period_s": PERIOD, "cases": out}
 
 
-def speed_study(quick):
-    reps = 5 if quick else 21
+def speed_study(mode):
+    reps = {"full": 21, "quick": 5, "tiny": 1}[mode]
     drive = cd.fig1d_staircase()
     t = cd.save_times(drive, 1e4, n_per_step=64)
     law = cd.ChiLaw()
     res = {}
-    for model in ("closed", "auto"):
+    for model in ("closed",) if mode == "tiny" else ("closed", "auto"):
         fn = functools.partial(cd.averaged_history, PARAMS, COND, drive, t, law, model=model)
         hist, first, med = timed(fn, reps)
         assert int(hist.result) == 0, f"model {model}: result {int(hist.result)}"
@@ -110,25 +117,26 @@ def speed_study(quick):
     return res
 
 
-def run(quick, out):
+def run(mode, out):
     enable_compilation_cache()
     t0 = time.perf_counter()
     print("averaging error vs time-scale ratio", flush=True)
-    avg = averaging_study(quick)
+    avg = averaging_study(mode)
     t1 = time.perf_counter()
     print("speed", flush=True)
-    speed = speed_study(quick)
+    speed = speed_study(mode)
     t2 = time.perf_counter()
-    doc = document(quick, t2 - t0, {"averaging": t1 - t0, "speed": t2 - t1}, averaging=avg, speed=speed,
+    doc = document(mode, t2 - t0, {"averaging": t1 - t0, "speed": t2 - t1}, averaging=avg, speed=speed,
                    law={"log10_tau_chi": float(cd.ChiLaw().log10_tau_chi), "f_ref": float(cd.ChiLaw().f_ref)},
                    staircase={"levels": list(cd.FIG1D_LEVELS), "hold_s": cd.FIG1D_HOLD_S})
     write(out, "chi_dynamics.json", doc)
 
 
 def main(argv=None):
-    a = parse_args(__doc__, argv, "three ratios, 5 timing calls")
-    banner("chi_dynamics", a.quick)
-    run(a.quick, Path(a.out))
+    a = parse_args(__doc__, argv, "three ratios, 5 timing calls",
+                   tiny_help="closed form only, two ratios, 1 timing call (a smoke run)")
+    banner("chi_dynamics", a.mode)
+    run(a.mode, Path(a.out))
 
 
 if __name__ == "__main__":

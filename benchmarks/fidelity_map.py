@@ -1,6 +1,6 @@
 """Fidelity map: the closed form's error against the nonlinear element, and the rule's table.
 
-    python benchmarks/fidelity_map.py [--quick] [--write-table] [--out results/bench]
+    python benchmarks/fidelity_map.py [--quick | --tiny] [--write-table] [--out benchmarks/results]
 
 1. Table: at log-spaced alpha/w nodes, the maxima over S and P, p in [0.05, 3] MPa and
    x_hat <= 1 of G_s = err_softening / (kappa x_hat^2) and G_m = |m_n/m_l - 1| / x_hat^2.
@@ -8,7 +8,8 @@
 2. Heat maps (PNG): closed-form error over f in [1e-7, 1e-4] and p in [0.05, 3] MPa at the
    reconstruction's alpha(p), for softening, m_hat and compaction, with the noise level of the
    shipped data (0.002 softening, 2e-6 compaction) drawn as a contour, and the rule's boundary.
-Everything measured is written to fidelity.json.
+Everything measured is written to fidelity.json. --tiny: a smoke run of both parts (3 nodes, one pressure, 6 x 3
+maps, so that table and maps are one batch shape, one compile); its table is never written to the package.
 """
 
 from __future__ import annotations
@@ -19,11 +20,14 @@ import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import stzjax
+from _common import add_mode_args, mode_of, out_dir, tiny_cache
 from stzjax import fidelity
 from stzjax.params import Condition, STZParams, reconstructed_alpha, reconstructed_v0, fundamental_omega
 
@@ -45,11 +49,16 @@ def batch_conditions(waves, p, alpha_over_omega=None, alpha=None):
 _errors = jax.jit(jax.vmap(fidelity.closed_form_errors, (None, 0, 0)))
 
 
-def table(params, quick):
-    nodes = np.linspace(np.log10(0.02), np.log10(100.0), 9 if quick else 17)
-    pressures = np.geomspace(0.05e6, 3e6, 2 if quick else 4)
+# (table: alpha/w nodes, pressures, f per row; maps: f, p) per mode. tiny: 2 x 1 x 3 x 3 = 18 = 6 x 3 points, the
+# batch shape of both parts (_errors compiles once per shape)
+GRIDS = {"full": ((17, 4, 8), (31, 21)), "quick": ((9, 2, 5), (12, 6)), "tiny": ((3, 1, 3), (6, 3))}
+
+
+def table(params, mode):
+    n_nodes, n_p, n_f = GRIDS[mode][0]
+    nodes = np.linspace(np.log10(0.02), np.log10(100.0), n_nodes)
+    pressures = np.geomspace(0.05e6, 3e6, n_p)
     rows = [(w, p, a) for w in ("S", "P") for p in pressures for a in nodes]
-    n_f = 5 if quick else 8
     waves, ps, las, fs = [], [], [], []
     for w, p, la in rows:
         # f chosen so that x_hat spans 1e-3..1 at this condition (x_hat is ~linear in f).
@@ -75,17 +84,20 @@ def table(params, quick):
         "x_hat_max": 1.0,
         "n_points": int(len(fs)),
         "n_failed": int((~ok).sum()),
-        "generated_by": "benchmarks/fidelity_map.py" + (" --quick" if quick else ""),
+        "generated_by": "benchmarks/fidelity_map.py" + ("" if mode == "full" else f" --{mode}"),
         "stzjax_version": stzjax.__version__,
+        # of the code that computed these G (tests/test_fidelity.py: a table made by other code fails)
+        "fingerprint": fidelity.fingerprint(),
     }
     return tab, elapsed
 
 
-def heat_maps(params, quick, out_dir):
+def heat_maps(params, mode, out_dir):
     from stzjax.scenes._style import plt, save
 
-    f = np.geomspace(1e-7, 1e-4, 12 if quick else 31)
-    p = np.geomspace(0.05e6, 3e6, 6 if quick else 21)
+    n_f, n_p = GRIDS[mode][1]
+    f = np.geomspace(1e-7, 1e-4, n_f)
+    p = np.geomspace(0.05e6, 3e6, n_p)
     result = {}
     for wave in ("S", "P"):
         F, Pm = np.meshgrid(f, p)
@@ -120,14 +132,17 @@ def heat_maps(params, quick, out_dir):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true")
+    add_mode_args(ap, "9 nodes, 2 pressures, 12 x 6 maps",
+                  "3 nodes, 1 pressure, 6 x 3 maps: one compile (a smoke run; --write-table refused)")
     ap.add_argument("--write-table", action="store_true", help="store the table in stzjax/fidelity_table.json")
-    ap.add_argument("--out", default="benchmarks/results")
     args = ap.parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if args.tiny and args.write_table:
+        ap.error("--write-table with --tiny: a smoke run's table is not choose_model's")
+    mode = mode_of(args)
+    out = out_dir(args)
+    tiny_cache(mode)
     params = STZParams()
-    tab, t_tab = table(params, args.quick)
+    tab, t_tab = table(params, mode)
     print(f"fidelity table: {tab['n_points']} nonlinear solves in {t_tab:.1f} s, {tab['n_failed']} failed")
     for la, gs, gm in zip(tab["log10_alpha_over_omega"], tab["g_softening"], tab["g_m_hat"]):
         print(f"  alpha/w = {10**la:9.3g}   G_s = {gs:.4e}   G_m = {gm:.4f}")
@@ -136,9 +151,9 @@ def main(argv=None):
         print(f"wrote {fidelity.TABLE_PATH}")
     maps = None
     if fidelity.TABLE_PATH.exists():
-        maps = heat_maps(params, args.quick, out)
+        maps = heat_maps(params, mode, out)
         print(f"wrote {out}/fidelity_map_S.png, fidelity_map_P.png")
-    (out / "fidelity.json").write_text(json.dumps({"table": tab, "maps": maps}) + "\n")
+    (out / "fidelity.json").write_text(json.dumps({"mode": mode, "table": tab, "maps": maps}) + "\n")
     print(f"wrote {out / 'fidelity.json'}")
     return 0
 

@@ -2,6 +2,7 @@
 from that model's posterior predictive?
 
     .venv/bin/python benchmarks/fit_check_false_alarm.py [--model closed] [--reps 30] [--out benchmarks/results]
+    .venv/bin/python benchmarks/fit_check_false_alarm.py --tiny [--out DIR]   # the smoke run (CI)
 
 1. Calibrate `--model` on the shipped data (MAP + NUTS 4 x (1000 + 1000), the defaults).
 2. Draw `--reps` datasets from its posterior predictive: a random posterior draw each, its mean predictions at
@@ -11,6 +12,10 @@ from that model's posterior predictive?
 
 Target (issue: no false alarm): the verdict passes in >= 95 % of the replications. Results are appended to
 the JSON after every replication, so an interrupted run keeps what it did (rerun with --resume).
+
+--tiny: a smoke run of every step (base fit and --reps 2 recalibrations with NUTS 1 x (20 + 20), 2 MAP restarts),
+written to a new temporary folder unless --out is given. Its verdicts come from chains far too short to mean
+anything, so the pass-rate target only sets the exit status of a real run (see the end of main).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import tempfile
 import time
 from pathlib import Path
 
@@ -43,9 +49,20 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default="closed", choices=("closed", "nonlinear", "auto"))
     ap.add_argument("--reps", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--out", default=None, help="results folder (default benchmarks/results; --tiny: a new temporary "
+                    "folder)")
     ap.add_argument("--resume", action="store_true", help="continue the replications already in the result file")
+    ap.add_argument("--tiny", action="store_true", help="2 replications, NUTS 1 x (20 + 20): a smoke run (CI)")
     a = ap.parse_args(argv)
+    if a.out is None:  # a tiny run's numbers never land among the committed results
+        a.out = tempfile.mkdtemp(prefix="stzjax-fit-check-tiny-") if a.tiny else str(RESULTS)
+    if a.tiny:
+        a.reps = min(a.reps, 2)
+    # NUTS of the base fit and of each replication (--tiny: as short as it goes; 2 restarts: a MAP from prior draws)
+    base_kw = dict(num_warmup=20, num_samples=20, num_chains=1, n_restarts=2) if a.tiny else {}
+    rep_kw = dict(num_warmup=300, num_samples=300, num_chains=2, n_restarts=8)
+    if a.tiny:
+        rep_kw.update(base_kw)
 
     import stzjax  # noqa: F401
     from stzjax.cache import enable_compilation_cache
@@ -58,8 +75,8 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     ds = load_dataset(reconstructed_path())
-    base = run_calibration(ds, model=a.model, seed=a.seed, figures=False, verbose=False, n_curve_draws=20)
-    doc = {"model": a.model, "rule": VERDICT_RULE, "base_fit": base.fit.verdict(),
+    base = run_calibration(ds, model=a.model, seed=a.seed, figures=False, verbose=False, n_curve_draws=20, **base_kw)
+    doc = {"model": a.model, "mode": "tiny" if a.tiny else "full", "rule": VERDICT_RULE, "base_fit": base.fit.verdict(),
            "base_sampler_ok": bool(base.diagnostics.ok), "replications": []}
     if a.resume and out.exists():
         doc["replications"] = json.loads(out.read_text())["replications"]
@@ -69,8 +86,8 @@ def main(argv=None) -> int:
         if r < len(doc["replications"]):
             continue
         t = time.perf_counter()
-        res = run_calibration(rep_ds, model=a.model, seed=a.seed + 1 + r, num_warmup=300, num_samples=300,
-                              num_chains=2, n_restarts=8, n_curve_draws=20, figures=False, verbose=False)
+        res = run_calibration(rep_ds, model=a.model, seed=a.seed + 1 + r, n_curve_draws=20, figures=False,
+                              verbose=False, **rep_kw)
         row = {"rep": r, "posterior_draw": draw, "passes": bool(res.fit.ok), "failures": res.fit.failures,
                "overall_p": res.fit.overall["p_value"], "min_curve_p": min(c["p_value"] for c in res.fit.curves),
                "divergences": int(res.diagnostics.n_divergent), "seconds": time.perf_counter() - t}
@@ -86,6 +103,10 @@ def main(argv=None) -> int:
               f"{row['min_curve_p']:.4f}) {row['seconds']:.0f} s; pass rate {doc['pass_rate']:.3f}", flush=True)
     print(f"{a.model}: verdict passes in {doc['n_pass']}/{doc['n_reps']} replications "
           f"({doc['pass_rate']:.1%}; target >= 95 %); written {out}")
+    if a.tiny:
+        # the pass rate of 2 replications of 20-draw chains says nothing about false alarms: not judged (the
+        # verdicts above are still computed and written, which is what the smoke run checks)
+        return 0
     return 0 if doc["pass_rate"] >= 0.95 else 1
 
 

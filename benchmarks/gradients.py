@@ -1,13 +1,14 @@
 """Cost of gradients through the periodic steady state of the driven STZ element (nonlinear, stress-driven S).
 
-    .venv/bin/python benchmarks/gradients.py [--quick] [--out benchmarks/results]
+    .venv/bin/python benchmarks/gradients.py [--quick | --tiny] [--out benchmarks/results]
 
 The Jacobian of (modulus ratio, m_hat) w.r.t. 6 parameters (chi0, chi1_S, chi1_P, log10 p0, log alpha, epsM)
 per point (alpha/w = 0.05, 3, 300 x f = 1e-5, 1e-4; --quick: alpha/w = 3, f = 1e-4; problem: see _common.py):
 shooting + reverse mode (implicit-function theorem), shooting + forward mode (diffrax.ForwardMode), transient +
-reverse (through the solver), transient + forward (--quick: the two shooting variants only), and central
-finite differences (12 forward solves); cost per gradient (median after a warm-up; first call separately) and
-its ratio to one forward solve, and each Jacobian's largest relative difference to shooting + reverse.
+reverse (through the solver), transient + forward (--quick: the two shooting variants only; --tiny: shooting +
+reverse only, one repeat), and central finite differences (12 forward solves); cost per gradient (median after a
+warm-up; first call separately) and its ratio to one forward solve, and each Jacobian's largest relative
+difference to shooting + reverse.
 
 Output in --out: gradients.json.
 """
@@ -20,6 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import _common  # noqa: F401  (first: imports stzjax before diffrax, see _common)
 import diffrax as dfx
 import equinox as eqx
 import jax
@@ -35,10 +37,12 @@ THETA0 = jnp.array([PARAMS.chi0, PARAMS.chi1_S, PARAMS.chi1_P, PARAMS.log10_p0, 
 FD_STEP = np.array([1e-5, 1e-5, 1e-5, 1e-4, 1e-4, 1e3])
 
 
-def cases_for(quick):
+def cases_for(mode):
     """(points (alpha/w, f), repeats, variants)."""
-    fs, reps, _ = mode_settings(quick)
-    if quick:
+    fs, _, reps, _ = mode_settings(mode)
+    if mode == "tiny":  # each variant is its own compile: the cheapest one, the reference of the agreement column
+        return [(3.0, 1e-4)], reps, ("shooting, reverse (implicit function)",)
+    if mode == "quick":
         return ([(3.0, 1e-4)], max(3, reps - 2),
                 ("shooting, reverse (implicit function)", "shooting, forward (ForwardMode)"))
     return ([(r, f) for r in REGIMES for f in fs], max(3, reps - 2),
@@ -117,10 +121,10 @@ def gradient_study(cases, reps, variants):
 
 
 # ============================================================================ main
-def run(quick, out):
+def run(mode, out):
     """The study; writes gradients.json into out and returns the document."""
     t0 = time.perf_counter()
-    gpts = gradient_study(*cases_for(quick))
+    gpts = gradient_study(*cases_for(mode))
     t_grad = time.perf_counter() - t0
     print(f"\ngradients (Jacobian of [mu/mu0, m_hat] w.r.t. 6 parameters), {t_grad:.1f} s:")
     for p in gpts:
@@ -128,12 +132,13 @@ def run(quick, out):
                  if "max_rel_diff_vs_shooting_reverse" in p else "")
         print(f"  a/w {p['alpha_over_w']:>6g} f {p['f']:.0e} {p['variant']:<44} {p['time_s'] * 1e3:9.3f} ms"
               f"  x{p['ratio_to_forward']:6.2f} of forward{extra}")
-    doc = document(quick, time.perf_counter() - t0, dict(gradients=t_grad), p_Pa=P_REF, gradients=gpts)
+    doc = document(mode, time.perf_counter() - t0, dict(gradients=t_grad), p_Pa=P_REF, gradients=gpts)
     return write(out, "gradients.json", doc)
 
 
 def main(argv=None):
-    cli(__doc__, argv, "gradients", "one point (alpha/w = 3, f = 1e-4), shooting only, fewer repeats (~1 min)", run)
+    cli(__doc__, argv, "gradients", "one point (alpha/w = 3, f = 1e-4), shooting only, fewer repeats (~1 min)", run,
+        tiny_help="one point, shooting + reverse only, one repeat (a smoke run: seconds)")
 
 
 if __name__ == "__main__":

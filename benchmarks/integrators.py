@@ -1,16 +1,17 @@
 """Work-precision of the integrators ("one steady period"): diffrax solvers vs scipy peers on the driven STZ element.
 
-    .venv/bin/python benchmarks/integrators.py [--quick] [--out benchmarks/results]
+    .venv/bin/python benchmarks/integrators.py [--quick | --tiny] [--out benchmarks/results]
     .venv/bin/python benchmarks/integrators.py --replot benchmarks/results/integrators.json
 
 Problem and reference: see _common.py. Task, identical for every method: from the periodic steady initial
 state y0 = [u*, 0, 0, 0], integrate the nondimensional element (time in periods, state [u, g, Qc, Qs],
 element.py) over one period, stopping exactly at the reference time t* of the maximum of m (diffrax:
 ClipStepSizeController step_ts; scipy: two solve_ivp calls [0, t*], [t*, 1]). Observables: modulus ratio
-= 1 / (1 + Qc(1) / pi) and m_hat = m(t*). Tolerances rtol in 1e-3 .. 1e-12 (--quick: 1e-4, 1e-7, 1e-10),
-atol = 1e-2 rtol (the package's default ratio), the same for every method. diffrax: rtol/atol are traced (one
-compile per solver, reported separately); scipy: the same equations in numpy with the analytic Jacobian for
-the implicit methods. Error = max(rel. error of the modulus ratio, rel. error of m_hat). Time = median of
+= 1 / (1 + Qc(1) / pi) and m_hat = m(t*). Tolerances rtol in 1e-3 .. 1e-12 (--quick: 1e-4, 1e-7, 1e-10; --tiny:
+1e-5 and 1e-9 at alpha/w = 3, the regime's default Dopri8 and KenCarp4, whose IMEX split is the runner's
+other branch), atol = 1e-2 rtol (the package's default ratio), the same for every method. diffrax: rtol/atol are
+traced (one compile per solver, reported separately); scipy: the same equations in numpy with the analytic
+Jacobian for the implicit methods. Error = max(rel. error of the modulus ratio, rel. error of m_hat). Time = median of
 repeated calls after a warm-up, block_until_ready. RHS evaluations: scipy nfev (+ njev); diffrax nominal
 steps x stages (solve.rhs_per_step; an implicit solver's Newton iterations are not counted).
 
@@ -30,6 +31,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import _common  # noqa: F401  (first: imports stzjax before diffrax, see _common)
 import diffrax as dfx
 import jax
 import jax.numpy as jnp
@@ -63,14 +65,24 @@ TASK = ("one steady period of the stress-driven S element from the shooting stea
         "atol = 1e-2 rtol; time = median after warm-up")
 
 
-def rtols_for(quick):
-    return (1e-4, 1e-7, 1e-10) if quick else tuple(10.0 ** -k for k in range(3, 13))
+def rtols_for(mode):
+    # tiny: a loose tolerance where some methods miss the target (both sides of fastest_at), a tight one where all
+    # meet it (the summary's every column, which render.py needs)
+    return {"full": tuple(10.0 ** -k for k in range(3, 13)), "quick": (1e-4, 1e-7, 1e-10), "tiny": (1e-5, 1e-9)}[mode]
+
+
+def methods_for(mode):
+    """The diffrax methods of a run: all, or (--tiny) the regime's default and KenCarp4, the runner's IMEX branch
+    (each method is its own trace: an implicit one takes seconds even from the disk cache)."""
+    if mode != "tiny":
+        return DIFFRAX_METHODS
+    return {k: v for k, v in DIFFRAX_METHODS.items() if k.startswith(("Dopri8 [stzjax", "KenCarp4"))}
 
 
 # ============================================================================ 1. integrators
-def integrator_study(problems, rtols, reps, reps_scipy):
+def integrator_study(problems, rtols, reps, reps_scipy, methods=DIFFRAX_METHODS):
     points = []
-    for name, (solver, ctrl) in DIFFRAX_METHODS.items():
+    for name, (solver, ctrl) in methods.items():
         run = make_period(solver)
         stages = STAGES.get(type(solver).__name__, solve.rhs_per_step(solver))
         compiled, compile_first = False, None
@@ -189,11 +201,12 @@ STYLE = {"scipy": dict(ls="--", marker="s"), "diffrax": dict(ls="-", marker="o")
 def plot_integrators(points, problems, model, path):
     plt = pyplot()
     fs = sorted({f for (m, r, f) in problems if m == model})
-    fig, axes = plt.subplots(len(fs), len(REGIMES), figsize=(5.2 * len(REGIMES), 4.2 * len(fs)), squeeze=False)
+    regimes = [r for r in REGIMES if any(k[1] == r for k in problems)]  # a tiny run has one
+    fig, axes = plt.subplots(len(fs), len(regimes), figsize=(5.2 * len(regimes), 4.2 * len(fs)), squeeze=False)
     methods = list(DIFFRAX_METHODS) + [f"scipy {m}" for m in SCIPY_METHODS]
     cmap = plt.get_cmap("tab20")
     for i, f in enumerate(fs):
-        for j, ratio in enumerate(REGIMES):
+        for j, ratio in enumerate(regimes):
             ax = axes[i, j]
             for k, name in enumerate(methods):
                 pts = sorted((p for p in points if p["method"] == name and p["model"] == model and
@@ -235,28 +248,29 @@ def replot(doc, out, prefix):
 
 
 # ============================================================================ main
-def run(quick, out, problems=None, t_ref=None):
-    """The study; writes integrators.json and the two charts into out and returns the document. problems and
-    t_ref: references already computed (by the driver), else computed here."""
+def run(mode, out, problems=None, t_ref=None):
+    """The study ("full", "quick" or "tiny"); writes integrators.json and the two charts into out and returns the
+    document. problems and t_ref: references already computed (by the driver), else computed here."""
     t_start = time.perf_counter() - (0.0 if problems is None else t_ref)  # total_s counts the references
-    fs, reps, reps_sp = mode_settings(quick)
+    _, _, reps, reps_sp = mode_settings(mode)
     if problems is None:
-        problems, t_ref = build_problems(fs, quick)
+        problems, t_ref = build_problems(mode)
     t0 = time.perf_counter()
-    pts = integrator_study(problems, rtols_for(quick), reps, reps_sp)
+    pts = integrator_study(problems, rtols_for(mode), reps, reps_sp, methods_for(mode))
     t_int = time.perf_counter() - t0
     print(f"integrator study: {len(pts)} points in {t_int:.1f} s", flush=True)
     rows = summary_table(pts, problems)
     print_table(rows)
     plot_all(pts, problems, out)
-    doc = document(quick, time.perf_counter() - t_start, dict(reference=t_ref, integrators=t_int),
+    doc = document(mode, time.perf_counter() - t_start, dict(reference=t_ref, integrators=t_int),
                    task=TASK, target_error=TARGET, p_Pa=P_REF, references=references(problems), points=pts,
                    summary=rows)
     return write(out, "integrators.json", doc, ", work_precision_{linear,nonlinear}.png")
 
 
 def main(argv=None):
-    cli(__doc__, argv, "integrators", "3 tolerances, f = 1e-4 only, fewer repeats (~1.5 min)", run, replot)
+    cli(__doc__, argv, "integrators", "3 tolerances, f = 1e-4 only, fewer repeats (~1.5 min)", run, replot,
+        "alpha/w = 3, f = 1e-4, 2 tolerances, 2 diffrax methods, 1 repeat (a smoke run: seconds)")
 
 
 if __name__ == "__main__":

@@ -40,6 +40,14 @@ def _x(ratio) -> str:
     return "-" if ratio is None else (f"{ratio:.2g}x" if ratio < 10 else f"{ratio:.0f}x")
 
 
+def _g(value) -> str:
+    return "-" if value is None else f"{value:g}"
+
+
+def _us(seconds) -> str:
+    return "-" if seconds is None else f"{1e6 * seconds:.0f}"
+
+
 def _met(flag) -> str:
     return "met" if flag else "**not met**"
 
@@ -89,12 +97,15 @@ def work_precision_block(results: Path) -> str:
     lines = ["| model | alpha/w | f | fastest (us) | stzjax default (us) | best scipy (us) | best scipy / stzjax default |",
              "|---|---|---|---|---|---|---|"]
     for r in doc["summary"]:
+        # a method that met the target nowhere (a small run's few tolerances) is "none met", not a crash
         default = r["default"].split(" [")[0]
+        scipy = (r["best_scipy"] or "none met").replace("scipy ", "")
+        ratio = "-" if r["scipy_over_default"] is None else f"{r['scipy_over_default']:.2g}"
         lines.append(
             f"| {r['model']} | {r['alpha_over_w']:g} | {r['f']:g} | {r['fastest'].split(' [')[0]} "
-            f"{1e6 * r['fastest_time_s']:.0f} "
-            f"| {default} {1e6 * r['default_time_s']:.0f} | {r['best_scipy'].replace('scipy ', '')} "
-            f"{1e6 * r['best_scipy_time_s']:.0f} | {r['scipy_over_default']:.2g} |")
+            f"{_us(r['fastest_time_s'])} "
+            f"| {default} {_us(r['default_time_s'])} | {scipy} "
+            f"{_us(r['best_scipy_time_s'])} | {ratio} |")
     return "\n".join(lines + ["", _source("integrators.json", doc)])
 
 
@@ -129,7 +140,7 @@ def speed_block(results: Path) -> str:
         failed = "" if d.get("result", 0) == 0 else f" **result {d['result']}**"
         rows.append(
             f"| {pt['name']} | {pt['stiffness_ratio']:.3g} | {_ms(d.get('time_s'))}{failed} "
-            f"| {_ms(t.get('time_s'))} ({t.get('rtol', '-'):g}) "
+            f"| {_ms(t.get('time_s'))} ({_g(t.get('rtol'))}) "
             f"| {best.get('method', 'none met')} {_ms(best.get('time_s'))} ({best.get('rtol', '-')}) "
             f"| {_ms(sh.get('time_s_interleaved'))} ({sh.get('rtol', '-')}) | {pair(vt)} | {pair(vs)} | {grad} "
             f"| {_x(fd)} |")
@@ -176,8 +187,41 @@ def chi_dynamics_block(results: Path) -> str:
     return "\n".join(lines + ["", _source("chi_dynamics.json", doc)])
 
 
+SBC_FILES = (("sbc_closed.json", "closed form"), ("sbc_nonlinear.json", "nonlinear table"),
+             ("sbc_closed_default.json", "closed form"))
+
+
+def sbc_block(results: Path) -> str:
+    """Simulation-based calibration (benchmarks/sbc.py, not part of `stzjax bench`: hours): one row per results file
+    present; a folder without sbc_closed.json (a quick or tiny bench) renders a note instead."""
+    if not (results / SBC_FILES[0][0]).is_file():
+        return f"_No SBC results in {results.name}/ (benchmarks/sbc.py writes them)._"
+    rows = ["| model | prior | replications | per replication | min ECDF p (13 parameters) | outside the 95 % band | "
+            "min chi-square p | divergences (replications with any) | R-hat > 1.01 | sampler failed: replications "
+            "(median chi0 there / elsewhere) | replications per minute |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    sources = []
+    for name, label in SBC_FILES:
+        if name != SBC_FILES[0][0] and not (results / name).is_file():
+            continue
+        d = _load(results, name)
+        st = d["settings"]
+        reps = f"{d['reps']}" + ("" if d.get("complete", True) else f" of {d['reps_planned']} (partial)")
+        out = d["params_outside_band"]
+        outside = "none" if not out else (f"all {len(out)}" if len(out) == len(d["columns"]) else ", ".join(out))
+        mf, mo = d["median_truth_failed"]["chi0"], d["median_truth_ok"]["chi0"]
+        failed = f"{d['reps_failed']} ({'-' if mf is None else f'{mf:.3f}'} / {'-' if mo is None else f'{mo:.3f}'})"
+        rows.append(f"| {label} | {'production' if st['prior'] == 'default' else 'narrow'} | {reps} | "
+                    f"MAP ({st['restarts']} restarts x {st['map_steps']} Adam steps), NUTS {st['chains']} x "
+                    f"({st['warmup']} + {st['samples']}), L = {st['L']} | {d['min_p_ecdf']:.3f} | {outside} | "
+                    f"{min(d['p_chisquare'].values()):.3f} | {d['n_divergent_total']} ({d['reps_with_divergences']}) | "
+                    f"{d['reps_rhat_over_1.01']} | {failed} | {d['reps_per_minute']:.1f} |")
+        sources.append(_source(name, d))
+    return "\n".join(rows + [""] + sources)
+
+
 BLOCKS = {"speed": speed_block, "calibration": calibration_block, "main-job": main_job_block,
-          "work-precision": work_precision_block, "chi-dynamics": chi_dynamics_block}
+          "work-precision": work_precision_block, "chi-dynamics": chi_dynamics_block, "sbc": sbc_block}
 
 
 def render(results: Path) -> dict[str, str]:

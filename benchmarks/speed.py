@@ -1,6 +1,6 @@
 """Speed of the stzjax element against scipy, like for like: one stress-driven nonlinear element solved to rel. error 1e-6.
 
-    .venv/bin/python benchmarks/speed.py [--quick] [--out benchmarks/results]
+    .venv/bin/python benchmarks/speed.py [--quick | --tiny] [--out benchmarks/results]
 
 Task, identical for every side: the periodic steady-state observables (modulus_ratio, loss = storage tan_delta, i.e.
 SteadyState.loss, and m_hat) of ONE stress-driven nonlinear element; error = max of the three relative errors
@@ -11,7 +11,9 @@ Points: S wave, p = 0.141 MPa (reconstructed condition), default STZParams(), al
 {1e-6, 1e-5, 1e-4}; the shipped point with the largest element.stiffness_ratio (the shipped dataset under its own
 generator's parameters and alpha(p): metadata["generator"]); the stiff regression case (P wave, p = 0.05 MPa,
 v0 = 240.83 m/s, alpha = 3.3636e5 1/s, f = 1e-4, chi0 = 0.062, chi1_P = 0.015, log10_p0 = 31, as stzjax predict
-builds it). --quick: alpha/w = 3, f = 1e-4 and the stiff case.
+builds it). --quick: alpha/w = 3, f = 1e-4 and the stiff case. --tiny (a smoke run of every section, its numbers
+not the README's): alpha/w = 3, f = 1e-4 only, one timing round, 2 nonstiff shipped points in the batch (not the
+stiffest), N = 64 table.
 
 Reference: stzjax steady_state at rtol 1e-13 (atol 1e-15), cross-checked with scipy half-period shooting at rtol
 1e-13 (DOP853 nonstiff, Radau stiff, regime by solve.choose_regime); the spread is recorded. If the stzjax
@@ -65,6 +67,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import _common  # noqa: F401  (first: imports stzjax before diffrax, see _common)
 import diffrax as dfx
 import equinox as eqx
 import jax
@@ -95,12 +98,17 @@ def arrays(tree):
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=float), tree)
 
 
-def mode(quick):
+def settings_for(mode):
     """Settings: rounds of interleaved stzjax / scipy timing, time cap per scipy call [s], shipped-point stride,
     table N, jacfwd variant, gradients at stiff points (--quick: no, their reverse-mode compile alone is ~30 s)."""
-    return dict(rounds=5, rounds_scipy=3, cap_s=1.0, stride=11, n_table=1000, jacfwd=False, stiff_gradients=False) \
-        if quick else dict(rounds=7, rounds_scipy=5, cap_s=3.0, stride=1, n_table=10_000, jacfwd=True,
-                           stiff_gradients=True)
+    return {"full": dict(rounds=7, rounds_scipy=5, cap_s=3.0, stride=1, n_table=10_000, jacfwd=True,
+                         stiff_gradients=True, batch_stiffest=True),
+            "quick": dict(rounds=5, rounds_scipy=3, cap_s=1.0, stride=11, n_table=1000, jacfwd=False,
+                          stiff_gradients=False, batch_stiffest=True),
+            # tiny: every section once; 2 of the 176 shipped points, without the stiffest: tracing the vmapped
+            # stiff solve alone takes ~25 s, from the disk cache too
+            "tiny": dict(rounds=1, rounds_scipy=1, cap_s=0.5, stride=88, n_table=64, jacfwd=False,
+                         stiff_gradients=False, batch_stiffest=False)}[mode]
 
 
 # ============================================================================ points
@@ -120,8 +128,9 @@ def point(name, kind, params, cond, f):
                 regime=solve.choose_regime(arrays(params), cond, jnp.asarray(f)))
 
 
-def points_for(quick, sh):
+def points_for(mode, sh):
     w = float(stzjax.reconstructed_condition("S", P_REF).omega)
+    quick = mode != "full"
     grid = [(3.0, 1e-4)] if quick else [(r, f) for r in (0.05, 3.0, 300.0) for f in (1e-6, 1e-5, 1e-4)]
     pts = [point(f"S a/w={r:g} f={f:.0e}", "regime grid", stzjax.STZParams(),
                  stzjax.reconstructed_condition("S", P_REF, alpha=r * w), f) for r, f in grid]
@@ -131,6 +140,8 @@ def points_for(quick, sh):
     if not quick:
         pts.append(point(f"shipped stiffest ({'P' if float(c.is_p) else 'S'} p={float(c.p) / 1e6:g} MPa "
                          f"f={fs[i]:.0e})", f"shipped stiffest (index {i})", params, c, fs[i]))
+    if mode == "tiny":  # one nonstiff point: a stiff one's tolerance ladder compiles a solve per rung
+        return pts
     pts.append(point("stiff case (P p=0.05 MPa)", "stiff regression case",
                      stzjax.STZParams(chi0=0.062, chi1_P=0.015, log10_p0=31.0),
                      stzjax.make_condition("P", 0.05e6, 3.3636e5, v0=240.83), 1e-4))
@@ -473,7 +484,8 @@ def batch_study(sh, st):
     params, cond, fs = sh
     ratios = np.asarray(stiffness_ratio(arrays(params), cond, jnp.asarray(fs)))
     idx = np.arange(0, len(fs), st["stride"])
-    idx = np.union1d(idx, [int(np.argmax(ratios))])
+    if st["batch_stiffest"]:
+        idx = np.union1d(idx, [int(np.argmax(ratios))])
     P, c, f = arrays(params), take_rows(cond, idx), jnp.asarray(fs[idx])
     singles = [stz_solve(dict(P=P), None, take_rows(c, i), f[i]) for i in range(len(idx))]
     batch = lambda: stzjax.forward.observables(P, c, f, model="nonlinear", element="ode")  # noqa: E731
@@ -607,13 +619,13 @@ def print_summary(pts, batch, table, tg):
     print("targets: " + ", ".join(f"{k} {'MET' if v['met'] else 'not met'}" for k, v in tg.items()))
 
 
-def run(quick, out):
+def run(mode, out):
     t_start = time.perf_counter()
-    st = mode(quick)
+    st = settings_for(mode)
     cache = enable_compilation_cache()
     sec = {}
     sh = shipped()
-    pts = points_for(quick, sh)
+    pts = points_for(mode, sh)
     for pt in pts:
         # dtype=float: a weakly typed f would not share the compiled solve with the shipped points' f[i]
         pt["P"], pt["fa"] = arrays(pt["params"]), jnp.asarray(pt["f"], dtype=float)
@@ -648,7 +660,7 @@ def run(quick, out):
                  stiffness_ratio=p["stiffness_ratio"], regime=p["regime"], **p["single"], gradient=p["gradient"])
             for p in pts]
     print_summary(pts, batch, table, tg)
-    doc = document(quick, time.perf_counter() - t_start, sec, dirty_files=dirty_files(),
+    doc = document(mode, time.perf_counter() - t_start, sec, dirty_files=dirty_files(),
                    compile_cache=None if cache is None else str(cache), task=__doc__.split("\n\n")[2],
                    target_error=TARGET, rtol_ladder=list(LADDER), atol_factor=ATOL_FACTOR, settings=st,
                    targets=tg, points=rows, shipped=batch, table=table)
@@ -656,9 +668,10 @@ def run(quick, out):
 
 
 def main(argv=None):
-    a = parse_args(__doc__, argv, "alpha/w = 3, f = 1e-4 and the stiff case, every 11th shipped point, N = 1e3 table")
-    banner("speed", a.quick)
-    run(a.quick, Path(a.out))
+    a = parse_args(__doc__, argv, "alpha/w = 3, f = 1e-4 and the stiff case, every 11th shipped point, N = 1e3 table",
+                   tiny_help="alpha/w = 3, f = 1e-4 only, one round, 2 shipped points, N = 64 table (a smoke run)")
+    banner("speed", a.mode)
+    run(a.mode, Path(a.out))
 
 
 if __name__ == "__main__":

@@ -1,15 +1,16 @@
 """Periodic steady state vs plain transient, end to end: stzjax.steady_state(method="shooting" | "transient")
 against scipy LSODA on the plain transient.
 
-    .venv/bin/python benchmarks/steady_vs_transient.py [--quick] [--out benchmarks/results]
+    .venv/bin/python benchmarks/steady_vs_transient.py [--quick | --tiny] [--out benchmarks/results]
     .venv/bin/python benchmarks/steady_vs_transient.py --replot benchmarks/results/steady_vs_transient.json
 
 Problem and reference: see _common.py (the nonlinear element only). stzjax.steady_state(method="shooting" |
 "transient") end to end (Newton iterations included), nonlinear, with the default solver of the regime and a
-traced rtol (rtol 1e-4 .. 1e-12, --quick: 1e-8; atol = 1e-2 rtol), against the same reference as the integrator
-study; plus scipy LSODA on the plain transient (the same number of periods as steady_state's transient), then
-the steady period's observables from its final state (one period, stepping to t*). Error = max(rel. error of
-the modulus ratio, rel. error of m_hat); time = median of repeated calls after a warm-up.
+traced rtol (rtol 1e-4 .. 1e-12, --quick: 1e-8, --tiny: 1e-8 at alpha/w = 3 only; atol = 1e-2 rtol), against
+the same reference as the integrator study; plus scipy LSODA on the plain transient (the same number of periods
+as steady_state's transient), then the steady period's observables from its final state (one period, stepping to
+t*). Error = max(rel. error of the modulus ratio, rel. error of m_hat); time = median of repeated calls after a
+warm-up.
 
 Outputs in --out: steady_vs_transient.json (references, every point) and work_precision_paths.png (log error vs
 log time per regime). --replot redraws the chart from a saved JSON (this file's or the combined
@@ -35,8 +36,8 @@ from stzjax import solve
 from stzjax.results import describe_result
 
 
-def rtols_for(quick):
-    return (1e-8,) if quick else (1e-4, 1e-6, 1e-8, 1e-10, 1e-12)
+def rtols_for(mode):
+    return (1e-4, 1e-6, 1e-8, 1e-10, 1e-12) if mode == "full" else (1e-8,)
 
 
 # ============================================================================ 2. steady state vs transient
@@ -105,9 +106,10 @@ def paths_study(problems, rtols, reps, reps_scipy):
 def plot_paths(points, path):
     plt = pyplot()
     fs = sorted({p["f"] for p in points})
-    fig, axes = plt.subplots(len(fs), len(REGIMES), figsize=(5.2 * len(REGIMES), 4.0 * len(fs)), squeeze=False)
+    regimes = [r for r in REGIMES if any(p["alpha_over_w"] == r for p in points)]  # a tiny run has one
+    fig, axes = plt.subplots(len(fs), len(regimes), figsize=(5.2 * len(regimes), 4.0 * len(fs)), squeeze=False)
     for i, f in enumerate(fs):
-        for j, ratio in enumerate(REGIMES):
+        for j, ratio in enumerate(regimes):
             ax = axes[i, j]
             for name, col in (("steady_state(shooting)", "C0"), ("steady_state(transient)", "C1"),
                               ("scipy LSODA transient", "C2")):
@@ -133,15 +135,15 @@ def replot(doc, out, prefix):
 
 
 # ============================================================================ main
-def run(quick, out, problems=None, t_ref=None):
+def run(mode, out, problems=None, t_ref=None):
     """The study; writes steady_vs_transient.json and the chart into out and returns the document. problems and
     t_ref: references already computed (by the driver; only the nonlinear ones are used), else computed here."""
     t_start = time.perf_counter() - (0.0 if problems is None else t_ref)  # total_s counts the references
-    fs, reps, reps_sp = mode_settings(quick)
+    _, _, reps, reps_sp = mode_settings(mode)
     if problems is None:
-        problems, t_ref = build_problems(fs, quick, models=("nonlinear",))
+        problems, t_ref = build_problems(mode, models=("nonlinear",))
     t0 = time.perf_counter()
-    ppts = paths_study(problems, rtols_for(quick), reps, reps_sp)
+    ppts = paths_study(problems, rtols_for(mode), reps, reps_sp)
     t_paths = time.perf_counter() - t0
     print(f"\nsteady state vs transient: {len(ppts)} points in {t_paths:.1f} s")
     for p in ppts:
@@ -149,13 +151,14 @@ def run(quick, out, problems=None, t_ref=None):
               f"err {p['error']:.1e} {p['time_s'] * 1e3:9.3f} ms  n_rhs {p['n_rhs']:>8d}  {p['result']}")
     plot_paths(ppts, Path(out) / "work_precision_paths.png")
     nonlinear = {k: v for k, v in problems.items() if k[0] == "nonlinear"}
-    doc = document(quick, time.perf_counter() - t_start, dict(reference=t_ref, paths=t_paths),
+    doc = document(mode, time.perf_counter() - t_start, dict(reference=t_ref, paths=t_paths),
                    target_error=TARGET, p_Pa=P_REF, references=references(nonlinear), paths=ppts)
     return write(out, "steady_vs_transient.json", doc, ", work_precision_paths.png")
 
 
 def main(argv=None):
-    cli(__doc__, argv, "steady_vs_transient", "one tolerance, f = 1e-4 only, fewer repeats (~1 min)", run, replot)
+    cli(__doc__, argv, "steady_vs_transient", "one tolerance, f = 1e-4 only, fewer repeats (~1 min)", run, replot,
+        "one tolerance, alpha/w = 3, f = 1e-4, 1 repeat (a smoke run: seconds)")
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@
     stzjax fit [DATASET] [--model closed|linear|nonlinear|auto] [--element table|ode]
     stzjax calibrate [DATASET] [--config TOML] [--model ...] [--element ...] [--out DIR] [--strict]
     stzjax compare [DATASET] [--models closed,nonlinear,auto] [--out DIR]
-    stzjax bench [--quick] [--out DIR] [--only SCRIPT ...]
+    stzjax bench [--quick | --tiny] [--out DIR] [--only SCRIPT ...]
 
 Global options: -v / -q (more / less logging on stderr). Long commands show progress bars on a
 terminal (--progress / --no-progress to force). Compiled code is cached on disk (stzjax.cache;
@@ -313,8 +313,9 @@ def cmd_bench(args) -> int:
     root = Path(__file__).resolve().parent.parent / "benchmarks"
     if not root.is_dir():
         raise SystemExit(f"error: benchmarks/ not found next to the package ({root}); run from a source checkout")
-    # A quick run's numbers are not the README's: it never overwrites the committed results unless told to.
-    out = Path(args.out) if args.out else (Path(tempfile.mkdtemp(prefix="stzjax-bench-quick-")) if args.quick
+    small = "tiny" if args.tiny else "quick" if args.quick else None
+    # A quick or tiny run's numbers are not the README's: it never overwrites the committed results unless told to.
+    out = Path(args.out) if args.out else (Path(tempfile.mkdtemp(prefix=f"stzjax-bench-{small}-")) if small
                                            else root / "results")
     out.mkdir(parents=True, exist_ok=True)
     only = set(args.only or [s for s, _ in BENCH_STUDIES])
@@ -323,19 +324,43 @@ def cmd_bench(args) -> int:
         raise SystemExit(f"error: --only: unknown studies {sorted(unknown)}; choose from "
                          f"{[s for s, _ in BENCH_STUDIES]}")
     argv0 = sys.argv
+    # A tiny run measures nothing: the main job's two fresh processes (one core, mostly compiling) run beside the
+    # in-process studies instead of after them (a full or quick run keeps them apart: they time themselves).
+    background = None
     try:
-        for script, flags in BENCH_STUDIES:
+        for script, flags in sorted(BENCH_STUDIES, key=lambda s: not (args.tiny and s[0] == "main_job.py")):
             if script not in only:
                 continue
-            argv = [*flags, *(["--quick"] if args.quick else []), "--out", str(out)]
+            argv = [*flags, *([f"--{small}"] if small else []), "--out", str(out)]
+            if args.tiny and script == "main_job.py":
+                import subprocess
+
+                print(f"== benchmarks/{script} {' '.join(argv)} (in the background)", flush=True)
+                # its own process group: a failure or Ctrl-C here stops it and the calibrations it started
+                background = subprocess.Popen([sys.executable, str(root / script), *argv], start_new_session=True)
+                continue
             print(f"== benchmarks/{script} {' '.join(argv)}", flush=True)
             _run_script(root / script, argv)
+        if background is not None and background.wait() != 0:
+            raise SystemExit(f"error: benchmarks/main_job.py exited with {background.returncode}")
         print("== benchmarks/render.py", flush=True)
-        # The README's tables are rendered from the committed results folder only.
-        readme = root.parent / "README.md" if out.resolve() == (root / "results").resolve() else None
+        # The README's tables are rendered from the committed results folder only, and never from a tiny run (a
+        # smoke test of the scripts and of render.py, whatever --out says): that one writes every block into a
+        # copy of the README in its folder, so that each results file must render.
+        readme = (root.parent / "README.md" if out.resolve() == (root / "results").resolve() and not args.tiny
+                  else None)
+        if args.tiny and not args.only:
+            readme = out / "README.rendered.md"
+            readme.write_text((root.parent / "README.md").read_text())
         _run_script(root / "render.py", ["--results", str(out), *(["--write", str(readme)] if readme else [])])
     finally:
         sys.argv = argv0
+        if background is not None and background.poll() is None:  # a study failed or was interrupted
+            import os
+            import signal
+
+            os.killpg(background.pid, signal.SIGKILL)
+            background.wait()
     print(f"results: {out}")
     return 0
 
@@ -402,9 +427,12 @@ def build_parser() -> argparse.ArgumentParser:
                            help="exit 5 when the model does not fit the data, 4 when R-hat/ESS/divergence checks fail")
 
     be = sub.add_parser("bench", help="the speed and accuracy studies whose results the README quotes")
-    be.add_argument("--quick", action="store_true", help="small grids, few draws (minutes); writes to a scratch "
-                    "folder unless --out is given")
-    be.add_argument("--out", default=None, help="results folder (default: benchmarks/results; --quick: a new "
+    size = be.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="small grids, few draws (minutes); writes to a scratch "
+                      "folder unless --out is given")
+    size.add_argument("--tiny", action="store_true", help="the smallest run of every study and of render.py (a "
+                      "smoke test, CI); writes to a scratch folder unless --out is given, never the README")
+    be.add_argument("--out", default=None, help="results folder (default: benchmarks/results; --quick, --tiny: a new "
                     "temporary folder). The README's tables are re-rendered when it is benchmarks/results")
     be.add_argument("--only", nargs="+", metavar="SCRIPT", help="run only these studies (e.g. speed.py)")
     be.set_defaults(func=cmd_bench)
@@ -460,7 +488,12 @@ def main(argv=None) -> int:
 
     enable_compilation_cache()
     request_host_devices(_chains_wanted(args))
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        # Result files are written whole or not at all (stzjax.files): say so instead of a traceback.
+        print("interrupted: the output folder keeps its previous files (nothing was half written)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

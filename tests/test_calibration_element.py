@@ -4,7 +4,6 @@ runner can run it beside tests/test_calibration.py on the other core.)"""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 import stzjax  # noqa: F401  (float64)

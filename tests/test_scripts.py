@@ -1,0 +1,173 @@
+"""Every script runs (as numpyro's test_examples.py does): inference/calibrate.py with each shipped config, the
+benchmark studies in tiny mode, the SBC sharded over two CPU devices and resumed after a kill, and the main job
+stopped with Ctrl-C. Their own asserts run, and the files they write are read back and checked.
+
+These are `make examples` (marker `examples`), not `make test`: each is a fresh process that compiles its own
+programs. CI runs both."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.examples
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+CONFIGS = sorted((ROOT / "inference").glob("*.toml"))
+#: tiny sampler settings: the scripts' code paths and file formats, not their statistics
+TINY = ["--set", "num_warmup=20", "--set", "num_samples=20", "--set", "num_chains=1", "--set", "n_restarts=2",
+        "--set", "n_curve_draws=20"]
+
+
+def _env() -> dict:
+    """The suite's environment minus its XLA device count (conftest asks for one device per NUTS chain): each
+    script makes its own request, as it does when a user runs it."""
+    env = {**os.environ, "CI": "1"}
+    env.pop("XLA_FLAGS", None)
+    return env
+
+
+def _run(args, timeout=400, **kw):
+    env = _env()
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout,
+                          env=env, **kw)
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=[c.stem for c in CONFIGS])
+def test_calibrate_script_runs_each_shipped_config(config, tmp_path):
+    import arviz as az
+    import tomllib
+
+    out = tmp_path / "cal"
+    r = _run(["inference/calibrate.py", "--config", str(config), *TINY, "--set", f"out_dir='{out}'"])
+    # 2 = ran, but the diagnostics flag 20-draw chains (as they should); anything else is a failure
+    assert r.returncode in (0, 2), r.stderr[-3000:]
+    assert f"report: {out / 'report.md'}" in r.stdout
+    cfg = tomllib.loads(config.read_text())
+    idata = az.from_netcdf(out / "posterior.nc")
+    assert idata.posterior.sizes["chain"] == 1 and idata.posterior.sizes["draw"] == 20
+    assert {"chi0", "log10_alpha"} <= set(idata.posterior.data_vars)
+    assert "y_soft" in idata.observed_data and "y_soft" in idata.log_likelihood
+    checks = json.loads((out / "checks.json").read_text())
+    assert checks["verdict"] and checks["curves"], checks.keys()
+    report = (out / "report.md").read_text()
+    assert cfg["model"] in report and "softening.png" in report
+    assert (out / "softening.png").stat().st_size > 10_000
+    assert not list(tmp_path.glob(".partial-*"))
+
+
+def test_calibrate_script_set_errors_name_the_key(tmp_path):
+    r = _run(["inference/calibrate.py", "--config", str(CONFIGS[0]), "--set", "num_warmpu=3"], timeout=120)
+    assert r.returncode != 0 and "unknown key(s) ['num_warmpu']" in r.stderr and "Traceback" not in r.stderr
+
+
+def _reps_done(path: Path) -> list[int]:
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines()[1:]:
+        try:
+            out.append(json.loads(line)["rep"])
+        except json.JSONDecodeError:
+            pass
+    return out
+
+
+def test_sbc_sharded_over_two_devices_resumes_after_a_kill(tmp_path):
+    """The tiny SBC (8 replications, batches of 2, sharded over 2 CPU devices) is killed (SIGKILL) after its first
+    batch is on disk; started again it does only the missing replications, and the summary holds each once."""
+    args = [str(ROOT / "benchmarks" / "sbc.py"), "--tiny", "--reps", "8", "--devices", "2", "--out", str(tmp_path)]
+    reps = tmp_path / "sbc_closed_reps.jsonl"
+    p = subprocess.Popen([sys.executable, *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         env=_env())
+    t0 = time.time()
+    while not _reps_done(reps) and p.poll() is None and time.time() - t0 < 400:
+        time.sleep(0.02)
+    p.kill()
+    first_out = p.communicate()[0]
+    first = _reps_done(reps)
+    assert p.returncode == -signal.SIGKILL, first_out[-2000:]
+    assert 2 <= len(first) < 8 and sorted(first) == list(range(len(first))), first
+    r = _run(args)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert f"8 replications, {len(first)} already in" in r.stdout
+    assert sorted(_reps_done(reps)) == list(range(8))  # nothing done twice, nothing lost
+    doc = json.loads((tmp_path / "sbc_closed.json").read_text())
+    assert doc["reps"] == 8 and doc["devices"] == 2 and len(doc["ranks"]) == 8
+    assert all(0 <= k <= doc["settings"]["L"] for row in doc["ranks"] for k in row)
+    assert set(doc["p_ecdf"]) == set(doc["columns"]) and len(doc["divergences_per_rep"]) == 8
+    assert (tmp_path / "sbc_closed_ecdf.png").stat().st_size > 10_000
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_main_job_stopped_with_ctrl_c_keeps_the_previous_results(tmp_path):
+    """`stzjax calibrate` interrupted (SIGINT) while it samples: exit status 130 with a one-line message, no
+    traceback, and the folder keeps the complete results of the run before (posterior.nc byte for byte)."""
+    out = tmp_path / "cal"
+    cli = [str(Path(sys.executable).parent / "stzjax"), "calibrate", "--warmup", "20", "--samples", "20",
+           "--chains", "1", "--out", str(out)]
+    first = subprocess.run(cli, cwd=ROOT, capture_output=True, text=True, timeout=400, env=_env())
+    assert first.returncode in (0, 2), first.stderr[-2000:]
+    before = {f.name: _digest(f) for f in out.iterdir()}
+    assert "posterior.nc" in before and "report.md" in before
+    p = subprocess.Popen([*cli[:-2], "--seed", "7", "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=_env())
+    err = ""
+    t0 = time.time()
+    # the MAP table is logged before NUTS starts: interrupt the sampling
+    while "chi0" not in err and p.poll() is None and time.time() - t0 < 300:
+        err += p.stderr.readline()
+    p.send_signal(signal.SIGINT)
+    rest_out, rest_err = p.communicate(timeout=120)
+    err += rest_err
+    assert p.returncode == 130, err[-2000:]
+    assert "interrupted: the output folder keeps its previous files" in err and "Traceback" not in err
+    assert {f.name: _digest(f) for f in out.iterdir()} == before
+    assert not list(tmp_path.glob(".partial-*"))
+
+
+#: what `stzjax bench --tiny` must leave in its folder: each study's results file, read back below
+BENCH_FILES = ("speed.json", "integrators.json", "steady_vs_transient.json", "gradients.json", "work_precision.json",
+               "fidelity.json", "calibration.json", "main_job.json", "chi_dynamics.json")
+
+
+def test_stzjax_bench_tiny_runs_every_study_and_renders_their_tables(tmp_path):
+    import render  # benchmarks/render.py: every block must render from the tiny results
+
+    committed = [ROOT / "README.md", *sorted((ROOT / "benchmarks" / "results").glob("*.json"))]
+    before = {f: _digest(f) for f in committed}
+    cli = str(Path(sys.executable).parent / "stzjax")
+    r = subprocess.run([cli, "bench", "--tiny", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
+                       timeout=600, env=_env())
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    for name in BENCH_FILES:
+        doc = json.loads((tmp_path / name).read_text())
+        assert isinstance(doc, dict) and doc, name
+    blocks = render.render(tmp_path)
+    assert set(blocks) == set(render.BLOCKS) and all(b.strip() for b in blocks.values())
+    # the README and the committed results are untouched by a tiny run
+    assert {f: _digest(f) for f in committed} == before
+
+
+@pytest.mark.parametrize("script", ["bench_element.py", "fit_check_false_alarm.py"])
+def test_benchmark_scripts_outside_stzjax_bench_run_tiny(script, tmp_path):
+    args = [str(ROOT / "benchmarks" / script), "--tiny"]
+    if script == "fit_check_false_alarm.py":
+        args += ["--out", str(tmp_path)]
+    r = _run(args)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    if script == "fit_check_false_alarm.py":
+        docs = list(tmp_path.glob("fit_check_false_alarm_*.json"))
+        assert docs and json.loads(docs[0].read_text())
