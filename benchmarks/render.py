@@ -196,7 +196,8 @@ def sbc_block(results: Path) -> str:
     present; a folder without sbc_closed.json (a quick or tiny bench) renders a note instead."""
     if not (results / SBC_FILES[0][0]).is_file():
         return f"_No SBC results in {results.name}/ (benchmarks/sbc.py writes them)._"
-    rows = ["| model | prior | replications | per replication | min ECDF p (13 parameters) | outside the 95 % band | "
+    rows = ["| model | prior | replications | per replication | min ECDF p (13 parameters; x 13, Bonferroni) | "
+            "outside the 95 % band | "
             "min chi-square p | divergences (replications with any) | R-hat > 1.01 | sampler failed: replications "
             "(median chi0 there / elsewhere) | replications per minute |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -213,7 +214,8 @@ def sbc_block(results: Path) -> str:
         failed = f"{d['reps_failed']} ({'-' if mf is None else f'{mf:.3f}'} / {'-' if mo is None else f'{mo:.3f}'})"
         rows.append(f"| {label} | {'production' if st['prior'] == 'default' else 'narrow'} | {reps} | "
                     f"MAP ({st['restarts']} restarts x {st['map_steps']} Adam steps), NUTS {st['chains']} x "
-                    f"({st['warmup']} + {st['samples']}), L = {st['L']} | {d['min_p_ecdf']:.3f} | {outside} | "
+                    f"({st['warmup']} + {st['samples']}), L = {st['L']} | {d['min_p_ecdf']:.3f}; "
+                    f"{d['min_p_ecdf_bonferroni']:.3f} | {outside} | "
                     f"{min(d['p_chisquare'].values()):.3f} | {d['n_divergent_total']} ({d['reps_with_divergences']}) | "
                     f"{d['reps_rhat_over_1.01']} | {failed} | {d['reps_per_minute']:.1f} |")
         sources.append(_source(name, d))

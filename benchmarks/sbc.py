@@ -416,6 +416,8 @@ def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_
         "devices": n_dev, "columns": cols, "priors": (Priors() if a.prior == "default" else Priors(**SBC_NARROW)).__dict__,
         "prior_draws_redrawn": n_rejected, "ecdf_band_prob": 0.95, "ecdf_gamma": band["gamma"],
         "p_ecdf": p_ecdf, "p_chisquare": p_chi2, "min_p_ecdf": float(min(p_ecdf.values())),
+        # the family of all parameters: is the smallest p small even for len(cols) tests? (Bonferroni)
+        "min_p_ecdf_bonferroni": float(min(1.0, len(cols) * min(p_ecdf.values()))),
         "params_outside_band": [c for c in cols if p_ecdf[c] < 0.05],
         "divergences_per_rep": div.tolist(), "n_divergent_total": int(div.sum()),
         "reps_with_divergences": int(np.sum(div > 0)), "max_rhat_per_rep": rhat.tolist(),
