@@ -316,11 +316,8 @@ def _settings_of(obj):
                 **{f.name: _settings_of(getattr(obj, f.name)) for f in dataclasses.fields(obj)}}
     if callable(obj):
         return getattr(obj, "__qualname__", type(obj).__name__)
-    if np.ndim(obj) == 0:
-        try:
-            return float(obj)
-        except (TypeError, ValueError):
-            pass
+    if np.ndim(obj) == 0 and np.issubdtype(np.asarray(obj).dtype, np.number):
+        return float(obj)  # a scalar array or numpy number (a non-numeric scalar falls through to its type name)
     return type(obj).__name__
 
 

@@ -428,7 +428,7 @@ def assemble(path, metadata: dict, tables: Mapping[str, Table | None], files: Ma
 
 
 class _NonJSONNumber(ValueError):
-    pass
+    """A NaN or Infinity token in a JSON file (its text is the token)."""
 
 
 def _no_constant(token: str):
