@@ -89,6 +89,16 @@ def softening(params: STZParams, cond: Condition, f) -> Array:
     return a**2 * (k0 - kf) / (a**2 * (1.0 + kf) + w**2)
 
 
+def q_inverse(params: STZParams, cond: Condition, f) -> Array:
+    """Internal friction Q^-1 = tan delta = -Im mu* / Re mu* = w alpha kappa / (alpha beta + w^2) (dimensionless,
+    >= 0): the STZ part of the loss, the width of the resonance peak (full width at half power / f_r).
+
+    Where alpha >> w the softening saturates in alpha but Q^-1 ~ w kappa / (alpha (1 + kappa)) keeps falling as
+    1/alpha: the loss is what pins alpha there."""
+    a, w = cond.alpha, cond.omega
+    return w * a * kappa(params, cond, f) / (a * beta(params, cond, f) + w**2)
+
+
 def stress_amplitude(cond: Condition, f) -> Array:
     """Element stress amplitude s_hat = modulus0 * f, Pa (MODEL.md convention)."""
     return cond.modulus0 * jnp.asarray(f)
@@ -141,6 +151,6 @@ def storage_loss(params: STZParams, cond: Condition, f) -> tuple[Array, Array]:
 
 __all__ = [
     "beta", "chi", "compaction", "compaction_from_m_hat", "complex_modulus", "kappa", "kappa_of_chi",
-    "m_hat_linear", "modulus_ratio", "omega_stz", "response", "softening", "storage_loss", "stress_amplitude",
+    "m_hat_linear", "modulus_ratio", "omega_stz", "q_inverse", "response", "softening", "storage_loss", "stress_amplitude",
     "stz_density", "volume_excess", "wave_factors", "wave_speed", "x_hat"
 ]

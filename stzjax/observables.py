@@ -30,6 +30,8 @@ class Observables(eqx.Module):
 
     chi: compactivity; x_hat: amplitude of Omega s / chi; modulus_ratio: mu/mu0;
     softening: mu(f)/mu(0) - 1; m_hat: amplitude of m; compaction: V(f)/V(0) - 1;
+    q_inverse: the STZ internal friction Q^-1 = tan delta = -Im mu* / Re mu* (first harmonic; for the stress-driven
+    element J'' / J', the same ratio);
     result: 0 (Result.OK) where the model evaluated cleanly (always 0 for the closed form), else a
     stzjax.results.Result code (values there are finite placeholders).
     """
@@ -40,16 +42,19 @@ class Observables(eqx.Module):
     softening: Array
     m_hat: Array
     compaction: Array
+    q_inverse: Array
     result: Array
 
     @property
     def ok(self) -> Array:
-        """True where the point evaluated cleanly and its softening and compaction are finite."""
-        return (jnp.asarray(self.result) == Result.OK) & jnp.isfinite(self.softening) & jnp.isfinite(self.compaction)
+        """True where the point evaluated cleanly and its softening, compaction and Q^-1 are finite."""
+        return ((jnp.asarray(self.result) == Result.OK) & jnp.isfinite(self.softening) & jnp.isfinite(self.compaction)
+                & jnp.isfinite(self.q_inverse))
 
 
-def from_steady_state(params: STZParams, cond: Condition, f, modulus_ratio, softening, m_hat, result) -> Observables:
-    """Observables from a model's modulus ratio, softening and m_hat (chi, x_hat, compaction follow)."""
+def from_steady_state(params: STZParams, cond: Condition, f, modulus_ratio, softening, m_hat, q_inverse,
+                      result) -> Observables:
+    """Observables from a model's modulus ratio, softening, m_hat and Q^-1 (chi, x_hat, compaction follow)."""
     return Observables(
         chi=cf.chi(params, cond, f),
         x_hat=cf.x_hat(params, cond, f),
@@ -57,6 +62,7 @@ def from_steady_state(params: STZParams, cond: Condition, f, modulus_ratio, soft
         softening=softening,
         m_hat=m_hat,
         compaction=cf.compaction_from_m_hat(params, cond, f, m_hat),
+        q_inverse=q_inverse,
         result=result,
     )
 
@@ -66,7 +72,7 @@ def closed_observables(params: STZParams, cond: Condition, f) -> Observables:
     f = jnp.asarray(f, dtype=float)
     ratio = cf.modulus_ratio(params, cond, f)
     return from_steady_state(params, cond, f, ratio, cf.softening(params, cond, f), cf.m_hat_linear(params, cond, f),
-                             jnp.zeros(jnp.shape(ratio), dtype=jnp.int32))
+                             cf.q_inverse(params, cond, f), jnp.zeros(jnp.shape(ratio), dtype=jnp.int32))
 
 
 def table_observables(params: STZParams, cond: Condition, f, group=None) -> Observables:
@@ -76,7 +82,8 @@ def table_observables(params: STZParams, cond: Condition, f, group=None) -> Obse
     condition once)."""
     f = jnp.asarray(f, dtype=float)
     ss = element_table.steady_state(params, cond, f, group=group)
-    return from_steady_state(params, take_rows(cond, group), f, ss.modulus_ratio, ss.softening, ss.m_hat, ss.result)
+    return from_steady_state(params, take_rows(cond, group), f, ss.modulus_ratio, ss.softening, ss.m_hat,
+                             ss.tan_delta, ss.result)
 
 
 def element_observables(params: STZParams, cond: Condition, f, model: str = "nonlinear",
@@ -95,7 +102,7 @@ def element_observables(params: STZParams, cond: Condition, f, model: str = "non
     else:
         ss = steady_state_batch(params, cond, f, model=model, drive="stress", config=config)
     softening = ss.modulus_ratio / cf.modulus_ratio(params, cond, 0.0) - 1.0
-    return from_steady_state(params, cond, f, ss.modulus_ratio, softening, ss.m_hat, ss.result)
+    return from_steady_state(params, cond, f, ss.modulus_ratio, softening, ss.m_hat, ss.tan_delta, ss.result)
 
 
 __all__ = ["Observables", "closed_observables", "element_observables", "from_steady_state", "table_observables"]

@@ -1,12 +1,16 @@
-"""The calibration's view of the forward model: site values -> STZParams, and (softening, compaction, ok)
+"""The calibration's view of the forward model: site values -> STZParams, and (softening, compaction, Q^-1, ok)
 at the observed points through stzjax.forward (one batched call; points grouped by condition row), and the
 compaction time series through stzjax.chi_dynamics (`series_predictions`).
 
 `auto_mask` is the calibration's use of the fidelity rule: softening points test the softening bound,
-compaction points the compaction bound, each against noise sd / 3 (AUTO_TOL_FRACTION).
+compaction points the compaction bound, each against noise sd / 3 (AUTO_TOL_FRACTION). Dissipation points always
+use the element: the fidelity rule has no bound on the closed form's Q^-1 error (which exceeds its softening error:
+at x_hat ~ 1 the nonlinear loss is 30-50 % below the closed form's).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -29,13 +33,37 @@ def stz_params_from(values: dict) -> STZParams:
                      log10_p0=values["log10_p0"], epsM=10.0 ** values["log10_epsM"])
 
 
-def point_predictions(forward: Forward, params: STZParams, cond, f, group=None):
-    """(softening, compaction, ok) of `forward` at the points; softening and compaction are 0 where ok is
-    False (a failed solve, or a point outside the element table), which the model turns into a rejected
-    proposal."""
+class PointPredictions(NamedTuple):
+    """Predictions at n points, each (n,): softening, compaction, q_inverse (STZ Q^-1 plus the condition's
+    baseline Q0^-1 where one is given) and ok (False: a failed solve or a point outside the element table; the
+    values there are 0, and the model turns them into a rejected proposal)."""
+
+    softening: jax.Array
+    compaction: jax.Array
+    q_inverse: jax.Array
+    ok: jax.Array
+
+    def of(self, family: str) -> jax.Array:
+        """The prediction a family ("soft", "comp", "diss") is compared with."""
+        return {"soft": self.softening, "comp": self.compaction, "diss": self.q_inverse}[family]
+
+
+def qinv_baseline(data: CalibrationData, log10_qinv0) -> jax.Array:
+    """(k,) non-STZ baseline Q0^-1 of every condition row: 10**log10_qinv0[j] at data.diss_rows[j], 0 elsewhere."""
+    k = len(data.cond_p)
+    rows = jnp.asarray(data.diss_rows)
+    return jnp.zeros(k).at[rows].set(10.0 ** jnp.asarray(log10_qinv0, dtype=float))
+
+
+def point_predictions(forward: Forward, params: STZParams, cond, f, group=None, qinv0=None) -> PointPredictions:
+    """PointPredictions of `forward` at the points (group: the condition row of each point, None: cond
+    broadcasts against f); qinv0: optional (k,) baseline Q0^-1 per condition row (qinv_baseline), added to
+    the STZ Q^-1 (needs group)."""
     obs = forward(params, cond, jnp.asarray(f), group=group)
     ok = obs.ok
-    return jnp.where(ok, obs.softening, 0.0), jnp.where(ok, obs.compaction, 0.0), ok
+    qinv = obs.q_inverse if qinv0 is None else obs.q_inverse + jnp.asarray(qinv0)[jnp.asarray(group)]
+    return PointPredictions(jnp.where(ok, obs.softening, 0.0), jnp.where(ok, obs.compaction, 0.0),
+                            jnp.where(ok, qinv, 0.0), ok)
 
 
 def series_predictions(params: STZParams, cond, law: ChiLaw, data: CalibrationData):
@@ -51,7 +79,8 @@ def series_predictions(params: STZParams, cond, law: ChiLaw, data: CalibrationDa
 
 def auto_tolerances(data: CalibrationData, sigma_soft=None, sigma_comp=None) -> np.ndarray:
     """Per-point absolute tolerance of the auto mask: noise sd / 3 (AUTO_TOL_FRACTION). The noise sd is the
-    file's sigma where given, else the family's fitted sd (sigma_soft / sigma_comp, e.g. the MAP's)."""
+    file's sigma where given, else the family's fitted sd (sigma_soft / sigma_comp, e.g. the MAP's). Dissipation
+    points get inf (auto_mask puts them on the element whatever the tolerance)."""
     def fam(file_sigma, fitted):
         s = np.asarray(file_sigma, float)
         if np.all(np.isfinite(s)):
@@ -61,21 +90,25 @@ def auto_tolerances(data: CalibrationData, sigma_soft=None, sigma_comp=None) -> 
         return np.where(np.isfinite(s), s, float(fitted))
 
     return AUTO_TOL_FRACTION * np.concatenate([fam(data.sigma_soft, sigma_soft), fam(data.sigma_comp, sigma_comp)
-                                               if data.n_comp else np.zeros(0)])
+                                               if data.n_comp else np.zeros(0), np.full(data.n_diss, np.inf)])
 
 
 def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure, tol=None) -> np.ndarray:
     """Per-point mask (True = nonlinear element) at reference values (the closed-form MAP), from
     stzjax.fidelity.needs_nonlinear: softening points test the softening bound, compaction points the
-    compaction bound, each against its own tolerance (default auto_tolerances(data): noise sd / 3)."""
+    compaction bound, each against its own tolerance (default auto_tolerances(data): noise sd / 3); dissipation
+    points are always True (no closed-form Q^-1 bound exists)."""
     cond = take_rows(data.conditions(jnp.asarray(alpha_per_pressure)), data.cond_idx)
     f = jnp.asarray(data.f)
     tol = auto_tolerances(data) if tol is None else np.broadcast_to(np.asarray(tol, float), f.shape)
-    is_soft = np.arange(f.shape[0]) < data.n_soft
+    tol = np.where(np.isfinite(tol), tol, 1.0)
+    family = np.empty(f.shape[0], dtype=object)
+    for fam in data.families:
+        family[data.family_slice(fam)] = fam
     m_soft = auto_mask_of(params, cond, f, jnp.asarray(tol), ("softening",))
     m_comp = auto_mask_of(params, cond, f, jnp.asarray(tol), ("compaction",))
-    return np.where(is_soft, m_soft, m_comp).astype(bool)
+    return np.where(family == "soft", m_soft, np.where(family == "comp", m_comp, True)).astype(bool)
 
 
-__all__ = ["AUTO_TOL_FRACTION", "auto_mask", "auto_tolerances", "point_predictions", "series_predictions",
-           "stz_params_from"]
+__all__ = ["AUTO_TOL_FRACTION", "PointPredictions", "auto_mask", "auto_tolerances", "point_predictions",
+           "qinv_baseline", "series_predictions", "stz_params_from"]

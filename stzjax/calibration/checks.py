@@ -47,17 +47,15 @@ VERDICT_RULE = (f"a curve (family, wave, pressure) fails when its posterior pred
                 f"lie beyond {OUTLIER_SD:g} noise sd of the posterior-mean prediction; the data fail when any curve "
                 f"fails or the overall p-value is below {OVERALL_ALPHA}")
 
-FAMILIES = (("soft", "softening", "y_soft"), ("comp", "compaction", "y_comp"),
+FAMILIES = (("soft", "softening", "y_soft"), ("comp", "compaction", "y_comp"), ("diss", "dissipation", "y_diss"),
             ("series", "compaction_time", "y_series"))
 
 
 def family_points(d, family: str) -> tuple[np.ndarray, np.ndarray]:
-    """(condition row, f_hat) of every point of a family ("soft", "comp", "series"), in data order."""
-    if family == "soft":
-        return d.soft_cond_idx, d.f[: d.n_soft]
-    if family == "comp":
-        return d.comp_cond_idx, d.f[d.n_soft:]
-    return d.series_cond_idx, d.series_f
+    """(condition row, f_hat) of every point of a family ("soft", "comp", "diss", "series"), in data order."""
+    if family == "series":
+        return d.series_cond_idx, d.series_f
+    return d.family_cond_idx(family), d.family_f(family)
 
 
 @dataclass
@@ -145,7 +143,8 @@ def _flat(x):
 
 
 def pointwise_inference_data(idata):
-    """An InferenceData with one observed variable "y" (softening points, then compaction) in log_likelihood,
+    """An InferenceData with one observed variable "y" (softening points, then compaction, dissipation, the time
+    series) in log_likelihood,
     posterior_predictive and observed_data, for arviz.loo / loo_pit over all points at once."""
     import arviz as az
 
@@ -178,7 +177,8 @@ def closed_form_validity(spec: ModelSpec, samples: dict, n_draws: int = VALIDITY
     """Where the model evaluates the closed form (closed and linear, which equals it in steady state: everywhere;
     auto: outside its mask; the compaction time series: always, with the steady compaction bound at the drive in
     force), the points whose closed-form error bound exceeds noise sd / 3 in at least VALIDITY_SHARE of n_draws
-    posterior draws."""
+    posterior draws. Dissipation points are not judged (the fidelity rule has no Q^-1 bound; "n_unjudged" counts
+    those the closed form evaluates)."""
     d = spec.data
     fw = spec.forward
     if fw.model == "nonlinear":
@@ -187,6 +187,10 @@ def closed_form_validity(spec: ModelSpec, samples: dict, n_draws: int = VALIDITY
         closed_at = ~np.asarray(fw.use_nonlinear, bool)
     else:
         closed_at = np.ones(d.f.shape[0], bool)
+    is_diss = np.zeros(d.f.shape[0], bool)
+    is_diss[d.family_slice("diss")] = True
+    n_unjudged = int(np.sum(closed_at & is_diss))
+    closed_at = closed_at & ~is_diss
     closed_at = np.concatenate([closed_at, np.ones(d.n_series, bool)])
     cond_idx = np.concatenate([d.cond_idx, d.series_cond_idx])
     f_all = np.concatenate([d.f, d.series_f])
@@ -208,6 +212,7 @@ def closed_form_validity(spec: ModelSpec, samples: dict, n_draws: int = VALIDITY
     bound = np.asarray(jax.vmap(bounds)(draws))  # (draws, n)
     sd = np.concatenate([_point_sd(d.sigma_soft, flat.get("sigma_soft"), pick),
                          _point_sd(d.sigma_comp, flat.get("sigma_comp"), pick),
+                         np.ones((len(pick), d.n_diss)),  # not judged (closed_at is False there)
                          _point_sd(d.sigma_series, flat.get("sigma_series"), pick)], axis=-1)
     share = np.mean(bound > AUTO_TOL_FRACTION * sd, axis=0)
     flagged = np.nonzero(closed_at & (share >= VALIDITY_SHARE))[0]
@@ -219,7 +224,8 @@ def closed_form_validity(spec: ModelSpec, samples: dict, n_draws: int = VALIDITY
                     "f_hat": float(f_all[i]), "share": float(share[i]),
                     "median_bound_over_sd": float(np.median(bound[:, i] / sd[:, i]))})
     return {"n_draws": int(len(pick)), "share": VALIDITY_SHARE, "tol_fraction": AUTO_TOL_FRACTION,
-            "n_closed_points": int(closed_at.sum()), "n_flagged": len(out), "flagged": out}
+            "n_closed_points": int(closed_at.sum()), "n_flagged": len(out), "flagged": out,
+            "n_unjudged": n_unjudged}
 
 
 def _point_sd(file_sigma, fitted, pick) -> np.ndarray:

@@ -67,11 +67,15 @@ class MAPResult:
                  f"{self.wall_s:.1f} s"]
         for k in GLOBAL_SITES:
             lines.append(f"  {k:>12s} = {float(self.values[k]):.6g}")
-        for k in ("sigma_soft", "sigma_comp", "log10_alpha_ref", "alpha_n", "log10_tau_chi", "sigma_series"):
+        for k in ("sigma_soft", "sigma_comp", "log10_alpha_ref", "alpha_n", "log10_tau_chi", "sigma_series",
+                  "sigma_diss"):
             if k in self.values:
                 lines.append(f"  {k:>12s} = {float(self.values[k]):.6g}")
         for p, a in zip(self.spec.data.pressures, np.atleast_1d(self.values["log10_alpha"])):
             lines.append(f"  log10_alpha @ {p / 1e6:.3f} MPa = {float(a):.4f}")
+        d = self.spec.data
+        for r, q in zip(d.diss_rows, np.atleast_1d(self.values.get("log10_Qinv0", []))):
+            lines.append(f"  log10_Qinv0 @ {d.cond_wave[r]} {d.cond_p[r] / 1e6:.3f} MPa = {float(q):.4f}")
         return "\n".join(lines)
 
 
@@ -93,6 +97,13 @@ def paper_start(spec: ModelSpec) -> dict:
         d["log10_tau_chi"] = spec.priors.log10_tau_chi_loc
     if spec.fit_sigma_series:
         d["sigma_series"] = 0.5 * spec.priors.sigma_series_scale
+    data = spec.data
+    if data.n_diss:
+        # the baseline from the data: half the smallest measured Q^-1 of each condition (a user's first guess)
+        cidx, y = data.family_cond_idx("diss"), data.y_diss
+        d["log10_Qinv0"] = np.log10(np.array([0.5 * y[cidx == r].min() for r in data.diss_rows]))
+    if spec.fit_sigma_diss:
+        d["sigma_diss"] = 0.5 * spec.priors.sigma_diss_scale
     return d
 
 

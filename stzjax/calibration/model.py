@@ -4,8 +4,9 @@ The model is composed of short functions, one per block (numpyro-examples style)
 
     global_parameters  -> STZParams (chi0, chi1_S, chi1_P, log10 p0, log10 epsM)
     alpha_per_pressure -> log10 alpha at every pressure ("free" or hierarchical "power" law)
-    forward model      -> (softening, compaction, ok) at every observed point, one batched call
-    softening_likelihood / compaction_likelihood -> one Normal per observed point
+    forward model      -> (softening, compaction, Q^-1, ok) at every observed point, one batched call
+    qinv_baselines     -> with dissipation data: the non-STZ loss Q0^-1 of every condition with dissipation points
+    softening_likelihood / compaction_likelihood / dissipation_likelihood -> one Normal per observed point
     chi_law            -> with a compaction time series: its rate log10_tau_chi, and series_likelihood
 
 Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Priors`):
@@ -49,9 +50,17 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
   relaxation runs over ~1e2..1e4 s, and the prior's 95 % range 1 s .. 1e6 s covers any plausible lab rate.
   The series is always predicted by the closed-form averaged law, solved exactly per drive level
   (chi_dynamics.relaxed_chi), whatever the forward model of the steady curves.
+* log10 Q0^-1 ~ Normal(-2.5, 1) per condition with dissipation points, only with dissipation.csv: the measured
+  internal friction is Q^-1 = Q0^-1 + Q_STZ^-1(f), the baseline the loss that is not STZ (radiation into the
+  cell, viscous and frictional losses at the transducers, the electronics), constant in drive. Its 95 % range
+  Q0 ~ 3 .. 3e4 covers unconsolidated packs (Q ~ 10-100) and a well-isolated cell; in log space (it spans
+  decades). The data pin it at the lowest drives. It is what makes the STZ loss identifiable from its rise
+  with drive, not from its absolute level: Q_STZ^-1 rises with kappa(f) as w alpha / (alpha^2 + w^2) while
+  the softening rises as alpha^2 / (alpha^2 + w^2), so their ratio pins alpha / w also where alpha >> w.
 * noise: the file's sigma where given; otherwise one sd per observable family,
   sigma_soft ~ HalfNormal(0.01) (a resonance-frequency resolution of ~0.1-0.5 % in modulus),
-  sigma_comp ~ HalfNormal(1e-5) (sub-micrometre height resolution over an 18.5 mm pack).
+  sigma_comp ~ HalfNormal(1e-5) (sub-micrometre height resolution over an 18.5 mm pack),
+  sigma_diss ~ HalfNormal(1e-3) (a 2-5 % resolution of the resonance width at Q^-1 ~ 0.01-0.03).
 
 Forward models (stzjax.forward, vocabulary in stzjax.choices): "closed", "linear", "nonlinear" (the
 nonlinear element, by default read from its Chebyshev table, stzjax.element_table; element="ode" solves
@@ -74,7 +83,7 @@ import numpyro.distributions as dist
 
 from ..chi_dynamics import ChiLaw
 from ..params import STZParams
-from .adapter import point_predictions, series_predictions, stz_params_from
+from .adapter import point_predictions, qinv_baseline, series_predictions, stz_params_from
 from .points import CalibrationData
 from .priors import Priors
 
@@ -125,6 +134,17 @@ def compaction_likelihood(mu, sigma, y):
         numpyro.sample("y_comp", dist.Normal(mu, sigma), obs=y)
 
 
+def dissipation_likelihood(mu, sigma, y):
+    with numpyro.plate("diss_point", mu.shape[0]):
+        numpyro.sample("y_diss", dist.Normal(mu, sigma), obs=y)
+
+
+def qinv_baselines(priors: Priors, data: CalibrationData):
+    """log10 Q0^-1 of every condition row with dissipation points (data.diss_rows), shape (m,)."""
+    with numpyro.plate("diss_condition", len(data.diss_rows)):
+        return numpyro.sample("log10_Qinv0", dist.Normal(priors.log10_qinv0_loc, priors.log10_qinv0_scale))
+
+
 def series_likelihood(mu, sigma, y):
     with numpyro.plate("series_point", mu.shape[0]):
         numpyro.sample("y_series", dist.Normal(mu, sigma), obs=y)
@@ -136,28 +156,34 @@ def chi_law(priors: Priors) -> ChiLaw:
                                                dist.Normal(priors.log10_tau_chi_loc, priors.log10_tau_chi_scale)))
 
 
-def stz_model(spec, y_soft=None, y_comp=None, y_series=None):
-    """Joint model of all softening curves (every pressure, S and P), the compaction curves and the compaction
-    time series."""
+def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
+    """Joint model of all softening curves (every pressure, S and P), the compaction curves, the dissipation
+    curves and the compaction time series."""
     data, priors = spec.data, spec.priors
     params = global_parameters(priors)
     log10_alpha = alpha_per_pressure(priors, data, spec.alpha_law)
     cond = data.conditions(10.0 ** log10_alpha)
-    soft, comp, ok = point_predictions(spec.forward, params, cond, data.f, group=data.cond_idx)
+    qinv0 = qinv_baseline(data, qinv_baselines(priors, data)) if data.n_diss else None
+    pred = point_predictions(spec.forward, params, cond, data.f, group=data.cond_idx, qinv0=qinv0)
+    ok = pred.ok
     if data.n_series:
         series, ok_series = series_predictions(params, cond, chi_law(priors), data)
         ok = jnp.concatenate([ok, ok_series])
     n_failed = numpyro.deterministic("n_failed", jnp.sum(~ok))
     # A failed solve is a rejected proposal, not a data point.
     numpyro.factor("solver_failure", jnp.where(n_failed > 0, -jnp.inf, 0.0))
-    ns = data.n_soft
-    softening_likelihood(soft[:ns], noise_sd("sigma_soft", data.sigma_soft, priors.sigma_soft_scale), y_soft)
+    softening_likelihood(pred.softening[data.family_slice("soft")],
+                         noise_sd("sigma_soft", data.sigma_soft, priors.sigma_soft_scale), y_soft)
     if data.n_comp:
-        compaction_likelihood(comp[ns:], noise_sd("sigma_comp", data.sigma_comp, priors.sigma_comp_scale), y_comp)
+        compaction_likelihood(pred.compaction[data.family_slice("comp")],
+                              noise_sd("sigma_comp", data.sigma_comp, priors.sigma_comp_scale), y_comp)
+    if data.n_diss:
+        dissipation_likelihood(pred.q_inverse[data.family_slice("diss")],
+                               noise_sd("sigma_diss", data.sigma_diss, priors.sigma_diss_scale), y_diss)
     if data.n_series:
         series_likelihood(jnp.where(ok_series, series, 0.0),
                           noise_sd("sigma_series", data.sigma_series, priors.sigma_series_scale), y_series)
 
 
-__all__ = ["ALPHA_LAG_FLOOR", "alpha_per_pressure", "chi_law", "compaction_likelihood", "global_parameters",
-           "noise_sd", "series_likelihood", "softening_likelihood", "stz_model"]
+__all__ = ["ALPHA_LAG_FLOOR", "alpha_per_pressure", "chi_law", "compaction_likelihood", "dissipation_likelihood",
+           "global_parameters", "noise_sd", "qinv_baselines", "series_likelihood", "softening_likelihood", "stz_model"]

@@ -1,5 +1,5 @@
-"""A Dataset flattened into the static arrays the calibration needs (softening points first, then compaction;
-the compaction time series apart, as per-condition plans of stzjax.chi_dynamics)."""
+"""A Dataset flattened into the static arrays the calibration needs (softening points first, then compaction, then
+dissipation; the compaction time series apart, as per-condition plans of stzjax.chi_dynamics)."""
 
 from __future__ import annotations
 
@@ -10,13 +10,18 @@ import numpy as np
 
 from ..chi_dynamics import SeriesPlan, series_plan, stack_plans
 
+#: The point families, in the order their points are concatenated (short names: the model's site suffixes).
+POINT_FAMILIES = ("soft", "comp", "diss")
+#: Dataset attribute of each point family.
+FAMILY_ATTR = {"soft": "softening", "comp": "compaction", "diss": "dissipation"}
+
 
 @dataclass(frozen=True, eq=False)
 class CalibrationData:
     """A Dataset flattened into the arrays the model needs (numpy; static under jit).
 
-    Observed points are concatenated softening first, then compaction, so that one batched
-    forward call serves both families.
+    Observed points are concatenated softening first, then compaction, then dissipation (POINT_FAMILIES), so that
+    one batched forward call serves every family; `family_slice` and the family_* methods pick one.
     """
 
     dataset: object
@@ -32,6 +37,8 @@ class CalibrationData:
     y_comp: np.ndarray
     sigma_soft: np.ndarray  # NaN where the file gives none
     sigma_comp: np.ndarray
+    y_diss: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))  # Qinv, total (STZ + baseline)
+    sigma_diss: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     # compaction time series (empty without compaction_time.csv): m conditions with a series, n_series rows
     series_rows: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))  # (m,) condition rows
     series_plan: SeriesPlan | None = None  # stacked (m, ...) plans of stzjax.chi_dynamics
@@ -51,16 +58,49 @@ class CalibrationData:
         return len(self.y_comp)
 
     @property
+    def n_diss(self) -> int:
+        return len(self.y_diss)
+
+    @property
     def n_series(self) -> int:
         return len(self.y_series)
 
     @property
+    def families(self) -> tuple[str, ...]:
+        """The point families with data, in point order (softening always)."""
+        return tuple(fam for fam in POINT_FAMILIES if fam == "soft" or len(self.family_y(fam)))
+
+    def family_slice(self, family: str) -> slice:
+        """Where the points of a family ("soft", "comp", "diss") sit in cond_idx and f."""
+        start = {"soft": 0, "comp": self.n_soft, "diss": self.n_soft + self.n_comp}[family]
+        return slice(start, start + len(self.family_y(family)))
+
+    def family_y(self, family: str) -> np.ndarray:
+        return {"soft": self.y_soft, "comp": self.y_comp, "diss": self.y_diss}[family]
+
+    def family_sigma(self, family: str) -> np.ndarray:
+        """The file's sigma column of a family (also "series"), NaN where none."""
+        return {"soft": self.sigma_soft, "comp": self.sigma_comp, "diss": self.sigma_diss,
+                "series": self.sigma_series}[family]
+
+    def family_cond_idx(self, family: str) -> np.ndarray:
+        return self.cond_idx[self.family_slice(family)]
+
+    def family_f(self, family: str) -> np.ndarray:
+        return self.f[self.family_slice(family)]
+
+    @property
     def soft_cond_idx(self) -> np.ndarray:
-        return self.cond_idx[: self.n_soft]
+        return self.family_cond_idx("soft")
 
     @property
     def comp_cond_idx(self) -> np.ndarray:
-        return self.cond_idx[self.n_soft:]
+        return self.family_cond_idx("comp")
+
+    @property
+    def diss_rows(self) -> np.ndarray:
+        """(m,) the condition rows with dissipation points: one baseline Q0^-1 each."""
+        return np.unique(self.family_cond_idx("diss"))
 
     @property
     def p_ref(self) -> float:
@@ -81,9 +121,15 @@ class CalibrationData:
                 out[i] = self.cond_omega[sel][0]
         return out
 
-    def with_points(self, cond_idx, f, n_soft: int) -> "CalibrationData":
-        """A view whose points are (cond_idx, f), the first n_soft of them softening (e.g. a dense f grid)."""
-        return dataclasses.replace(self, cond_idx=np.asarray(cond_idx), f=np.asarray(f), n_soft=int(n_soft))
+    def with_points(self, cond_idx, f, family: str = "soft") -> "CalibrationData":
+        """A view whose points are (cond_idx, f), all of one family (e.g. a dense f grid); observed values and
+        sigmas are NaN."""
+        cond_idx, f = np.asarray(cond_idx), np.asarray(f)
+        nan, none = np.full(len(f), np.nan), np.zeros(0)
+        fams = {fam: nan if fam == family else none for fam in POINT_FAMILIES}
+        return dataclasses.replace(self, cond_idx=cond_idx, f=f, n_soft=len(fams["soft"]),
+                                   y_soft=fams["soft"], sigma_soft=fams["soft"], y_comp=fams["comp"],
+                                   sigma_comp=fams["comp"], y_diss=fams["diss"], sigma_diss=fams["diss"])
 
     def with_series(self, rows, times, levels) -> "CalibrationData":
         """A view whose time series are (times[j] (s), levels[j]) at condition rows[j] (e.g. a dense time grid for
@@ -98,16 +144,12 @@ class CalibrationData:
 
     @classmethod
     def from_dataset(cls, ds) -> "CalibrationData":
-        soft, comp = ds.softening, ds.compaction
-        if len(soft) == 0:
+        if len(ds.softening) == 0:
             raise ValueError("the dataset has no softening curves: nothing to calibrate alpha and chi against")
         ct = ds.conditions
-        n_comp = 0 if comp is None else len(comp)
-        comp_idx = np.asarray(comp.cond_idx, int) if n_comp else np.zeros(0, int)
-        comp_f = np.asarray(comp.f_hat, float) if n_comp else np.zeros(0)
-        comp_y = np.asarray(comp.value, float) if n_comp else np.zeros(0)
-        comp_s = np.asarray(comp.sigma, float) if n_comp else np.zeros(0)
-        series = _series_fields(ds)
+        curves = {fam: getattr(ds, FAMILY_ATTR[fam], None) for fam in POINT_FAMILIES}
+        col = {fam: (lambda name, dtype, c=c: np.asarray(getattr(c, name), dtype) if c is not None and len(c)
+                     else np.zeros(0, dtype)) for fam, c in curves.items()}
         return cls(
             dataset=ds,
             pressures=np.asarray(ds.pressures, float),
@@ -115,14 +157,16 @@ class CalibrationData:
             cond_p=np.asarray(ct.p, float),
             cond_omega=np.asarray(ct.omega, float),
             cond_pidx=np.asarray(ct.pressure_idx, int),
-            cond_idx=np.concatenate([np.asarray(soft.cond_idx, int), comp_idx]),
-            f=np.concatenate([np.asarray(soft.f_hat, float), comp_f]),
-            n_soft=len(soft),
-            y_soft=np.asarray(soft.value, float),
-            y_comp=comp_y,
-            sigma_soft=np.asarray(soft.sigma, float),
-            sigma_comp=comp_s,
-            **series,
+            cond_idx=np.concatenate([col[fam]("cond_idx", int) for fam in POINT_FAMILIES]),
+            f=np.concatenate([col[fam]("f_hat", float) for fam in POINT_FAMILIES]),
+            n_soft=len(ds.softening),
+            y_soft=col["soft"]("value", float),
+            y_comp=col["comp"]("value", float),
+            y_diss=col["diss"]("value", float),
+            sigma_soft=col["soft"]("sigma", float),
+            sigma_comp=col["comp"]("sigma", float),
+            sigma_diss=col["diss"]("sigma", float),
+            **_series_fields(ds),
         )
 
 
@@ -150,4 +194,4 @@ def _series_fields(ds) -> dict:
             "y_series": np.asarray(ts.value, float), "sigma_series": np.asarray(ts.sigma, float)}
 
 
-__all__ = ["CalibrationData", "series_arrays"]
+__all__ = ["CalibrationData", "FAMILY_ATTR", "POINT_FAMILIES", "series_arrays"]

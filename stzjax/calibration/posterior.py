@@ -16,6 +16,7 @@ from ..forward import make_forward
 from .adapter import AUTO_TOL_FRACTION, auto_mask, stz_params_from
 from .fit import MAPResult
 from .nuts import NutsResult
+from .points import FAMILY_ATTR
 from .priors import GLOBAL_SITES
 from .spec import ModelSpec, parameter_sites, predict_points, predict_series
 
@@ -34,6 +35,10 @@ def sampled_names(spec: ModelSpec) -> list[str]:
         names.append("log10_tau_chi")
     if spec.fit_sigma_series:
         names.append("sigma_series")
+    if spec.data.n_diss:
+        names.append("log10_Qinv0")
+    if spec.fit_sigma_diss:
+        names.append("sigma_diss")
     return names
 
 
@@ -42,15 +47,16 @@ def prior_draws(spec: ModelSpec, num_samples: int = 4000, seed: int = 0) -> dict
     change the prior, and it is never solved here)."""
     closed = spec.closed()
     pred = Predictive(closed.model, num_samples=num_samples, return_sites=parameter_sites(closed))
-    d = jax.jit(lambda k: pred(k, y_soft=None, y_comp=None, y_series=None))(jax.random.PRNGKey(seed + 7))
+    d = jax.jit(lambda k: pred(k, y_soft=None, y_comp=None, y_series=None, y_diss=None))(jax.random.PRNGKey(seed + 7))
     return {k: np.asarray(v) for k, v in d.items()}
 
 
 def posterior_predictions(spec: ModelSpec, samples: dict) -> dict:
     """Mean predictions at the observed points for every posterior draw, computed once after sampling
     (one jitted vmap for the closed form, lax.map for the ODE models) instead of as deterministic sites
-    inside the sampled model: {'mu_soft': (chains, draws, n_soft), 'mu_comp': (..., n_comp), 'ok': (..., n)}, and
-    with a compaction time series 'mu_series' (..., n_series) and 'ok_series'."""
+    inside the sampled model: {'mu_soft': (chains, draws, n_soft), 'mu_comp': (..., n_comp), 'ok': (..., n)}, with
+    dissipation 'mu_diss' (..., n_diss; the baseline included), and with a compaction time series 'mu_series'
+    (..., n_series) and 'ok_series'."""
     data = spec.data
     names = [k for k in sampled_names(spec) if k in samples]
     lead = samples["chi0"].shape[:2]
@@ -60,10 +66,10 @@ def posterior_predictions(spec: ModelSpec, samples: dict) -> dict:
         return predict_points(spec, v, data.cond_idx, data.f)
 
     fn = jax.vmap(one) if spec.forward.vectorizable else (lambda d: jax.lax.map(one, d))
-    soft, comp, ok = (np.asarray(x) for x in jax.jit(fn)(flat))
-    ns = data.n_soft
-    out = {"mu_soft": soft[:, :ns].reshape(lead + (ns,)), "mu_comp": comp[:, ns:].reshape(lead + (data.n_comp,)),
-           "ok": ok.reshape(lead + (-1,))}
+    pred = jax.jit(fn)(flat)
+    out = {f"mu_{fam}": np.asarray(pred.of(fam))[:, data.family_slice(fam)].reshape(lead + (-1,))
+           for fam in ("soft", "comp", "diss")}
+    out["ok"] = np.asarray(pred.ok).reshape(lead + (-1,))
     if data.n_series:
         mu, ok_s = (np.asarray(x) for x in jax.jit(jax.vmap(lambda v: predict_series(spec, v)))(flat))
         out["mu_series"] = mu.reshape(lead + (-1,))
@@ -71,15 +77,10 @@ def posterior_predictions(spec: ModelSpec, samples: dict) -> dict:
     return out
 
 
-def family_sigma(data, family: str) -> np.ndarray:
-    """The file's sigma column of a family ("soft", "comp", "series"), NaN where none."""
-    return {"soft": data.sigma_soft, "comp": data.sigma_comp, "series": data.sigma_series}[family]
-
-
 def point_sigma(spec: ModelSpec, samples: dict, family: str):
-    """Noise sd of every point of a family ("soft", "comp" or "series") for every draw: the file's sigma where
-    given, else the draw's family sd."""
-    file_sigma = family_sigma(spec.data, family)
+    """Noise sd of every point of a family ("soft", "comp", "diss" or "series") for every draw: the file's sigma
+    where given, else the draw's family sd."""
+    file_sigma = spec.data.family_sigma(family)
     have = np.isfinite(file_sigma)
     name = f"sigma_{family}"
     if name in samples:
@@ -101,7 +102,7 @@ def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = No
     pred = predictions if predictions is not None else posterior_predictions(spec, s)
     rng = np.random.default_rng(seed)
     pp, ll, obs = {}, {}, {}
-    fams = [("soft", data.y_soft)] + ([("comp", data.y_comp)] if data.n_comp else []) + (
+    fams = [(fam, data.family_y(fam)) for fam in data.families] + (
         [("series", data.y_series)] if data.n_series else [])
     for fam, y in fams:
         mu = pred[f"mu_{fam}"]
@@ -121,15 +122,16 @@ def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = No
         "n_solver_failures": s["n_failed"].astype(int),
     }
     coords = {"pressure_MPa": data.pressures / 1e6, "soft_point": np.arange(data.n_soft),
-              "comp_point": np.arange(data.n_comp), "series_point": np.arange(data.n_series)}
-    dims = {"log10_alpha": ["pressure_MPa"], "y_soft": ["soft_point"],
-            "y_comp": ["comp_point"], "y_series": ["series_point"]}
-    const = {"soft_f_hat": data.f[: data.n_soft], "soft_cond_idx": data.soft_cond_idx,
-             "soft_p_Pa": data.cond_p[data.soft_cond_idx],
-             "soft_is_p": (data.cond_wave[data.soft_cond_idx] == "P").astype(int),
-             "comp_f_hat": data.f[data.n_soft:], "comp_cond_idx": data.comp_cond_idx,
-             "comp_p_Pa": data.cond_p[data.comp_cond_idx],
-             "comp_is_p": (data.cond_wave[data.comp_cond_idx] == "P").astype(int)}
+              "comp_point": np.arange(data.n_comp), "diss_point": np.arange(data.n_diss),
+              "series_point": np.arange(data.n_series),
+              "diss_condition": [f"{data.cond_wave[r]} {data.cond_p[r] / 1e6:.6g} MPa" for r in data.diss_rows]}
+    dims = {"log10_alpha": ["pressure_MPa"], "log10_Qinv0": ["diss_condition"], "y_soft": ["soft_point"],
+            "y_comp": ["comp_point"], "y_diss": ["diss_point"], "y_series": ["series_point"]}
+    const = {}
+    for fam in ("soft", "comp", "diss"):
+        cidx = data.family_cond_idx(fam)
+        const.update({f"{fam}_f_hat": data.family_f(fam), f"{fam}_cond_idx": cidx, f"{fam}_p_Pa": data.cond_p[cidx],
+                      f"{fam}_is_p": (data.cond_wave[cidx] == "P").astype(int)})
     if data.n_series:
         const.update({"series_t_s": data.series_t, "series_f_hat": data.series_f,
                       "series_cond_idx": data.series_cond_idx, "series_p_Pa": data.cond_p[data.series_cond_idx],
@@ -159,10 +161,8 @@ def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | No
     pick = np.sort(rng.choice(n_tot, size=min(n_draws, n_tot), replace=False))
     draws = {k: jnp.asarray(v[pick]) for k, v in flat.items() if k in set(sampled_names(spec))}
     out = {}
-    fams = [("soft", data.soft_cond_idx, data.f[: data.n_soft])]
-    if data.n_comp:
-        fams.append(("comp", data.comp_cond_idx, data.f[data.n_soft:]))
-    for fam, cidx, f_obs in fams:
+    for fam in data.families:
+        cidx, f_obs = data.family_cond_idx(fam), data.family_f(fam)
         rows = np.unique(cidx)
         fg = np.geomspace(f_obs.min() / 1.5, f_obs.max() * 1.5, n_grid)
         pc = np.repeat(rows, n_grid)
@@ -170,18 +170,17 @@ def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | No
         fwd = spec.forward
         if fwd.model == "auto":
             ref = map_result.values if map_result is not None else {k: np.median(np.asarray(v), 0) for k, v in draws.items()}
-            grid_data = data.with_points(pc, pf, n_soft=len(pc) if fam == "soft" else 0)
+            grid_data = data.with_points(pc, pf, fam)
             sd_fam = point_sigma(spec, {k: np.asarray(v)[None] for k, v in ref.items()}, fam)
             tol = AUTO_TOL_FRACTION * float(np.median(sd_fam))
             mask = auto_mask(grid_data, stz_params_from(ref), 10.0 ** np.asarray(ref["log10_alpha"]), tol)
             fwd = make_forward("auto", spec.forward.element, mask, spec.forward.config)
-        j = 0 if fam == "soft" else 1
 
         @jax.jit
-        def run(d):
+        def run(d):  # called at once below: the loop variables it closes over are this iteration's
             def one(v):
                 r = predict_points(spec, v, pc, pf, forward=fwd)
-                return r[j], r[2]
+                return r.of(fam), r.ok
             return jax.vmap(one)(d) if fwd.vectorizable else jax.lax.map(one, d)
 
         vals, ok = (np.asarray(x) for x in run(draws))
@@ -248,15 +247,13 @@ def element_check(spec: ModelSpec, samples: dict) -> dict:
     t = time.perf_counter()
     both = jax.jit(lambda v: (predict_points(spec, v, d.cond_idx, d.f),
                               predict_points(spec, v, d.cond_idx, d.f, forward=direct)))
-    tab, ode = ([np.asarray(x) for x in r] for r in both({k: jnp.asarray(v) for k, v in med.items()}))
-    ok = tab[2] & ode[2]
-    out = {"n_points": int(ok.size), "n_direct_failed": int(np.sum(~ode[2]))}
+    tab, ode = both({k: jnp.asarray(v) for k, v in med.items()})
+    ok = np.asarray(tab.ok & ode.ok)
+    out = {"n_points": int(ok.size), "n_direct_failed": int(np.sum(~np.asarray(ode.ok)))}
     one_draw = {k: np.asarray(v)[None] for k, v in med.items()}
-    families = [("softening", "soft", 0, slice(0, d.n_soft))]
-    if d.n_comp:
-        families.append(("compaction", "comp", 1, slice(d.n_soft, None)))
-    for name, fam, j, sl in families:
-        diff = np.abs(tab[j][sl] - ode[j][sl])
+    for fam in d.families:
+        name, sl = FAMILY_ATTR[fam], d.family_slice(fam)
+        diff = np.abs(np.asarray(tab.of(fam))[sl] - np.asarray(ode.of(fam))[sl])
         sd = point_sigma(spec, one_draw, fam).reshape(-1)
         out[f"max_abs_{name}"] = float(np.max(diff[ok[sl]], initial=0.0))
         out[f"max_{name}_in_sd"] = float(np.max((diff / sd)[ok[sl]], initial=0.0))
@@ -264,5 +261,5 @@ def element_check(spec: ModelSpec, samples: dict) -> dict:
     return out
 
 
-__all__ = ["dense_series_times", "element_check", "family_sigma", "point_sigma", "posterior_predictions", "predictive_curves", "prior_draws",
+__all__ = ["dense_series_times", "element_check", "point_sigma", "posterior_predictions", "predictive_curves", "prior_draws",
            "sampled_names", "to_inference_data"]

@@ -24,6 +24,7 @@ LABELS = {
     "log10_p0": r"$\log_{10}(p_0/\mathrm{Pa})$",
     "log10_epsM": r"$\log_{10}\epsilon_M$",
     "log10_tau_chi": r"$\log_{10}(\tau_\chi/\mathrm{s})$",
+    "log10_Qinv0": r"$\log_{10} Q_0^{-1}$",
 }
 
 
@@ -53,6 +54,9 @@ class Priors:
     log10_tau_chi_loc: float = 3.0
     log10_tau_chi_scale: float = 1.5
     sigma_series_scale: float = 1e-5
+    log10_qinv0_loc: float = -2.5
+    log10_qinv0_scale: float = 1.0
+    sigma_diss_scale: float = 1e-3
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "Priors":
@@ -87,6 +91,8 @@ class Priors:
             f"n ~ Normal({self.alpha_n_loc}, {self.alpha_n_scale})",
             f"sigma_soft ~ HalfNormal({self.sigma_soft_scale}), sigma_comp ~ HalfNormal({self.sigma_comp_scale}), "
             f"sigma_series ~ HalfNormal({self.sigma_series_scale}) (only where the file gives no sigma)",
+            f"with dissipation.csv: log10 Q0^-1 ~ Normal({self.log10_qinv0_loc}, {self.log10_qinv0_scale}) per "
+            f"condition (the non-STZ loss), sigma_diss ~ HalfNormal({self.sigma_diss_scale}) where the file gives none",
             f"with compaction_time.csv: log10(tau_chi / s) ~ Normal({self.log10_tau_chi_loc}, "
             f"{self.log10_tau_chi_scale}) (chi's relaxation time at f_ref = 1e-5, one for every condition)",
         ]

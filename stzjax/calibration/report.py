@@ -26,16 +26,16 @@ def _save(fig, path: Path, dpi: int = 120) -> Path:
     return path
 
 
+_SHORT = {"softening": "soft", "compaction": "comp", "dissipation": "diss"}
+
+
 def plot_curves(res, family: str, path: Path) -> Path:
-    """Softening (S and P panels, every pressure) or compaction, with 94 % bands."""
+    """Softening, compaction or dissipation (S and P panels, every pressure), with 94 % bands."""
     plt = _plt()
     d = res.spec.data
-    c = res.curves[family.replace("softening", "soft").replace("compaction", "comp")]
-    fam = "soft" if family == "softening" else "comp"
-    y = d.y_soft if fam == "soft" else d.y_comp
-    cidx = d.soft_cond_idx if fam == "soft" else d.comp_cond_idx
-    f = d.f[: d.n_soft] if fam == "soft" else d.f[d.n_soft:]
-    sig = d.sigma_soft if fam == "soft" else d.sigma_comp
+    fam = _SHORT[family]
+    c = res.curves[fam]
+    y, cidx, f, sig = d.family_y(fam), d.family_cond_idx(fam), d.family_f(fam), d.family_sigma(fam)
     waves = [w for w in ("S", "P") if np.any(d.cond_wave[c["rows"]] == w)]
     fig, axes = plt.subplots(1, len(waves), figsize=(6.0 * len(waves), 4.6), squeeze=False)
     cmap = plt.get_cmap("viridis")
@@ -55,6 +55,9 @@ def plot_curves(res, family: str, path: Path) -> Path:
         ax.set_xlabel(r"normalized drive amplitude $\hat f$ (dimensionless)")
         if fam == "soft":
             ax.set_ylabel(r"$\Delta\mu/\mu$ (S)" if w == "S" else r"$\Delta M/M$ (P)")
+        elif fam == "diss":
+            ax.set_ylabel(r"internal friction $Q^{-1}$ (dimensionless; STZ + baseline $Q_0^{-1}$)")
+            ax.set_yscale("log")
         else:
             ax.set_ylabel(r"$\Delta V/V$ (dimensionless)")
         ax.set_title(f"{family}, {w} waves ({res.model} model)")
@@ -297,6 +300,8 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
     ds = d.dataset
     lines += [f"Dataset: `{getattr(ds, 'path', None)}` -- {d.n_soft} softening points at {d.n_pressures} pressures "
               f"({', '.join(f'{p / 1e6:.3f}' for p in d.pressures)} MPa), {d.n_comp} compaction points"
+              + (f", {d.n_diss} dissipation (Q^-1) points at {len(d.diss_rows)} condition(s), each with its baseline "
+                 "Q0^-1" if d.n_diss else "")
               + (f", {d.n_series} compaction time-series rows at {len(d.series_rows)} condition(s) (chi law: the "
                  "closed-form averaged law of MODEL.md section 8, rate log10_tau_chi)" if d.n_series else "") + "."]
     if getattr(ds, "metadata", {}).get("synthetic"):
@@ -325,10 +330,13 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
                   "The nonlinear element was read from its Chebyshev table (stzjax.element_table). At the posterior "
                   f"median, direct diffrax solves of all {chk['n_points']} points differ from the table by at most "
                   f"{chk['max_abs_softening']:.2e} in softening ({chk['max_softening_in_sd']:.3f} noise sd)"
-                  + (f" and {chk['max_abs_compaction']:.2e} in compaction ({chk['max_compaction_in_sd']:.3f} noise sd)"
+                  + (f", {chk['max_abs_compaction']:.2e} in compaction ({chk['max_compaction_in_sd']:.3f} noise sd)"
                      if "max_abs_compaction" in chk else "")
+                  + (f", {chk['max_abs_dissipation']:.2e} in Q^-1 ({chk['max_dissipation_in_sd']:.3f} noise sd)"
+                     if "max_abs_dissipation" in chk else "")
                   + f"; {chk['n_direct_failed']} direct solves failed.", ""]
-        if max(chk["max_softening_in_sd"], chk.get("max_compaction_in_sd", 0.0)) > 0.1:
+        if max(chk["max_softening_in_sd"], chk.get("max_compaction_in_sd", 0.0),
+               chk.get("max_dissipation_in_sd", 0.0)) > 0.1:
             lines += ["> **WARNING: the table error exceeds 0.1 noise sd: rerun with --element ode.**", ""]
     lines += ["## MAP (gradient fit, optax Adam from prior draws)", "", "```", res.map.table(), "```", ""]
     lines += ["## Posterior summary (94% HDI)", "", _fmt_table(res.summary), ""]
@@ -341,7 +349,9 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
     if weak:
         lines += [f"**Not (fully) identified by these data:** {', '.join(weak)}. Where alpha >> w the softening "
                   "is independent of alpha (MODEL.md: mu/mu0 -> 1/(1+kappa)); the data then give only a lower "
-                  "bound and the upper part of the posterior is the prior's.", ""]
+                  "bound and the upper part of the posterior is the prior's"
+                  + (". Dissipation curves (dissipation.csv: Q^-1 falls as w/alpha there) would pin it." if not d.n_diss
+                     else "."), ""]
     else:
         lines += ["Every parameter is identified (posterior much narrower than its prior).", ""]
     if truth is not None:
@@ -363,6 +373,8 @@ def write_report(res, out_dir, figures: bool = True, truth: dict | None = None) 
         figs["softening"] = plot_curves(res, "softening", out / "softening.png")
         if res.spec.data.n_comp:
             figs["compaction"] = plot_curves(res, "compaction", out / "compaction.png")
+        if res.spec.data.n_diss:
+            figs["dissipation"] = plot_curves(res, "dissipation", out / "dissipation.png")
         if res.spec.data.n_series:
             figs["compaction_time"] = plot_series(res, out / "compaction_time.png")
         figs["alpha_of_p"] = plot_alpha(res, out / "alpha_of_p.png", truth)

@@ -13,7 +13,7 @@ import numpyro
 from ..choices import check_choice
 from ..forward import Forward, make_forward
 from ..chi_dynamics import ChiLaw
-from .adapter import point_predictions, series_predictions, stz_params_from
+from .adapter import point_predictions, qinv_baseline, series_predictions, stz_params_from
 from .model import stz_model
 from .points import CalibrationData
 from .priors import ALPHA_LAWS, Priors
@@ -48,11 +48,15 @@ class ModelSpec:
         return self.data.n_comp > 0 and bool(np.any(~np.isfinite(self.data.sigma_comp)))
 
     @property
+    def fit_sigma_diss(self) -> bool:
+        return self.data.n_diss > 0 and bool(np.any(~np.isfinite(self.data.sigma_diss)))
+
+    @property
     def fit_sigma_series(self) -> bool:
         return self.data.n_series > 0 and bool(np.any(~np.isfinite(self.data.sigma_series)))
 
-    def model(self, y_soft=None, y_comp=None, y_series=None):
-        stz_model(self, y_soft=y_soft, y_comp=y_comp, y_series=y_series)
+    def model(self, y_soft=None, y_comp=None, y_series=None, y_diss=None):
+        stz_model(self, y_soft=y_soft, y_comp=y_comp, y_series=y_series, y_diss=y_diss)
 
     def closed(self) -> "ModelSpec":
         """The same problem with the closed-form forward model (self if it is one already): prior draws and the
@@ -70,6 +74,8 @@ class ModelSpec:
             kw["y_comp"] = jnp.asarray(self.data.y_comp)
         if self.data.n_series:
             kw["y_series"] = jnp.asarray(self.data.y_series)
+        if self.data.n_diss:
+            kw["y_diss"] = jnp.asarray(self.data.y_diss)
         return kw
 
 
@@ -102,12 +108,14 @@ def parameter_sites(spec: ModelSpec) -> list[str]:
 
 
 def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward | None = None):
-    """(softening, compaction, ok) at arbitrary (condition row, f) points for one parameter set.
+    """adapter.PointPredictions (softening, compaction, Q^-1 with the baseline where values hold log10_Qinv0, ok)
+    at arbitrary (condition row, f) points for one parameter set.
 
     forward defaults to spec.forward; an 'auto' forward's mask must then match the points."""
     params = stz_params_from(values)
     cond = spec.data.conditions(10.0 ** jnp.asarray(values["log10_alpha"]))
-    return point_predictions(forward or spec.forward, params, cond, f, group=np.asarray(cond_idx))
+    qinv0 = qinv_baseline(spec.data, values["log10_Qinv0"]) if "log10_Qinv0" in values else None
+    return point_predictions(forward or spec.forward, params, cond, f, group=np.asarray(cond_idx), qinv0=qinv0)
 
 
 def predict_series(spec: ModelSpec, values: dict, data: CalibrationData | None = None):

@@ -6,13 +6,15 @@ A dataset is a folder holding four files (full description with units in data/RE
     softening.csv    wave, p_MPa, f_hat, dmod_rel[, sigma]        required
     compaction.csv   wave, p_MPa, f_hat, dV_rel[, sigma]          optional
     compaction_time.csv  wave, p_MPa, t_s, f_hat, dV_rel[, sigma] optional: dV/V under a drive history
+    dissipation.csv  wave, p_MPa, f_hat, Qinv[, sigma]            optional: internal friction Q^-1
     metadata.json    L_mm, rho_kg_per_m3, grain_diameter_mm, provenance, synthetic, generator
 
 `load_dataset` turns a folder into a `Dataset` (SI units, rows sorted by wave S then P, pressure,
 f_hat) or raises a `DataError` naming the file, column and row of every problem it finds.
 `write_dataset` writes a `Dataset` so that `load_dataset` gives it back exactly, bit for bit.
 `generate_synthetic` makes a dataset from a forward model (closed form by default) with Gaussian
-noise; `add_compaction_series` adds a synthetic drive-staircase time series (stzjax.chi_dynamics);
+noise; `add_compaction_series` adds a synthetic drive-staircase time series (stzjax.chi_dynamics), and
+`add_dissipation` synthetic internal-friction curves;
 `generate_reconstructed` is the shipped dataset, `reconstructed_path()` (package data,
 stzjax/data/reconstructed; MODEL.md section 7: the paper prints no data, so the shipped curves are
 the paper's model, not measurements).
@@ -35,11 +37,13 @@ from __future__ import annotations
 from .containers import ConditionTable, Curves, DataError, Dataset, Series
 from .read import f_hat_problem, load_dataset
 from .shipped import reconstructed_path
-from .synthetic import DEFAULT_SEED, add_compaction_series, generate_reconstructed, generate_synthetic, regenerate
+from .synthetic import (DEFAULT_SEED, add_compaction_series, add_dissipation, generate_reconstructed,
+                        generate_synthetic, regenerate)
 from .write import write_dataset
 
 __all__ = [
     "add_compaction_series",
+    "add_dissipation",
     "ConditionTable",
     "Curves",
     "DataError",

@@ -97,12 +97,13 @@ def _fields_equal(a, b) -> bool:
 
 @dataclasses.dataclass(frozen=True)
 class Curves:
-    """One observable family (softening or compaction): n points, sorted by (wave S|P, p, f_hat).
+    """One observable family (softening, compaction or dissipation): n points, sorted by (wave S|P, p, f_hat).
 
     wave: (n,) str, 'S' or 'P'.
     p: (n,) float, confining pressure, Pa.
     f_hat: (n,) float, normalized drive amplitude (dimensionless, > 0).
-    value: (n,) float, dmod_rel = mu(f)/mu(f->0) - 1 or dV_rel = V(f)/V(f->0) - 1 (dimensionless).
+    value: (n,) float, dmod_rel = mu(f)/mu(f->0) - 1, dV_rel = V(f)/V(f->0) - 1 or Qinv = 1/Q, the internal
+        friction (the total measured: STZ loss plus any other) (dimensionless).
     sigma: (n,) float, one-sd measurement error of `value` (same units), NaN where none given.
     cond_idx: (n,) int, row of `Dataset.conditions` the point was measured at.
     """
@@ -190,6 +191,7 @@ class Dataset:
     softening: the softening curves (at least one point).
     compaction: the compaction curves (len 0 when the folder has no compaction.csv).
     compaction_time: the compaction time series under a drive history (len 0 without compaction_time.csv).
+    dissipation: the internal friction Q^-1 curves (len 0 without dissipation.csv).
     pressures: (n_p,) sorted unique pressures of the conditions, Pa.
     L: pack height, m (from metadata L_mm).
     rho: density for modulus = rho v0^2, kg/m^3 (metadata rho_kg_per_m3; the paper's rho_G).
@@ -204,6 +206,7 @@ class Dataset:
     L: float
     rho: float
     compaction_time: Series = dataclasses.field(default_factory=Series.empty)
+    dissipation: Curves = dataclasses.field(default_factory=Curves.empty)
 
     def __eq__(self, other):
         if not isinstance(other, Dataset):
@@ -214,6 +217,7 @@ class Dataset:
             and self.softening == other.softening
             and self.compaction == other.compaction
             and self.compaction_time == other.compaction_time
+            and self.dissipation == other.dissipation
             and _arrays_equal(self.pressures, other.pressures)
             and self.L == other.L
             and self.rho == other.rho
@@ -223,7 +227,8 @@ class Dataset:
         return (
             f"Dataset(path={str(self.path)!r}, conditions={len(self.conditions)}, "
             f"pressures={len(self.pressures)}, softening={len(self.softening)}, "
-            f"compaction={len(self.compaction)}, compaction_time={len(self.compaction_time)}, synthetic={self.metadata.get('synthetic')!r})"
+            f"compaction={len(self.compaction)}, compaction_time={len(self.compaction_time)}, "
+            f"dissipation={len(self.dissipation)}, synthetic={self.metadata.get('synthetic')!r})"
         )
 
     def make_conditions(self, alpha_per_pressure) -> Condition:

@@ -6,6 +6,7 @@ A dataset is a folder holding four files (full description with units in data/RE
     softening.csv    wave, p_MPa, f_hat, dmod_rel[, sigma]        required
     compaction.csv   wave, p_MPa, f_hat, dV_rel[, sigma]          optional
     compaction_time.csv  wave, p_MPa, t_s, f_hat, dV_rel[, sigma] optional: dV/V against time under a drive history
+    dissipation.csv  wave, p_MPa, f_hat, Qinv[, sigma]            optional: internal friction Q^-1 (peak width)
     metadata.json    L_mm, rho_kg_per_m3, grain_diameter_mm, provenance, synthetic, generator
 
 Every check lives here: a problem is recorded with its file, column and data row, and all of a
@@ -39,6 +40,7 @@ __all__ = [
     "CONDITION_COLUMNS",
     "CONDITION_OPTIONAL",
     "CURVE_OPTIONAL",
+    "DISSIPATION_FILE",
     "FAMILIES",
     "METADATA_FILE",
     "METADATA_KEYS",
@@ -53,12 +55,14 @@ __all__ = [
     "load_dataset",
     "parse_conditions",
     "same_pressure",
+    "value_problem",
 ]
 
 CONDITIONS_FILE = "conditions.csv"
 SOFTENING_FILE = "softening.csv"
 COMPACTION_FILE = "compaction.csv"
 METADATA_FILE = "metadata.json"
+DISSIPATION_FILE = "dissipation.csv"
 SERIES_FILE = "compaction_time.csv"
 SERIES_COLUMNS = ("wave", "p_MPa", "t_s", "f_hat", "dV_rel")
 #: |t_s| above this (s, ~30 years) is not a plausible lab time: wrong units?
@@ -66,8 +70,9 @@ T_S_MAX = 1e9
 
 CONDITION_COLUMNS = ("wave", "p_MPa", "v0_m_per_s")
 CONDITION_OPTIONAL = ("f_drive_Hz",)
-# (file, value column) per observable family; both families share the other columns.
-FAMILIES = {"softening": (SOFTENING_FILE, "dmod_rel"), "compaction": (COMPACTION_FILE, "dV_rel")}
+# (file, value column) per observable family; the families share the other columns.
+FAMILIES = {"softening": (SOFTENING_FILE, "dmod_rel"), "compaction": (COMPACTION_FILE, "dV_rel"),
+            "dissipation": (DISSIPATION_FILE, "Qinv")}
 CURVE_OPTIONAL = ("sigma",)
 
 METADATA_KEYS = ("L_mm", "rho_kg_per_m3", "grain_diameter_mm", "provenance", "synthetic", "generator")
@@ -293,6 +298,19 @@ def f_hat_problem(f: float, text: str | None = None) -> str | None:
     return None
 
 
+def value_problem(value_col: str, v: float, text: str) -> str | None:
+    """Why a value of column value_col cannot be right (None if it can): a relative change (dmod_rel, dV_rel) lies
+    in (-1, 1); an internal friction Qinv = 1/Q in (0, 1) (a resonance with Q < 1 is not one)."""
+    if value_col == "Qinv":
+        if 0.0 < v < 1.0:
+            return None
+        return (f"Qinv = {text} must lie in (0, 1): it is the internal friction 1/Q (e.g. 0.01 for Q = 100), "
+                f"not Q, and not in percent")
+    if -1.0 < v < 1.0:
+        return None
+    return f"{value_col} = {text} is a relative change (ratio - 1) and must lie in (-1, 1): is it in percent?"
+
+
 def _series_f_hat_problem(f: float, text: str) -> str | None:
     """The f_hat rule of a time series: the drive in force, 0 (off) allowed, else as f_hat_problem."""
     why = None if f == 0 else f_hat_problem(f, text)
@@ -322,9 +340,8 @@ def _parse_points(table: Table, value_col: str, conditions: ConditionTable, cond
             problems.add(file, "f_hat", row, f_rule(f, cells["f_hat"]))
             f = None
         v = _number(cells[value_col], file, value_col, row, problems)
-        if v is not None and not -1.0 < v < 1.0:
-            problems.add(file, value_col, row, f"{value_col} = {cells[value_col]} is a relative "
-                         f"change (ratio - 1) and must lie in (-1, 1): is it in percent?")
+        if v is not None and value_problem(value_col, v, cells[value_col]) is not None:
+            problems.add(file, value_col, row, value_problem(value_col, v, cells[value_col]))
             v = None
         s = _number(cells.get("sigma", ""), file, "sigma", row, problems, required=False)
         if s is not None and not math.isnan(s) and s <= 0:
@@ -420,7 +437,10 @@ def assemble(path, metadata: dict, tables: Mapping[str, Table | None], files: Ma
         comp, FAMILIES["compaction"][1], conditions, files["conditions"])
     series = tables.get("compaction_time")
     series = Series.empty() if series is None else _parse_series(series, conditions, files["conditions"])
-    return Dataset(path, metadata, conditions, soft, comp, pressures, L, rho, series)
+    diss = tables.get("dissipation")
+    diss = Curves.empty() if diss is None else _parse_curves(
+        diss, FAMILIES["dissipation"][1], conditions, files["conditions"])
+    return Dataset(path, metadata, conditions, soft, comp, pressures, L, rho, series, diss)
 
 
 # --------------------------------------------------------------------------------------------
@@ -445,12 +465,13 @@ def load_dataset(path) -> Dataset:
     folder = pathlib.Path(path).expanduser()
     if not folder.is_dir():
         raise DataError(f"{folder}: not a dataset folder (expected a directory holding "
-                        f"{CONDITIONS_FILE}, {SOFTENING_FILE}, [{COMPACTION_FILE}], [{SERIES_FILE}], {METADATA_FILE})",
+                        f"{CONDITIONS_FILE}, {SOFTENING_FILE}, [{COMPACTION_FILE}], [{SERIES_FILE}], [{DISSIPATION_FILE}], "
+                        f"{METADATA_FILE})",
                         file=folder)
     folder = folder.resolve()
     files = {"conditions": folder / CONDITIONS_FILE, "softening": folder / SOFTENING_FILE,
              "compaction": folder / COMPACTION_FILE, "compaction_time": folder / SERIES_FILE,
-             "metadata": folder / METADATA_FILE}
+             "dissipation": folder / DISSIPATION_FILE, "metadata": folder / METADATA_FILE}
     for key in ("metadata", "conditions", "softening"):
         if not files[key].is_file():
             raise DataError(f"{files[key]}: required file is missing", file=files[key])

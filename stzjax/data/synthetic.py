@@ -45,6 +45,7 @@ from .read import (
     CONDITION_COLUMNS,
     CONDITION_OPTIONAL,
     CONDITIONS_FILE,
+    DISSIPATION_FILE,
     FAMILIES,
     METADATA_FILE,
     SERIES_FILE,
@@ -64,7 +65,10 @@ __all__ = [
     "RECON_F_SOFT",
     "RECON_NOISE_COMP",
     "RECON_NOISE_SOFT",
+    "RECON_NOISE_DISS",
+    "RECON_QINV0",
     "add_compaction_series",
+    "add_dissipation",
     "generate_reconstructed",
     "generate_synthetic",
     "regenerate",
@@ -85,6 +89,10 @@ RECON_F_COMP = _log_grid(1e-6, 3e-5, 10)
 RECON_COMP_PRESSURES_MPA = (0.141,)
 RECON_NOISE_SOFT = 0.002
 RECON_NOISE_COMP = 2e-6
+#: Synthetic dissipation: noise sd of Q^-1 (a ~2-5 % peak-width resolution at Q^-1 ~ 0.01) and the non-STZ
+#: baseline Q0^-1 of every condition (Q0 = 200).
+RECON_NOISE_DISS = 3e-4
+RECON_QINV0 = 5e-3
 
 
 def _qualname(fn: Callable) -> str:
@@ -326,6 +334,76 @@ def add_compaction_series(
     return assemble(ds.path, meta, tables, files)
 
 
+def add_dissipation(
+    dataset: Dataset,
+    params: STZParams,
+    alpha_per_pressure: Sequence[float],
+    *,
+    f_hat: Sequence[float] | None = None,
+    pressures_Pa: Sequence[float] | None = None,
+    waves: Sequence[str] = WAVES,
+    qinv0: float | Sequence[float] = RECON_QINV0,
+    noise_sd: float = RECON_NOISE_DISS,
+    seed: int = DEFAULT_SEED + 2,
+    q_inverse_fn: Callable = closed_form.q_inverse,
+) -> Dataset:
+    """`dataset` with synthetic internal-friction curves (dissipation.csv) added: Qinv = Q0^-1 + q_inverse_fn(params,
+    cond, f) + N(0, noise_sd^2) noise (numpy default_rng(seed), rows in file order); sigma = noise_sd (empty if 0).
+
+    params, alpha_per_pressure ((n_p,), 1/s, in the order of dataset.pressures): the truth. f_hat: the drive grid
+    (default the dataset's softening grid of each condition); pressures_Pa (default every pressure) and waves: where
+    it is measured. qinv0: the non-STZ baseline Q0^-1, one number for every condition or one per selected condition
+    (in the order of dataset.conditions). q_inverse_fn: (params, Condition, f) -> STZ Q^-1 (default the closed form;
+    e.g. a lambda over stzjax.forward.observables for the nonlinear element). The settings are recorded in the
+    metadata's generator["dissipation"], so `regenerate` rebuilds it. Raises ValueError if the dataset already has
+    dissipation, a pressure is not one of its conditions, or a value falls outside (0, 1)."""
+    ds = dataset
+    if len(ds.dissipation):
+        raise ValueError("the dataset already has dissipation curves")
+    c = ds.conditions
+    want_w = {str(w).upper() for w in waves}
+    want_p = list(ds.pressures) if pressures_Pa is None else [float(p) for p in pressures_Pa]
+    for p in want_p:
+        if not any(same_pressure(p, q) for q in ds.pressures):
+            raise ValueError(f"dissipation pressure {p!r} Pa is not one of the dataset's pressures")
+    rows = [i for i in range(len(c)) if c.wave[i] in want_w and any(same_pressure(c.p[i], p) for p in want_p)]
+    if not rows:
+        raise ValueError(f"no condition of waves {sorted(want_w)} at pressures {want_p} Pa in the dataset")
+    q0 = np.broadcast_to(np.asarray(qinv0, dtype=float), (len(rows),))
+    grids = [_grid(ds.softening.f_hat[ds.softening.cond_idx == r] if f_hat is None else f_hat, "f_hat") for r in rows]
+    idx = np.array([r for r, g in zip(rows, grids) for _ in g], dtype=np.int64)
+    f = np.array([x for g in grids for x in g])
+    base = np.array([b for b, g in zip(q0, grids) for _ in g])
+    cond = take_rows(ds.make_conditions(np.asarray(alpha_per_pressure, dtype=float)), idx)
+    model = base + np.asarray(q_inverse_fn(params, cond, jnp.asarray(f)), dtype=float)
+    value = model + float(noise_sd) * np.random.default_rng(seed).standard_normal(len(idx))
+    if not np.all((value > 0) & (value < 1)):
+        raise ValueError(f"synthetic Qinv outside (0, 1) (min {value.min():.3g}, max {value.max():.3g}): lower noise_sd "
+                         "or raise qinv0")
+    sigma = fmt_float(noise_sd if noise_sd > 0 else math.nan)
+    fname, col = FAMILIES["dissipation"]
+    table = Table(fname, ["wave", "p_MPa", "f_hat", col, "sigma"],
+                  [(i + 1, {"wave": str(c.wave[ci]), "p_MPa": mpa_text(c.p[ci]), "f_hat": fmt_float(f[i]),
+                            col: fmt_float(value[i]), "sigma": sigma}) for i, ci in enumerate(idx)])
+    settings = {"params": _params_dict(params), "alpha_per_s": [float(a) for a in alpha_per_pressure],
+                "f_hat": None if f_hat is None else [float(x) for x in grids[0]],
+                "pressures_MPa": [float(mpa_text(p)) for p in want_p], "waves": sorted(want_w),
+                "qinv0": [float(x) for x in q0], "noise_sd": float(noise_sd), "seed": int(seed),
+                "q_inverse_fn": _qualname(q_inverse_fn),
+                "noise": "Qinv = qinv0 + q_inverse_fn + noise_sd * z, z = numpy.random.default_rng(seed)"
+                         ".standard_normal(n), rows in file order"}
+    meta = json.loads(json.dumps(ds.metadata))
+    if not isinstance(meta.get("generator"), dict):
+        meta["generator"] = {}
+    meta["generator"]["dissipation"] = settings
+    meta["synthetic"] = True
+    tables = dataset_tables(ds)
+    tables["dissipation"] = table
+    files = {"conditions": CONDITIONS_FILE, "softening": SOFTENING_FILE, "compaction": COMPACTION_FILE,
+             "compaction_time": SERIES_FILE, "dissipation": DISSIPATION_FILE, "metadata": METADATA_FILE}
+    return assemble(ds.path, meta, tables, files)
+
+
 def generate_reconstructed(seed: int = DEFAULT_SEED, **overrides) -> Dataset:
     """The shipped dataset: the paper's closed-form model with its published parameters
     (STZParams()) at the reconstruction's laws (stzjax.params.RECON_*), plus Gaussian noise.
@@ -375,7 +453,7 @@ def regenerate(metadata: Mapping) -> Dataset:
 
     known = {"function", "model", "softening_fn", "compaction_fn", "stzjax_version", "jax_version",
              "numpy_version", "seed", "params", "waves", "pressures_MPa", "alpha_per_s",
-             "v0_m_per_s", "omega", "softening", "compaction", "noise", "compaction_time"}
+             "v0_m_per_s", "omega", "softening", "compaction", "noise", "compaction_time", "dissipation"}
     ds = generate_synthetic(
         STZParams(**g["params"]),
         pressures_Pa=pressures,
@@ -402,4 +480,10 @@ def regenerate(metadata: Mapping) -> Dataset:
                                    p_Pa=pa_from_mpa_text(repr(float(st["p_MPa"]))), levels=st["levels"],
                                    hold_s=st["hold_s"], points_per_level=st["points_per_level"],
                                    first_s=st["first_s"], noise_sd=st["noise_sd"], seed=st["seed"])
+    st = g.get("dissipation")
+    if st:
+        ds = add_dissipation(ds, STZParams(**st["params"]), st["alpha_per_s"], f_hat=st["f_hat"],
+                             pressures_Pa=[pa_from_mpa_text(repr(float(p))) for p in st["pressures_MPa"]],
+                             waves=st["waves"], qinv0=st["qinv0"], noise_sd=st["noise_sd"], seed=st["seed"],
+                             q_inverse_fn=_resolve(st["q_inverse_fn"]))
     return ds

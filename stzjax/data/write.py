@@ -21,6 +21,7 @@ from .containers import Curves, Dataset
 from .read import (
     COMPACTION_FILE,
     CONDITION_COLUMNS,
+    DISSIPATION_FILE,
     CONDITION_OPTIONAL,
     CONDITIONS_FILE,
     FAMILIES,
@@ -60,7 +61,7 @@ def dataset_tables(ds: Dataset) -> dict[str, Table]:
     tables = {"conditions": Table(CONDITIONS_FILE, list(CONDITION_COLUMNS + CONDITION_OPTIONAL), rows)}
     for fam, (fname, col) in FAMILIES.items():
         cv: Curves = getattr(ds, fam)
-        if fam == "compaction" and len(cv) == 0:
+        if fam != "softening" and len(cv) == 0:
             tables[fam] = None
             continue
         rows = [(i + 1, {"wave": str(cv.wave[i]), "p_MPa": mpa_text(cv.p[i]),
@@ -94,8 +95,9 @@ def write_dataset(path, dataset: Dataset) -> None:
 
     `load_dataset(path) == dataset` holds exactly for any dataset that `load_dataset` or
     `generate_synthetic` produced. The dataset is validated before anything is written (a
-    DataError names the in-memory table). With no compaction points (or no compaction time series), a stale
-    compaction.csv (compaction_time.csv) in the folder is removed, because it would otherwise be read back as data.
+    DataError names the in-memory table). With no compaction points (no compaction time series, no dissipation), a
+    stale compaction.csv (compaction_time.csv, dissipation.csv) in the folder is removed, because it would otherwise
+    be read back as data.
     """
     ds = dataset
     if m_from_mm(ds.metadata.get("L_mm", math.nan)) != ds.L or ds.metadata.get("rho_kg_per_m3") != ds.rho:
@@ -106,7 +108,8 @@ def write_dataset(path, dataset: Dataset) -> None:
     text_meta = json.dumps(ds.metadata, indent=2, allow_nan=False, default=_json_default) + "\n"
     back = assemble(None, json.loads(text_meta), tables,
                      {"conditions": CONDITIONS_FILE, "softening": SOFTENING_FILE,
-                      "compaction": COMPACTION_FILE, "compaction_time": SERIES_FILE, "metadata": METADATA_FILE})
+                      "compaction": COMPACTION_FILE, "compaction_time": SERIES_FILE, "dissipation": DISSIPATION_FILE,
+                      "metadata": METADATA_FILE})
     if back != ds:
         warnings.warn("write_dataset: the dataset is not exactly representable in the file format "
                       "(it was not produced by load_dataset / generate_synthetic); loading the "
