@@ -222,8 +222,33 @@ def sbc_block(results: Path) -> str:
     return "\n".join(rows + [""] + sources)
 
 
+def identifiability_block(results: Path) -> str:
+    """alpha(p) from the softening alone and with dissipation (benchmarks/identifiability.py, not part of `stzjax
+    bench`); a folder without its results renders a note instead."""
+    name = "identifiability.json"
+    if not (results / name).is_file():
+        return f"_No identifiability results in {results.name}/ (benchmarks/identifiability.py writes them)._"
+    d = _load(results, name)
+    soft, diss = d["runs"]["softening"], d["runs"]["dissipation"]
+    rows = ["| p (MPa) | alpha/w_S (truth) | softening + compaction: verdict | 94 % HDI width (dex) | with dissipation: "
+            "verdict | 94 % HDI width (dex) | width ratio | HDI covers the truth (without / with) |",
+            "|---|---|---|---|---|---|---|---|"]
+    for a, b in zip(soft["alpha"], diss["alpha"]):
+        rows.append(f"| {a['p_MPa']:.3f} | {a['alpha_over_w_S']:.2g} | {a['verdict'].split(':')[0]} | "
+                    f"{a['hdi_width_dex']:.3f} | {b['verdict'].split(':')[0]} | {b['hdi_width_dex']:.4f} | "
+                    f"{b['width_ratio']:.3f} | {'yes' if a['covers_truth'] else 'no'} / "
+                    f"{'yes' if b['covers_truth'] else 'no'} |")
+    st = d["settings"]
+    run = lambda r: (f"{r['n_points']} points, {r['diagnostics']['divergences']} divergences, R-hat max "  # noqa: E731
+                     f"{r['diagnostics']['max_rhat']:.3f}, ESS bulk min {r['diagnostics']['min_ess_bulk']:.0f}")
+    return "\n".join(rows + ["", f"Closed form, free alpha law, NUTS {st['num_chains']} x ({st['num_warmup']} + "
+                                 f"{st['num_samples']}), seed {st['seed']}. Without dissipation: {run(soft)}; with: "
+                                 f"{run(diss)}.", "", _source(name, d)])
+
+
 BLOCKS = {"speed": speed_block, "calibration": calibration_block, "main-job": main_job_block,
-          "work-precision": work_precision_block, "chi-dynamics": chi_dynamics_block, "sbc": sbc_block}
+          "work-precision": work_precision_block, "chi-dynamics": chi_dynamics_block, "sbc": sbc_block,
+          "identifiability": identifiability_block}
 
 
 def render(results: Path) -> dict[str, str]:
