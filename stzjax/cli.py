@@ -307,6 +307,26 @@ def _run_script(path: Path, argv: list) -> None:
             raise SystemExit(f"error: benchmarks/{path.name} exited with {e.code}") from None
 
 
+def cmd_extract(args) -> int:
+    from .data import DataError
+    from .extract import extract_dataset
+
+    try:
+        res = extract_dataset(args.sweeps, args.out, figures=not args.no_figures)
+    except DataError as e:
+        raise SystemExit(f"error: {e}") from None
+    except ValueError as e:
+        raise SystemExit(f"error: {args.sweeps}: {e}") from None
+    ds, fits = res["dataset"], res["fits"]["resonator"]
+    bad = int(np.sum(~fits.converged))
+    print(f"{fits.f_r.size} sweeps fitted (resonator model; {bad} did not converge): {len(ds.softening)} softening "
+          f"and {len(ds.dissipation)} dissipation points at {len(ds.conditions)} conditions -> {args.out} "
+          "(extraction.csv: every sweep with the resonator and Lorentzian fits" + ("" if args.no_figures else
+                                                                                  "; figures/: one PNG per sweep")
+          + f"). Calibrate it: stzjax calibrate {args.out}")
+    return 0 if bad == 0 else 4
+
+
 def cmd_bench(args) -> int:
     import tempfile
 
@@ -425,6 +445,13 @@ def build_parser() -> argparse.ArgumentParser:
             c.add_argument("--chains", dest="num_chains", type=int, default=None, help="NUTS chains (default 4)")
             c.add_argument("--strict", action="store_true",
                            help="exit 5 when the model does not fit the data, 4 when R-hat/ESS/divergence checks fail")
+
+    ex = sub.add_parser("extract", help="fit raw resonance sweeps (resonance.csv) and write a calibration dataset "
+                        "(softening.csv, dissipation.csv, conditions.csv) from them")
+    ex.add_argument("sweeps", help="sweep folder: resonance.csv and metadata.json (data/README.md)")
+    ex.add_argument("--out", required=True, help="dataset folder to write (made whole or not at all)")
+    ex.add_argument("--no-figures", action="store_true", help="skip the PNG per sweep")
+    ex.set_defaults(func=cmd_extract)
 
     be = sub.add_parser("bench", help="the speed and accuracy studies whose results the README quotes")
     size = be.add_mutually_exclusive_group()

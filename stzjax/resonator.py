@@ -95,6 +95,20 @@ def linear_amplitude(params: STZParams, cond: Condition, f, omega, F=None) -> Ar
     return F / jnp.abs(_dyn_stiffness(params, cond, f, omega))
 
 
+def constant_modulus_amplitude(omega, omega_r, q_inverse, peak) -> Array:
+    """The resonator's displacement amplitude with a frequency-independent complex modulus mu'(1 - i Q^-1):
+    peak Q^-1 / |1 - (w / w_r)^2 - i Q^-1| (w_r^2 = k^2 mu' / rho; the maximum, `peak`, is at w = w_r exactly).
+    The sweep-fitting model of stzjax.extract: per sweep, w_r gives mu' (the softening) and Q^-1 the loss."""
+    x2 = (jnp.asarray(omega) / omega_r) ** 2
+    return peak * q_inverse / jnp.abs(1.0 - x2 - 1j * q_inverse)
+
+
+def lorentzian_amplitude(omega, omega_r, q_inverse, peak) -> Array:
+    """The Lorentzian approximation of a resonance peak, peak / sqrt(1 + (2 (w - w_r) / (w_r Q^-1))^2), full width at
+    half power w_r Q^-1: the usual baseline for extracting a resonance frequency and Q from a sweep."""
+    return peak / jnp.sqrt(1.0 + (2.0 * (jnp.asarray(omega) - omega_r) / (omega_r * q_inverse)) ** 2)
+
+
 class ResonatorArgs(eqx.Module):
     el: object  # ElementArgs at the drive frequency
     r2: Array  # (2 pi w0 / w)^2
@@ -222,6 +236,6 @@ def sweep_omegas(params: STZParams, cond: Condition, n: int = 64, lo: float = 0.
 
 
 __all__ = [
-    "ResonatorState", "drive_force", "linear_amplitude", "resonance_curve", "resonance_omega",
+    "ResonatorState", "constant_modulus_amplitude", "drive_force", "linear_amplitude", "lorentzian_amplitude", "resonance_curve", "resonance_omega",
     "resonator_steady_state", "sweep_omegas", "wavenumber", "with_omega",
 ]

@@ -161,13 +161,40 @@ def test_stzjax_bench_tiny_runs_every_study_and_renders_their_tables(tmp_path):
     assert {f: _digest(f) for f in committed} == before
 
 
-@pytest.mark.parametrize("script", ["bench_element.py", "fit_check_false_alarm.py"])
+@pytest.mark.parametrize("script", ["bench_element.py", "fit_check_false_alarm.py", "identifiability.py"])
 def test_benchmark_scripts_outside_stzjax_bench_run_tiny(script, tmp_path):
     args = [str(ROOT / "benchmarks" / script), "--tiny"]
-    if script == "fit_check_false_alarm.py":
+    if script in ("fit_check_false_alarm.py", "identifiability.py"):
         args += ["--out", str(tmp_path)]
     r = _run(args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    if script == "identifiability.py":
+        doc = json.loads((tmp_path / "identifiability.json").read_text())
+        assert doc["mode"] == "tiny" and doc["runs"]["dissipation"]["n_dissipation"] > 0
+        assert (tmp_path / "identifiability.png").stat().st_size > 10_000
     if script == "fit_check_false_alarm.py":
         docs = list(tmp_path.glob("fit_check_false_alarm_*.json"))
         assert docs and json.loads(docs[0].read_text())
+
+
+def test_shipped_sweeps_extract_then_calibrate(tmp_path):
+    """The sweep workflow from the command line: stzjax extract on the shipped synthetic sweeps, then stzjax calibrate
+    on what it wrote (tiny sampler): the report has the dissipation curves and a baseline per condition."""
+    import arviz as az
+
+    from stzjax.data import sweeps_path
+
+    cli = str(Path(sys.executable).parent / "stzjax")
+    ds = tmp_path / "extracted"
+    r = subprocess.run([cli, "extract", str(sweeps_path()), "--out", str(ds)], cwd=ROOT, capture_output=True, text=True,
+                       timeout=400, env=_env())
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert len(list((ds / "figures").glob("sweep_*.png"))) == 54
+    out = tmp_path / "cal"
+    r = subprocess.run([cli, "calibrate", str(ds), "--alpha-law", "free", "--warmup", "20", "--samples", "20",
+                        "--chains", "1", "--restarts", "2", "--no-progress", "--out", str(out)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=400, env=_env())
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    idata = az.from_netcdf(out / "posterior.nc")
+    assert idata.posterior["log10_Qinv0"].shape[-1] == 6 and "y_diss" in idata.log_likelihood
+    assert (out / "dissipation.png").is_file() and "dissipation (Q^-1) points" in (out / "report.md").read_text()

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..chi_dynamics import ChiLaw, series_dV_rel
-from ..forward import Forward
+from ..forward import Forward, make_forward
 from ..forward import auto_mask as auto_mask_of
 from ..params import STZParams, take_rows
 from .points import CalibrationData
@@ -55,14 +55,32 @@ def qinv_baseline(data: CalibrationData, log10_qinv0) -> jax.Array:
     return jnp.zeros(k).at[rows].set(10.0 ** jnp.asarray(log10_qinv0, dtype=float))
 
 
-def point_predictions(forward: Forward, params: STZParams, cond, f, group=None, qinv0=None) -> PointPredictions:
+def reference_forward(forward: Forward) -> Forward:
+    """The forward model of the softening's reference states: `forward` itself, or for 'auto' (whose mask covers
+    the observed points only) the element it switches to."""
+    if forward.model != "auto":
+        return forward
+    return make_forward("nonlinear", forward.element, config=forward.config)
+
+
+def point_predictions(forward: Forward, params: STZParams, cond, f, group=None, qinv0=None,
+                      f_ref=None) -> PointPredictions:
     """PointPredictions of `forward` at the points (group: the condition row of each point, None: cond
     broadcasts against f); qinv0: optional (k,) baseline Q0^-1 per condition row (qinv_baseline), added to
-    the STZ Q^-1 (needs group)."""
+    the STZ Q^-1; f_ref: optional (k,) drive of each condition's softening reference (0: f -> 0), the softening then
+    mu(f)/mu(f_ref) - 1 (qinv0 and f_ref need group)."""
     obs = forward(params, cond, jnp.asarray(f), group=group)
     ok = obs.ok
+    softening = obs.softening
+    if f_ref is not None:
+        f_ref = jnp.asarray(f_ref, dtype=float)
+        has_ref = f_ref > 0
+        ref = reference_forward(forward)(params, cond, jnp.where(has_ref, f_ref, 1e-8))
+        s_ref = jnp.where(has_ref, ref.softening, 0.0)[jnp.asarray(group)]
+        ok = ok & (ref.ok | ~has_ref)[jnp.asarray(group)]
+        softening = (softening - s_ref) / (1.0 + s_ref)  # (1 + s) / (1 + s_ref) - 1 without the cancellation
     qinv = obs.q_inverse if qinv0 is None else obs.q_inverse + jnp.asarray(qinv0)[jnp.asarray(group)]
-    return PointPredictions(jnp.where(ok, obs.softening, 0.0), jnp.where(ok, obs.compaction, 0.0),
+    return PointPredictions(jnp.where(ok, softening, 0.0), jnp.where(ok, obs.compaction, 0.0),
                             jnp.where(ok, qinv, 0.0), ok)
 
 
@@ -111,4 +129,4 @@ def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure, tol=
 
 
 __all__ = ["AUTO_TOL_FRACTION", "PointPredictions", "auto_mask", "auto_tolerances", "point_predictions",
-           "qinv_baseline", "series_predictions", "stz_params_from"]
+           "qinv_baseline", "reference_forward", "series_predictions", "stz_params_from"]

@@ -164,7 +164,8 @@ def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
     log10_alpha = alpha_per_pressure(priors, data, spec.alpha_law)
     cond = data.conditions(10.0 ** log10_alpha)
     qinv0 = qinv_baseline(data, qinv_baselines(priors, data)) if data.n_diss else None
-    pred = point_predictions(spec.forward, params, cond, data.f, group=data.cond_idx, qinv0=qinv0)
+    pred = point_predictions(spec.forward, params, cond, data.f, group=data.cond_idx, qinv0=qinv0,
+                             f_ref=data.soft_f_ref)
     ok = pred.ok
     if data.n_series:
         series, ok_series = series_predictions(params, cond, chi_law(priors), data)

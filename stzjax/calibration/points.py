@@ -98,6 +98,12 @@ class CalibrationData:
         return self.family_cond_idx("comp")
 
     @property
+    def soft_f_ref(self) -> np.ndarray | None:
+        """(k,) the drive of each condition's softening reference (0: f -> 0), or None when every one is f -> 0."""
+        f_ref = np.asarray(getattr(self.dataset.conditions, "f_ref", np.zeros(len(self.cond_p))), float)
+        return f_ref if np.any(f_ref > 0) else None
+
+    @property
     def diss_rows(self) -> np.ndarray:
         """(m,) the condition rows with dissipation points: one baseline Q0^-1 each."""
         return np.unique(self.family_cond_idx("diss"))

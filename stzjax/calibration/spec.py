@@ -115,7 +115,8 @@ def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward 
     params = stz_params_from(values)
     cond = spec.data.conditions(10.0 ** jnp.asarray(values["log10_alpha"]))
     qinv0 = qinv_baseline(spec.data, values["log10_Qinv0"]) if "log10_Qinv0" in values else None
-    return point_predictions(forward or spec.forward, params, cond, f, group=np.asarray(cond_idx), qinv0=qinv0)
+    return point_predictions(forward or spec.forward, params, cond, f, group=np.asarray(cond_idx), qinv0=qinv0,
+                             f_ref=spec.data.soft_f_ref)
 
 
 def predict_series(spec: ModelSpec, values: dict, data: CalibrationData | None = None):

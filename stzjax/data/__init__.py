@@ -29,14 +29,16 @@ Modules (import order, no cycles):
     read         CSV / JSON reading, validation, load_dataset
     write        write_dataset
     synthetic    generate_synthetic, generate_reconstructed, regenerate
-    shipped      reconstructed_path (the package-data folder reconstructed/)
+    sweeps       raw resonance sweeps: load_sweeps, write_sweeps, generate_sweeps (synthetic)
+    shipped      reconstructed_path, sweeps_path (the package-data folders reconstructed/, sweeps_synthetic/)
 """
 
 from __future__ import annotations
 
 from .containers import ConditionTable, Curves, DataError, Dataset, Series
 from .read import f_hat_problem, load_dataset
-from .shipped import reconstructed_path
+from .shipped import reconstructed_path, sweeps_path
+from .sweeps import Sweeps, generate_sweeps, load_sweeps, write_sweeps
 from .synthetic import (DEFAULT_SEED, add_compaction_series, add_dissipation, generate_reconstructed,
                         generate_synthetic, regenerate)
 from .write import write_dataset
@@ -56,5 +58,10 @@ __all__ = [
     "reconstructed_path",
     "regenerate",
     "Series",
+    "Sweeps",
+    "generate_sweeps",
+    "load_sweeps",
+    "sweeps_path",
     "write_dataset",
+    "write_sweeps",
 ]

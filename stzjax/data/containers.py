@@ -162,6 +162,8 @@ class ConditionTable:
     omega: (k,) float, angular drive frequency, rad/s: 2 pi f_drive_Hz, or the fundamental
         pi v0 / L where the file gives no f_drive_Hz.
     pressure_idx: (k,) int, index into `Dataset.pressures` (alpha is per pressure, shared by S, P).
+    f_ref: (k,) float, the drive of the softening's reference state, dmod_rel = mu(f)/mu(f_ref) - 1 (conditions.csv
+        f_hat_ref, e.g. the lowest drive of extracted sweeps); 0.0 for the usual f -> 0.
     """
 
     wave: np.ndarray
@@ -169,6 +171,11 @@ class ConditionTable:
     v0: np.ndarray
     omega: np.ndarray
     pressure_idx: np.ndarray
+    f_ref: np.ndarray = dataclasses.field(default_factory=lambda: frozen([], float))
+
+    def __post_init__(self):
+        if len(self.f_ref) != len(self.p):  # absent: f -> 0 everywhere
+            object.__setattr__(self, "f_ref", frozen(np.zeros(len(self.p))))
 
     def __len__(self) -> int:
         return len(self.p)
@@ -188,7 +195,7 @@ class Dataset:
     path: the folder it was loaded from (None if built in memory); not part of equality.
     metadata: the metadata.json object, as loaded.
     conditions: the k conditions; softening / compaction points refer to them by `cond_idx`.
-    softening: the softening curves (at least one point).
+    softening: the softening curves (at least one point), relative to f -> 0 or to the condition's f_ref.
     compaction: the compaction curves (len 0 when the folder has no compaction.csv).
     compaction_time: the compaction time series under a drive history (len 0 without compaction_time.csv).
     dissipation: the internal friction Q^-1 curves (len 0 without dissipation.csv).

@@ -2,7 +2,7 @@
 
 A dataset is a folder holding four files (full description with units in data/README.md):
 
-    conditions.csv   wave, p_MPa, v0_m_per_s[, f_drive_Hz]        one row per (wave, pressure)
+    conditions.csv   wave, p_MPa, v0_m_per_s[, f_drive_Hz, f_hat_ref]   one row per (wave, pressure)
     softening.csv    wave, p_MPa, f_hat, dmod_rel[, sigma]        required
     compaction.csv   wave, p_MPa, f_hat, dV_rel[, sigma]          optional
     compaction_time.csv  wave, p_MPa, t_s, f_hat, dV_rel[, sigma] optional: dV/V against time under a drive history
@@ -54,6 +54,11 @@ __all__ = [
     "fundamental_omega",
     "load_dataset",
     "parse_conditions",
+    "parse_number",
+    "parse_pressure",
+    "parse_wave",
+    "read_table",
+    "read_utf8",
     "same_pressure",
     "value_problem",
 ]
@@ -69,7 +74,7 @@ SERIES_COLUMNS = ("wave", "p_MPa", "t_s", "f_hat", "dV_rel")
 T_S_MAX = 1e9
 
 CONDITION_COLUMNS = ("wave", "p_MPa", "v0_m_per_s")
-CONDITION_OPTIONAL = ("f_drive_Hz",)
+CONDITION_OPTIONAL = ("f_drive_Hz", "f_hat_ref")
 # (file, value column) per observable family; the families share the other columns.
 FAMILIES = {"softening": (SOFTENING_FILE, "dmod_rel"), "compaction": (COMPACTION_FILE, "dV_rel"),
             "dissipation": (DISSIPATION_FILE, "Qinv")}
@@ -120,7 +125,7 @@ def read_utf8(path: pathlib.Path) -> str:
                         f"as UTF-8 (CSV UTF-8 in a spreadsheet)", file=path) from None
 
 
-def _read_table(path: pathlib.Path, required: Sequence[str], optional: Sequence[str]) -> Table:
+def read_table(path: pathlib.Path, required: Sequence[str], optional: Sequence[str]) -> Table:
     """Read a CSV into a `Table`, checking header and shape; raises DataError."""
     file = str(path)
     if path.stat().st_size == 0:
@@ -169,7 +174,7 @@ def _read_table(path: pathlib.Path, required: Sequence[str], optional: Sequence[
 # Cell parsers: each returns the value or None after recording a problem.
 
 
-def _number(cell: str, file, col, row, problems, *, required=True) -> float | None:
+def parse_number(cell: str, file, col, row, problems, *, required=True) -> float | None:
     if cell == "":
         if required:
             problems.add(file, col, row, "empty value")
@@ -190,7 +195,7 @@ def _number(cell: str, file, col, row, problems, *, required=True) -> float | No
     return x
 
 
-def _wave(cell: str, file, row, problems) -> str | None:
+def parse_wave(cell: str, file, row, problems) -> str | None:
     w = cell.upper()
     if w not in WAVES:
         problems.add(file, "wave", row, f"unknown wave {cell!r}: expected 'S' (shear) or "
@@ -199,9 +204,9 @@ def _wave(cell: str, file, row, problems) -> str | None:
     return w
 
 
-def _pressure(cell: str, file, row, problems) -> float | None:
+def parse_pressure(cell: str, file, row, problems) -> float | None:
     """p_MPa cell -> Pa, with the unit checks."""
-    x = _number(cell, file, "p_MPa", row, problems)
+    x = parse_number(cell, file, "p_MPa", row, problems)
     if x is None:
         return None
     if x <= 0:
@@ -233,23 +238,28 @@ def _wave_order(wave: str) -> int:
 def parse_conditions(table: Table, L: float) -> tuple[ConditionTable, np.ndarray]:
     """conditions.csv -> (ConditionTable sorted by (wave, p), pressures (n_p,) Pa)."""
     file, problems = table.file, Problems()
-    parsed = []  # (row, wave, p, v0, f_drive_Hz or nan, p text)
+    parsed = []  # (row, wave, p, v0, f_drive_Hz or nan, f_hat_ref or 0, p text)
     for row, cells in table.rows:
-        wave = _wave(cells["wave"], file, row, problems)
-        p = _pressure(cells["p_MPa"], file, row, problems)
-        v0 = _number(cells["v0_m_per_s"], file, "v0_m_per_s", row, problems)
+        wave = parse_wave(cells["wave"], file, row, problems)
+        p = parse_pressure(cells["p_MPa"], file, row, problems)
+        v0 = parse_number(cells["v0_m_per_s"], file, "v0_m_per_s", row, problems)
         if v0 is not None and not (V0_RANGE[0] <= v0 <= V0_RANGE[1]):
             hint = "km/s" if v0 < V0_RANGE[0] else "mm/s or cm/s"
             problems.add(file, "v0_m_per_s", row, f"v0 = {cells['v0_m_per_s']} is outside "
                          f"{V0_RANGE[0]:g}..{V0_RANGE[1]:g} m/s: wrong units? (looks like {hint})")
             v0 = None
-        fd = _number(cells.get("f_drive_Hz", ""), file, "f_drive_Hz", row, problems, required=False)
+        fd = parse_number(cells.get("f_drive_Hz", ""), file, "f_drive_Hz", row, problems, required=False)
         if fd is not None and not math.isnan(fd) and fd <= 0:
             problems.add(file, "f_drive_Hz", row, f"drive frequency must be > 0 Hz (or empty for "
                          f"the fundamental pi v0 / L), got {cells['f_drive_Hz']}")
             fd = None
-        if None not in (wave, p, v0, fd):
-            parsed.append((row, wave, p, v0, fd, cells["p_MPa"]))
+        fr = parse_number(cells.get("f_hat_ref", ""), file, "f_hat_ref", row, problems, required=False)
+        if fr is not None and not math.isnan(fr) and f_hat_problem(fr, cells["f_hat_ref"]) is not None:
+            problems.add(file, "f_hat_ref", row, "the softening's reference drive (empty: f -> 0): "
+                         + f_hat_problem(fr, cells["f_hat_ref"]))
+            fr = None
+        if None not in (wave, p, v0, fd, fr):
+            parsed.append((row, wave, p, v0, fd, 0.0 if math.isnan(fr) else fr, cells["p_MPa"]))
     problems.raise_if_any()
 
     # Pressures within PRESSURE_RTOL are one pressure (alpha is shared by S and P at a pressure);
@@ -279,7 +289,7 @@ def parse_conditions(table: Table, L: float) -> tuple[ConditionTable, np.ndarray
     pressures = np.unique(p)
     idx = np.searchsorted(pressures, p)
     table_out = ConditionTable(frozen(wave), frozen(p), frozen(v0), frozen(omega),
-                               frozen(idx, np.int64))
+                               frozen(idx, np.int64), frozen([r[5] for r in parsed], float))
     return table_out, frozen(pressures)
 
 
@@ -328,22 +338,22 @@ def _parse_points(table: Table, value_col: str, conditions: ConditionTable, cond
     f_rule = _series_f_hat_problem if in_time else f_hat_problem
     parsed = []
     for row, cells in table.rows:
-        wave = _wave(cells["wave"], file, row, problems)
-        p = _pressure(cells["p_MPa"], file, row, problems)
-        t = _number(cells["t_s"], file, "t_s", row, problems) if in_time else 0.0
+        wave = parse_wave(cells["wave"], file, row, problems)
+        p = parse_pressure(cells["p_MPa"], file, row, problems)
+        t = parse_number(cells["t_s"], file, "t_s", row, problems) if in_time else 0.0
         if t is not None and abs(t) > T_S_MAX:
             problems.add(file, "t_s", row, f"t_s = {cells['t_s']} s is beyond {T_S_MAX:g} s (30 years): wrong units? "
                          "(the column is in seconds)")
             t = None
-        f = _number(cells["f_hat"], file, "f_hat", row, problems)
+        f = parse_number(cells["f_hat"], file, "f_hat", row, problems)
         if f is not None and f_rule(f, cells["f_hat"]) is not None:
             problems.add(file, "f_hat", row, f_rule(f, cells["f_hat"]))
             f = None
-        v = _number(cells[value_col], file, value_col, row, problems)
+        v = parse_number(cells[value_col], file, value_col, row, problems)
         if v is not None and value_problem(value_col, v, cells[value_col]) is not None:
             problems.add(file, value_col, row, value_problem(value_col, v, cells[value_col]))
             v = None
-        s = _number(cells.get("sigma", ""), file, "sigma", row, problems, required=False)
+        s = parse_number(cells.get("sigma", ""), file, "sigma", row, problems, required=False)
         if s is not None and not math.isnan(s) and s <= 0:
             problems.add(file, "sigma", row, f"sigma must be > 0 (leave the cell empty if "
                          f"unknown), got {cells['sigma']}")
@@ -484,11 +494,11 @@ def load_dataset(path) -> Dataset:
         raise DataError(f"{files['metadata']}: {e} is not a JSON number (write null, or leave the key out)",
                         file=files["metadata"]) from None
     check_metadata(metadata, str(files["metadata"]))
-    tables = {"conditions": _read_table(files["conditions"], CONDITION_COLUMNS, CONDITION_OPTIONAL)}
+    tables = {"conditions": read_table(files["conditions"], CONDITION_COLUMNS, CONDITION_OPTIONAL)}
     for fam, (_, col) in FAMILIES.items():
         f = files[fam]
         if fam == "softening" or f.is_file():
-            tables[fam] = _read_table(f, ("wave", "p_MPa", "f_hat", col), CURVE_OPTIONAL)
+            tables[fam] = read_table(f, ("wave", "p_MPa", "f_hat", col), CURVE_OPTIONAL)
     if files["compaction_time"].is_file():
-        tables["compaction_time"] = _read_table(files["compaction_time"], SERIES_COLUMNS, CURVE_OPTIONAL)
+        tables["compaction_time"] = read_table(files["compaction_time"], SERIES_COLUMNS, CURVE_OPTIONAL)
     return assemble(folder, metadata, tables, {k: str(v) for k, v in files.items()})

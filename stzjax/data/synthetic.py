@@ -43,7 +43,6 @@ from .write import dataset_tables, series_table
 from .read import (
     COMPACTION_FILE,
     CONDITION_COLUMNS,
-    CONDITION_OPTIONAL,
     CONDITIONS_FILE,
     DISSIPATION_FILE,
     FAMILIES,
@@ -222,7 +221,7 @@ def generate_synthetic(
              "compaction": COMPACTION_FILE, "metadata": METADATA_FILE}
     cond_rows = [(0, {"wave": w, "p_MPa": mpa_text(p), "v0_m_per_s": fmt_float(v0[w][j]),
                       "f_drive_Hz": ""}) for w in waves for j, p in enumerate(p_sorted)]
-    cond_table = Table(CONDITIONS_FILE, list(CONDITION_COLUMNS + CONDITION_OPTIONAL), cond_rows)
+    cond_table = Table(CONDITIONS_FILE, list(CONDITION_COLUMNS) + ["f_drive_Hz"], cond_rows)
     # A first pass gives the conditions exactly as they will be read back, for the model to use.
     check_metadata(metadata, METADATA_FILE)
     conditions, pressures = parse_conditions(cond_table, m_from_mm(L_mm))

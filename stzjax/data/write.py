@@ -57,8 +57,12 @@ def dataset_tables(ds: Dataset) -> dict[str, Table]:
     for i in range(len(c)):
         fd = "" if c.omega[i] == fundamental[i] else hz_text(float(c.omega[i]))
         rows.append((i + 1, {"wave": str(c.wave[i]), "p_MPa": mpa_text(c.p[i]),
-                             "v0_m_per_s": fmt_float(c.v0[i]), "f_drive_Hz": fd}))
-    tables = {"conditions": Table(CONDITIONS_FILE, list(CONDITION_COLUMNS + CONDITION_OPTIONAL), rows)}
+                             "v0_m_per_s": fmt_float(c.v0[i]), "f_drive_Hz": fd,
+                             "f_hat_ref": fmt_float(c.f_ref[i]) if c.f_ref[i] > 0 else ""}))
+    # the reference column only where some condition has one (the f -> 0 files stay as they were)
+    header = list(CONDITION_COLUMNS + CONDITION_OPTIONAL) if np.any(c.f_ref > 0) else list(
+        CONDITION_COLUMNS) + ["f_drive_Hz"]
+    tables = {"conditions": Table(CONDITIONS_FILE, header, rows)}
     for fam, (fname, col) in FAMILIES.items():
         cv: Curves = getattr(ds, fam)
         if fam != "softening" and len(cv) == 0:

@@ -1,0 +1,102 @@
+"""The sweep-to-parameters workflow on the shipped synthetic sweeps: extract, calibrate, compare with the truth.
+
+    python benchmarks/sweep_workflow.py [--quick | --tiny] [--out benchmarks/results]
+
+Runs what a user runs (`stzjax extract SWEEPS --out DATASET`, then `stzjax calibrate DATASET --alpha-law free`) in
+one process on stzjax/data/sweeps_synthetic (generate_sweeps: closed-form STZ resonator, paper's parameters,
+reconstruction's alpha law, Q0^-1 = 5e-3, 1 % amplitude noise) at the default sampler settings (--quick: NUTS
+2 x (300 + 300); --tiny: 1 x (20 + 20), 2 restarts, a smoke run written to a temporary folder unless --out is
+given). Writes sweep_workflow.json (each parameter's posterior median, 94 % HDI, the generating value, whether the
+HDI covers it; the sampler's diagnostics; the fit verdict) and three figures of the steps into sweep_workflow/:
+one sweep with its fits, the extracted dissipation with the posterior bands, alpha(p) against the truth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import numpy as np  # noqa: E402
+
+from _common import machine  # noqa: E402
+
+#: The sweep shown in the README: S waves at 0.071 MPa, the highest drive (the broadest peak).
+SHOWN_SWEEP = 8
+
+
+def settings(mode: str) -> dict:
+    return {"full": dict(num_warmup=1000, num_samples=1000, num_chains=4, n_restarts=16),
+            "quick": dict(num_warmup=300, num_samples=300, num_chains=2, n_restarts=16),
+            "tiny": dict(num_warmup=20, num_samples=20, num_chains=1, n_restarts=2, n_curve_draws=20)}[mode]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="NUTS 2 x (300 + 300)")
+    g.add_argument("--tiny", action="store_true", help="NUTS 1 x (20 + 20), 2 MAP restarts (a smoke run)")
+    ap.add_argument("--out", default=None, help="results folder (default benchmarks/results; --tiny: a new temporary "
+                    "folder)")
+    a = ap.parse_args(argv)
+    mode = "tiny" if a.tiny else "quick" if a.quick else "full"
+    out = Path(a.out) if a.out else (Path(tempfile.mkdtemp(prefix="stzjax-bench-tiny-")) if a.tiny
+                                     else Path(__file__).resolve().parent / "results")
+    import stzjax  # noqa: F401  (float64)
+    from stzjax.calibration import run_calibration
+    from stzjax.calibration.diagnostics import hdi
+    from stzjax.calibration.nuts import request_host_devices
+    from stzjax.data import load_sweeps, sweeps_path
+    from stzjax.extract import extract_dataset
+
+    st = settings(mode)
+    request_host_devices(st["num_chains"])
+    sw = load_sweeps(sweeps_path())
+    g = sw.metadata["generator"]
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="stzjax-sweep-workflow-") as tmp:
+        ds_dir, cal_dir = Path(tmp) / "dataset", Path(tmp) / "calibration"
+        extract_dataset(sw, ds_dir, figures=True)
+        t_extract = time.perf_counter() - t0
+        res = run_calibration(ds_dir, model="closed", alpha_law="free", out_dir=cal_dir, progress=False,
+                              verbose=False, **st)
+        figs = out / "sweep_workflow"
+        figs.mkdir(parents=True, exist_ok=True)
+        shutil.copy(ds_dir / "figures" / f"sweep_{SHOWN_SWEEP:03d}.png", figs / "1_sweep.png")
+        shutil.copy(cal_dir / "dissipation.png", figs / "2_dissipation.png")
+        shutil.copy(cal_dir / "alpha_of_p.png", figs / "3_alpha_of_p.png")
+    s = res.nuts.samples
+    truth = {"chi0": g["params"]["chi0"], "chi1_S": g["params"]["chi1_S"], "chi1_P": g["params"]["chi1_P"],
+             "log10_p0": g["params"]["log10_p0"], "log10_alpha": np.log10(g["alpha_per_s"]),
+             "log10_Qinv0": np.full(len(res.spec.data.diss_rows), np.log10(g["qinv0"]))}
+    rows = []
+    for name, tv in truth.items():
+        x = np.asarray(s[name]).reshape((-1,) + np.shape(s[name])[2:])
+        x = x.reshape(x.shape[0], -1)
+        band = hdi(x)
+        for j, t in enumerate(np.atleast_1d(tv)):
+            rows.append({"parameter": name if x.shape[1] == 1 else f"{name}[{j}]", "truth": float(t),
+                         "median": float(np.median(x[:, j])), "hdi_low": float(band[j, 0]),
+                         "hdi_high": float(band[j, 1]), "covers": bool(band[j, 0] <= t <= band[j, 1])})
+    dg = res.diagnostics
+    doc = {"mode": mode, "machine": machine(), "settings": {**st, "model": "closed", "alpha_law": "free"},
+           "sweeps": {"n_sweeps": sw.n_sweeps, "rows": len(sw.f_hz), "generator": g},
+           "extract_s": t_extract, "total_s": time.perf_counter() - t0, "parameters": rows,
+           "n_covered": sum(r["covers"] for r in rows), "n_parameters": len(rows),
+           "diagnostics": {"divergences": dg.n_divergent, "max_rhat": dg.max_rhat, "min_ess_bulk": dg.min_ess_bulk},
+           "fit_ok": bool(res.fit.ok), "fit_verdict": res.fit.verdict()}
+    (out / "sweep_workflow.json").write_text(json.dumps(doc, indent=2) + "\n")
+    print(f"extract {t_extract:.1f} s; {doc['n_covered']}/{doc['n_parameters']} 94 % HDIs cover the truth; "
+          f"divergences {dg.n_divergent}; fit: {res.fit.verdict()[:60]}")
+    print(f"wrote {out / 'sweep_workflow.json'} and {out / 'sweep_workflow'}/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,41 @@
+"""Generate the shipped synthetic resonance sweeps stzjax/data/sweeps_synthetic/ (the input of `stzjax extract`).
+
+    python data/make_sweeps.py [--out DIR]
+
+These sweeps are SYNTHETIC, NOT MEASURED: `stzjax.data.generate_sweeps` with its defaults (the resonator with the
+closed-form STZ modulus at the paper's parameters and the reconstruction's laws, S and P at 0.071, 0.141 and 0.566
+MPa, nine drive levels f_hat = 1e-6 .. 1e-4 rising as in Fig. 1(b), 41 frequencies each, a baseline loss
+Q0^-1 = 5e-3 and 1 % amplitude noise); every setting is recorded in metadata.json's `generator`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+import numpy as np
+
+from stzjax.data import generate_sweeps, load_sweeps, write_sweeps
+
+HERE = pathlib.Path(__file__).resolve().parent
+SHIPPED = HERE.parent / "stzjax" / "data" / "sweeps_synthetic"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=pathlib.Path, default=SHIPPED,
+                    help="output folder (default: stzjax/data/sweeps_synthetic of this checkout)")
+    args = ap.parse_args(argv)
+    sw = generate_sweeps()
+    write_sweeps(args.out, sw)
+    back = load_sweeps(args.out)
+    if not all(np.array_equal(getattr(back, k), getattr(sw, k)) for k in ("amplitude", "f_hz", "drive_level", "sigma")):
+        print(f"error: {args.out} does not read back to the generated sweeps", file=sys.stderr)
+        return 1
+    print(f"wrote {args.out}: {sw.n_sweeps} sweeps, {len(sw.f_hz)} rows")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

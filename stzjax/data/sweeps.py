@@ -1,0 +1,291 @@
+"""Raw resonance sweeps: a folder of `resonance.csv` + `metadata.json` (`load_sweeps`, `write_sweeps`), and the
+synthetic sweep generator (`generate_sweeps`).
+
+    resonance.csv   wave, p_MPa, drive_level, f_Hz, amplitude_<unit>[, sigma]
+    metadata.json   L_mm, rho_kg_per_m3, grain_diameter_mm, provenance, synthetic, generator, drive_mapping
+
+One sweep is the rows of one (wave, p_MPa, drive_level): amplitude against the swept drive frequency f_Hz at a fixed
+drive (Fig. 1(b)). The amplitude column carries its unit in its name: `amplitude_m` (displacement at the sample's
+free end, m) or any other `amplitude_<unit>` (e.g. `amplitude_V`, a sensor voltage). `sigma` is the amplitude's
+one-sd error, in the same unit (empty: fitted from the residuals).
+
+drive_mapping (metadata.json) says how a sweep's drive becomes the model's f_hat:
+    {"kind": "strain"}                              f_hat = pi u_peak / L (the paper's measured strain amplitude,
+                                                    u_peak the fitted peak displacement): needs amplitude_m
+    {"kind": "constant", "f_hat_per_drive_level": c}   f_hat = c * drive_level (a per-setup calibration constant)
+
+Every problem is named by file, column and data row, as in stzjax.data.read.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+from collections.abc import Sequence
+
+import numpy as np
+
+import jax.numpy as jnp
+
+from .. import closed_form
+from ..params import WAVES, STZParams, reconstructed_alpha
+from .containers import DataError, Problems, frozen
+from .read import check_metadata, parse_number, parse_pressure, parse_wave, read_table, read_utf8
+from .text import fmt_float, m_from_mm, mm_from_m, mpa_text
+
+__all__ = ["DRIVE_MAPPINGS", "RESONANCE_FILE", "SWEEP_METADATA_FILE", "Sweeps", "generate_sweeps", "load_sweeps",
+           "write_sweeps"]
+
+RESONANCE_FILE = "resonance.csv"
+SWEEP_METADATA_FILE = "metadata.json"
+DRIVE_MAPPINGS = ("strain", "constant")
+#: Plausible drive frequencies, Hz: a value outside is almost surely in the wrong unit (kHz, rad/s).
+F_HZ_RANGE = (1.0, 1e8)
+MIN_POINTS_PER_SWEEP = 5
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Sweeps:
+    """Resonance sweeps, n rows sorted by (wave S|P, p, drive_level, f_Hz); SI units.
+
+    wave (n,) str; p (n,) Pa; drive_level (n,) the drive in the source's units; f_hz (n,) drive frequency, Hz;
+    amplitude (n,) in `amplitude_unit`; sigma (n,) its one-sd error (NaN: none given); sweep (n,) int, the index of
+    the row's sweep (one per (wave, p, drive_level), numbered in sorted order). L, rho: as Dataset (m, kg/m^3).
+    metadata: metadata.json as loaded; drive_mapping its "drive_mapping" object.
+    """
+
+    path: pathlib.Path | None
+    metadata: dict
+    wave: np.ndarray
+    p: np.ndarray
+    drive_level: np.ndarray
+    f_hz: np.ndarray
+    amplitude: np.ndarray
+    sigma: np.ndarray
+    sweep: np.ndarray
+    amplitude_unit: str
+    L: float
+    rho: float
+
+    @property
+    def n_sweeps(self) -> int:
+        return int(self.sweep.max()) + 1 if len(self.sweep) else 0
+
+    @property
+    def drive_mapping(self) -> dict:
+        return self.metadata["drive_mapping"]
+
+    def sweep_rows(self, j: int) -> np.ndarray:
+        """Row indices of sweep j, in frequency order."""
+        return np.nonzero(self.sweep == j)[0]
+
+    def sweep_key(self, j: int) -> tuple[str, float, float]:
+        """(wave, p [Pa], drive_level) of sweep j."""
+        i = self.sweep_rows(j)[0]
+        return str(self.wave[i]), float(self.p[i]), float(self.drive_level[i])
+
+    def __repr__(self) -> str:
+        return (f"Sweeps(path={str(self.path)!r}, sweeps={self.n_sweeps}, rows={len(self.f_hz)}, amplitude unit "
+                f"{self.amplitude_unit!r}, drive mapping {self.drive_mapping.get('kind')!r}, "
+                f"synthetic={self.metadata.get('synthetic')!r})")
+
+
+def _check_mapping(meta: dict, file: str, unit: str) -> None:
+    m = meta.get("drive_mapping")
+    if not isinstance(m, dict) or m.get("kind") not in DRIVE_MAPPINGS:
+        raise DataError(f"{file}: 'drive_mapping' must be an object with \"kind\" one of {list(DRIVE_MAPPINGS)} "
+                        f"(e.g. {{\"kind\": \"strain\"}}: f_hat = pi u_peak / L), got {m!r}", file=file,
+                        column="drive_mapping")
+    if m["kind"] == "strain" and unit != "m":
+        raise DataError(f"{file}: drive_mapping 'strain' (f_hat = pi u_peak / L) needs the amplitude as a displacement "
+                        f"in metres (column amplitude_m), but {RESONANCE_FILE} has amplitude_{unit}; use "
+                        "{\"kind\": \"constant\", \"f_hat_per_drive_level\": c} for other units", file=file,
+                        column="drive_mapping")
+    if m["kind"] == "constant":
+        c = m.get("f_hat_per_drive_level")
+        if not (isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) and c > 0):
+            raise DataError(f"{file}: drive_mapping 'constant' needs a positive number f_hat_per_drive_level, got {c!r}",
+                            file=file, column="drive_mapping")
+
+
+def load_sweeps(path) -> Sweeps:
+    """Load and validate a sweep folder (module docstring). Raises DataError naming file, column and row."""
+    folder = pathlib.Path(path).expanduser()
+    if not folder.is_dir():
+        raise DataError(f"{folder}: not a sweep folder (expected a directory holding {RESONANCE_FILE} and "
+                        f"{SWEEP_METADATA_FILE})", file=folder)
+    folder = folder.resolve()
+    res_file, meta_file = folder / RESONANCE_FILE, folder / SWEEP_METADATA_FILE
+    for f in (meta_file, res_file):
+        if not f.is_file():
+            raise DataError(f"{f}: required file is missing", file=f)
+    try:
+        meta = json.loads(read_utf8(meta_file))
+    except json.JSONDecodeError as e:
+        raise DataError(f"{meta_file}: not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})",
+                        file=meta_file) from None
+    check_metadata(meta, str(meta_file))
+    header_text = read_utf8(res_file).splitlines()[0] if res_file.stat().st_size else ""
+    amp_cols = [h.strip() for h in header_text.split(",") if h.strip().startswith("amplitude_")]
+    if len(amp_cols) != 1:
+        raise DataError(f"{res_file}: needs exactly one amplitude column named amplitude_<unit> (e.g. amplitude_m for "
+                        f"a displacement in metres), found {amp_cols or 'none'}", file=res_file, column="amplitude")
+    amp_col = amp_cols[0]
+    unit = amp_col[len("amplitude_"):]
+    _check_mapping(meta, str(meta_file), unit)
+    table = read_table(res_file, ("wave", "p_MPa", "drive_level", "f_Hz", amp_col), ("sigma",))
+    file, problems = table.file, Problems()
+    parsed = []
+    for row, cells in table.rows:
+        wave = parse_wave(cells["wave"], file, row, problems)
+        p = parse_pressure(cells["p_MPa"], file, row, problems)
+        level = parse_number(cells["drive_level"], file, "drive_level", row, problems)
+        if level is not None and level <= 0:
+            problems.add(file, "drive_level", row, f"drive_level must be > 0, got {cells['drive_level']}")
+            level = None
+        fr = parse_number(cells["f_Hz"], file, "f_Hz", row, problems)
+        if fr is not None and not F_HZ_RANGE[0] <= fr <= F_HZ_RANGE[1]:
+            problems.add(file, "f_Hz", row, f"f_Hz = {cells['f_Hz']} is outside {F_HZ_RANGE[0]:g}..{F_HZ_RANGE[1]:g} "
+                         "Hz: wrong units? (the column is the drive frequency in Hz, not kHz or rad/s)")
+            fr = None
+        a = parse_number(cells[amp_col], file, amp_col, row, problems)
+        if a is not None and a <= 0:
+            problems.add(file, amp_col, row, f"an amplitude must be > 0, got {cells[amp_col]}")
+            a = None
+        s = parse_number(cells.get("sigma", ""), file, "sigma", row, problems, required=False)
+        if s is not None and not math.isnan(s) and s <= 0:
+            problems.add(file, "sigma", row, f"sigma must be > 0 (leave the cell empty if unknown), got {cells['sigma']}")
+            s = None
+        if None not in (wave, p, level, fr, a, s):
+            parsed.append((row, wave, p, level, fr, a, s))
+    problems.raise_if_any()
+    first = {}
+    for row, wave, p, level, fr, *_ in parsed:
+        key = (wave, p, level, fr)
+        if key in first:
+            problems.add(file, "f_Hz", row, f"duplicated row (wave {wave}, p_MPa {mpa_text(p)}, drive_level {level!r}, "
+                         f"f_Hz {fr!r}): same as data row {first[key]}")
+        else:
+            first[key] = row
+    problems.raise_if_any()
+    parsed.sort(key=lambda r: (WAVES.index(r[1]), r[2], r[3], r[4]))
+    keys = [(r[1], r[2], r[3]) for r in parsed]
+    uniq = list(dict.fromkeys(keys))
+    sweep = np.array([uniq.index(k) for k in keys], dtype=np.int64)
+    for j, (wave, p, level) in enumerate(uniq):
+        n = int(np.sum(sweep == j))
+        if n < MIN_POINTS_PER_SWEEP:
+            rows = [r[0] for r, sj in zip(parsed, sweep) if sj == j]
+            problems.add(file, "f_Hz", rows[0], f"the sweep (wave {wave}, p_MPa {mpa_text(p)}, drive_level {level!r}) "
+                         f"has {n} frequencies; at least {MIN_POINTS_PER_SWEEP} are needed to fit a resonance")
+    problems.raise_if_any()
+    col = lambda i, dtype=float: frozen([r[i] for r in parsed], dtype)  # noqa: E731
+    return Sweeps(folder, meta, col(1, "<U1"), col(2), col(3), col(4), col(5), col(6), frozen(sweep), unit,
+                  m_from_mm(meta["L_mm"]), float(meta["rho_kg_per_m3"]))
+
+
+def write_sweeps(path, sweeps: Sweeps) -> pathlib.Path:
+    """Write a sweep folder that load_sweeps reads back (numbers as shortest round-trip text)."""
+    from ..files import write_text_atomic
+
+    folder = pathlib.Path(path).expanduser()
+    folder.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(folder / SWEEP_METADATA_FILE, json.dumps(sweeps.metadata, indent=2, allow_nan=False) + "\n")
+    lines = [f"wave,p_MPa,drive_level,f_Hz,amplitude_{sweeps.amplitude_unit},sigma"]
+    for i in range(len(sweeps.f_hz)):
+        lines.append(",".join([str(sweeps.wave[i]), mpa_text(sweeps.p[i]), fmt_float(sweeps.drive_level[i]),
+                               fmt_float(sweeps.f_hz[i]), fmt_float(sweeps.amplitude[i]), fmt_float(sweeps.sigma[i])]))
+    write_text_atomic(folder / RESONANCE_FILE, "\n".join(lines) + "\n")
+    return folder
+
+
+def generate_sweeps(
+    params: STZParams | None = None,
+    pressures_Pa: Sequence[float] = (0.071e6, 0.141e6, 0.566e6),
+    waves: Sequence[str] = WAVES,
+    levels: Sequence[float] = tuple(np.geomspace(1e-6, 1e-4, 9)),
+    n_freq: int = 41,
+    qinv0: float = 5e-3,
+    noise_rel: float = 0.01,
+    seed: int = 20221003,
+    alpha_of_p=reconstructed_alpha,
+    L: float | None = None,
+    rho: float | None = None,
+) -> Sweeps:
+    """Synthetic resonance sweeps at rising drive (Fig. 1(b)): the single-mode resonator (stzjax.resonator, k = pi/L,
+    the fundamental) with the closed-form STZ modulus at chi(f_hat) of each drive level, plus a non-STZ loss
+    Q0^-1, and multiplicative Gaussian noise.
+
+    Each sweep: u(w) = F / |k^2 mu' (1 - i (Q_STZ^-1 + qinv0)) - rho w^2| (mu' = Re mu*, Q_STZ^-1 =
+    closed_form.q_inverse; the total loss tangent is the STZ's plus the baseline, the convention of the
+    calibration's dissipation model), i.e. stzjax.resonator.constant_modulus_amplitude, with F chosen so that the
+    peak strain k u_peak is the level's f_hat. The modulus is the STZ's at the condition's reference resonance
+    w_ref (rho w_ref^2 = k^2 mu'(w_ref) at the lowest drive) for every level and frequency: the stated model
+    defines the softening at one frequency, and this keeps the generator to it (the STZ dispersion across a sweep
+    and between levels is left out). n_freq frequencies span 4 half-widths (at least +-2 %) around each level's
+    resonance. amplitude_m = u (1 + noise_rel z), z ~ N(0, 1) from numpy default_rng(seed); sigma = noise_rel u.
+    drive_level = F in units of the first sweep's F (a source voltage), mapping "strain". The reconstruction's v0 and
+    alpha laws; L, rho default the shipped pack's. Not measured: the metadata says so and records these settings.
+    """
+    from ..params import DEFAULT_GRAIN_DIAMETER, DEFAULT_L, DEFAULT_RHO, reconstructed_condition
+
+    import equinox as eqx
+
+    params = STZParams() if params is None else params
+    L = DEFAULT_L if L is None else float(L)
+    rho = DEFAULT_RHO if rho is None else float(rho)
+    rng = np.random.default_rng(seed)
+    k = np.pi / L
+    rows = []
+    f_ref = None
+    levels = sorted(float(x) for x in levels)
+    for wave in [w for w in WAVES if w in {str(x).upper() for x in waves}]:
+        for p in sorted(pressures_Pa):
+            cond0 = reconstructed_condition(wave, p, alpha=float(alpha_of_p(p)), rho=rho, L=L)
+
+            def modulus(w, f_hat, cond0=cond0):
+                c = eqx.tree_at(lambda c: c.omega, cond0, jnp.asarray(w, dtype=float))
+                mu = complex(closed_form.complex_modulus(params, c, f_hat))
+                return mu.real, float(closed_form.q_inverse(params, c, f_hat)) + qinv0
+
+            w_ref = k * float(cond0.v0)
+            for _ in range(20):  # the reference resonance: rho w^2 = k^2 mu'(w) at the lowest drive
+                w_ref = k * np.sqrt(modulus(w_ref, levels[0])[0] / rho)
+            for f_hat in levels:
+                mu_r, q_r = modulus(w_ref, f_hat)
+                w_r = k * np.sqrt(mu_r / rho)
+                half = max(2.0 * q_r, 0.02)
+                w = w_r * np.linspace(1.0 - half, 1.0 + half, n_freq)
+                u_peak = f_hat / k
+                u = u_peak * q_r / np.abs(1.0 - (w / w_r) ** 2 - 1j * q_r)
+                F = rho * w_r**2 * q_r * u_peak  # the force per volume that holds this peak
+                f_ref = F if f_ref is None else f_ref
+                amp = u * (1.0 + noise_rel * rng.standard_normal(n_freq))
+                for wi, ai, ui in zip(w, amp, u):
+                    rows.append((wave, p, F, wi / (2 * np.pi), ai, noise_rel * ui))
+    settings = {"function": "stzjax.data.generate_sweeps", "params": {f.name: float(getattr(params, f.name))
+                                                                     for f in dataclasses.fields(params)},
+                "pressures_MPa": [float(mpa_text(p)) for p in sorted(pressures_Pa)], "waves": list(waves),
+                "f_hat_levels": [float(x) for x in sorted(levels)], "n_freq": int(n_freq), "qinv0": float(qinv0),
+                "noise_rel": float(noise_rel), "seed": int(seed),
+                "alpha_per_s": [float(alpha_of_p(p)) for p in sorted(pressures_Pa)],
+                "model": "linear resonator, closed-form STZ modulus at chi(f_hat) of each level at the condition's "
+                         "reference resonance, plus a baseline loss qinv0; drive_level = F / F(first sweep)"}
+    meta = {"L_mm": mm_from_m(L), "rho_kg_per_m3": rho, "grain_diameter_mm": mm_from_m(DEFAULT_GRAIN_DIAMETER),
+            "provenance": "Synthetic: resonance sweeps generated by stzjax.data.generate_sweeps from the closed-form "
+                          "STZ resonator with a baseline loss and 1 % amplitude noise; not measured.",
+            "synthetic": True, "generator": settings, "drive_mapping": {"kind": "strain"}}
+    rows.sort(key=lambda r: (WAVES.index(r[0]), r[1], r[2], r[3]))
+    keys = list(dict.fromkeys((r[0], r[1], r[2]) for r in rows))
+    # through text and back, as the loader would give it
+    return _from_rows(meta, rows, [keys.index((r[0], r[1], r[2])) for r in rows], f_ref, L, rho)
+
+
+def _from_rows(meta, rows, sweep, f_ref, L, rho) -> Sweeps:
+    num = lambda x: float(fmt_float(x))  # noqa: E731
+    return Sweeps(None, meta, frozen([r[0] for r in rows], "<U1"), frozen([r[1] for r in rows]),
+                  frozen([num(r[2] / f_ref) for r in rows]), frozen([num(r[3]) for r in rows]),
+                  frozen([num(r[4]) for r in rows]), frozen([num(r[5]) for r in rows]),
+                  frozen(np.asarray(sweep, np.int64)), "m", m_from_mm(meta["L_mm"]), float(rho))
