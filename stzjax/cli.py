@@ -327,6 +327,62 @@ def cmd_extract(args) -> int:
     return 0 if bad == 0 else 4
 
 
+def cmd_design(args) -> int:
+    import csv
+
+    from .calibration import build_spec, fit_map
+    from .data import f_hat_problem
+    from .design import candidate_grid, design, laplace_draws, plot_design
+
+    cfg = calibration_config(args)
+    ds = _dataset_arg(args.dataset or cfg.dataset)
+    _check_calibration_args(cfg, ds)
+    spec = build_spec(ds, cfg.model, alpha_law=cfg.alpha_law, priors=cfg.priors, element=cfg.element)
+    try:
+        families = [f.strip() for f in args.families.split(",") if f.strip()]
+        modes = [int(m) for m in args.modes.split(",")]
+        f_hat = None if args.f_hat is None else [float(x) for x in args.f_hat.split(",")]
+        noise = {k: float(v) for k, v in (kv.split("=", 1) for kv in args.noise)} if args.noise else None
+        if any(m < 1 for m in modes):
+            raise ValueError(f"--modes must be positive integers, got {args.modes}")
+        if f_hat is not None:
+            for x in f_hat:
+                why = f_hat_problem(x)
+                if why:
+                    raise ValueError(f"--f-hat: {why}")
+        candidates = candidate_grid(spec, families, modes, f_hat)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+    if args.posterior:
+        import arviz as az
+
+        post = az.from_netcdf(args.posterior).posterior
+        draws = {k: np.asarray(post[k]).reshape((-1,) + post[k].shape[2:]) for k in post.data_vars}
+        source = f"posterior draws of {args.posterior}"
+    else:
+        m = fit_map(spec, n_restarts=cfg.n_restarts, seed=cfg.seed)
+        draws = laplace_draws(m, seed=cfg.seed)
+        source = "Laplace approximation at the MAP"
+    try:
+        res = design(spec, draws, args.target, candidates, noise=noise, seed=cfg.seed, source=source)
+    except (KeyError, ValueError) as e:
+        raise SystemExit(f"error: {e}") from None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "design.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(res.rows[0]))
+        w.writeheader()
+        w.writerows(res.rows)
+    plot_design(res, out / "design.png")
+    print(f"target {', '.join(res.target)} ({source}); sd now {res.rows[0]['target_sd_now']:.4g}. Best of "
+          f"{len(res.rows)} candidates:")
+    for r in res.rows[: args.top]:
+        print(f"  {r['family']:>11s} {r['wave']} {r['p_MPa']:.4g} MPa mode {r['mode']} f_hat {r['f_hat']:.3g}: "
+              f"{r['gain_nats']:.3f} nats, sd after {r['target_sd_after']:.4g}")
+    print(f"wrote {out / 'design.csv'} and {out / 'design.png'}")
+    return 0
+
+
 def cmd_bench(args) -> int:
     import tempfile
 
@@ -452,6 +508,28 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--out", required=True, help="dataset folder to write (made whole or not at all)")
     ex.add_argument("--no-figures", action="store_true", help="skip the PNG per sweep")
     ex.set_defaults(func=cmd_extract)
+
+    de = sub.add_parser("design", help="rank candidate measurements by expected information gain about a target")
+    de.add_argument("dataset", nargs="?", help="dataset folder (default: the shipped reconstruction)")
+    de.add_argument("--target", default="alpha", help="comma-separated parameters: chi0, chi1_S, chi1_P, log10_p0, "
+                    "log10_epsM, alpha (every pressure) or alpha[j] (default alpha)")
+    de.add_argument("--families", default="soft,diss", help="observable families of the new point: soft, comp, diss "
+                    "(default soft,diss)")
+    de.add_argument("--modes", default="1", help="mode numbers of the drive frequency (default 1: the conditions' own)")
+    de.add_argument("--f-hat", dest="f_hat", default=None, help="comma-separated f_hat of the new point (default: 9 "
+                    "log-spaced over the data's range)")
+    de.add_argument("--noise", nargs="*", metavar="FAMILY=SD", help="noise sd of a new point (default: the data's)")
+    de.add_argument("--posterior", default=None, help="a calibration's posterior.nc (default: the Laplace "
+                    "approximation at the MAP)")
+    de.add_argument("--config", help="TOML file of CalibrationConfig fields")
+    _model_args(de, default=None)
+    de.add_argument("--alpha-law", dest="alpha_law", choices=("power", "free"), default=None)
+    de.add_argument("--seed", type=int, default=None)
+    de.add_argument("--restarts", dest="n_restarts", type=int, default=None)
+    de.add_argument("--top", type=int, default=10, help="candidates to print (default 10)")
+    de.add_argument("--out", default="results/design", help="folder for design.csv and design.png")
+    _progress_args(de)
+    de.set_defaults(func=cmd_design)
 
     be = sub.add_parser("bench", help="the speed and accuracy studies whose results the README quotes")
     size = be.add_mutually_exclusive_group()

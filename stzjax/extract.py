@@ -21,14 +21,15 @@ a condition: the calibration treats the points as independent, which slightly un
 conditions.csv records the reference's drive as f_hat_ref, so that the calibration compares mu(f)/mu(f_ref) - 1,
 not the softening from f -> 0; dissipation.csv holds Q^-1 at every level with its sigma; v0 = 2 L f_r,ref (the
 fundamental, wavelength 2 L) and f_drive_Hz = f_r,ref. v0 is thus the reference state's speed, not the unrelaxed
-modulus's that the model's rho v0^2 stands for (they differ by mu(f_ref)/mu0 = 1/(1 + kappa r), a few per cent).
+modulus's that the model's rho v0^2 stands for (they differ by mu(f_ref)/mu0 ~ 1/(1 + kappa r), a few per cent).
 The drive level becomes f_hat by the sweep folder's drive_mapping ("strain": pi u_peak / L, u_peak the fitted peak
 displacement; "constant": c * drive_level).
 
-Known systematics (tests/test_extract.py measures them on synthetic sweeps): besides v0's, a resonance measures the
-storage modulus Re mu*, where the model's softening (Eq. 8) is the travelling wave's 1 / Re(1/mu*) = |mu*|^2 /
-Re mu*; they differ by 1 + tan^2 delta (up to 1 % at Q^-1 = 0.1). Together they bias a calibration of extracted
-sweeps by ~0.01 dex in alpha and 2-4 % in chi1, many times its noise at 1 % amplitude noise: not yet corrected.
+The metadata says so, and the calibration models what was measured: "v0_state": "reference" (modulus0 is solved
+from rho v0^2 = Re mu*(f_ref), calibration.adapter.reference_modulus0) and "softening_observable": "storage" (a
+resonance measures the storage modulus Re mu*, where Eq. 8's softening is the travelling wave's 1 / Re(1/mu*) =
+|mu*|^2 / Re mu*: they differ by 1 + tan^2 delta, up to 1 % at Q^-1 = 0.1). Without the two, a calibration of
+extracted sweeps is biased by ~0.01 dex in alpha and 2-4 % in chi1 (tests/test_extract.py measures both ways).
 """
 
 from __future__ import annotations
@@ -206,6 +207,9 @@ def sweeps_to_dataset(sw: Sweeps, fits: SweepFits) -> tuple[Dataset, list[dict]]
     meta["extracted_from"] = {"sweeps": str(sw.path), "peak_model": fits.model, "reference": "lowest drive level of "
                               "each condition", "sweeps_generator": meta.pop("generator", None)}
     meta["generator"] = None
+    # what these numbers are: storage-modulus ratios (resonance frequencies) and the reference state's speed
+    meta["softening_observable"] = "storage"
+    meta["v0_state"] = "reference"
     meta["provenance"] = (f"Extracted by stzjax.extract from the resonance sweeps in {sw.path} ({fits.model} peak "
                           f"model). The sweeps' provenance: {sw.metadata['provenance']}")
     tables = {"conditions": Table(CONDITIONS_FILE, list(CONDITION_COLUMNS + CONDITION_OPTIONAL), cond_rows),

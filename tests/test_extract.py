@@ -134,49 +134,88 @@ def test_lorentzian_baseline_misses_broad_peaks(extracted):
 
 
 def test_extracted_dataset_calibrates_to_the_generating_parameters(extracted):
-    """sweeps -> extract -> calibrate (the closed-form MAP, free alpha law): the generating alpha at every pressure
-    within 0.02 dex and chi0, chi1_S, chi1_P within 1e-3 (the full NUTS pipeline runs in tests/test_scripts.py).
-
-    The tolerances are the extraction's two known systematics, not its noise (the Laplace sd of log10 alpha is
-    ~0.0015 dex): v0 = 2 L f_r,ref is the reference state's speed, not the unrelaxed modulus's (a few % in modulus0),
-    and a resonance measures the storage modulus Re mu*, where the model's softening (Eq. 8) is the travelling wave's
-    1 / Re(1/mu*) = |mu*|^2 / Re mu* (they differ by 1 + tan^2 delta, up to 1 % at Q^-1 = 0.1). Achieved: alpha
-    off by +0.006, +0.011, +0.007 dex (3.4 .. 6 Laplace sd), chi0 by -1.6e-5, chi1_S by +3.1e-4 and chi1_P by
-    +5.4e-4 (2.5 % and 4 %); see stzjax.extract."""
+    """sweeps -> extract -> calibrate (the closed-form MAP and its Laplace sd, free alpha law): the generating alpha
+    at every pressure, chi0, chi1_S and chi1_P within 4 Laplace sd (the full NUTS pipeline runs in
+    tests/test_scripts.py). The extraction's metadata makes the model compare like with like (storage-modulus
+    softening, v0 of the reference state); without it the same MAP is off by 3.4 .. 6 sd in alpha and 9 .. 15 sd in
+    chi1 (as measured when those conventions were missing)."""
     from stzjax.calibration.build import build_spec
     from stzjax.calibration.fit import fit_map
+    from stzjax.design import laplace_draws
 
     out, _ = extracted
     ds = load_dataset(out)
+    assert ds.metadata["softening_observable"] == "storage" and ds.metadata["v0_state"] == "reference"
     spec = build_spec(ds, model="closed", alpha_law="free")
     m = fit_map(spec, n_restarts=8, seed=0)
-    la_true = np.log10(reconstructed_alpha(ds.pressures))
-    err = np.asarray(m.values["log10_alpha"]) - la_true
-    assert np.all(np.abs(err) < 0.02), err
+    sd = {k: np.std(v, axis=0) for k, v in laplace_draws(m, 2000).items()}
+    z = (np.asarray(m.values["log10_alpha"]) - np.log10(reconstructed_alpha(ds.pressures))) / sd["log10_alpha"]
+    assert np.all(np.abs(z) < 4), z  # achieved 0.08, 0.34, 1.4 sd (sd 0.0014 .. 0.0018 dex)
     for name, truth in (("chi0", PARAMS.chi0), ("chi1_S", PARAMS.chi1_S), ("chi1_P", PARAMS.chi1_P)):
-        assert abs(float(m.values[name]) - truth) < 1e-3, (name, m.values[name])
+        z = (float(m.values[name]) - truth) / sd[name]
+        assert abs(z) < 4, (name, z)  # achieved -1.5, 1.5, 2.5 sd (sd ~4e-5)
+
+
+def _values_and_spec(ds):
+    from stzjax.calibration.build import build_spec
+    from stzjax.calibration.fit import paper_start
+
+    spec = build_spec(ds, model="closed", alpha_law="free")
+    return spec, {k: jnp.asarray(v) for k, v in paper_start(spec).items()}
+
+
+def _rows(cond, idx):
+    return type(cond)(**{k: getattr(cond, k)[idx] for k in cond.__dataclass_fields__})
 
 
 def test_softening_against_a_reference_drive_enters_the_model(extracted):
-    """conditions.csv f_hat_ref: the model's softening is mu(f)/mu(f_ref) - 1, computed here from the closed form."""
-    from stzjax.calibration.build import build_spec
-    from stzjax.calibration.fit import paper_start
+    """conditions.csv f_hat_ref (with Eq. 8's wave-speed softening and v0 = the unrelaxed modulus's, the defaults):
+    the model's softening is mu(f)/mu(f_ref) - 1, computed here from the closed form."""
+    import dataclasses
+
     from stzjax.calibration.spec import predict_points
 
     out, _ = extracted
-    ds = load_dataset(out)
-    spec = build_spec(ds, model="closed", alpha_law="free")
-    values = {k: jnp.asarray(v) for k, v in paper_start(spec).items()}
+    full = load_dataset(out)
+    ds = dataclasses.replace(full, metadata={k: v for k, v in full.metadata.items()
+                                             if k not in ("softening_observable", "v0_state")})
+    spec, values = _values_and_spec(ds)
     d = spec.data
     got = np.asarray(predict_points(spec, values, d.cond_idx, d.f).softening)[d.family_slice("soft")]
     cond = ds.make_conditions(10.0 ** np.asarray(values["log10_alpha"]))
     rows = d.family_cond_idx("soft")
-    pick = lambda c, idx: type(c)(**{k: getattr(c, k)[idx] for k in c.__dataclass_fields__})  # noqa: E731
-    ratio = lambda f, idx: np.asarray(cf.modulus_ratio(PARAMS, pick(cond, idx), f))  # noqa: E731
-    want = ratio(d.family_f("soft"), rows) / ratio(ds.conditions.f_ref[rows], rows) - 1.0
+    ratio = lambda f: np.asarray(cf.modulus_ratio(PARAMS, _rows(cond, rows), f))  # noqa: E731
+    want = ratio(d.family_f("soft")) / ratio(ds.conditions.f_ref[rows]) - 1.0
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-15)  # achieved 4e-14 relative (same closed form)
     # without the reference the model would compare against f -> 0: a different number, by ~s(f_ref)
-    assert np.max(np.abs(np.asarray(cf.softening(PARAMS, pick(cond, rows), d.family_f("soft"))) - want)) > 1e-5
+    assert np.max(np.abs(np.asarray(cf.softening(PARAMS, _rows(cond, rows), d.family_f("soft"))) - want)) > 1e-5
+
+
+def test_storage_softening_with_the_reference_states_v0(extracted):
+    """The extracted data's conventions: modulus0 solves rho v0^2 = Re mu*(f_ref; modulus0) (here by scipy's brentq
+    on Re of the complex modulus, not the model's fixed point on ratio / (1 + Q^-2)) and the softening is
+    Re mu*(f) / Re mu*(f_ref) - 1."""
+    from scipy.optimize import brentq
+
+    from stzjax.calibration.spec import predict_points
+
+    out, _ = extracted
+    ds = load_dataset(out)
+    spec, values = _values_and_spec(ds)
+    d = spec.data
+    got = np.asarray(predict_points(spec, values, d.cond_idx, d.f).softening)[d.family_slice("soft")]
+    cond = ds.make_conditions(10.0 ** np.asarray(values["log10_alpha"]))
+    params = STZParams(chi0=float(values["chi0"]), chi1_S=float(values["chi1_S"]), chi1_P=float(values["chi1_P"]),
+                       log10_p0=float(values["log10_p0"]))
+    want = []
+    for i, f in zip(d.family_cond_idx("soft"), d.family_f("soft")):
+        c = _rows(cond, np.array([i]))
+        storage = lambda m, ff, c=c: float(np.real(cf.complex_modulus(  # noqa: E731
+            params, eqx.tree_at(lambda x: x.modulus0, c, jnp.asarray([m])), ff))[0])
+        target = float(c.modulus0[0])
+        m0 = brentq(lambda m: storage(m, ds.conditions.f_ref[i]) - target, target, 2 * target, xtol=1e-12 * target)
+        want.append(storage(m0, f) / storage(m0, ds.conditions.f_ref[i]) - 1.0)
+    np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-13)  # achieved ~1e-12 relative; tol 1e-8
 
 
 def test_bad_reference_drive_is_named(extracted, tmp_path):

@@ -12,10 +12,12 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import closed_form as cf
 from ..chi_dynamics import ChiLaw, series_dV_rel
 from ..forward import Forward, make_forward
 from ..forward import auto_mask as auto_mask_of
@@ -63,22 +65,58 @@ def reference_forward(forward: Forward) -> Forward:
     return make_forward("nonlinear", forward.element, config=forward.config)
 
 
+#: Fixed-point iterations of reference_modulus0 (each multiplies the error by ~kappa r < 0.1).
+MODULUS0_ITERATIONS = 8
+
+
+def reference_modulus0(params: STZParams, cond, f_ref):
+    """cond (k rows) with modulus0 solved from rho v0^2 = Re mu*(f_ref; modulus0): the v0 of the data is the speed
+    measured in the reference state (metadata v0_state "reference"), whose storage modulus lies below the unrelaxed
+    modulus0 of the model by 1 / (1 + kappa r) (1 + tan^2 delta). Closed form at f_ref (a small drive; f_ref = 0:
+    f -> 0), fixed-point iteration; differentiable."""
+    target = cond.modulus0
+    f_ref = jnp.zeros_like(target) if f_ref is None else jnp.asarray(f_ref, dtype=float)
+
+    def storage_ratio(c):
+        return cf.modulus_ratio(params, c, f_ref) / (1.0 + cf.q_inverse(params, c, f_ref) ** 2)
+
+    m = target
+    for _ in range(MODULUS0_ITERATIONS):
+        m = target / storage_ratio(eqx.tree_at(lambda c: c.modulus0, cond, m))
+    return eqx.tree_at(lambda c: c.modulus0, cond, m)
+
+
+def data_conditions(data: CalibrationData, params: STZParams, log10_alpha):
+    """The batched Condition (k,) of the data at log10 alpha per pressure, by the data's v0 convention."""
+    cond = data.conditions(10.0 ** jnp.asarray(log10_alpha))
+    if data.convention("v0_state") == "reference":
+        cond = reference_modulus0(params, cond, data.soft_f_ref)
+    return cond
+
+
 def point_predictions(forward: Forward, params: STZParams, cond, f, group=None, qinv0=None,
-                      f_ref=None) -> PointPredictions:
+                      f_ref=None, storage: bool = False) -> PointPredictions:
     """PointPredictions of `forward` at the points (group: the condition row of each point, None: cond
     broadcasts against f); qinv0: optional (k,) baseline Q0^-1 per condition row (qinv_baseline), added to
     the STZ Q^-1; f_ref: optional (k,) drive of each condition's softening reference (0: f -> 0), the softening then
-    mu(f)/mu(f_ref) - 1 (qinv0 and f_ref need group)."""
+    mu(f)/mu(f_ref) - 1; storage: the softening of the storage modulus Re mu* (what a resonance frequency measures),
+    not of Eq. 8's 1/Re(1/mu*), i.e. (1 + s)/(1 + s_ref) (1 + q_ref^2)/(1 + q^2) - 1 with q the STZ Q^-1 (qinv0,
+    f_ref and storage need group)."""
     obs = forward(params, cond, jnp.asarray(f), group=group)
     ok = obs.ok
     softening = obs.softening
-    if f_ref is not None:
-        f_ref = jnp.asarray(f_ref, dtype=float)
+    if f_ref is not None or storage:
+        g = jnp.asarray(group)
+        f_ref = jnp.zeros(jnp.shape(cond.p)) if f_ref is None else jnp.asarray(f_ref, dtype=float)
         has_ref = f_ref > 0
         ref = reference_forward(forward)(params, cond, jnp.where(has_ref, f_ref, 1e-8))
-        s_ref = jnp.where(has_ref, ref.softening, 0.0)[jnp.asarray(group)]
-        ok = ok & (ref.ok | ~has_ref)[jnp.asarray(group)]
+        s_ref = jnp.where(has_ref, ref.softening, 0.0)[g]
+        ok = ok & (ref.ok | ~has_ref)[g]
         softening = (softening - s_ref) / (1.0 + s_ref)  # (1 + s) / (1 + s_ref) - 1 without the cancellation
+        if storage:
+            q_ref = jnp.where(has_ref, ref.q_inverse, cf.q_inverse(params, cond, 0.0))[g]
+            b = (q_ref - obs.q_inverse) * (q_ref + obs.q_inverse) / (1.0 + obs.q_inverse**2)
+            softening = softening + b + softening * b
     qinv = obs.q_inverse if qinv0 is None else obs.q_inverse + jnp.asarray(qinv0)[jnp.asarray(group)]
     return PointPredictions(jnp.where(ok, softening, 0.0), jnp.where(ok, obs.compaction, 0.0),
                             jnp.where(ok, qinv, 0.0), ok)
@@ -129,4 +167,5 @@ def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure, tol=
 
 
 __all__ = ["AUTO_TOL_FRACTION", "PointPredictions", "auto_mask", "auto_tolerances", "point_predictions",
-           "qinv_baseline", "reference_forward", "series_predictions", "stz_params_from"]
+           "data_conditions", "qinv_baseline", "reference_forward", "reference_modulus0", "series_predictions",
+           "stz_params_from"]

@@ -83,7 +83,7 @@ import numpyro.distributions as dist
 
 from ..chi_dynamics import ChiLaw
 from ..params import STZParams
-from .adapter import point_predictions, qinv_baseline, series_predictions, stz_params_from
+from .adapter import data_conditions, point_predictions, qinv_baseline, series_predictions, stz_params_from
 from .points import CalibrationData
 from .priors import Priors
 
@@ -162,10 +162,10 @@ def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
     data, priors = spec.data, spec.priors
     params = global_parameters(priors)
     log10_alpha = alpha_per_pressure(priors, data, spec.alpha_law)
-    cond = data.conditions(10.0 ** log10_alpha)
+    cond = data_conditions(data, params, log10_alpha)
     qinv0 = qinv_baseline(data, qinv_baselines(priors, data)) if data.n_diss else None
     pred = point_predictions(spec.forward, params, cond, data.f, group=data.cond_idx, qinv0=qinv0,
-                             f_ref=data.soft_f_ref)
+                             f_ref=data.soft_f_ref, storage=data.convention("softening_observable") == "storage")
     ok = pred.ok
     if data.n_series:
         series, ok_series = series_predictions(params, cond, chi_law(priors), data)

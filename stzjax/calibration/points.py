@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..chi_dynamics import SeriesPlan, series_plan, stack_plans
+from ..data.read import METADATA_CHOICES
 
 #: The point families, in the order their points are concatenated (short names: the model's site suffixes).
 POINT_FAMILIES = ("soft", "comp", "diss")
@@ -102,6 +103,11 @@ class CalibrationData:
         """(k,) the drive of each condition's softening reference (0: f -> 0), or None when every one is f -> 0."""
         f_ref = np.asarray(getattr(self.dataset.conditions, "f_ref", np.zeros(len(self.cond_p))), float)
         return f_ref if np.any(f_ref > 0) else None
+
+    def convention(self, key: str) -> str:
+        """What the data measure (stzjax.data.read.METADATA_CHOICES): the dataset metadata's value, else the default."""
+        meta = getattr(self.dataset, "metadata", None) or {}
+        return meta.get(key, METADATA_CHOICES[key][0])
 
     @property
     def diss_rows(self) -> np.ndarray:

@@ -13,7 +13,7 @@ import numpyro
 from ..choices import check_choice
 from ..forward import Forward, make_forward
 from ..chi_dynamics import ChiLaw
-from .adapter import point_predictions, qinv_baseline, series_predictions, stz_params_from
+from .adapter import data_conditions, point_predictions, qinv_baseline, series_predictions, stz_params_from
 from .model import stz_model
 from .points import CalibrationData
 from .priors import ALPHA_LAWS, Priors
@@ -113,19 +113,21 @@ def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward 
 
     forward defaults to spec.forward; an 'auto' forward's mask must then match the points."""
     params = stz_params_from(values)
-    cond = spec.data.conditions(10.0 ** jnp.asarray(values["log10_alpha"]))
+    cond = data_conditions(spec.data, params, values["log10_alpha"])
     qinv0 = qinv_baseline(spec.data, values["log10_Qinv0"]) if "log10_Qinv0" in values else None
     return point_predictions(forward or spec.forward, params, cond, f, group=np.asarray(cond_idx), qinv0=qinv0,
-                             f_ref=spec.data.soft_f_ref)
+                             f_ref=spec.data.soft_f_ref,
+                             storage=spec.data.convention("softening_observable") == "storage")
 
 
 def predict_series(spec: ModelSpec, values: dict, data: CalibrationData | None = None):
     """(dV_rel, ok) at the compaction time-series rows of `data` (default spec.data; e.g. a dense time grid from
     CalibrationData.with_series) for one parameter set (values must hold log10_tau_chi)."""
     data = spec.data if data is None else data
-    cond = data.conditions(10.0 ** jnp.asarray(values["log10_alpha"]))
+    params = stz_params_from(values)
+    cond = data_conditions(data, params, values["log10_alpha"])
     law = ChiLaw(log10_tau_chi=values["log10_tau_chi"])
-    return series_predictions(stz_params_from(values), cond, law, data)
+    return series_predictions(params, cond, law, data)
 
 
 __all__ = ["ModelSpec", "latent_sites", "model_trace", "parameter_sites", "predict_points", "predict_series"]

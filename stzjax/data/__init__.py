@@ -2,7 +2,7 @@
 
 A dataset is a folder holding four files (full description with units in data/README.md):
 
-    conditions.csv   wave, p_MPa, v0_m_per_s[, f_drive_Hz]        one row per (wave, pressure)
+    conditions.csv   wave, p_MPa, v0_m_per_s[, f_drive_Hz, f_hat_ref] one row per (wave, pressure)
     softening.csv    wave, p_MPa, f_hat, dmod_rel[, sigma]        required
     compaction.csv   wave, p_MPa, f_hat, dV_rel[, sigma]          optional
     compaction_time.csv  wave, p_MPa, t_s, f_hat, dV_rel[, sigma] optional: dV/V under a drive history

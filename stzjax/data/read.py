@@ -43,6 +43,7 @@ __all__ = [
     "DISSIPATION_FILE",
     "FAMILIES",
     "METADATA_FILE",
+    "METADATA_CHOICES",
     "METADATA_KEYS",
     "SERIES_COLUMNS",
     "SERIES_FILE",
@@ -81,6 +82,11 @@ FAMILIES = {"softening": (SOFTENING_FILE, "dmod_rel"), "compaction": (COMPACTION
 CURVE_OPTIONAL = ("sigma",)
 
 METADATA_KEYS = ("L_mm", "rho_kg_per_m3", "grain_diameter_mm", "provenance", "synthetic", "generator")
+#: Optional metadata keys that say what the data measure, with their allowed values (first: the default).
+#: softening_observable: "wave_speed" (Eq. 8's modulus, from travelling-wave speeds) or "storage" (Re mu*, from
+#: resonance frequencies); v0_state: "unrelaxed" (rho v0^2 is the model's modulus0) or "reference" (v0 is the speed
+#: measured in the reference state, f_hat_ref or f -> 0, whose storage modulus is below modulus0).
+METADATA_CHOICES = {"softening_observable": ("wave_speed", "storage"), "v0_state": ("unrelaxed", "reference")}
 
 #: Relative tolerance within which two p_MPa values (parsed from text) name the same pressure.
 PRESSURE_RTOL = 1e-9
@@ -429,6 +435,9 @@ def check_metadata(meta: Any, file: str) -> None:
         problems.add(file, "provenance", None, "must be a non-empty string saying where the data come from")
     if "synthetic" in meta and not isinstance(meta["synthetic"], bool):
         problems.add(file, "synthetic", None, f"must be true or false, got {meta['synthetic']!r}")
+    for key, choices in METADATA_CHOICES.items():
+        if key in meta and meta[key] not in choices:
+            problems.add(file, key, None, f"must be one of {', '.join(map(repr, choices))}, got {meta[key]!r}")
     if "generator" in meta and not (meta["generator"] is None or isinstance(meta["generator"], dict)):
         problems.add(file, "generator", None, "must be an object with the generator settings, or "
                      f"null for measured data; got {meta['generator']!r}")
