@@ -246,9 +246,29 @@ def identifiability_block(results: Path) -> str:
                                  f"{run(diss)}.", "", _source(name, d)])
 
 
+def sweep_workflow_block(results: Path) -> str:
+    """The sweep-to-parameters workflow on the shipped synthetic sweeps (benchmarks/sweep_workflow.py, not part of
+    `stzjax bench`); a folder without its results renders a note instead."""
+    name = "sweep_workflow.json"
+    if not (results / name).is_file():
+        return f"_No sweep-workflow results in {results.name}/ (benchmarks/sweep_workflow.py writes them)._"
+    d = _load(results, name)
+    rows = ["| parameter | truth | posterior median | 94 % HDI | covers the truth |", "|---|---|---|---|---|"]
+    for r in d["parameters"]:
+        rows.append(f"| {r['parameter']} | {r['truth']:.5g} | {r['median']:.5g} | [{r['hdi_low']:.5g}, "
+                    f"{r['hdi_high']:.5g}] | {'yes' if r['covers'] else '**no**'} |")
+    st, dg = d["settings"], d["diagnostics"]
+    return "\n".join(rows + ["", f"{d['n_covered']} of {d['n_parameters']} 94 % HDIs cover the generating value. "
+                                 f"{d['sweeps']['n_sweeps']} sweeps ({d['sweeps']['rows']} rows) extracted in "
+                                 f"{d['extract_s']:.1f} s; closed form, free alpha law, NUTS {st['num_chains']} x "
+                                 f"({st['num_warmup']} + {st['num_samples']}): {dg['divergences']} divergences, R-hat "
+                                 f"max {dg['max_rhat']:.3f}, ESS bulk min {dg['min_ess_bulk']:.0f}. Does the model fit? "
+                                 f"{d['fit_verdict'].split(':')[0]}.", "", _source(name, d)])
+
+
 BLOCKS = {"speed": speed_block, "calibration": calibration_block, "main-job": main_job_block,
           "work-precision": work_precision_block, "chi-dynamics": chi_dynamics_block, "sbc": sbc_block,
-          "identifiability": identifiability_block}
+          "identifiability": identifiability_block, "sweep-workflow": sweep_workflow_block}
 
 
 def render(results: Path) -> dict[str, str]:

@@ -64,8 +64,11 @@ def main(argv=None) -> int:
         ds_dir, cal_dir = Path(tmp) / "dataset", Path(tmp) / "calibration"
         extract_dataset(sw, ds_dir, figures=True)
         t_extract = time.perf_counter() - t0
+        pg = g["params"]
+        truth = {"chi0": pg["chi0"], "chi1_S": pg["chi1_S"], "chi1_P": pg["chi1_P"], "log10_p0": pg["log10_p0"],
+                 "log10_epsM": float(np.log10(pg["epsM"])), "log10_alpha": np.log10(g["alpha_per_s"])}
         res = run_calibration(ds_dir, model="closed", alpha_law="free", out_dir=cal_dir, progress=False,
-                              verbose=False, **st)
+                              verbose=False, truth=truth, **st)
         figs = out / "sweep_workflow"
         figs.mkdir(parents=True, exist_ok=True)
         shutil.copy(ds_dir / "figures" / f"sweep_{SHOWN_SWEEP:03d}.png", figs / "1_sweep.png")

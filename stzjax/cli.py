@@ -87,7 +87,7 @@ def cmd_predict(args) -> int:
     bounds = {k: np.asarray(v) for k, v in fidelity.error_bounds(params, cond, jnp.asarray(f)).items()}
     valid, why = prediction_validity(fwd, obs, bounds, tol, mask)
     failed = np.asarray(obs.result) != 0
-    columns = ("chi", "x_hat", "modulus_ratio", "softening", "m_hat", "compaction")
+    columns = ("chi", "x_hat", "modulus_ratio", "softening", "m_hat", "compaction", "q_inverse")
     table = {c: np.asarray(getattr(obs, c)).tolist() for c in columns}
     finite_or_none = lambda a: [float(x) if np.isfinite(x) else None for x in np.asarray(a).tolist()]  # noqa: E731
     if args.json:
