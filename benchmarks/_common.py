@@ -401,3 +401,33 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+# ============================================================================ calibration studies
+#: NUTS and MAP settings of the calibration studies (identifiability.py, sweep_workflow.py) per mode: full is the
+#: shipped default sampler; tiny a smoke run of every code path.
+CALIBRATION_SETTINGS = {
+    "full": dict(num_warmup=1000, num_samples=1000, num_chains=4, n_restarts=16),
+    "quick": dict(num_warmup=300, num_samples=300, num_chains=2, n_restarts=16),
+    "tiny": dict(num_warmup=20, num_samples=20, num_chains=1, n_restarts=2, n_curve_draws=20),
+}
+
+
+def calibration_study_parser(doc: str) -> argparse.ArgumentParser:
+    """The command line of a calibration study: --quick | --tiny and --out."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="NUTS 2 x (300 + 300)")
+    g.add_argument("--tiny", action="store_true", help="NUTS 1 x (20 + 20), 2 MAP restarts (a smoke run)")
+    ap.add_argument("--out", default=None, help="results folder (default benchmarks/results; --tiny: a new temporary "
+                    "folder, so that a smoke run's numbers never land among the committed results)")
+    return ap
+
+
+def calibration_study_mode(a) -> tuple[str, Path]:
+    """(mode, results folder) of parsed calibration_study_parser arguments."""
+    import tempfile
+
+    mode = "tiny" if a.tiny else "quick" if a.quick else "full"
+    out = Path(a.out) if a.out else (Path(tempfile.mkdtemp(prefix="stzjax-bench-tiny-")) if a.tiny else RESULTS)
+    return mode, out

@@ -18,10 +18,8 @@ sampler's diagnostics and wall time. Writes identifiability.json and identifiabi
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -29,16 +27,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 
-from _common import machine  # noqa: E402
+from _common import CALIBRATION_SETTINGS, calibration_study_mode, calibration_study_parser, machine  # noqa: E402
 
 #: The pressures the README calls "bounded below only" from the softening alone (alpha/w ~ 5 and 3.4).
 FOCUS_MPA = (0.071, 0.141)
-
-
-def settings(mode: str) -> dict:
-    return {"full": dict(num_warmup=1000, num_samples=1000, num_chains=4, n_restarts=16),
-            "quick": dict(num_warmup=300, num_samples=300, num_chains=2, n_restarts=16),
-            "tiny": dict(num_warmup=20, num_samples=20, num_chains=1, n_restarts=2)}[mode]
 
 
 def datasets():
@@ -114,21 +106,14 @@ def plot(doc: dict, path: Path) -> Path:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    g = ap.add_mutually_exclusive_group()
-    g.add_argument("--quick", action="store_true", help="NUTS 2 x (300 + 300)")
-    g.add_argument("--tiny", action="store_true", help="NUTS 1 x (20 + 20), 2 MAP restarts (a smoke run)")
-    ap.add_argument("--out", default=None, help="results folder (default benchmarks/results; --tiny: a new temporary "
-                    "folder)")
+    ap = calibration_study_parser(__doc__)
     ap.add_argument("--seed", type=int, default=0, help="NUTS seed")
     a = ap.parse_args(argv)
-    mode = "tiny" if a.tiny else "quick" if a.quick else "full"
-    out = Path(a.out) if a.out else (Path(tempfile.mkdtemp(prefix="stzjax-bench-tiny-")) if a.tiny
-                                     else Path(__file__).resolve().parent / "results")
+    mode, out = calibration_study_mode(a)
     from stzjax.calibration import run_calibration
     from stzjax.calibration.nuts import request_host_devices
 
-    st = settings(mode)
+    st = CALIBRATION_SETTINGS[mode]
     request_host_devices(st["num_chains"])
     base, with_diss, truth, qinv0 = datasets()
     t0 = time.perf_counter()

@@ -13,7 +13,6 @@ one sweep with its fits, the extracted dissipation with the posterior bands, alp
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
@@ -25,29 +24,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 
-from _common import machine  # noqa: E402
+from _common import CALIBRATION_SETTINGS, calibration_study_mode, calibration_study_parser, machine  # noqa: E402
 
 #: The sweep shown in the README: S waves at 0.071 MPa, the highest drive (the broadest peak).
 SHOWN_SWEEP = 8
 
 
-def settings(mode: str) -> dict:
-    return {"full": dict(num_warmup=1000, num_samples=1000, num_chains=4, n_restarts=16),
-            "quick": dict(num_warmup=300, num_samples=300, num_chains=2, n_restarts=16),
-            "tiny": dict(num_warmup=20, num_samples=20, num_chains=1, n_restarts=2, n_curve_draws=20)}[mode]
-
-
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    g = ap.add_mutually_exclusive_group()
-    g.add_argument("--quick", action="store_true", help="NUTS 2 x (300 + 300)")
-    g.add_argument("--tiny", action="store_true", help="NUTS 1 x (20 + 20), 2 MAP restarts (a smoke run)")
-    ap.add_argument("--out", default=None, help="results folder (default benchmarks/results; --tiny: a new temporary "
-                    "folder)")
+    ap = calibration_study_parser(__doc__)
     a = ap.parse_args(argv)
-    mode = "tiny" if a.tiny else "quick" if a.quick else "full"
-    out = Path(a.out) if a.out else (Path(tempfile.mkdtemp(prefix="stzjax-bench-tiny-")) if a.tiny
-                                     else Path(__file__).resolve().parent / "results")
+    mode, out = calibration_study_mode(a)
     import stzjax  # noqa: F401  (float64)
     from stzjax.calibration import run_calibration
     from stzjax.calibration.diagnostics import hdi
@@ -55,7 +41,7 @@ def main(argv=None) -> int:
     from stzjax.data import load_sweeps, sweeps_path
     from stzjax.extract import extract_dataset
 
-    st = settings(mode)
+    st = CALIBRATION_SETTINGS[mode]
     request_host_devices(st["num_chains"])
     sw = load_sweeps(sweeps_path())
     g = sw.metadata["generator"]
