@@ -21,14 +21,14 @@ run: $(STAMP)
 # Two workers (the 2-core target machine). --dist loadgroup: a file whose tests share module-scoped fixtures
 # (the calibrations) is marked xdist_group and runs whole on one worker, so they are computed once; the other
 # tests (the notebooks among them) are spread one by one. JOBS=0 runs in one process.
-# The end-to-end runs (notebooks, inference/ and benchmarks/ scripts in tiny mode, the installed CLI) are
-# `make examples`: CI runs both.
+# The end-to-end runs (notebooks, inference/ and benchmarks/ scripts in tiny mode, the installed CLI) and the two
+# longest calibrations (marker long) are `make examples`: CI runs both.
 JOBS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup -m "not examples"
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup -m "not examples and not long"
 
 examples: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup -m examples
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup -m "examples or long"
 
 # Every study the README quotes, into benchmarks/results/, then the README's tables re-rendered (~30 min).
 bench: $(STAMP)

@@ -66,7 +66,7 @@ def test_single_pressure(synthetic):
     assert np.isfinite(m.log_density) and np.shape(m.values["log10_alpha"]) == (1,)
 
 
-def _grad_check(spec, seed, n_draws=2, rel=1e-5):
+def _grad_check(spec, seed, n_draws=2, rel=1e-6):
     from numpyro.infer import Predictive
     from numpyro.infer.util import potential_energy, unconstrain_fn
 
@@ -90,7 +90,10 @@ def _grad_check(spec, seed, n_draws=2, rel=1e-5):
                 shp = np.shape(u[k])
                 fd = (float(pe({**u, k: jnp.asarray(up.reshape(shp))})) - float(pe({**u, k: jnp.asarray(dn.reshape(shp))}))) / (2 * h)
                 an = float(np.atleast_1d(np.asarray(gu[k]))[j])
-                # central difference: truncation O(h^2) plus round-off ~ eps |U| / h
+                # central difference: truncation O(h^2) plus round-off ~ eps |U| / h. Achieved: every difference
+                # is within the round-off term alone (worst 0.39 of it, ~20 eps |U| / h, nonlinear with U ~ 3e9;
+                # 0.14 closed), so its factor 50 stays (round-off varies with the CPU); with rel 1e-6 (was 1e-5,
+                # 1e-4 for the ode element) the worst is 0.021 of tol (closed), 0.005 (table), 0.004 (ode)
                 tol = rel * max(1.0, abs(fd)) + 50 * np.finfo(float).eps * abs(e0) / h
                 assert abs(an - fd) <= tol, (k, j, an, fd, tol)
 
@@ -106,7 +109,7 @@ def test_grad_nonlinear_matches_finite_differences(element):
     small = generate_synthetic(TRUTH_PARAMS, pressures_Pa=[0.141e6, 0.566e6], alpha_of_p=truth_alpha,
                                f_soft=[1e-6, 1e-5, 5e-5], f_comp=[1e-6, 1e-5], comp_pressures_Pa=[0.141e6], seed=5)
     spec = build_spec(small, "nonlinear", alpha_law="free", element=element)
-    _grad_check(spec, seed=2, n_draws=1, rel=1e-4 if element == "ode" else 1e-5)
+    _grad_check(spec, seed=2, n_draws=1)
 
 
 def recovery_truth(pressures, p_ref) -> dict:
@@ -230,17 +233,20 @@ def test_auto_mask_nontrivial_and_forward_matches_parts(auto_spec):
     assert 0 < mask.sum() < 0.5 * n, (int(mask.sum()), n)
     ref = spec.auto_reference
     assert ref is not None and np.shape(ref["log10_alpha"]) == (d.n_pressures,)
-    soft, comp, ok = (np.asarray(x) for x in predict_points(spec, ref, d.cond_idx, d.f))
-    s_cf, c_cf, _ = (np.asarray(x) for x in predict_points(spec, ref, d.cond_idx, d.f, forward=make_forward("closed")))
+    soft, comp, _, ok = (np.asarray(x) for x in predict_points(spec, ref, d.cond_idx, d.f))
+    s_cf, c_cf, _, _ = (np.asarray(x) for x in predict_points(spec, ref, d.cond_idx, d.f,
+                                                              forward=make_forward("closed")))
     idx = np.nonzero(mask)[0]
-    s_nl, c_nl, ok_nl = (np.asarray(x) for x in predict_points(spec, ref, d.cond_idx[idx], d.f[idx],
-                                                               forward=make_forward("nonlinear")))
+    s_nl, c_nl, _, ok_nl = (np.asarray(x) for x in predict_points(spec, ref, d.cond_idx[idx], d.f[idx],
+                                                                  forward=make_forward("nonlinear")))
     assert ok.all() and ok_nl.all()
     closed = ~mask
     np.testing.assert_array_equal(soft[closed], s_cf[closed])
     np.testing.assert_array_equal(comp[closed], c_cf[closed])
-    np.testing.assert_allclose(soft[idx], s_nl, rtol=1e-9, atol=1e-14)
-    np.testing.assert_allclose(comp[idx], c_nl, rtol=1e-9, atol=1e-14)
+    # achieved 0 (measured with the library's PointPredictions fields; the same table evaluation, grouped or not);
+    # rtol 1e-13 (floor; was 1e-9), atol 1e-18 (was 1e-14, which alone was 2e-8 of the smallest compaction, 4.7e-7)
+    np.testing.assert_allclose(soft[idx], s_nl, rtol=1e-13, atol=1e-18)
+    np.testing.assert_allclose(comp[idx], c_nl, rtol=1e-13, atol=1e-18)
     # The masked points really use the element (which differs from the closed form there).
     fam = np.where(idx < d.n_soft, s_nl, c_nl)
     fam_cf = np.where(idx < d.n_soft, s_cf[idx], c_cf[idx])
@@ -270,6 +276,7 @@ def test_closed_data_closed_verdict_passes_and_is_preferred(recovery, nonlinear_
     results = {"closed": res_cf, "nonlinear": nonlinear_on_closed_data}
     res = ComparisonResult(compare_table(results), results)
     assert res.preferred == "closed", res.table
+    # statistical (LOO on short seeded chains; a CPU's floating-point order moves the draws): achieved 3.1 dse
     assert res.margin_dse > 2.0, res.table
 
 
@@ -290,6 +297,7 @@ def test_small_drives_neither_model_preferred():
     results = {m: run_calibration(ds, model=m, **dict(SHORT, num_warmup=150, num_samples=150))
                for m in ("closed", "nonlinear")}
     res = ComparisonResult(compare_table(results), results)
+    # statistical (LOO on short seeded chains): achieved |margin| 1.87 dse, close to the 2 dse it must stay within
     assert abs(res.margin_dse) <= 2.0, res.table
     assert "do not distinguish" in res.verdict()
     assert all(r.fit.ok for r in results.values())
@@ -301,4 +309,4 @@ def test_shipped_data_closed_verdict_passes():
 
     res = run_calibration(load_dataset(reconstructed_path()), model="closed", **SHORT)
     assert res.fit.ok, res.fit.verdict()
-    assert res.fit.overall["p_value"] > 0.01
+    assert res.fit.overall["p_value"] > 0.01  # statistical: achieved p = 0.29

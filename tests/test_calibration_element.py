@@ -45,13 +45,16 @@ def nonlinear_recovery(tmp_path_factory):
     return res, truth, path
 
 
+@pytest.mark.long  # ~110 s of NUTS on the table: `make examples` (CI), not `make test`
 def test_nonlinear_recovery_covers_every_parameter(nonlinear_recovery):
     res, truth, _ = nonlinear_recovery
     verdicts = assert_recovers_every_parameter(res, truth)
     assert sum(not v.startswith("bounded below only") for v in verdicts.values()) >= 3, verdicts
     assert res.diagnostics.n_divergent == 0 and res.diagnostics.max_rhat <= 1.01
     assert res.diagnostics.n_solver_failures == 0
-    # The table agrees with direct solves at the posterior median far inside the noise.
+    # The table agrees with direct solves at the posterior median far inside the noise. The bound 0.01 sd is the
+    # claim "far inside the noise" (the table's own accuracy is its promise, checked in test_element_table), not
+    # tightened: achieved 3.5e-4 sd (softening), 8.5e-5 sd (compaction)
     assert res.element_check["n_direct_failed"] == 0
     assert res.element_check["max_softening_in_sd"] < 0.01
     assert res.element_check["max_compaction_in_sd"] < 0.01
@@ -64,6 +67,7 @@ def test_closed_form_fits_element_data_worse(nonlinear_recovery):
 
     res, _, path = nonlinear_recovery
     closed = fit_map(build_spec(path, "closed", alpha_law="power"), n_restarts=8)
+    # a separation, not a tolerance: achieved 2718 nats
     assert res.map.log_density - closed.log_density > 50.0, (res.map.log_density, closed.log_density)
 
 
@@ -104,6 +108,8 @@ def test_compare_prefers_nonlinear_on_element_data(nonlinear_recovery, closed_on
 
     results = {"closed": closed_on_element_data, "nonlinear": nonlinear_recovery[0]}
     res = ComparisonResult(compare_table(results), results)
+    # statistical (LOO on seeded chains; a CPU's floating-point order moves the draws): achieved 4.57 dse, close to
+    # the threshold 4
     assert res.preferred == "nonlinear" and res.margin_dse > 4.0, res.table
     assert "the data prefer nonlinear over closed" in res.verdict()
     files = write_comparison(res, tmp_path)

@@ -43,6 +43,7 @@ def test_perfect_fit_passes_and_p_values_are_not_extreme():
     assert judge(curves, overall_p=0.4) == []
     p = np.array([c["p_value"] for c in curves])
     # A correct model's posterior predictive p-values spread over (0, 1) (conservative, centred near 0.5).
+    # Statistical (numpy's seeded generator; 20 curves): achieved median 0.35, min 0.009 (18x above PPC_ALPHA / 20)
     assert 0.2 < np.median(p) < 0.8 and p.min() > PPC_ALPHA / 20
 
 
@@ -73,8 +74,10 @@ def test_predict_validity_flags_at_known_x_hat(capsys):
     # (closed form not trusted, and its m_hat = 1.87 > 1 is impossible).
     code, doc, err = _predict(capsys, "--f", "1e-6", "1e-4")
     assert code == 0
-    np.testing.assert_allclose(doc["x_hat"], [0.02527, 1.9552], rtol=1e-3)
+    # the literals' rounding bounds the agreement (0.5e-5 / 0.02527 = 2e-4): achieved 1.2e-4; tol 5e-4 (was 1e-3)
+    np.testing.assert_allclose(doc["x_hat"], [0.02527, 1.9552], rtol=5e-4)
     assert doc["valid"] == [True, False]
+    # a magnitude: the bound at f = 1e-6 is 3.2e-6
     assert doc["fidelity_bound"]["softening"][0] < 1e-4 and doc["fidelity_bound"]["softening"][1] is None
     assert "outside its validity at f=0.0001" in err and "m_hat = 1.87 > 1" in err
     # The element (table) is valid at both; auto keeps the closed form at f = 1e-6 only.

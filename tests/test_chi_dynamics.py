@@ -42,18 +42,22 @@ def test_stationary_value_is_closed_form_chi():
     tau = float(cd.relaxation_time(PARAMS, COND, law, f))
     hist = cd.averaged_history(PARAMS, COND, cd.staircase([f], 1.0), np.array([0.0, 60.0 * tau]), law)
     cd.check_history(hist)
-    # chi relaxes from chi0 over e^-60 of the way: what is left is the solver's tolerance (measured 1e-15 rel.)
+    # chi relaxes from chi0 over e^-60 of the way: what is left is the solver's tolerance (achieved 2.3e-13 rel.; tol 1e-11, 40x: the relaxed
+    # state after e^-60 is the adaptive solver's rtol-level residual, which other CPUs may round differently)
     assert float(hist.chi[-1]) == pytest.approx(float(cf.chi(PARAMS, COND, f)), rel=1e-11)
-    # measured 1e-13 (dV/V is a difference of O(1e-6) numbers: cf.compaction's own rounding)
+    # achieved 6.4e-12 (dV/V is a difference of O(1e-6) numbers and follows chi's residual); tol 1e-9
     assert float(hist.dV_rel[-1]) == pytest.approx(float(cf.compaction(PARAMS, COND, f)), rel=1e-9)
+    # achieved (they follow chi's residual, 2.3e-13 relative): modulus ratio 2.1e-13, softening 3.4e-12 (a small
+    # difference, ~0.06), m_hat 2.3e-13; tols 1e-12 (5x), 2e-11 (6x; was 1e-9), 1e-12 (4x; was 1e-11)
     assert float(hist.modulus_ratio[-1]) == pytest.approx(float(cf.modulus_ratio(PARAMS, COND, f)), rel=1e-12)
-    assert float(hist.softening[-1]) == pytest.approx(float(cf.softening(PARAMS, COND, f)), rel=1e-9)
-    assert float(hist.m_hat[-1]) == pytest.approx(float(cf.m_hat_linear(PARAMS, COND, f)), rel=1e-11)
+    assert float(hist.softening[-1]) == pytest.approx(float(cf.softening(PARAMS, COND, f)), rel=2e-11)
+    assert float(hist.m_hat[-1]) == pytest.approx(float(cf.m_hat_linear(PARAMS, COND, f)), rel=1e-12)
     # the start is the pack at rest (chi0), already driven (m_hat at f): the jump of dV/V at a step is m_hat's alone
     chi0 = cf.chi(PARAMS, COND, 0.0)
     assert float(hist.chi[0]) == float(chi0)
     jump = cd.volume_change(PARAMS, COND, chi0, cd.m_hat_at(PARAMS, COND, chi0, f))
-    assert float(hist.dV_rel[0]) == pytest.approx(float(jump), rel=1e-12) and float(jump) < 0
+    # achieved 6.8e-16 (closed form at the start, no solve); tol 1e-13 (floor; was 1e-12)
+    assert float(hist.dV_rel[0]) == pytest.approx(float(jump), rel=1e-13) and float(jump) < 0
 
 
 def test_plastic_power_is_the_elements_energy_loss():
@@ -118,7 +122,8 @@ def test_drive_off_holds_chi_and_recovery_is_optional():
     # (measured 1 ulp, 1.9e-16 relative; the drive's own rate would move it by 1e-2 per tau_chi)
     np.testing.assert_allclose(after, after[0], rtol=1e-15, atol=0)
     assert np.all(np.asarray(hist.f_hat[2:]) == 0.0) and np.all(np.asarray(hist.m_hat[2:]) == 0.0)
-    # the pack stays compacted and soft after the drive (no recovery term in the paper's law)
+    # the pack stays compacted and soft after the drive (no recovery term in the paper's law): magnitudes, not
+    # errors; achieved dV/V <= -5.8e-5 and softening <= -0.059, far beyond the thresholds
     assert np.all(np.asarray(hist.dV_rel[2:]) < -1e-6) and np.all(np.asarray(hist.softening[2:]) < -1e-3)
     # optional recovery: chi - chi0 decays as exp(-r (t - t_off)) once the drive is off
     r = 0.05
@@ -144,7 +149,8 @@ def test_a_short_step_of_drive_is_not_stepped_over():
     moved = float(alone.chi[-1]) - chi0
     assert moved > 1e-3  # the pulse moves chi by 5e-3 (measured)
     assert float(hist.chi[1]) == chi0
-    # measured 1e-15: the pulse integrated as if alone (same solver, same tolerances)
+    # achieved 7.3e-12 absolute: the pulse integrated as if alone (same solver, tolerances, another step sequence);
+    # tol 1e-10 (14x)
     assert float(hist.chi[2]) == pytest.approx(float(alone.chi[-1]), abs=1e-10)
     assert float(hist.chi[3]) == float(hist.chi[2])
 
@@ -179,6 +185,7 @@ def test_synthetic_series_is_seeded_and_exact_without_noise():
     np.testing.assert_array_equal(a["dV_rel"], b["dV_rel"])
     assert not np.array_equal(a["dV_rel"], c["dV_rel"])
     z = (a["dV_rel"] - clean["dV_rel"]) / 1e-7
+    # statistical (seeded draws; the band is what any seed passes for this many points): achieved sd 1.09
     assert 0.5 < np.std(z) < 1.5 and z.size == t.size
 
 

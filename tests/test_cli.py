@@ -23,17 +23,24 @@ def test_predict_json_equals_closed_form(capsys):
     params = STZParams(chi0=0.07)
     cond = reconstructed_condition("P", 0.566e6)
     f = np.array([1e-6, 3e-5])
-    np.testing.assert_allclose(doc["softening"], cf.softening(params, cond, f), rtol=1e-14)
-    np.testing.assert_allclose(doc["compaction"], cf.compaction(params, cond, f), rtol=1e-14)
-    np.testing.assert_allclose(doc["m_hat"], cf.m_hat_linear(params, cond, f), rtol=1e-14)
+    # JSON round-trips floats exactly; the CLI's evaluation differs from this one by XLA's operation order: achieved
+    # 2.7e-15 (softening), 4.2e-15 (compaction), 2.0e-16 (m_hat). tol 1e-13, the floor for closed-form quantities
+    # (was 1e-14: 2.4x on the compaction)
+    np.testing.assert_allclose(doc["softening"], cf.softening(params, cond, f), rtol=1e-13)
+    np.testing.assert_allclose(doc["compaction"], cf.compaction(params, cond, f), rtol=1e-13)
+    np.testing.assert_allclose(doc["m_hat"], cf.m_hat_linear(params, cond, f), rtol=1e-13)
     assert doc["params"]["chi0"] == 0.07 and doc["condition"]["wave"] == "P"
-    assert doc["condition"]["omega_rad_per_s"] == pytest.approx(np.pi * doc["condition"]["v0_m_per_s"] / 0.0185)
+    # achieved 0 (the same IEEE product); rel 1e-15 (~4 ulp; was pytest's default 1e-6)
+    assert doc["condition"]["omega_rad_per_s"] == pytest.approx(np.pi * doc["condition"]["v0_m_per_s"] / 0.0185,
+                                                                rel=1e-15)
 
 
 def test_predict_table_lists_every_f(capsys):
     code, out, _ = run_cli(capsys, "predict", "--wave", "S", "--p-MPa", "0.141", "--f", "1e-6", "1e-5", "1e-4")
     assert code == 0
     rows = [ln for ln in out.splitlines() if ln and not ln.startswith("#") and "f_hat" not in ln]
+    # the table prints f with 5 digits (rel <= 5e-5 rounding; pytest's default 1e-6 passes only values it prints
+    # exactly, as 1e-4): achieved 0
     assert len(rows) == 3 and float(rows[2].split()[0]) == pytest.approx(1e-4)
 
 
@@ -119,7 +126,10 @@ def test_predict_nonlinear_ode_tends_to_closed_form_and_departs_at_large_drive(c
     from stzjax import fidelity
 
     bound = float(fidelity.error_bounds(STZParams(), cond, 1e-7)["softening"])
+    # bound from theory (fidelity's O(kappa x_hat^2) bound, 2.9e-8 = 2e-4 of the softening here); achieved 1.9e-8
+    # (0.64 of it)
     assert abs(nl["softening"][0] - float(closed[0])) <= bound < 1e-3 * abs(float(closed[0]))
+    # a magnitude (the element departs from the closed form): achieved 0.091
     assert abs(nl["softening"][1] - float(closed[1])) > 0.01
     assert nl["m_hat"][1] < 1.0 < float(cf.m_hat_linear(STZParams(), cond, 1e-4))
     assert nl["result"] == [0, 0]
@@ -128,6 +138,8 @@ def test_predict_nonlinear_ode_tends_to_closed_form_and_departs_at_large_drive(c
                            "--model", "nonlinear", "--element", "table", "--json")
     tab = json.loads(out)
     assert code == 0 and tab["result"] == [0, 0]
+    # the tolerance is 2x the table's promise (5e-5), not this table's values, so that a rebuilt table within its
+    # promise passes: achieved 1.7e-7 (softening) and 7.8e-8 (m_hat)
     np.testing.assert_allclose(tab["softening"], nl["softening"], rtol=1e-4)
     np.testing.assert_allclose(tab["m_hat"], nl["m_hat"], rtol=1e-4)
 

@@ -56,6 +56,7 @@ def test_exact_solution_matches_diffrax_integration_of_the_same_law(log10_tau):
     # measured <= 2.2e-11 in chi (the reference's tolerance; chi ~ 0.07); dV/V to 1.4e-8 of its span
     np.testing.assert_allclose(np.asarray(chi), np.asarray(ref.chi), rtol=0, atol=2e-10)
     span = float(np.ptp(np.asarray(ref.dV_rel)))
+    # a magnitude (the comparison below must be meaningful): achieved span 2.7e-4, and 1.15e-6 at log10_tau = 5
     assert span > 1e-6  # the slowest rate moves chi little: the span is then mostly the m_hat jumps
     assert float(np.max(np.abs(np.asarray(dv) - np.asarray(ref.dV_rel)))) < 2e-7 * span
     # drive off holds chi (P = 0, no recovery): equal to the last bit over that level
@@ -79,7 +80,7 @@ def test_iteration_flag_is_honest_and_the_quadrature_is_converged():
     inside = np.abs(np.asarray(D)) <= cd.DELTA_MAX
     assert ok_ref[inside].all()
     chi_err = np.abs(got - ref) * a**2  # d chi = chi^2 d delta
-    # measured max 4e-17 where converged; the share converged inside DELTA_MAX: 0.999
+    # achieved max 1.5e-14 where converged (tol 1e-12); the share converged inside DELTA_MAX: 0.998 (tol 0.99)
     assert chi_err[ok & inside].max() < 1e-12
     assert ok[inside].mean() > 0.99
     assert not ok[~inside].any()
@@ -201,13 +202,17 @@ def calibrated(staircase_data, tmp_path_factory):
     return run_calibration(staircase_data, cfg, out_dir=out), out
 
 
+@pytest.mark.long  # ~60 s of NUTS: `make examples` (CI), not `make test`
 @pytest.mark.xdist_group("test_compaction_time")  # the module-scoped calibration is computed on one worker
 def test_calibration_recovers_the_rate_and_reports_the_series(calibrated):
     res, out = calibrated
     s = res.nuts.samples["log10_tau_chi"].reshape(-1)
     lo, hi = np.quantile(s, [0.03, 0.97])
+    # statistical (seeds fixed, but a CPU's floating-point order moves the draws): achieved interval (2.2992, 2.3034)
+    # around 2.3, posterior sd 0.0011
     assert lo < TRUTH_LOG10_TAU < hi, (lo, hi)
-    # the prior (Normal(3, 1.5)) is ~100x wider than the posterior: the series identifies the rate
+    # the prior (Normal(3, 1.5)) is ~1000x wider than the posterior: the series identifies the rate. The threshold
+    # says "identified", not a tolerance (achieved sd 0.0011, 45x below it)
     assert s.std() < 0.05
     assert res.diagnostics.ok, res.diagnostics.failures
     assert res.fit.ok, res.fit.verdict()
@@ -218,8 +223,11 @@ def test_calibration_recovers_the_rate_and_reports_the_series(calibrated):
     assert "log10_tau_chi" in res.summary.index
     assert (out / "compaction_time.png").stat().st_size > 20_000
     assert "compaction time-series rows" in (out / "report.md").read_text()
-    # the series' last row (1e3 s into the top level, ~30 relaxation times) is the steady compaction of the closed
-    # form at the same parameters (two code paths: relaxed_chi against closed_form.compaction at chi_ss)
+    # the series' last row (1e3 s into the top level, ~140 relaxation times of 7.3 s at the truth) is the steady
+    # compaction of the closed form at the same parameters (two code paths: relaxed_chi against closed_form.compaction
+    # at chi_ss). Achieved 0; the bound is relaxed_chi's root error (<= 1.5e-14 in chi, measured in
+    # test_iteration_flag_is_honest_and_the_quadrature_is_converged) times d ln|dV/V| / d chi ~ 1 / chi^2 ~ 200:
+    # 3e-12; tol 1e-11 (3x that bound; was 1e-6)
     med = {k: np.median(np.asarray(v).reshape((-1,) + np.shape(v)[2:]), 0) for k, v in res.nuts.samples.items()
            if k in sampled_names(res.spec)}
     assert json.loads((out / "checks.json").read_text())["ok"]
@@ -228,4 +236,4 @@ def test_calibration_recovers_the_rate_and_reports_the_series(calibrated):
     cond = res.spec.data.conditions(10.0 ** jnp.asarray(med["log10_alpha"]))
     c = jax.tree.map(lambda x: x[int(res.spec.data.series_rows[0])], cond)
     steady = float(cf.compaction(stz_params_from(med), c, res.spec.data.series_f[-1]))
-    assert float(mu[-1]) == pytest.approx(steady, rel=1e-6)
+    assert float(mu[-1]) == pytest.approx(steady, rel=1e-11)

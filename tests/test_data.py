@@ -122,6 +122,8 @@ def test_omega_fundamental_or_f_drive(good):
     ds = load_dataset(good)
     c = ds.conditions
     L = 18.5e-3
+    # achieved 0 (below: 0 likewise): the same IEEE products and quotients, exact on any CPU; 1e-15 (~4 ulp) allows
+    # another operation order
     assert c.omega[0] == pytest.approx(np.pi * 151.6 / L, rel=1e-15)
     assert c.omega[1] == pytest.approx(np.pi * 180.0 / L, rel=1e-15)
     assert c.omega[2] == pytest.approx(2 * np.pi * 2000.0, rel=1e-15)  # the P row with f_drive_Hz
@@ -132,6 +134,7 @@ def test_f_drive_column_may_be_absent(tmp_path):
     t = copy.deepcopy(TABLES)
     t["conditions.csv"] = [r[:3] for r in t["conditions.csv"]]
     ds = load_dataset(write_folder(tmp_path / "d", t))
+    # achieved 0 (IEEE arithmetic); ~4 ulp
     np.testing.assert_allclose(ds.conditions.omega, np.pi * ds.conditions.v0 / 0.0185, rtol=1e-15)
 
 
@@ -398,20 +401,23 @@ def test_shipped_dataset_says_what_it_is():
     assert g["model"] == "closed form" and g["seed"] == 20221001
     assert g["params"] == {k: float(v) for k, v in dataclasses.asdict(STZParams()).items()}
     assert len(ds.conditions) == 12 and len(ds.softening) == 6 * 2 * 13 and len(ds.compaction) == 20
+    # achieved 0 (the same product); 1e-15 ~4 ulp
     np.testing.assert_allclose(ds.pressures, np.array(RECON_PRESSURES_MPA) * 1e6, rtol=1e-15)
     assert set(ds.compaction.p) == {141000.0} and set(ds.compaction.wave) == {"S", "P"}
     np.testing.assert_array_equal(np.unique(ds.softening.sigma), [0.002])
     np.testing.assert_array_equal(np.unique(ds.compaction.sigma), [2e-6])
     f = np.unique(ds.softening.f_hat)
     assert len(f) == 13 and f[0] == 1e-6 and f[-1] == 1e-4
-    np.testing.assert_allclose(np.diff(np.log(f)), np.log(100) / 12, rtol=1e-9)
+    # achieved 8.1e-15 (the stored f are geomspace to the last bit); tol 1e-13 (12x; was 1e-9)
+    np.testing.assert_allclose(np.diff(np.log(f)), np.log(100) / 12, rtol=1e-13)
     fc = np.unique(ds.compaction.f_hat)
     assert len(fc) == 10 and fc[0] == 1e-6 and fc[-1] == 3e-5
 
 
 def _same_data(a: Dataset, b: Dataset, rtol=1e-12):
     """Equal except the model values, which agree to rtol of each family's scale: the last bit of
-    exp/tanh may differ between jax versions and CPUs."""
+    exp/tanh may differ between jax versions and CPUs. Achieved 0 on one machine (the same computation); rtol is
+    the allowance for another jax version or CPU, not tightened (~1e4 ulp of the scale)."""
     assert a.conditions == b.conditions
     np.testing.assert_array_equal(a.pressures, b.pressures)
     for fam in ("softening", "compaction"):
@@ -444,7 +450,8 @@ def test_noise_free_curves_are_the_closed_form():
                 continue
             cond = reconstructed_condition(str(ds.conditions.wave[i]), float(ds.conditions.p[i]))
             expect = np.asarray(fn(params, cond, jnp.asarray(c.f_hat[m])))
-            np.testing.assert_allclose(c.value[m], expect, rtol=1e-12, atol=1e-18)
+            # achieved 7.8e-15 (the generator evaluates the same closed form, batched); tol 1e-13 (13x; was 1e-12)
+            np.testing.assert_allclose(c.value[m], expect, rtol=1e-13, atol=1e-18)
 
 
 def test_generate_synthetic_other_parameters_and_alpha_values(tmp_path):
@@ -458,8 +465,9 @@ def test_generate_synthetic_other_parameters_and_alpha_values(tmp_path):
     cond = ds.make_conditions(np.array([8e4, 3e4]))
     assert ds.metadata["generator"]["alpha_per_s"] == [8e4, 3e4]
     pts = jax.tree_util.tree_map(lambda x: x[ds.softening.cond_idx], cond)
+    # achieved 0 (the same evaluation); tol 1e-13 (floor; was 1e-12)
     np.testing.assert_allclose(ds.softening.value,
-                               closed_form.softening(params, pts, ds.softening.f_hat), rtol=1e-12)
+                               closed_form.softening(params, pts, ds.softening.f_hat), rtol=1e-13)
     write_dataset(tmp_path / "syn", ds)
     back = load_dataset(tmp_path / "syn")
     assert back == ds
@@ -485,7 +493,7 @@ def test_make_conditions_alpha_per_row(good):
     np.testing.assert_array_equal(cond.is_p, [0, 0, 1, 1])
     np.testing.assert_array_equal(cond.p, ds.conditions.p)
     np.testing.assert_array_equal(cond.omega, ds.conditions.omega)
-    np.testing.assert_allclose(cond.v0, ds.conditions.v0, rtol=1e-15)
+    np.testing.assert_allclose(cond.v0, ds.conditions.v0, rtol=1e-15)  # achieved 0 (IEEE arithmetic); ~4 ulp
     assert cond.alpha.shape == cond.rho.shape == cond.L.shape == (4,)
     np.testing.assert_array_equal(ds.make_conditions(2e4).alpha, np.full(4, 2e4))
     with pytest.raises(ValueError, match=r"expected \(2,\)"):
@@ -505,8 +513,10 @@ def test_make_conditions_under_jit_and_grad():
 
     eager = predict(alpha0)
     jitted = jax.jit(predict)(jnp.asarray(alpha0))
+    # achieved 4.5e-15 (XLA's fusion reorders operations); tol 1e-13 (22x; the floor)
     np.testing.assert_allclose(jitted, eager, rtol=1e-13)
-    # The shipped values are this prediction plus noise of sd 0.002.
+    # The shipped values are this prediction plus noise of sd 0.002. Statistical (the shipped, seeded noise; the band
+    # is what any seed passes for 156 points): achieved mean -0.03, sd 1.04
     resid = (s.value - np.asarray(eager)) / 0.002
     assert abs(resid.mean()) < 0.5 and 0.7 < resid.std() < 1.3
     g = jax.grad(lambda a: jnp.sum(predict(a) ** 2))(jnp.asarray(alpha0))

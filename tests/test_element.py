@@ -106,26 +106,30 @@ def nonlinear_results():
 def test_linear_stress_driven_reproduces_closed_form():
     ss = SS[("linear", "stress", "shooting")](LIN_COND, LIN_F)
     check_result(ss)
-    assert np.all(rel(ss.modulus_ratio, cf.modulus_ratio(P, LIN_COND, LIN_F)) < 1e-8)
+    # achieved (solve at rtol 1e-10): modulus ratio, in-phase compliance, storage 2.6e-13; m_hat 1.3e-11; loss 9.1e-12.
+    # tols 2e-12 (8x), 1e-10 (8x), 5e-11 (5x); were 1e-8
+    assert np.all(rel(ss.modulus_ratio, cf.modulus_ratio(P, LIN_COND, LIN_F)) < 2e-12)
     # in-phase compliance: 1 / (modulus0 modulus_ratio) = modulus0 Re(1/mu*)
     J = 1.0 / cf.complex_modulus(P, LIN_COND, LIN_F)
-    assert np.all(rel(1.0 / ss.modulus_ratio, LIN_COND.modulus0 * jnp.real(J)) < 1e-8)
-    assert np.all(rel(ss.m_hat, cf.m_hat_linear(P, LIN_COND, LIN_F)) < 1e-8)
+    assert np.all(rel(1.0 / ss.modulus_ratio, LIN_COND.modulus0 * jnp.real(J)) < 2e-12)
+    assert np.all(rel(ss.m_hat, cf.m_hat_linear(P, LIN_COND, LIN_F)) < 1e-10)
     st, lo = cf.storage_loss(P, LIN_COND, LIN_F)
-    assert np.all(rel(ss.storage, st / LIN_COND.modulus0) < 1e-8)
-    assert np.all(rel(ss.loss, lo / LIN_COND.modulus0) < 1e-8)
+    assert np.all(rel(ss.storage, st / LIN_COND.modulus0) < 2e-12)
+    assert np.all(rel(ss.loss, lo / LIN_COND.modulus0) < 5e-11)
 
 
 def test_linear_strain_driven_reproduces_re_and_im_of_mu():
     ss = SS[("linear", "strain", "shooting")](LIN_COND, LIN_F)
     check_result(ss)
     mu = cf.complex_modulus(P, LIN_COND, LIN_F) / LIN_COND.modulus0
-    assert np.all(rel(ss.storage, jnp.real(mu)) < 1e-8)
-    assert np.all(rel(ss.loss, -jnp.imag(mu)) < 1e-8)
-    assert np.all(rel(ss.modulus_ratio, cf.modulus_ratio(P, LIN_COND, LIN_F)) < 1e-8)
-    assert np.all(rel(ss.tan_delta, -jnp.imag(mu) / jnp.real(mu)) < 1e-8)
+    # achieved: storage, modulus ratio 3.3e-13; loss, tan_delta, dissipation 6.4e-12. tols 2e-12 (6x), 5e-11 (8x);
+    # were 1e-8
+    assert np.all(rel(ss.storage, jnp.real(mu)) < 2e-12)
+    assert np.all(rel(ss.loss, -jnp.imag(mu)) < 5e-11)
+    assert np.all(rel(ss.modulus_ratio, cf.modulus_ratio(P, LIN_COND, LIN_F)) < 2e-12)
+    assert np.all(rel(ss.tan_delta, -jnp.imag(mu) / jnp.real(mu)) < 5e-11)
     # dissipation = pi gamma_hat^2 mu''
-    assert np.all(rel(ss.dissipation, math.pi * LIN_F**2 * LIN_COND.modulus0 * -jnp.imag(mu)) < 1e-8)
+    assert np.all(rel(ss.dissipation, math.pi * LIN_F**2 * LIN_COND.modulus0 * -jnp.imag(mu)) < 5e-11)
 
 
 def test_nonlinear_tends_to_linear_as_f_to_zero():
@@ -137,8 +141,10 @@ def test_nonlinear_tends_to_linear_as_f_to_zero():
         check_result(nl), check_result(lin)
         d_soft = np.abs((nl.modulus_ratio - lin.modulus_ratio) / (1.0 - lin.modulus_ratio))
         d_m = rel(nl.m_hat, lin.m_hat)
-        # the nonlinear correction is O(x_hat^2): falls ~100x per decade of f
-        assert np.all(d_soft[2::3] < 1e-6) and np.all(d_m[2::3] < 1e-6), (d_soft, d_m)
+        # the nonlinear correction is O(x_hat^2): falls ~100x per decade of f. It is the physics, not an error: at
+        # f = 1e-8 achieved d_soft <= 2.8e-8, d_m <= 1.0e-8 (both drives); tols 1e-7 (3.6x), 5e-8 (4.9x); were 1e-6.
+        # Per decade achieved 98.6 .. 100.0 (theory 100); the bound 30 per decade is theory with a 3x allowance
+        assert np.all(d_soft[2::3] < 1e-7) and np.all(d_m[2::3] < 5e-8), (d_soft, d_m)
         for i in (0, 3):
             assert d_soft[i + 2] < d_soft[i + 1] / 30 < d_soft[i] / 900, d_soft
             assert d_m[i + 2] < d_m[i + 1] / 30 < d_m[i] / 900, d_m
@@ -157,14 +163,18 @@ def test_m_bounded_and_loops_close():
         t, s, gamma, m, code = LOOPS[drive](cond, fs)
         assert np.all(np.asarray(code) == Result.OK)
         assert np.all(np.isfinite(m)) and np.all(np.abs(m) <= 1.0)
-        # one steady period: the loop closes and is antisymmetric about its centre
-        assert np.allclose(s[:, 0], s[:, -1], rtol=0, atol=1e-8 * np.abs(s).max())
-        assert np.allclose(gamma[:, 0], gamma[:, -1], rtol=0, atol=1e-7 * np.abs(gamma).max())
-        assert np.allclose(gamma[:, 128], -gamma[:, 0], rtol=0, atol=1e-7 * np.abs(gamma).max())
-        # loop area (trapezoid of oint s dgamma) matches the first-harmonic dissipation
+        # one steady period: the loop closes and is antisymmetric about its centre. Achieved, of the amplitude:
+        # closure of s 2.4e-16 (stress) / 2.3e-14 (strain), of gamma 2.8e-13 / 2.4e-16, antisymmetry 5.5e-11 / 1.2e-16;
+        # tols 2e-13 (9x), 2e-12 (7x), 5e-10 (9x); were 1e-8, 1e-7, 1e-7
+        assert np.allclose(s[:, 0], s[:, -1], rtol=0, atol=2e-13 * np.abs(s).max())
+        assert np.allclose(gamma[:, 0], gamma[:, -1], rtol=0, atol=2e-12 * np.abs(gamma).max())
+        assert np.allclose(gamma[:, 128], -gamma[:, 0], rtol=0, atol=5e-10 * np.abs(gamma).max())
+        # loop area (trapezoid of oint s dgamma) matches the first-harmonic dissipation. The trapezoid's bias on a first
+        # harmonic is h^2 / 6 = 1.004e-4 at h = 2 pi / 256 (theory); achieved 1.004e-4 at every point; tol 5e-4 (5x;
+        # was 2e-3)
         ss = SS[("nonlinear", drive, "shooting")](cond, fs)
         area = np.sum(0.5 * (s[:, 1:] + s[:, :-1]) * np.diff(gamma, axis=1), axis=1)
-        assert np.all(rel(area, ss.dissipation) < 2e-3)
+        assert np.all(rel(area, ss.dissipation) < 5e-4)
 
 
 def test_dissipation_nonnegative(nonlinear_results):
@@ -252,13 +262,17 @@ def test_scipy_radau_agrees(nonlinear_results, radau):
 
 # ----------------------------------------------------------------------------- steady state vs transient
 def test_shooting_agrees_with_long_transient(nonlinear_results):
+    # achieved, stress: <= 4.3e-12 (m_hat; modulus ratio 1.1e-13); tol 2e-11 (5x; was 1e-8). Strain: <= 6.7e-9 (loss
+    # and dissipation; modulus ratio 2.8e-10): the transient's slow mode not yet decayed after its 400 / 800 periods,
+    # a deterministic residual (not rounding); tol 1e-8 kept (1.5x: more periods would make the test slower)
+    tol = {"stress": 2e-11, "strain": 1e-8}
     for drive in ("stress", "strain"):
         a, b = nonlinear_results[(drive, "shooting")], nonlinear_results[(drive, "transient")]
         for name in ("modulus_ratio", "storage", "loss", "m_hat", "dissipation"):
             err = rel(getattr(a, name), getattr(b, name))
             if drive == "strain":  # see STRAIN_TOO_SLOW; point 3's m_hat is at 1.4e-8 after 400 periods
                 err = np.delete(err, [STRAIN_TOO_SLOW, 3] if name == "m_hat" else [STRAIN_TOO_SLOW])
-            assert np.all(err < 1e-8), (drive, name, err)
+            assert np.all(err < tol[drive]), (drive, name, err)
         assert np.all(np.asarray(a.n_rhs) < np.asarray(b.n_rhs))
 
 
@@ -305,6 +319,9 @@ def test_gradients_match_central_differences(method):
         # of step h carries ~2e-12 |value| / h (matters only where the derivative is tiny vs the value,
         # e.g. m_hat ~ 0.99 saturated at the strongest point).
         floor = 2e-12 * value[:, o] / float(FD_STEP[i])
+        # achieved: at most 0.27 of the tolerance (3.7x): the compaction in chi0 (2.6e-6 relative, the central
+        # difference's O(h^2) truncation, ~h^2 (2 / chi^2)^2 / 6 = 4e-6 in theory) and the transient's m_hat and
+        # compaction in log_alpha (where the floor carries it). Theory-bound; not tightened
         ok = np.abs(g - d) <= 1e-5 * np.abs(d) + floor
         assert np.all(ok), (method, ("ratio", "m_hat", "compaction")[o], THETA_NAMES[i], g, d)
 
@@ -381,6 +398,7 @@ def test_batch_sorted_by_stiffness_matches_single_solves():
     for i, (c, fi) in enumerate(zip(conds, fs)):
         one = steady_state(P, c, fi)
         assert int(one.result) == 0 and int(batch.result[i]) == 0
-        # the same solver and tolerances: agreement is to the last Newton correction (~1e-14 achieved)
+        # the same solver and tolerances: agreement is to the last Newton correction (achieved 0.39 of this
+        # tolerance at the worst point; 2.6x margin)
         for k in ("modulus_ratio", "loss", "m_hat"):
             assert float(getattr(batch, k)[i]) == pytest.approx(float(getattr(one, k)), rel=1e-12, abs=1e-15), (i, k)

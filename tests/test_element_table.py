@@ -34,6 +34,8 @@ L_TOL = 5e-5
 def test_table_info_records_its_accuracy():
     info = et.table_info()
     assert tuple(info["degrees"]) == tuple(np.asarray(et.default_table().coeffs).shape[1:])
+    # the promise (L_TOL) is the tolerance, not the shipped table's values: stored max_abs_error 1.9e-5 (L_m; 2.6x
+    # inside), last_decade_change 7.2e-5 (L_s; 7x inside 10 L_TOL)
     assert max(info["max_abs_error"].values()) <= L_TOL, info["max_abs_error"]
     assert max(info["last_decade_change"].values()) <= 10 * L_TOL, info["last_decade_change"]
 
@@ -53,15 +55,18 @@ def test_deviation_form_equals_standard_element():
         jp = 1.0 + kf * a**2 / (a**2 + w**2) * np.exp(L[0])
         jpp = kf * a * w / (a**2 + w**2) * np.exp(L[1])
         m_lin = float(cf.m_hat_linear(PARAMS, cond, f))
-        np.testing.assert_allclose(1.0 / jp, float(ss.modulus_ratio), rtol=1e-8)
-        np.testing.assert_allclose(jpp / jp, float(ss.tan_delta), rtol=1e-7)
-        np.testing.assert_allclose(m_lin / np.sqrt(1 + m_lin**2) * np.exp(L[2]), float(ss.m_hat), rtol=1e-7)
+        # achieved (two solves at rtol 1e-10): modulus ratio 1.3e-13, tan_delta 5.0e-12, m_hat 2.6e-12; tols 1e-12
+        # (8x), 5e-11 (10x), 2e-11 (8x); were 1e-8, 1e-7, 1e-7
+        np.testing.assert_allclose(1.0 / jp, float(ss.modulus_ratio), rtol=1e-12)
+        np.testing.assert_allclose(jpp / jp, float(ss.tan_delta), rtol=5e-11)
+        np.testing.assert_allclose(m_lin / np.sqrt(1 + m_lin**2) * np.exp(L[2]), float(ss.m_hat), rtol=2e-11)
 
 
 def test_table_matches_direct_solves_at_random_points():
     pts = et.random_points(24, seed=2026)
     ref = et.solve_points(*pts)
     got = np.stack([np.asarray(v) for v in et.logratios(et.default_table(), *(jnp.asarray(p) for p in pts))[:3]], 1)
+    # the table's promise is the tolerance: achieved 3.2e-6 / 6.7e-6 / 4.2e-6 (L_c, L_s, L_m; 7.5x inside L_TOL)
     assert np.max(np.abs(got - ref)) <= L_TOL, np.max(np.abs(got - ref), axis=0)
 
 
@@ -74,7 +79,9 @@ def test_physical_observables_match_element_solves(wave):
     tab = forward.observables(PARAMS, cond, f, model="nonlinear", element="table")
     ode = forward.observables(PARAMS, cond, f, model="nonlinear", element="ode")
     assert np.all(np.asarray(tab.result) == 0) and np.all(np.asarray(ode.result) == 0)
-    # 5e-5 in L is 5e-5 relative in kappa r e^L; the direct solves are at rtol 1e-10
+    # 5e-5 in L is 5e-5 relative in kappa r e^L; the direct solves are at rtol 1e-10. The tolerances follow the
+    # table's promise, not this table's values (a rebuilt table within its promise must pass): achieved 0.0085,
+    # 0.0046, 0.0015 of them (softening 8.5e-7 relative, m_hat 4.6e-7, compaction 4.6e-7)
     np.testing.assert_allclose(np.asarray(tab.softening), np.asarray(ode.softening), rtol=1e-4, atol=1e-7)
     np.testing.assert_allclose(np.asarray(tab.m_hat), np.asarray(ode.m_hat), rtol=1e-4)
     np.testing.assert_allclose(np.asarray(tab.compaction), np.asarray(ode.compaction), rtol=3e-4, atol=1e-10)
@@ -84,7 +91,8 @@ def test_limits_small_drive():
     cond = reconstructed_condition("S", 0.283e6)
     tab0 = forward.observables(PARAMS, cond, jnp.asarray(0.0), model="nonlinear", element="table")
     assert float(tab0.softening) == 0.0
-    np.testing.assert_allclose(float(tab0.modulus_ratio), float(cf.modulus_ratio(PARAMS, cond, 0.0)), rtol=1e-14)
+    # achieved 1.1e-16 (1 ulp); tol 1e-13 (the floor for closed-form quantities; was 1e-14)
+    np.testing.assert_allclose(float(tab0.modulus_ratio), float(cf.modulus_ratio(PARAMS, cond, 0.0)), rtol=1e-13)
     # x_hat ~ 1e-3: the element is linear; the table must give the closed form to O(x_hat)
     f = jnp.asarray(1e-8)
     tab = forward.observables(PARAMS, cond, f, model="nonlinear", element="table")
@@ -139,7 +147,10 @@ def test_gradients_match_finite_differences():
         h = 1e-6 * float(theta[i])
         e = jnp.zeros(3).at[i].set(h)
         fd = (float(soft(theta + e)) - float(soft(theta - e))) / (2 * h)
-        np.testing.assert_allclose(g[i], fd, rtol=1e-6, atol=1e-12 / h)
+        # the differences are at the central difference's round-off, 0.3 .. 1 eps |soft| / h (soft ~ 2; it varies
+        # with the CPU): achieved 0.07 of this tolerance (14x; 3e-4 of the old rtol 1e-6, atol 1e-12 / h). atol is
+        # ~10 eps |soft| / h
+        np.testing.assert_allclose(g[i], fd, rtol=2e-9, atol=5e-15 / h)
 
 
 def test_grouped_evaluation_equals_per_point():
@@ -151,4 +162,5 @@ def test_grouped_evaluation_equals_per_point():
     a = et.steady_state(PARAMS, cond, f, group=group)
     b = et.steady_state(PARAMS, pts, f)
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        # achieved 0 (the same evaluation); tol 1e-13 (floor)
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-13, atol=1e-16)

@@ -40,6 +40,8 @@ def test_bounds_hold_where_finite(random_points):
     assert ok.all(), "nonlinear reference failed at a random point"
     finite = np.isfinite(bounds["softening"])
     assert finite.sum() >= N // 3, "too few points inside x_hat <= 1 to test the bound"
+    # bounds from theory (the rule's O(x_hat^2) bounds with their safety factor), not tolerances: achieved worst
+    # error / bound 0.78 (softening), 0.79 (m_hat), 0.79 (compaction)
     for name in ("softening", "m_hat", "compaction"):
         assert np.all(err[name][finite] <= bounds[name][finite]), name
 
@@ -50,6 +52,8 @@ def test_choose_model_meets_tolerance(random_points, tol):
     use_nl = np.asarray(jax.vmap(lambda c, fi: fidelity.needs_nonlinear(PARAMS, c, fi, tol), (0, 0))(cond, f))
     closed = ~use_nl
     assert 0 < closed.sum() < N, "the rule should keep the closed form at some points and not at others"
+    # the rule's promise is the tolerance: achieved worst error / tol 0.43 and 0.36 (softening at 2e-3 and 1e-5), 0.04
+    # and 0.002 (compaction at 2e-6 and 1e-9)
     for name in ("softening", "compaction"):
         assert np.all(err[name][closed] <= tol[name]), name
     # The nonlinear element is its own reference: its error is 0 <= tol where it is chosen.

@@ -60,6 +60,9 @@ def test_parallel_and_vectorized_chains_sample_the_same_posterior():
     assert runs["parallel"].chain_method == "parallel" and runs["vectorized"].chain_method == "vectorized"
     for r in runs.values():
         assert r.n_divergent == 0
+    # Statistical (seeds fixed, but the two chain methods and a CPU's floating-point order move the draws, so the
+    # bands are Monte Carlo ones, not tightened): achieved worst mean difference 1.03 combined MCSE (chi0; bound 4),
+    # worst sd difference 7.2 % (log10_p0; bound 15 %)
     for k in GLOBAL_SITES:
         a, b = (runs[method].samples[k] for method in ("parallel", "vectorized"))
         mcse = [np.std(x) / np.sqrt(float(effective_sample_size(x))) for x in (a, b)]

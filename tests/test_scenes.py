@@ -26,10 +26,12 @@ def test_softening_scene_curves_match_data_within_noise(dataset):
     grid_col = np.searchsorted(scene.f_grid, soft.f_hat)
     model = scene.closed[soft.cond_idx, grid_col]
     z = (soft.value - model) / soft.sigma
-    # The shipped points are the same model plus N(0, sigma): chi^2 / n must be ~1.
+    # The shipped points are the same model plus N(0, sigma): chi^2 / n must be ~1. Statistical (the shipped, seeded
+    # noise; the band is what any seed passes for 156 points): achieved 1.08
     assert 0.7 < np.mean(z**2) < 1.4
-    # The scene uses the reconstruction's alpha(p) at each condition's pressure.
-    np.testing.assert_allclose(scene.alpha, reconstructed_alpha(dataset.conditions.p), rtol=1e-12)
+    # The scene uses the reconstruction's alpha(p) at each condition's pressure. Achieved 0 (the same function);
+    # tol 1e-13 (floor; was 1e-12)
+    np.testing.assert_allclose(scene.alpha, reconstructed_alpha(dataset.conditions.p), rtol=1e-13)
     # Where the rule keeps the closed form, the curve is the closed form; elsewhere the element's.
     keep = ~scene.nonlinear
     np.testing.assert_array_equal(scene.curves[keep], scene.closed[keep])
@@ -37,7 +39,9 @@ def test_softening_scene_curves_match_data_within_noise(dataset):
     k, j = np.argwhere(scene.nonlinear)[-1]
     cond = jax.tree_util.tree_map(lambda x: x[k], dataset.make_conditions(reconstructed_alpha(dataset.pressures)))
     ref = forward.element_observables(STZParams(), cond, jnp.asarray(scene.f_grid[j]))
-    assert scene.curves[k, j] == pytest.approx(float(ref.softening), rel=1e-9)
+    # achieved 0 (the same element solve); tol 1e-11 (was 1e-9): were the scene's solve batched differently, its steps
+    # could differ from a single solve's (up to 8e-12 relative in test_element's batch test)
+    assert scene.curves[k, j] == pytest.approx(float(ref.softening), rel=1e-11)
     fig = softening.plot(scene)
     assert len(fig.axes) == 2 and fig.axes[0].get_xscale() == "log"
 
@@ -49,4 +53,5 @@ def test_softening_scene_follows_given_parameters(dataset):
     conds = dataset.make_conditions(reconstructed_alpha(dataset.pressures))
     for k in range(len(dataset.conditions.p)):
         one = type(conds)(**{n: getattr(conds, n)[k] for n in ("is_p", "p", "modulus0", "omega", "alpha", "rho", "L")})
-        np.testing.assert_allclose(scene.closed[k], cf.softening(params, one, f), rtol=1e-12)
+        # achieved 7.4e-15 (batched vs single evaluation); tol 1e-13 (13x; was 1e-12)
+        np.testing.assert_allclose(scene.closed[k], cf.softening(params, one, f), rtol=1e-13)

@@ -120,8 +120,11 @@ def test_implicit_saved_outputs_meet_tolerance():
     us, _, ok = _saved(default_solver("stiff"), default_controller("stiff", rtol, 1e-2 * rtol), args, y0, 1.0, ts)
     assert bool(ok)
     err = float(jnp.max(jnp.abs(us - exact))) / scale
+    # the claim under test is the solver's promise (saved outputs within a small multiple of rtol), so the bound stays
+    # 10 rtol: achieved 2.6e-6 = 2.6 rtol (3.9x inside)
     assert err < 10 * rtol, err
-    # an unbounded step (plain PID) interpolates between long steps: its SaveAt error is not controlled
+    # an unbounded step (plain PID) interpolates between long steps: its SaveAt error is not controlled (achieved
+    # 5.5e-6, 2.1x the bounded one's; an inequality)
     us_free, _, ok = _saved(default_solver("stiff"), dfx.PIDController(rtol=rtol, atol=1e-2 * rtol), args, y0, 1.0, ts)
     assert bool(ok)
     assert float(jnp.max(jnp.abs(us_free - exact))) / scale > err
@@ -150,9 +153,12 @@ def test_implicit_euler_cannot_alias_the_forcing():
     keep = np.isfinite(ts)
     ts, us = ts[keep], us[keep]
     assert bool(ok)
+    # an inequality (1e-12: rounding of the step sum); achieved max step 0.0124
     assert np.diff(ts).max() <= 1.0 / 64 + 1e-12
     exact = np.asarray(_linear_exact(args, jnp.asarray(ts)))
-    # first order, bounded steps (dt <= 1/64): follows the forcing to ~6 % of the amplitude (no aliasing)
+    # first order, bounded steps (dt <= 1/64): follows the forcing to ~6 % of the amplitude (no aliasing). Achieved
+    # 0.064: implicit Euler's own first-order error at these steps (deterministic; an aliased solve is O(1) off),
+    # so the bound 0.1 (1.6x) separates the two and cannot be tightened meaningfully
     assert np.max(np.abs(us - exact)) < 0.1 * np.max(np.abs(exact))
 
 
@@ -218,12 +224,16 @@ def test_extreme_parameters_finite_values_and_gradients():
             # the f = 0 point is the linear limit: modulus ratio from the closed form at f -> 0
             k = names.index("f = 0")
             c0 = jax.tree.map(lambda x: x[k], stack([conds[i] for i in idx]))
-            assert rel(ss.modulus_ratio[k], cf.modulus_ratio(P, c0, 0.0)) < 1e-8
-            # chi -> 0: few STZs (exp(-1/chi) = 3e-15), almost no softening
+            # achieved 2.6e-14; tol 2e-13 (8x; was 1e-8)
+            assert rel(ss.modulus_ratio[k], cf.modulus_ratio(P, c0, 0.0)) < 2e-13
+            # chi -> 0: few STZs (exp(-1/chi) = 3e-15), almost no softening: 1 - modulus_ratio is the physics'
+            # 1.2e-10 here (a magnitude); bound 1e-9 (8x; was 1e-6)
             k = names.index("chi near 0: chi0 = 0.03 (prior low bound), chi1 = 0")
-            assert abs(float(ss.modulus_ratio[k]) - 1.0) < 1e-6
+            assert abs(float(ss.modulus_ratio[k]) - 1.0) < 1e-9
         else:
             # the default stiff choice meets the independent reference on the stiff regime
             k = names.index("stiff reference point (alpha/w = 300)")
-            assert rel(ss.modulus_ratio[k], REF_STIFF["modulus_ratio"]) < 1e-8
-            assert rel(ss.m_hat[k], REF_STIFF["m_hat"]) < 1e-8
+            # achieved 4.4e-16 (modulus ratio), 1.9e-13 (m_hat); tol 1e-12 (5x on m_hat; was 1e-8). The reference's
+            # own cross-checks agree to < 1e-11, so this is about as tight as it can stay meaningful
+            assert rel(ss.modulus_ratio[k], REF_STIFF["modulus_ratio"]) < 1e-12
+            assert rel(ss.m_hat[k], REF_STIFF["m_hat"]) < 1e-12

@@ -164,7 +164,9 @@ def collocation(a: float, x_hat: float, r0: float, M: int = M_REF) -> dict:
             assert q is not None, f"collocation Newton failed at a={a}, x_hat={x_hat}, r0={r}"
         q_new = q
     q = q_new
-    assert np.max(np.abs(D @ q - (B * q - cc * q * q + S))) <= 1e-9 * np.max(np.abs(S)) + 1e-300
+    # the collocation residual after the last Newton / chord step (<= 1e-14 relative): achieved 1.1e-12 of max|S|
+    # over every point and grid of these tests (the step times D's norm); tol 1e-11 (10x; was 1e-9)
+    assert np.max(np.abs(D @ q - (B * q - cc * q * q + S))) <= 1e-11 * np.max(np.abs(S)) + 1e-300
     d = q / ach  # tanh x - m
     m = th - d
     # projections: integrands have period 1/2, so int_0^1 = mean over the half-period grid
@@ -339,7 +341,7 @@ def rel(x, y):
 
 # ----------------------------------------------------------------------------- tests: the reference itself
 def test_points_are_placed(refs, table):
-    """Own coefficients = element.element_args (sanity, rtol 1e-12); own stiffness = element.stiffness_ratio
+    """Own coefficients = element.element_args (sanity, rtol 1e-13); own stiffness = element.stiffness_ratio
     and within a factor 2 of its target; every point inside the table's domain."""
     names = list(ALL_POINTS)
     batch = stacked(names)
@@ -347,14 +349,16 @@ def test_points_are_placed(refs, table):
     stiff = np.asarray(element.stiffness_ratio(*batch))
     for i, name in enumerate(names):
         co, target = refs[name]["co"], ALL_POINTS[name][1]
+        # achieved 2.2e-16 (coefficients, stiffness) and 1.1e-16 (table coordinates): rounding; tol 1e-13 (the floor
+        # for closed-form quantities; was 1e-12)
         for k in ("a", "x_hat", "K", "r0"):
-            assert rel(float(getattr(args, k)[i]), co[k]) < 1e-12, (name, k)
-        assert rel(stiff[i], co["stiffness"]) < 1e-12, name
+            assert rel(float(getattr(args, k)[i]), co[k]) < 1e-13, (name, k)
+        assert rel(stiff[i], co["stiffness"]) < 1e-13, name
         if target is not None:
             assert target / 2 <= stiff[i] <= 2 * target, (name, stiff[i], target)
         la, xh, r0 = table[name]["coords"]
-        assert rel(la, math.log10(co["alpha_over_w"])) < 1e-12 and rel(xh, co["x_hat"]) < 1e-12, name
-        assert rel(r0, co["r0"]) < 1e-12, name
+        assert rel(la, math.log10(co["alpha_over_w"])) < 1e-13 and rel(xh, co["x_hat"]) < 1e-13, name
+        assert rel(r0, co["r0"]) < 1e-13, name
         assert element_table.LOG10_AW[0] <= la <= element_table.LOG10_AW[1], name
         assert 0.0 < xh <= element_table.X_HAT_MAX and 0.0 <= r0 <= element_table.R0_MAX, name
 
