@@ -236,9 +236,24 @@ def cmd_calibrate(args) -> int:
     from .calibration import run_calibration
 
     cfg = calibration_config(args)
-    ds = _dataset_arg(args.dataset or cfg.dataset)
-    _check_calibration_args(cfg, ds)
     out = args.out or cfg.out_dir or "results/calibration"
+    if getattr(args, "sweeps", None):
+        if args.dataset:
+            raise SystemExit("error: give a DATASET or --sweeps SWEEPS, not both")
+        from .data import DataError
+        from .extract import extract_dataset
+
+        try:  # sweeps -> dataset (as `stzjax extract`), kept beside the report
+            extract_dataset(args.sweeps, Path(out) / "dataset")
+        except DataError as e:
+            raise SystemExit(f"error: {e}") from None
+        except ValueError as e:
+            raise SystemExit(f"error: {args.sweeps}: {e}") from None
+        print(f"extracted: {Path(out) / 'dataset'}")
+        ds = _dataset_arg(Path(out) / "dataset")
+    else:
+        ds = _dataset_arg(args.dataset or cfg.dataset)
+    _check_calibration_args(cfg, ds)
     res = run_calibration(ds, cfg, out_dir=out)
     print(f"report: {Path(out) / 'report.md'}")
     return _warn(res, args.strict)
@@ -342,6 +357,7 @@ def cmd_design(args) -> int:
         families = [f.strip() for f in args.families.split(",") if f.strip()]
         modes = [int(m) for m in args.modes.split(",")]
         f_hat = None if args.f_hat is None else [float(x) for x in args.f_hat.split(",")]
+        pressures = None if args.pressures_MPa is None else [float(x) * 1e6 for x in args.pressures_MPa.split(",")]
         noise = {k: float(v) for k, v in (kv.split("=", 1) for kv in args.noise)} if args.noise else None
         if any(m < 1 for m in modes):
             raise ValueError(f"--modes must be positive integers, got {args.modes}")
@@ -350,7 +366,7 @@ def cmd_design(args) -> int:
                 why = f_hat_problem(x)
                 if why:
                     raise ValueError(f"--f-hat: {why}")
-        candidates = candidate_grid(spec, families, modes, f_hat)
+        candidates = candidate_grid(spec, families, modes, f_hat, pressures)
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
     if args.posterior:
@@ -377,7 +393,8 @@ def cmd_design(args) -> int:
     print(f"target {', '.join(res.target)} ({source}); sd now {res.rows[0]['target_sd_now']:.4g}. Best of "
           f"{len(res.rows)} candidates:")
     for r in res.rows[: args.top]:
-        print(f"  {r['family']:>11s} {r['wave']} {r['p_MPa']:.4g} MPa mode {r['mode']} f_hat {r['f_hat']:.3g}: "
+        print(f"  {r['family']:>11s} {r['wave']} {r['p_MPa']:.4g} MPa{' (new)' if r['new_pressure'] else ''} mode "
+              f"{r['mode']} f_hat {r['f_hat']:.3g}: "
               f"{r['gain_nats']:.3f} nats, sd after {r['target_sd_after']:.4g}")
     print(f"wrote {out / 'design.csv'} and {out / 'design.png'}")
     return 0
@@ -495,6 +512,9 @@ def build_parser() -> argparse.ArgumentParser:
                 c.add_argument("--out", default="results/compare", help="output folder (default results/compare)")
             else:
                 c.add_argument("--out", default=None, help="report folder (default results/calibration)")
+                c.add_argument("--sweeps", default=None, metavar="SWEEPS",
+                               help="raw resonance sweeps instead of a DATASET: extract them (as `stzjax extract`) "
+                                    "into OUT/dataset, then calibrate that")
             c.add_argument("--warmup", dest="num_warmup", type=int, default=None, help="NUTS warmup (default 1000)")
             c.add_argument("--samples", dest="num_samples", type=int, default=None,
                            help="NUTS draws per chain (default 1000)")
@@ -518,6 +538,9 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--modes", default="1", help="mode numbers of the drive frequency (default 1: the conditions' own)")
     de.add_argument("--f-hat", dest="f_hat", default=None, help="comma-separated f_hat of the new point (default: 9 "
                     "log-spaced over the data's range)")
+    de.add_argument("--pressures-MPa", dest="pressures_MPa", default=None, help="comma-separated pressures of the "
+                    "new point, MPa (default: the dataset's; others are new conditions, alpha there from the power "
+                    "law or the free law's prior, v0 and w from a log-log fit over the data)")
     de.add_argument("--noise", nargs="*", metavar="FAMILY=SD", help="noise sd of a new point (default: the data's)")
     de.add_argument("--posterior", default=None, help="a calibration's posterior.nc (default: the Laplace "
                     "approximation at the MAP)")

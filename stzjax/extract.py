@@ -210,6 +210,8 @@ def sweeps_to_dataset(sw: Sweeps, fits: SweepFits) -> tuple[Dataset, list[dict]]
     # what these numbers are: storage-modulus ratios (resonance frequencies) and the reference state's speed
     meta["softening_observable"] = "storage"
     meta["v0_state"] = "reference"
+    if sw.drive_mapping["kind"] == "constant" and sw.drive_mapping.get("sd_dex", 0.0) > 0:
+        meta["f_hat_scale_sd_dex"] = float(sw.drive_mapping["sd_dex"])  # the constant is then a parameter
     meta["provenance"] = (f"Extracted by stzjax.extract from the resonance sweeps in {sw.path} ({fits.model} peak "
                           f"model). The sweeps' provenance: {sw.metadata['provenance']}")
     tables = {"conditions": Table(CONDITIONS_FILE, list(CONDITION_COLUMNS + CONDITION_OPTIONAL), cond_rows),

@@ -61,11 +61,32 @@ def test_top_candidate_shrinks_the_target_more_than_a_low_one(setting, tmp_path)
     np.testing.assert_allclose([sd_top, sd_low], [top["target_sd_after"], low["target_sd_after"]], rtol=0.1)
 
 
+def test_new_pressures_rank_by_their_leverage_on_the_power_law():
+    """Candidates at pressures the data do not have (power law: alpha there is the law's prediction plus its 0.02 dex
+    scatter; v0 and w by the log-log fit of the dataset's): for the law's exponent, a point below the measured range
+    (0.03 MPa) outranks one inside it (0.2 MPa), and one at 5 MPa, where alpha << w suppresses the softening
+    altogether, is worth almost nothing (achieved gains, P waves at f_hat 8e-5: 0.246, 0.079 and 3e-5 nats; S waves:
+    0.096, 0.074 and 0.0095)."""
+    ds = load_dataset(reconstructed_path())
+    spec = build_spec(ds, model="closed")
+    draws = laplace_draws(fit_map(spec, n_restarts=4), 1000)
+    res = design(spec, draws, "alpha_n", candidate_grid(spec, ("soft",), (1,), [8e-5], pressures=[0.03e6, 0.2e6, 5e6]))
+    gain = {(r["wave"], round(r["p_MPa"], 3)): r["gain_nats"] for r in res.rows}
+    assert all(r["new_pressure"] for r in res.rows)
+    for w in ("S", "P"):
+        assert gain[(w, 0.03)] > gain[(w, 0.2)] > 5 * gain[(w, 5.0)], gain
+    # a point with enormous noise tells nothing: the target's sd is unchanged
+    flat = design(spec, draws, "alpha_n", candidate_grid(spec, ("soft",), (1,), [8e-5], pressures=[0.03e6]),
+                  noise={"soft": 1e3})
+    np.testing.assert_allclose([r["target_sd_after"] for r in flat.rows], flat.rows[0]["target_sd_now"], rtol=1e-9)
+
+
 def test_target_names_are_checked(setting):
     _, spec, _, _ = setting
     assert parse_target(spec, "alpha")[1] == [f"log10_alpha[{j}]" for j in range(6)]
     assert parse_target(spec, "chi1_S, alpha[2]")[1] == ["chi1_S", "log10_alpha[2]"]
-    for bad, why in (("alpha[6]", "6 pressures"), ("beta", "unknown target"), ("", "empty")):
+    for bad, why in (("alpha[6]", "6 pressures"), ("beta", "unknown target"), ("", "empty"),
+                     ("alpha_n", "unknown target")):  # the free law has no exponent
         with pytest.raises(ValueError, match=why.replace("[", r"\[")):
             parse_target(spec, bad)
     with pytest.raises(ValueError, match="unknown families"):

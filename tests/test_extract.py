@@ -232,3 +232,36 @@ def test_bad_reference_drive_is_named(extracted, tmp_path):
     with pytest.raises(DataError) as e:
         load_dataset(tmp_path / "ds")
     assert e.value.column == "f_hat_ref" and e.value.row == 2 and "reference drive" in str(e.value)
+
+
+@pytest.mark.parametrize("with_compaction", [True, False])
+def test_drive_known_up_to_a_factor_is_fitted(tmp_path, with_compaction):
+    """metadata f_hat_scale_sd_dex (a per-setup drive constant known to 0.3 dex, e.g. drive_mapping 'constant' with
+    sd_dex): the files' f_hat are the shipped ones divided by 1.3; the calibration fits the factor. Compaction pins it
+    (achieved 0.1143 +- 0.015 against log10 1.3 = 0.1139); the closed-form softening alone cannot, since chi sees
+    (p0/p)^(1/6) f only (achieved sd 0.26 against the prior's 0.3: the posterior is the prior's)."""
+    import json
+
+    from stzjax.calibration.build import build_spec
+    from stzjax.calibration.fit import fit_map
+    from stzjax.data import reconstructed_path
+    from stzjax.design import laplace_draws
+
+    from stzjax.data import write_dataset
+
+    write_dataset(tmp_path, load_dataset(reconstructed_path()))
+    for name in ("softening.csv", "compaction.csv"):
+        lines = (tmp_path / name).read_text().splitlines()
+        rows = [lines[0]] + [",".join(c[:2] + [repr(float(c[2]) / 1.3)] + c[3:]) for c in (ln.split(",") for ln in lines[1:])]
+        (tmp_path / name).write_text("\n".join(rows) + "\n")
+    if not with_compaction:
+        (tmp_path / "compaction.csv").unlink()
+    meta = json.loads((tmp_path / "metadata.json").read_text())
+    (tmp_path / "metadata.json").write_text(json.dumps({**meta, "f_hat_scale_sd_dex": 0.3}))
+    spec = build_spec(load_dataset(tmp_path), model="closed")
+    m = fit_map(spec, n_restarts=8)
+    sd = float(np.std(laplace_draws(m, 1000)["log10_f_hat_scale"]))
+    if with_compaction:
+        assert abs(float(m.values["log10_f_hat_scale"]) - np.log10(1.3)) < 4 * sd and sd < 0.05, (m.values, sd)
+    else:
+        assert sd > 0.15, sd  # not identified: about the prior's 0.3

@@ -178,8 +178,9 @@ def test_benchmark_scripts_outside_stzjax_bench_run_tiny(script, tmp_path):
 
 
 def test_shipped_sweeps_extract_then_calibrate(tmp_path):
-    """The sweep workflow from the command line: stzjax extract on the shipped synthetic sweeps, then stzjax calibrate
-    on what it wrote (tiny sampler): the report has the dissipation curves and a baseline per condition."""
+    """The sweep workflow from the command line: stzjax extract on the shipped synthetic sweeps, and the one-command
+    path stzjax calibrate --sweeps (tiny sampler), which extracts the same dataset beside its report: the report has
+    the dissipation curves and a baseline per condition."""
     import arviz as az
 
     from stzjax.data import sweeps_path
@@ -191,10 +192,12 @@ def test_shipped_sweeps_extract_then_calibrate(tmp_path):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert len(list((ds / "figures").glob("sweep_*.png"))) == 54
     out = tmp_path / "cal"
-    r = subprocess.run([cli, "calibrate", str(ds), "--alpha-law", "free", "--warmup", "20", "--samples", "20",
-                        "--chains", "1", "--restarts", "2", "--no-progress", "--out", str(out)], cwd=ROOT,
-                       capture_output=True, text=True, timeout=400, env=_env())
+    r = subprocess.run([cli, "calibrate", "--sweeps", str(sweeps_path()), "--alpha-law", "free", "--warmup", "20",
+                        "--samples", "20", "--chains", "1", "--restarts", "2", "--no-progress", "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=400, env=_env())
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    for name in ("softening.csv", "dissipation.csv", "conditions.csv"):
+        assert (out / "dataset" / name).read_text() == (ds / name).read_text()
     idata = az.from_netcdf(out / "posterior.nc")
     assert idata.posterior["log10_Qinv0"].shape[-1] == 6 and "y_diss" in idata.log_likelihood
     assert (out / "dissipation.png").is_file() and "dissipation (Q^-1) points" in (out / "report.md").read_text()

@@ -86,12 +86,19 @@ def reference_modulus0(params: STZParams, cond, f_ref):
     return eqx.tree_at(lambda c: c.modulus0, cond, m)
 
 
-def data_conditions(data: CalibrationData, params: STZParams, log10_alpha):
-    """The batched Condition (k,) of the data at log10 alpha per pressure, by the data's v0 convention."""
+def data_conditions(data: CalibrationData, params: STZParams, log10_alpha, f_scale=1.0):
+    """The batched Condition (k,) of the data at log10 alpha per pressure, by the data's v0 convention (f_scale: the
+    drive's common factor, log10_f_hat_scale)."""
     cond = data.conditions(10.0 ** jnp.asarray(log10_alpha))
     if data.convention("v0_state") == "reference":
-        cond = reference_modulus0(params, cond, data.soft_f_ref)
+        f_ref = None if data.soft_f_ref is None else data.soft_f_ref * f_scale
+        cond = reference_modulus0(params, cond, f_ref)
     return cond
+
+
+def f_scale_of(values: dict):
+    """The drive's common factor 10**log10_f_hat_scale of a set of site values (1 when the data's f_hat is exact)."""
+    return 10.0 ** jnp.asarray(values.get("log10_f_hat_scale", 0.0))
 
 
 def point_predictions(forward: Forward, params: STZParams, cond, f, group=None, qinv0=None,
@@ -167,5 +174,5 @@ def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure, tol=
 
 
 __all__ = ["AUTO_TOL_FRACTION", "PointPredictions", "auto_mask", "auto_tolerances", "point_predictions",
-           "data_conditions", "qinv_baseline", "reference_forward", "reference_modulus0", "series_predictions",
+           "data_conditions", "f_scale_of", "qinv_baseline", "reference_forward", "reference_modulus0", "series_predictions",
            "stz_params_from"]

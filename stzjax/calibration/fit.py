@@ -68,7 +68,7 @@ class MAPResult:
         for k in GLOBAL_SITES:
             lines.append(f"  {k:>12s} = {float(self.values[k]):.6g}")
         for k in ("sigma_soft", "sigma_comp", "log10_alpha_ref", "alpha_n", "log10_tau_chi", "sigma_series",
-                  "sigma_diss"):
+                  "sigma_diss", "log10_f_hat_scale"):
             if k in self.values:
                 lines.append(f"  {k:>12s} = {float(self.values[k]):.6g}")
         for p, a in zip(self.spec.data.pressures, np.atleast_1d(self.values["log10_alpha"])):
@@ -104,6 +104,8 @@ def paper_start(spec: ModelSpec) -> dict:
         d["log10_Qinv0"] = np.log10(np.array([0.5 * y[cidx == r].min() for r in data.diss_rows]))
     if spec.fit_sigma_diss:
         d["sigma_diss"] = 0.5 * spec.priors.sigma_diss_scale
+    if data.f_hat_scale_sd > 0:
+        d["log10_f_hat_scale"] = 0.0
     return d
 
 

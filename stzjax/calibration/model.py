@@ -57,6 +57,9 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
   decades). The data pin it at the lowest drives. It is what makes the STZ loss identifiable from its rise
   with drive, not from its absolute level: Q_STZ^-1 rises with kappa(f) as w alpha / (alpha^2 + w^2) while
   the softening rises as alpha^2 / (alpha^2 + w^2), so their ratio pins alpha / w also where alpha >> w.
+* log10_f_hat_scale ~ Normal(0, sd), only with metadata f_hat_scale_sd_dex = sd > 0: the files' f_hat are known up
+  to a common factor (a per-setup drive calibration, e.g. sweeps with drive_mapping "constant" and its sd_dex); the
+  model's drive is f_hat * 10**log10_f_hat_scale. The user states sd (the calibration's own uncertainty).
 * noise: the file's sigma where given; otherwise one sd per observable family,
   sigma_soft ~ HalfNormal(0.01) (a resonance-frequency resolution of ~0.1-0.5 % in modulus),
   sigma_comp ~ HalfNormal(1e-5) (sub-micrometre height resolution over an 18.5 mm pack),
@@ -156,16 +159,27 @@ def chi_law(priors: Priors) -> ChiLaw:
                                                dist.Normal(priors.log10_tau_chi_loc, priors.log10_tau_chi_scale)))
 
 
+def drive_scale(data: CalibrationData):
+    """With metadata f_hat_scale_sd_dex > 0: the common factor the files' f_hat are known up to (a per-setup drive
+    calibration), log10 ~ Normal(0, sd); else 1. In the closed form it is degenerate with p0 (chi depends on
+    (p0/p)^(1/6) f only): compaction or the nonlinear element's m_hat are what separate the two."""
+    if data.f_hat_scale_sd <= 0:
+        return 1.0
+    return 10.0 ** numpyro.sample("log10_f_hat_scale", dist.Normal(0.0, data.f_hat_scale_sd))
+
+
 def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
     """Joint model of all softening curves (every pressure, S and P), the compaction curves, the dissipation
     curves and the compaction time series."""
     data, priors = spec.data, spec.priors
     params = global_parameters(priors)
     log10_alpha = alpha_per_pressure(priors, data, spec.alpha_law)
-    cond = data_conditions(data, params, log10_alpha)
+    scale = drive_scale(data)
+    cond = data_conditions(data, params, log10_alpha, scale)
     qinv0 = qinv_baseline(data, qinv_baselines(priors, data)) if data.n_diss else None
-    pred = point_predictions(spec.forward, params, cond, data.f, group=data.cond_idx, qinv0=qinv0,
-                             f_ref=data.soft_f_ref, storage=data.convention("softening_observable") == "storage")
+    f_ref = None if data.soft_f_ref is None else data.soft_f_ref * scale
+    pred = point_predictions(spec.forward, params, cond, data.f * scale, group=data.cond_idx, qinv0=qinv0,
+                             f_ref=f_ref, storage=data.convention("softening_observable") == "storage")
     ok = pred.ok
     if data.n_series:
         series, ok_series = series_predictions(params, cond, chi_law(priors), data)
@@ -187,4 +201,4 @@ def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
 
 
 __all__ = ["ALPHA_LAG_FLOOR", "alpha_per_pressure", "chi_law", "compaction_likelihood", "dissipation_likelihood",
-           "global_parameters", "noise_sd", "qinv_baselines", "series_likelihood", "softening_likelihood", "stz_model"]
+           "drive_scale", "global_parameters", "noise_sd", "qinv_baselines", "series_likelihood", "softening_likelihood", "stz_model"]

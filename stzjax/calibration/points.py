@@ -104,6 +104,12 @@ class CalibrationData:
         f_ref = np.asarray(getattr(self.dataset.conditions, "f_ref", np.zeros(len(self.cond_p))), float)
         return f_ref if np.any(f_ref > 0) else None
 
+    @property
+    def f_hat_scale_sd(self) -> float:
+        """sd (dex) of the common factor the f_hat columns are known up to (metadata f_hat_scale_sd_dex; 0: exact)."""
+        meta = getattr(self.dataset, "metadata", None) or {}
+        return float(meta.get("f_hat_scale_sd_dex", 0.0) or 0.0)
+
     def convention(self, key: str) -> str:
         """What the data measure (stzjax.data.read.METADATA_CHOICES): the dataset metadata's value, else the default."""
         meta = getattr(self.dataset, "metadata", None) or {}

@@ -37,6 +37,8 @@ def sampled_names(spec: ModelSpec) -> list[str]:
         names.append("sigma_series")
     if spec.data.n_diss:
         names.append("log10_Qinv0")
+    if spec.data.f_hat_scale_sd > 0:
+        names.append("log10_f_hat_scale")
     if spec.fit_sigma_diss:
         names.append("sigma_diss")
     return names

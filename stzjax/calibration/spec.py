@@ -13,7 +13,7 @@ import numpyro
 from ..choices import check_choice
 from ..forward import Forward, make_forward
 from ..chi_dynamics import ChiLaw
-from .adapter import data_conditions, point_predictions, qinv_baseline, series_predictions, stz_params_from
+from .adapter import data_conditions, f_scale_of, point_predictions, qinv_baseline, series_predictions, stz_params_from
 from .model import stz_model
 from .points import CalibrationData
 from .priors import ALPHA_LAWS, Priors
@@ -33,6 +33,9 @@ class ModelSpec:
 
     def __post_init__(self):
         check_choice("alpha law", self.alpha_law, ALPHA_LAWS)
+        if self.data.f_hat_scale_sd > 0 and self.data.n_series:
+            raise ValueError("a drive known up to a factor (metadata f_hat_scale_sd_dex) is not supported with a "
+                             "compaction time series (compaction_time.csv): give its f_hat exactly")
         if self.alpha_law == "power" and self.data.n_pressures < 2:
             raise ValueError(
                 f"alpha_law='power' needs softening at >= 2 pressures to estimate the exponent n; this dataset has "
@@ -113,10 +116,12 @@ def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward 
 
     forward defaults to spec.forward; an 'auto' forward's mask must then match the points."""
     params = stz_params_from(values)
-    cond = data_conditions(spec.data, params, values["log10_alpha"])
+    scale = f_scale_of(values)
+    cond = data_conditions(spec.data, params, values["log10_alpha"], scale)
     qinv0 = qinv_baseline(spec.data, values["log10_Qinv0"]) if "log10_Qinv0" in values else None
-    return point_predictions(forward or spec.forward, params, cond, f, group=np.asarray(cond_idx), qinv0=qinv0,
-                             f_ref=spec.data.soft_f_ref,
+    f_ref = None if spec.data.soft_f_ref is None else spec.data.soft_f_ref * scale
+    return point_predictions(forward or spec.forward, params, cond, jnp.asarray(f) * scale, group=np.asarray(cond_idx),
+                             qinv0=qinv0, f_ref=f_ref,
                              storage=spec.data.convention("softening_observable") == "storage")
 
 

@@ -435,6 +435,10 @@ def check_metadata(meta: Any, file: str) -> None:
         problems.add(file, "provenance", None, "must be a non-empty string saying where the data come from")
     if "synthetic" in meta and not isinstance(meta["synthetic"], bool):
         problems.add(file, "synthetic", None, f"must be true or false, got {meta['synthetic']!r}")
+    sd = meta.get("f_hat_scale_sd_dex")
+    if sd is not None and not (_is_number(sd) and 0 <= sd <= 3):
+        problems.add(file, "f_hat_scale_sd_dex", None, f"must be a number of decades in [0, 3] (the sd of the common "
+                     f"factor the f_hat columns are known up to; 0 or absent: exact), got {sd!r}")
     for key, choices in METADATA_CHOICES.items():
         if key in meta and meta[key] not in choices:
             problems.add(file, key, None, f"must be one of {', '.join(map(repr, choices))}, got {meta[key]!r}")

@@ -12,7 +12,9 @@ one-sd error, in the same unit (empty: fitted from the residuals).
 drive_mapping (metadata.json) says how a sweep's drive becomes the model's f_hat:
     {"kind": "strain"}                              f_hat = pi u_peak / L (the paper's measured strain amplitude,
                                                     u_peak the fitted peak displacement): needs amplitude_m
-    {"kind": "constant", "f_hat_per_drive_level": c}   f_hat = c * drive_level (a per-setup calibration constant)
+    {"kind": "constant", "f_hat_per_drive_level": c[, "sd_dex": s]}   f_hat = c * drive_level (a per-setup
+                                                    calibration constant; with sd_dex > 0 known to s decades only:
+                                                    the calibration then fits the common factor, log10 ~ N(0, s))
 
 Every problem is named by file, column and data row, as in stzjax.data.read.
 """
@@ -108,6 +110,11 @@ def _check_mapping(meta: dict, file: str, unit: str) -> None:
         if not (isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) and c > 0):
             raise DataError(f"{file}: drive_mapping 'constant' needs a positive number f_hat_per_drive_level, got {c!r}",
                             file=file, column="drive_mapping")
+        sd = m.get("sd_dex", 0.0)
+        if not (isinstance(sd, (int, float)) and not isinstance(sd, bool) and 0 <= sd <= 3):
+            raise DataError(f"{file}: drive_mapping 'sd_dex' (the constant's uncertainty, decades; the calibration "
+                            f"then fits the factor) must be a number in [0, 3], got {sd!r}", file=file,
+                            column="drive_mapping")
 
 
 def load_sweeps(path) -> Sweeps:
