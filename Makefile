@@ -21,7 +21,7 @@ run: $(STAMP)
 # Two workers (the 2-core target machine). --dist loadgroup: a file whose tests share module-scoped fixtures
 # (the calibrations) is marked xdist_group and runs whole on one worker, so they are computed once; the other
 # tests (the notebooks among them) are spread one by one. JOBS=0 runs in one process.
-# The end-to-end runs (notebooks, inference/ and benchmarks/ scripts in tiny mode, the installed CLI) and the two
+# The end-to-end runs (notebooks, inference/ and benchmarks/ scripts in tiny mode, the installed CLI) and the
 # longest calibrations (marker long) are `make examples`: CI runs both.
 JOBS ?= 2
 test: $(STAMP)

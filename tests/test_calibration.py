@@ -268,6 +268,7 @@ def nonlinear_on_closed_data(recovery):
     return run_calibration(res.spec.data.dataset, model="nonlinear", **SHORT)
 
 
+@pytest.mark.long  # a second (nonlinear) calibration for the comparison: `make examples` (CI), not `make test`
 def test_closed_data_closed_verdict_passes_and_is_preferred(recovery, nonlinear_on_closed_data):
     from stzjax.calibration.compare import ComparisonResult, compare_table
 
@@ -280,6 +281,7 @@ def test_closed_data_closed_verdict_passes_and_is_preferred(recovery, nonlinear_
     assert res.margin_dse > 2.0, res.table
 
 
+@pytest.mark.long  # two calibrations (~30 s): `make examples` (CI), not `make test`
 def test_small_drives_neither_model_preferred():
     """At small drives (x_hat < 0.3 everywhere) the closed form and the element agree far inside the noise:
     LOO must not prefer either beyond 2 dse."""

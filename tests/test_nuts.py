@@ -46,6 +46,7 @@ def test_request_host_devices_before_jax_starts_and_never_overrides():
     assert request_host_devices(8) is False and os.environ.get("XLA_FLAGS") == before
 
 
+@pytest.mark.long  # two 4-chain NUTS runs (~20 s): `make examples` (CI), not `make test`
 @pytest.mark.skipif(jax.device_count() < 2, reason="needs >= 2 devices (tests/conftest.py asks for 4 CPU devices)")
 def test_parallel_and_vectorized_chains_sample_the_same_posterior():
     """The shipped closed-form calibration, 2 chains x (300 + 300) each way: every global parameter's posterior
