@@ -1,29 +1,29 @@
 """Where to measure next: candidate measurements ranked by expected information gain about chosen parameters.
 
-    stzjax design [DATASET] --target alpha[0] [--families soft,diss] [--modes 1,2,3] [--f-hat ...] [--posterior NC]
+    stzjax design [DATASET] --target alpha[0] [--families soft,diss] [--modes 1,2,3] [--f-hat ...]
+                  [--pressures-MPa ...] [--posterior NC]
 
-The parameters theta are the model's physical ones: chi0, chi1_S, chi1_P, log10 p0, log10 epsM, log10 alpha at every
-pressure, and log10 Q0^-1 of every condition (those without dissipation data at their prior, Normal(-2.5, 1), and
-linearized at its median). Their
-current uncertainty is the covariance Sigma of posterior draws: a calibration's posterior.nc, or by default the
-Laplace approximation at the MAP (the MAP's inverse Hessian, sampled and mapped to theta).
+The parameters theta are the model's physical ones: chi0, chi1_S, chi1_P, log10 p0, log10 epsM, log10 alpha at
+every pressure, log10 Q0^-1 of every condition (those without dissipation data at their prior, Normal(-2.5, 1),
+linearized at its median) and, with the power law, log10 alpha_ref and n. Their current uncertainty is the
+covariance Sigma of posterior draws: a calibration's posterior.nc, or by default the Laplace approximation at the
+MAP (the MAP's inverse Hessian, sampled and mapped to theta).
 
-A candidate is one new point: an observable family (softening, compaction or dissipation), a condition (wave,
-pressure: the dataset's, or a new pressure, where alpha is the power law's prediction plus its scatter, or the free
-law's prior, and v0 and the drive frequency follow a log-log fit over the dataset's conditions), a drive frequency (the condition's times a mode number: the n-th longitudinal mode) and a
-drive f_hat, measured with noise sd sigma (the family's: the file's median sigma, else the fitted one, else half its
-prior scale). Linearizing its prediction y(theta) (jax.jacfwd, J_k at each of `n_jacobian` posterior draws), the
-point updates the covariance by rank one, Sigma'_k = Sigma - u_k u_k^T / (J_k Sigma J_k^T + sigma^2), u_k = Sigma J_k^T;
-with Sigma' the mean of Sigma'_k over the draws, the expected information gain about the target block T is the
-Gaussian one,
+A candidate is one new point: an observable family (softening, compaction or dissipation); a condition (wave and
+pressure: the dataset's, or a new pressure, where alpha is the power law's prediction plus its scatter or the free
+law's prior, and v0 and the drive frequency follow a log-log fit over the dataset's conditions); a drive frequency
+(the condition's times a mode number: the n-th longitudinal mode); and a drive f_hat, measured with noise sd sigma
+(the family's: the file's median sigma, else the fitted one, else half its prior scale). Linearizing its prediction
+y(theta) (jax.jacfwd, J_k at each of `n_jacobian` posterior draws), the point updates the covariance by rank one,
+Sigma'_k = Sigma - u_k u_k^T / (J_k Sigma J_k^T + sigma^2), u_k = Sigma J_k^T; with Sigma' the mean of Sigma'_k over
+the draws, the expected information gain about the target block T is the Gaussian one,
 
     gain = 1/2 (log det Sigma_TT - log det Sigma'_TT)     (nats; log(sd now / sd after) for one target),
 
 and the target's sd after the point is sqrt(Sigma'_tt). (Averaging the covariance, not the per-draw gains, keeps a
 point whose value depends on a parameter the data do not know yet, e.g. a Q^-1 point's unknown baseline, from
-being ranked by its luckiest draws.) A
-second mode at an existing condition cannot yet be written to a dataset (conditions.csv holds one drive frequency
-per wave and pressure): such candidates are what-ifs for planning.
+being ranked by its luckiest draws.) A second mode at an existing condition cannot yet be written to a dataset
+(conditions.csv holds one drive frequency per wave and pressure): such candidates are what-ifs for planning.
 """
 
 from __future__ import annotations

@@ -13,23 +13,24 @@ The resonator model is the one written out; the Lorentzian's values sit beside i
 difference (the Lorentzian's bias, growing with Q^-1) is visible. Uncertainties: the covariance (J^T W J)^-1 at the
 optimum, scaled by the reduced chi-square where the file gives no sigma.
 
-Per condition (wave, p): the reference is its lowest drive level. softening.csv holds dmod_rel = (f_r / f_r,ref)^2
-- 1 at the other levels, its sigma propagated from both fits and from f_hat's own error (effective variance: the
-slope between neighbouring levels times sd f_hat, with its correlation to the fit's f_r or Q^-1; likewise for Q^-1)
-(the reference's error is shared by every point of
-a condition: the calibration treats the points as independent, which slightly understates that common error), and
-conditions.csv records the reference's drive as f_hat_ref, so that the calibration compares mu(f)/mu(f_ref) - 1,
-not the softening from f -> 0; dissipation.csv holds Q^-1 at every level with its sigma; v0 = 2 L f_r,ref (the
-fundamental, wavelength 2 L) and f_drive_Hz = f_r,ref. v0 is thus the reference state's speed, not the unrelaxed
-modulus's that the model's rho v0^2 stands for (they differ by mu(f_ref)/mu0 ~ 1/(1 + kappa r), a few per cent).
-The drive level becomes f_hat by the sweep folder's drive_mapping ("strain": pi u_peak / L, u_peak the fitted peak
-displacement; "constant": c * drive_level).
+Per condition (wave, p) the reference is its lowest drive level:
+- softening.csv: dmod_rel = (f_r / f_r,ref)^2 - 1 at the other levels; conditions.csv records the reference's drive
+  as f_hat_ref, so the calibration compares mu(f)/mu(f_ref) - 1, not the softening from f -> 0;
+- dissipation.csv: Q^-1 at every level;
+- sigma: propagated from the fits and from f_hat's own error (effective variance: the slope between neighbouring
+  levels times sd f_hat, with its correlation to the fitted f_r or Q^-1). The reference's error is shared by every
+  softening point of a condition; the calibration treats the points as independent, which slightly understates it;
+- conditions.csv: v0 = 2 L f_r,ref (the fundamental, wavelength 2 L) and f_drive_Hz = f_r,ref;
+- f_hat from the sweep folder's drive_mapping ("strain": pi u_peak / L, u_peak the fitted peak displacement;
+  "constant": c * drive_level, with "sd_dex" the calibration fits the factor: metadata f_hat_scale_sd_dex).
 
-The metadata says so, and the calibration models what was measured: "v0_state": "reference" (modulus0 is solved
-from rho v0^2 = Re mu*(f_ref), calibration.adapter.reference_modulus0) and "softening_observable": "storage" (a
-resonance measures the storage modulus Re mu*, where Eq. 8's softening is the travelling wave's 1 / Re(1/mu*) =
-|mu*|^2 / Re mu*: they differ by 1 + tan^2 delta, up to 1 % at Q^-1 = 0.1). Without the two, a calibration of
-extracted sweeps is biased by ~0.01 dex in alpha and 2-4 % in chi1 (tests/test_extract.py measures both ways).
+What a resonance measures is written into the metadata, and the calibration models it: "v0_state": "reference"
+(v0 is the reference state's speed, whose storage modulus lies below the model's unrelaxed modulus0 by a few per
+cent: modulus0 is solved from rho v0^2 = Re mu*(f_ref), calibration.adapter.reference_modulus0) and
+"softening_observable": "storage" (a resonance frequency gives the storage modulus Re mu*, where Eq. 8's softening is
+the travelling wave's 1 / Re(1/mu*) = |mu*|^2 / Re mu*: they differ by 1 + tan^2 delta, up to 1 % at Q^-1 = 0.1).
+Before the two were modelled, a calibration of extracted synthetic sweeps was off by ~0.01 dex in alpha and 2-4 % in
+chi1 (3-15 sd); tests/test_extract.py checks the recovery with them.
 """
 
 from __future__ import annotations

@@ -11,8 +11,9 @@ from stzjax.calibration import build_spec
 from stzjax.data import generate_synthetic, write_dataset
 from test_calibration import SHORT, TRUTH_PARAMS, assert_recovers_every_parameter, recovery_truth, truth_alpha
 
-#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
-pytestmark = pytest.mark.xdist_group("test_calibration_element")
+#: one worker runs the whole file (--dist loadgroup): its module fixtures are computed once. Every test here needs the
+#: nonlinear calibration (~110 s of NUTS on the table): the file is `make examples` (CI), not `make test` (marker long)
+pytestmark = [pytest.mark.xdist_group("test_calibration_element"), pytest.mark.long]
 
 
 def _element_softening(params, cond, f):
@@ -45,7 +46,6 @@ def nonlinear_recovery(tmp_path_factory):
     return res, truth, path
 
 
-@pytest.mark.long  # ~110 s of NUTS on the table: `make examples` (CI), not `make test`
 def test_nonlinear_recovery_covers_every_parameter(nonlinear_recovery):
     res, truth, _ = nonlinear_recovery
     verdicts = assert_recovers_every_parameter(res, truth)
