@@ -172,6 +172,7 @@ def test_recovery_covers_every_parameter(recovery):
     assert all(v == "identified" for v in verdicts.values()), verdicts
 
 
+@pytest.mark.long  # compiles its own calibration or solves (20-100 s on a cold JAX cache): `make examples` (CI)
 def test_free_alpha_recovery_two_sided_and_bounded_below(synthetic, tmp_path_factory):
     """One alpha per pressure (no law between them), default sampler settings: where alpha >> w the report says
     "bounded below only" and the truth is above its bound; elsewhere the truth is inside the HDI."""

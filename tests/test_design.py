@@ -44,6 +44,7 @@ def _refit_sd(ds, m, row, tmp_path) -> float:
     return float(np.std(laplace_draws(m2, 1000)["log10_alpha"][:, 0]))
 
 
+@pytest.mark.long  # compiles its own calibration or solves (20-100 s on a cold JAX cache): `make examples` (CI)
 def test_top_candidate_shrinks_the_target_more_than_a_low_one(setting, tmp_path):
     ds, spec, m, draws = setting
     res = design(spec, draws, "alpha[0]", candidate_grid(spec, ("soft",), (1,), F_NEW))

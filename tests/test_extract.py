@@ -133,6 +133,7 @@ def test_lorentzian_baseline_misses_broad_peaks(extracted):
     assert np.all(np.abs(lor.q_inverse[big] - res_fit.q_inverse[big]) < 3 * res_fit.sd_q_inverse[big])
 
 
+@pytest.mark.long  # compiles its own calibration or solves (20-100 s on a cold JAX cache): `make examples` (CI)
 def test_extracted_dataset_calibrates_to_the_generating_parameters(extracted):
     """sweeps -> extract -> calibrate (the closed-form MAP and its Laplace sd, free alpha law): the generating alpha
     at every pressure, chi0, chi1_S and chi1_P within 4 Laplace sd (the full NUTS pipeline runs in
@@ -234,6 +235,7 @@ def test_bad_reference_drive_is_named(extracted, tmp_path):
     assert e.value.column == "f_hat_ref" and e.value.row == 2 and "reference drive" in str(e.value)
 
 
+@pytest.mark.long  # compiles its own calibration or solves (20-100 s on a cold JAX cache): `make examples` (CI)
 @pytest.mark.parametrize("with_compaction", [True, False])
 def test_drive_known_up_to_a_factor_is_fitted(tmp_path, with_compaction):
     """metadata f_hat_scale_sd_dex (a per-setup drive constant known to 0.3 dex, e.g. drive_mapping 'constant' with

@@ -202,6 +202,7 @@ def _value_and_grad(solver, controller):
     return jax.jit(jax.vmap(jax.value_and_grad(obs, has_aux=True)))
 
 
+@pytest.mark.long  # compiles its own calibration or solves (20-100 s on a cold JAX cache): `make examples` (CI)
 def test_extreme_parameters_finite_values_and_gradients():
     params = [_as_arrays(e[1]) for e in EXTREME]
     conds = [_as_arrays(cond(e[2])) for e in EXTREME]
