@@ -301,7 +301,8 @@ OBS = {m: jax.jit(jax.vmap(jax.vmap(lambda th, c, f, m=m: _observables(th, c, f,
        for m in ("shooting", "transient")}
 
 
-@pytest.mark.parametrize("method", ["shooting", "transient"])
+# transient: ~30 s on a cold JAX cache, `make examples` (CI); shooting, the calibration's path, stays in `make test`
+@pytest.mark.parametrize("method", ["shooting", pytest.param("transient", marks=pytest.mark.long)])
 def test_gradients_match_central_differences(method):
     jac = np.asarray(JAC[method](THETA0, B_COND, B_F))  # (point, observable, theta)
     assert np.all(np.isfinite(jac))
@@ -381,6 +382,7 @@ def test_deviation_form_refused_where_it_does_not_exist():
         steady_state(P, cond, jnp.asarray(1e-5), form="fast")
 
 
+@pytest.mark.long  # compiles a batch on two solvers (~30 s on a cold JAX cache): `make examples` (CI)
 def test_batch_sorted_by_stiffness_matches_single_solves():
     """steady_state_batch reorders the points by stiffness and solves each regime on its own solver;
     the answer must come back in the caller's order and equal the single solves (which choose their
