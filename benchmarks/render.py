@@ -259,8 +259,8 @@ def sweep_workflow_block(results: Path) -> str:
                     f"{r['hdi_high']:.5g}] | {'yes' if r['covers'] else '**no**'} |")
     st, dg = d["settings"], d["diagnostics"]
     return "\n".join(rows + ["", f"{d['n_covered']} of {d['n_parameters']} 94 % HDIs cover the generating value. "
-                                 f"{d['sweeps']['n_sweeps']} sweeps ({d['sweeps']['rows']} rows) extracted in "
-                                 f"{d['extract_s']:.1f} s; closed form, free alpha law, NUTS {st['num_chains']} x "
+                                 f"{d['sweeps']['n_sweeps']} sweeps ({d['sweeps']['rows']} rows) extracted; "
+                                 f"closed form, free alpha law, NUTS {st['num_chains']} x "
                                  f"({st['num_warmup']} + {st['num_samples']}): {dg['divergences']} divergences, R-hat "
                                  f"max {dg['max_rhat']:.3f}, ESS bulk min {dg['min_ess_bulk']:.0f}. Does the model fit? "
                                  f"{d['fit_verdict'].split(':')[0]}.", "", _source(name, d)])
