@@ -57,6 +57,8 @@ __all__ = ["PEAK_MODELS", "SweepFits", "extract_dataset", "fit_sweeps", "plot_sw
 
 PEAK_MODELS = {"resonator": constant_modulus_amplitude, "lorentzian": lorentzian_amplitude}
 LM_ITERATIONS = 60
+#: The amplitude sd assumed where the file gives no sigma (the fit's covariance is then rescaled by its chi-square).
+DEFAULT_REL_SD = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,8 +84,8 @@ class SweepFits:
 
 
 def _padded(sw: Sweeps):
-    """(f, a, s, w) of shape (n_sweeps, n_max): frequency, amplitude, sd (the file's, else 1 % of the amplitude,
-    rescaled later) and weight 1 on data, 0 on padding."""
+    """(f, a, s, w) of shape (n_sweeps, n_max): frequency, amplitude, sd (the file's, else DEFAULT_REL_SD of the
+    amplitude, rescaled later) and weight 1 on data, 0 on padding."""
     n_max = max(len(sw.sweep_rows(j)) for j in range(sw.n_sweeps))
     f = np.ones((sw.n_sweeps, n_max))
     a = np.ones_like(f)
@@ -92,7 +94,7 @@ def _padded(sw: Sweeps):
     for j in range(sw.n_sweeps):
         r = sw.sweep_rows(j)
         f[j, :len(r)], a[j, :len(r)], w[j, :len(r)] = sw.f_hz[r], sw.amplitude[r], 1.0
-        s[j, :len(r)] = np.where(np.isfinite(sw.sigma[r]), sw.sigma[r], 0.01 * sw.amplitude[r])
+        s[j, :len(r)] = np.where(np.isfinite(sw.sigma[r]), sw.sigma[r], DEFAULT_REL_SD * sw.amplitude[r])
         f[j, len(r):] = sw.f_hz[r][-1]
     return f, a, s, w
 
@@ -242,7 +244,7 @@ def plot_sweep(sw: Sweeps, j: int, fits: dict, path: Path) -> Path:
         args = (fit.f_r[j], fit.q_inverse[j], fit.peak[j])
         ax.plot(fine, np.asarray(PEAK_MODELS[name](fine, *args)), color=col, lw=1.3,
                 label=f"{name}: f_r = {fit.f_r[j]:.2f} Hz, Q^-1 = {fit.q_inverse[j]:.4g}")
-        sd = np.where(np.isfinite(s), s, 0.01 * a)
+        sd = np.where(np.isfinite(s), s, DEFAULT_REL_SD * a)
         axr.plot(f, (a - np.asarray(PEAK_MODELS[name](f, *args))) / sd, "o-", ms=2.5, lw=0.7, color=col)
     ax.set_ylabel(f"amplitude ({sw.amplitude_unit})")
     ax.set_title(f"resonance sweep: {wave} waves, {p / 1e6:.4g} MPa, drive level {level:.4g}", fontsize=10)

@@ -91,8 +91,7 @@ def data_conditions(data: CalibrationData, params: STZParams, log10_alpha, f_sca
     drive's common factor, log10_f_hat_scale)."""
     cond = data.conditions(10.0 ** jnp.asarray(log10_alpha))
     if data.convention("v0_state") == "reference":
-        f_ref = None if data.soft_f_ref is None else data.soft_f_ref * f_scale
-        cond = reference_modulus0(params, cond, f_ref)
+        cond = reference_modulus0(params, cond, data.softening_reference(f_scale))
     return cond
 
 

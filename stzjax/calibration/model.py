@@ -177,9 +177,8 @@ def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
     scale = drive_scale(data)
     cond = data_conditions(data, params, log10_alpha, scale)
     qinv0 = qinv_baseline(data, qinv_baselines(priors, data)) if data.n_diss else None
-    f_ref = None if data.soft_f_ref is None else data.soft_f_ref * scale
     pred = point_predictions(spec.forward, params, cond, data.f * scale, group=data.cond_idx, qinv0=qinv0,
-                             f_ref=f_ref, storage=data.convention("softening_observable") == "storage")
+                             f_ref=data.softening_reference(scale), storage=data.storage_softening)
     ok = pred.ok
     if data.n_series:
         series, ok_series = series_predictions(params, cond, chi_law(priors), data)

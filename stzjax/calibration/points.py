@@ -104,6 +104,15 @@ class CalibrationData:
         f_ref = np.asarray(getattr(self.dataset.conditions, "f_ref", np.zeros(len(self.cond_p))), float)
         return f_ref if np.any(f_ref > 0) else None
 
+    def softening_reference(self, f_scale=1.0):
+        """soft_f_ref in the model's drive (times the drive's common factor f_scale), or None."""
+        return None if self.soft_f_ref is None else self.soft_f_ref * f_scale
+
+    @property
+    def storage_softening(self) -> bool:
+        """True when the softening data are of the storage modulus (metadata softening_observable "storage")."""
+        return self.convention("softening_observable") == "storage"
+
     @property
     def f_hat_scale_sd(self) -> float:
         """sd (dex) of the common factor the f_hat columns are known up to (metadata f_hat_scale_sd_dex; 0: exact)."""

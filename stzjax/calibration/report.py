@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .diagnostics import ALPHA_OVER_W_BOUNDED, ESS_MIN, RHAT_MAX, hdi as hdi_of
+from .points import FAMILY_ATTR
 from .priors import GLOBAL_SITES, LABELS
 
 
@@ -26,7 +27,7 @@ def _save(fig, path: Path, dpi: int = 120) -> Path:
     return path
 
 
-_SHORT = {"softening": "soft", "compaction": "comp", "dissipation": "diss"}
+_SHORT = {name: fam for fam, name in FAMILY_ATTR.items()}  # "softening" -> "soft", ...
 
 
 def plot_curves(res, family: str, path: Path) -> Path:

@@ -119,10 +119,8 @@ def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward 
     scale = f_scale_of(values)
     cond = data_conditions(spec.data, params, values["log10_alpha"], scale)
     qinv0 = qinv_baseline(spec.data, values["log10_Qinv0"]) if "log10_Qinv0" in values else None
-    f_ref = None if spec.data.soft_f_ref is None else spec.data.soft_f_ref * scale
     return point_predictions(forward or spec.forward, params, cond, jnp.asarray(f) * scale, group=np.asarray(cond_idx),
-                             qinv0=qinv0, f_ref=f_ref,
-                             storage=spec.data.convention("softening_observable") == "storage")
+                             qinv0=qinv0, f_ref=spec.data.softening_reference(scale), storage=spec.data.storage_softening)
 
 
 def predict_series(spec: ModelSpec, values: dict, data: CalibrationData | None = None):
