@@ -62,7 +62,8 @@ SBC_NARROW = dict(chi0_loc=0.065, chi0_scale=0.005, chi1_loc=0.015, chi1_scale=0
 FAILED_RHAT = 1.05
 
 #: What decides the replications' numbers: a resumed run must match the file's header on all of these.
-SETTINGS = ("model", "prior", "alpha_law", "chains", "warmup", "samples", "L", "restarts", "map_steps", "seed")
+SETTINGS = ("model", "prior", "alpha_law", "chains", "warmup", "samples", "L", "restarts", "map_steps", "global_draws",
+            "newton_steps", "extra_newton_steps", "map_check", "seed")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -76,7 +77,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--samples", type=int, default=250)
     ap.add_argument("--L", type=int, default=99, help="thinned posterior draws per rank")
     ap.add_argument("--restarts", type=int, default=16, help="MAP restarts (production: 16)")
-    ap.add_argument("--map-steps", type=int, default=2000, help="Adam steps of the MAP (production: 2000)")
+    ap.add_argument("--map-steps", type=int, default=300, help="Adam steps of the MAP (production: 300)")
+    ap.add_argument("--global-draws", type=int, default=1024, help="prior draws of the MAP's global stage "
+                    "(production: 1024)")
+    ap.add_argument("--newton-steps", type=int, default=30, help="Newton iterations of every restart (production: 30)")
+    ap.add_argument("--extra-newton-steps", type=int, default=200, help="further Newton iterations of the best "
+                    "restart (production: 200)")
+    ap.add_argument("--map-check", action="store_true", help="also run a 10x longer MAP search per replication "
+                    "(10x the prior draws and Adam steps) and record its log density")
     ap.add_argument("--bins", type=int, default=10, help="rank histogram bins of the chi-square test")
     ap.add_argument("--batch", type=int, default=20, help="replications per compiled call (a multiple of the "
                     "device count)")
@@ -92,12 +100,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     if a.tiny:
         a.reps = a.reps or 4
         a.batch, a.chains, a.warmup, a.samples, a.L = 2, 2, 30, 30, 19
-        a.restarts, a.map_steps, a.bins = 2, 50, 4
+        a.restarts, a.map_steps, a.bins, a.global_draws, a.newton_steps, a.extra_newton_steps = 2, 50, 4, 16, 5, 5
     if a.reps is None:
         a.reps = 500 if a.model == "closed" else 100
-    for name in ("reps", "batch", "chains", "samples", "L", "restarts", "map_steps", "bins"):
+    for name in ("reps", "batch", "chains", "samples", "L", "restarts", "map_steps", "bins", "global_draws"):
         if getattr(a, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1")
+    if a.restarts > a.global_draws:
+        ap.error("--restarts must not exceed --global-draws")
     if a.L > a.chains * a.samples:
         ap.error(f"--L {a.L} exceeds the {a.chains * a.samples} pooled draws (--chains x --samples)")
     return a
@@ -229,62 +239,86 @@ def simulate(spec, reps: int, seed: int) -> tuple[dict, int]:
 
 
 def replication(spec, a, names_fn):
-    """The traced function of one replication: (key, observed dict) -> ranks' inputs and diagnostics."""
+    """The traced function of one replication: (key, observed dict) -> ranks' inputs and diagnostics. It is the
+    production route of `stzjax calibrate` (calibration.fit_map, calibration.run_nuts) written as one traced function:
+    the global stage over a.global_draws prior draws, Adam and Newton from the best a.restarts, the Laplace
+    approximation at the MAP, NUTS in its whitened coordinates from draws of it, and the chains' health
+    (calibration.nuts.chain_health's rule). The one part of production it cannot trace is the retry of a frozen chain:
+    it counts the frozen chains instead."""
     import jax
     import jax.numpy as jnp
     from jax.flatten_util import ravel_pytree
     from numpyro.infer import Predictive
     from numpyro.infer.hmc import hmc
-    from numpyro.infer.util import constrain_fn, log_density, potential_energy, unconstrain_fn
+    from numpyro.infer.util import constrain_fn, unconstrain_fn
 
-    from stzjax.calibration.fit import floored_inverse, map_optimizer, paper_start
+    from stzjax.calibration.fit import energies, map_optimizer, whitening_of
+    from stzjax.calibration.nuts import FROZEN_SHARE, FROZEN_STEP_RATIO
     from stzjax.calibration.spec import latent_sites
 
     sites = latent_sites(spec)
-    paper = {k: v for k, v in paper_start(spec).items() if k in sites}
     n_iter = a.warmup + a.samples
-    restart_draws = Predictive(spec.model, num_samples=a.restarts, return_sites=sites)
+    prior_draws = Predictive(spec.model, num_samples=a.global_draws, return_sites=sites)
+
+    def map_search(k, model_kw, unravel, n_global, adam_steps):
+        both = energies(spec, model_kw)
+        flat = lambda x: both(unravel(x))  # noqa: E731
+        starts = prior_draws(k, **{k2: None for k2 in model_kw}) if n_global == a.global_draws else \
+            Predictive(spec.model, num_samples=n_global, return_sites=sites)(k, **{k2: None for k2 in model_kw})
+        u0 = jax.vmap(lambda p: unconstrain_fn(spec.model, (), model_kw, p))(starts)
+        x_all = jax.vmap(lambda u: ravel_pytree(u)[0])(u0)
+        loss = jax.lax.map(lambda x: jnp.where(jnp.isfinite(flat(x)[0]), flat(x)[0], jnp.inf), x_all, batch_size=128)
+        _, top = jax.lax.top_k(-loss, a.restarts)
+        # fit_map's Newton budget: newton_steps for every restart, extra_newton_steps more for the best one; traced,
+        # every restart gets both (the while loop ends when all have converged)
+        bx, bl, dec, mode, hp = jax.vmap(map_optimizer(flat, adam_steps, newton_steps=a.newton_steps
+                                                       + a.extra_newton_steps))(x_all[top])
+        best = jnp.argmin(bl)
+        return bx[best], bl[best], mode[best], hp[best], jnp.sum(bl < bl[best] + 0.1)
 
     def one_rep(key, y):
-        k_restart, k_chain = jax.random.split(key)
+        k_restart, k_chain, k_long = jax.random.split(key, 3)
         model_kw = y
-        pe = lambda u: potential_energy(spec.model, (), model_kw, u)  # noqa: E731
-        starts = restart_draws(k_restart, **{k: None for k in y})
-        starts = {k: v.at[0].set(jnp.asarray(paper[k], v.dtype)) if k in paper else v for k, v in starts.items()}
-        u0 = jax.vmap(lambda p: unconstrain_fn(spec.model, (), model_kw, p))(starts)
-        _, unravel = ravel_pytree(jax.tree_util.tree_map(lambda x: x[0], u0))
-        x0 = jax.vmap(lambda u: ravel_pytree(u)[0])(u0)
-
-        def neg_log_density(x):
-            c = constrain_fn(spec.model, (), model_kw, unravel(x))
-            return -log_density(spec.model, (), model_kw, c)[0]
-
-        bx, bl = jax.vmap(map_optimizer(neg_log_density, a.map_steps))(x0)
-        best = jnp.argmin(bl)
-        x_map, map_loss = bx[best], bl[best]
-        imm = floored_inverse(jax.hessian(lambda x: pe(unravel(x)))(x_map))
-        init_kernel, sample_kernel = hmc(potential_fn=pe, algo="NUTS")
+        u_example = unconstrain_fn(spec.model, (), model_kw, jax.tree_util.tree_map(
+            lambda v: v[0], prior_draws(k_restart, **{k2: None for k2 in y})))
+        _, unravel = ravel_pytree(u_example)
+        x_map, map_loss, at_mode, h_pot, n_at_mode = map_search(k_restart, model_kw, unravel, a.global_draws,
+                                                                a.map_steps)
+        if a.map_check:  # a 10x longer search: 10x the prior draws, 10x the Adam steps
+            _, long_loss, _, _, _ = map_search(k_long, model_kw, unravel, 10 * a.global_draws, 10 * a.map_steps)
+        else:
+            long_loss = jnp.nan
+        w, n_neg, n_flat, _ = whitening_of(h_pot)
+        both = energies(spec, model_kw)
+        pot = lambda z: (lambda e: e[0] - e[1])(both(unravel(x_map + w @ z)))  # noqa: E731
+        init_kernel, sample_kernel = hmc(potential_fn=pot, algo="NUTS")
 
         def chain(k):
-            k_jit, k_init = jax.random.split(k)
-            x_start = x_map + 1e-3 * jax.random.normal(k_jit, x_map.shape)  # run_nuts's init_jitter
-            st = init_kernel(unravel(x_start), a.warmup, inverse_mass_matrix=imm, dense_mass=True,
-                             target_accept_prob=0.9, regularize_mass_matrix=False, max_tree_depth=10,
+            k_start, k_init = jax.random.split(k)
+            z0 = jax.random.normal(k_start, x_map.shape)  # run_nuts: a draw from the Laplace approximation
+            z0 = jnp.where(jnp.isfinite(pot(z0)), z0, 0.0)
+            st = init_kernel(z0, a.warmup, dense_mass=True, target_accept_prob=0.9, max_tree_depth=10,
                              rng_key=k_init)
 
             def step(s, _):
                 s = sample_kernel(s)
-                return s, (s.z, s.diverging, s.num_steps, s.accept_prob)
+                return s, (s.z, s.diverging, s.num_steps, s.accept_prob, s.adapt_state.step_size)
 
-            _, (zs, div, ns, acc) = jax.lax.scan(step, st, None, length=n_iter)
-            zs = jax.tree_util.tree_map(lambda z: z[a.warmup:], zs)
-            return zs, jnp.sum(div[a.warmup:]), jnp.mean(ns[a.warmup:]), jnp.mean(acc[a.warmup:])
+            _, (zs, div, ns, acc, eps) = jax.lax.scan(step, st, None, length=n_iter)
+            w_ = slice(a.warmup, None)
+            return (zs[w_], jnp.sum(div[w_]), jnp.mean(ns[w_]), jnp.mean(acc[w_]), eps[-1],
+                    jnp.mean(div[w_]), jnp.mean(ns[w_] <= 1))
 
-        zs, div, ns, acc = jax.vmap(chain)(jax.random.split(k_chain, a.chains))
-        post = jax.vmap(jax.vmap(lambda z: constrain_fn(spec.model, (), model_kw, z, return_deterministic=True)))(zs)
+        zs, div, ns, acc, eps, div_share, d1_share = jax.vmap(chain)(jax.random.split(k_chain, a.chains))
+        med = jnp.median(eps)
+        frozen = (eps < FROZEN_STEP_RATIO * med) | (div_share > FROZEN_SHARE) | (d1_share > FROZEN_SHARE)
+        post = jax.vmap(jax.vmap(lambda z: constrain_fn(spec.model, (), model_kw, unravel(x_map + w @ z),
+                                                        return_deterministic=True)))(zs)
         cols = names_fn(post)  # (chains, samples, n_cols)
         return {"draws": cols, "divergences": jnp.sum(div), "mean_steps": jnp.mean(ns),
-                "accept_prob": jnp.mean(acc), "map_log_density": -map_loss}
+                "accept_prob": jnp.mean(acc), "map_log_density": -map_loss, "map_long_log_density": -long_loss,
+                "map_at_mode": at_mode, "map_restarts_at_mode": n_at_mode, "laplace_repaired": n_neg + n_flat,
+                "n_frozen": jnp.sum(frozen), "step_sizes": eps}
 
     return one_rep
 
@@ -378,7 +412,12 @@ def run(a) -> dict:
                        "truth": truth.tolist(), "divergences": int(res["divergences"][j]),
                        "mean_steps": float(res["mean_steps"][j]), "accept_prob": float(res["accept_prob"][j]),
                        "max_rhat": float(np.nanmax([split_rhat(draws[..., i]) for i in range(len(cols))])),
-                       "map_log_density": float(res["map_log_density"][j]), "batch_s": dt / len(rs)}
+                       "map_log_density": float(res["map_log_density"][j]),
+                       "map_long_log_density": float(res["map_long_log_density"][j]),
+                       "map_at_mode": bool(res["map_at_mode"][j]),
+                       "map_restarts_at_mode": int(res["map_restarts_at_mode"][j]),
+                       "laplace_repaired": int(res["laplace_repaired"][j]), "n_frozen": int(res["n_frozen"][j]),
+                       "step_sizes": [float(x) for x in res["step_sizes"][j]], "batch_s": dt / len(rs)}
                 lines.append(json.dumps(rec) + "\n")
                 done[r] = rec
             with reps_path.open("a") as fh:
@@ -410,8 +449,25 @@ def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_
     truths = np.array([r["truth"] for r in recs])
     median_truth = lambda sel: {c: float(np.median(truths[sel, j])) if sel.any() else None  # noqa: E731
                                 for j, c in enumerate(cols)}
+    frozen = np.array([r.get("n_frozen", 0) for r in recs])
+    draws_per_rep = a.chains * a.samples
+    healthy = (frozen == 0) & (rhat <= 1.01) & (div <= 0.001 * draws_per_rep)
+    gap = np.array([r.get("map_long_log_density", np.nan) - r["map_log_density"] for r in recs])
+    checked = np.isfinite(gap)
+    bonf = min(1.0, len(cols) * min(p_ecdf.values()))
     doc = {
-        "study": "sbc", "settings": {k: getattr(a, k) for k in SETTINGS}, "reps": n, "reps_planned": a.reps,
+        "study": "sbc",
+        # the issue's pass rule: >= 98 % of replications healthy (no frozen chain, R-hat <= 1.01, divergences <= 0.1 %
+        # of the draws) and every parameter's ECDF inside its simultaneous 95 % band, Bonferroni over parameters
+        "healthy_rule": "no frozen chain, split R-hat <= 1.01, divergences <= 0.1 % of the draws",
+        "reps_healthy": int(healthy.sum()), "share_healthy": float(healthy.mean()),
+        "reps_with_frozen_chain": int(np.sum(frozen > 0)),
+        "reps_map_not_at_mode": int(np.sum([not r.get("map_at_mode", True) for r in recs])),
+        "reps_laplace_repaired": int(np.sum([r.get("laplace_repaired", 0) > 0 for r in recs])),
+        "map_check_reps": int(checked.sum()),
+        "map_long_search_gain_nats": {"max": float(np.max(gap[checked])) if checked.any() else None,
+                                      "share_within_0.1": float(np.mean(gap[checked] < 0.1)) if checked.any() else None},
+        "passes": bool(healthy.mean() >= 0.98 and bonf >= 0.05), "settings": {k: getattr(a, k) for k in SETTINGS}, "reps": n, "reps_planned": a.reps,
         "complete": n >= a.reps, "batch": a.batch,
         "devices": n_dev, "columns": cols, "priors": (Priors() if a.prior == "default" else Priors(**SBC_NARROW)).__dict__,
         "prior_draws_redrawn": n_rejected, "ecdf_band_prob": 0.95, "ecdf_gamma": band["gamma"],
@@ -436,6 +492,13 @@ def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_
     out = Path(a.out)
     write_atomic(out / f"{stem(a)}.json", lambda t: t.write_text(json.dumps(doc, indent=1)))
     plot(a, cols, ranks, band, p_ecdf, p_chi2, out / f"{stem(a)}_ecdf.png")
+    print(f"healthy replications {doc['reps_healthy']}/{n} ({doc['healthy_rule']}); frozen chains in "
+          f"{doc['reps_with_frozen_chain']}; MAP not at a mode in {doc['reps_map_not_at_mode']}; Bonferroni min ECDF p "
+          f"{bonf:.3f}; passes: {doc['passes']}")
+    if checked.any():
+        print(f"MAP against a 10x longer search ({int(checked.sum())} replications): largest gain "
+              f"{doc['map_long_search_gain_nats']['max']:.3g} nats, within 0.1 nat in "
+              f"{doc['map_long_search_gain_nats']['share_within_0.1']:.1%}")
     print(f"SBC {a.model}: {n} replications x {a.chains} chains x ({a.warmup} + {a.samples}), L = {a.L}; divergences "
           f"{doc['n_divergent_total']} in {doc['reps_with_divergences']} replications; R-hat > 1.01 in "
           f"{doc['reps_rhat_over_1.01']}; {doc['reps_per_minute'] or 0:.1f} replications per minute of sampling")

@@ -34,7 +34,8 @@ class CalibrationConfig:
     num_warmup, num_samples, num_chains, seed, target_accept_prob, forward_mode_differentiation: NUTS.
     chain_method: "parallel" (a chain per device, pmap), "vectorized" (vmap on one device) or None (parallel
     when there is a device per chain and the forward model is plain array code: calibration.nuts).
-    n_restarts: MAP restarts from prior draws; map_steps: Adam steps (None: 2000, or 200 for a polish);
+    n_restarts: MAP restarts (the best of fit_map's prior draws); map_steps: Adam steps before Newton (None: 300, or
+    200 for a polish);
     map_from_closed: start the MAP from the closed-form MAP and polish it (None: for direct ODE solves).
     n_curve_draws: posterior draws behind the predictive curves of the report; figures: write PNGs.
     progress: progress bars (None: on when stderr is a terminal and CI is unset).

@@ -1,40 +1,45 @@
-"""NUTS over the calibration model, started at the MAP.
+"""NUTS over the calibration model, started from the Laplace approximation at the MAP, in whitened coordinates.
 
-Dense mass matrix: the posterior of (chi0, chi1, log10 p0, alpha) is strongly correlated (they
-trade off through exp(-1/chi) and tanh), and with ~10-20 parameters a dense metric is cheap.
-Started from the MAP, the metric starts as the MAP's Laplace covariance (inverse Hessian in the
-unconstrained space) rather than the identity: the posterior sds there span 1e-3 .. 1, and with an
-identity metric the first warmup window needs trees of hundreds of leapfrog steps. The adapted
-covariance is NOT shrunk towards 1e-3 * identity (numpyro's default regularization): the tightest
-posterior directions (chi0 / epsM / chi1 combinations) have variances ~1e-7 in the unconstrained
-space, and that shrinkage inflated them a hundredfold, which forced step sizes ~0.1 and ~40 leapfrog
-steps per draw (~3x slower).
+Whitening. NUTS samples z with x = x_map + W z (x: numpyro's flat unconstrained vector, W W^T the Laplace
+covariance at the MAP, calibration.fit.Laplace), so the posterior it sees is near a standard normal: on data with
+many points the unconstrained posterior sds span ~1e-5 .. 1 and its correlations (chi0, chi1, log10 p0, alpha trade
+off through exp(-1/chi) and tanh) are strong. The dense mass matrix is still adapted, with numpyro's regularization
+(shrinkage towards 1e-3 I), which is harmless in whitened units. Root cause of the frozen chains seen before (step
+size 2.2e-308, tree depth 1, every draw divergent): in the raw unconstrained space that shrinkage had been turned off
+(it inflated the tightest variances a hundredfold), and with d >= 25 parameters (a dataset with dissipation: a
+baseline per condition) the first slow warm-up window's 25 draws give a sample covariance of rank < d: a singular
+mass matrix, after which every trajectory diverges and dual averaging drives the step size to the smallest double.
+
+Starts. Every chain starts at a draw from N(x_map, start_scale^2 Sigma) (z ~ N(0, start_scale^2 I)), redrawn closer
+to the MAP where the potential or its gradient is not finite there; the redraws are reported.
+
+Health and retries. After the run each chain's step size, divergent share and share of depth-1 trees are read
+(`chain_health`); a chain is frozen when its step size is below FROZEN_STEP_RATIO times the median of the others',
+or more than half its draws are divergent or of tree depth 1. Frozen chains are rerun from new starts with a longer
+warm-up, at most max_retries times; a chain still frozen then is dropped (never pooled) and the result says so.
+
 Chains are vectorized on one device; pmap ("parallel") when there are >= num_chains devices
 (not with direct element solves: pmap is known to fail with implicit diffrax solvers). On a CPU, XLA makes one
 device unless asked for more: `request_host_devices`, called by the CLI, inference/calibrate.py and the tests
-before jax starts, asks for one per chain. A chain per device is traced once, without vmap's batching of the
-whole NUTS step, which was most of a NUTS run's wall time on the shipped closed-form calibration (NUTS with
-compilation 3.1 s parallel against 11.5 s vectorized, side by side, warm compilation cache, this 2-core CPU:
-benchmarks/results/calibration.json). Parallel and vectorized chains are the same algorithm on the same keys; their draws
-differ by rounding amplified along the trajectories, and their posteriors agree within Monte Carlo error
+before jax starts, asks for one per chain. Parallel and vectorized chains are the same algorithm on the same keys;
+their draws differ by rounding amplified along the trajectories, and their posteriors agree within Monte Carlo error
 (tests/test_nuts.py).
-numpyro builds its potential function from the kernel's init_strategy even when init_params are
-given, and its default (init_to_uniform: unconstrained values in (-2, 2), i.e. log10 alpha < 2) lies
-outside the element table's domain: the strategy is the MAP's values (init_to_value), else the
-prior median.
 """
 
 from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 from numpyro.infer import MCMC, NUTS, init_to_median, init_to_value
+from numpyro.infer.util import constrain_fn
 
+from .fit import energies
 from .spec import ModelSpec
 
 EXTRA_FIELDS = ("diverging", "energy", "num_steps", "accept_prob", "potential_energy", "adapt_state.step_size")
@@ -49,6 +54,12 @@ class NutsResult:
     extra: dict
     wall_s: float
     chain_method: str
+    #: what the run repaired or retried, in words (the report lists them); empty when nothing was needed
+    notes: list = field(default_factory=list)
+    #: chain_health of the chains that were pooled, and the indices (of the first run) of chains dropped as frozen
+    health: list = field(default_factory=list)
+    dropped: list = field(default_factory=list)
+    n_retries: int = 0
 
     @property
     def n_divergent(self) -> int:
@@ -85,6 +96,76 @@ def choose_chain_method(num_chains: int, vectorizable: bool) -> str:
     return "vectorized"
 
 
+#: A chain is frozen when its step size is below this times the median of the other chains' step sizes ...
+FROZEN_STEP_RATIO = 1e-6
+#: ... or when more than this share of its draws diverged, or had a tree of depth 1 (a single leapfrog step).
+FROZEN_SHARE = 0.5
+
+
+def chain_health(extra: dict) -> list[dict]:
+    """Per chain (extra: NUTS fields -> (chains, draws)): step size, divergent share, depth-1 share, and whether it is
+    frozen (FROZEN_STEP_RATIO, FROZEN_SHARE) with the reason."""
+    step = np.asarray(extra["adapt_state.step_size"])[:, -1]
+    div = np.mean(np.asarray(extra["diverging"]), axis=1)
+    depth1 = np.mean(np.asarray(extra["num_steps"]) <= 1, axis=1)
+    out = []
+    for c in range(step.shape[0]):
+        others = np.delete(step, c)
+        reasons = []
+        if len(others) and step[c] < FROZEN_STEP_RATIO * np.median(others):
+            reasons.append(f"step size {step[c]:.3g} < {FROZEN_STEP_RATIO:g} x the others' median {np.median(others):.3g}")
+        if div[c] > FROZEN_SHARE:
+            reasons.append(f"{div[c]:.0%} of its draws divergent")
+        if depth1[c] > FROZEN_SHARE:
+            reasons.append(f"{depth1[c]:.0%} of its trees of depth 1")
+        if not np.isfinite(step[c]) or step[c] <= 0:
+            reasons.append(f"step size {step[c]!r}")
+        out.append({"step_size": float(step[c]), "divergent_share": float(div[c]), "depth1_share": float(depth1[c]),
+                    "frozen": bool(reasons), "reason": "; ".join(reasons)})
+    return out
+
+
+def whitened_potential(spec: ModelSpec, init):
+    """(potential z -> (), to_unconstrained z -> flat x, unravel) for NUTS in the Laplace-whitened coordinates of the
+    MAPResult init: x = x_map + W z."""
+    lap = init.laplace()
+    x_map, unravel = ravel_pytree({k: jnp.asarray(v) for k, v in init.unconstrained.items()})
+    w = jnp.asarray(lap.whitening)
+    both = energies(spec)
+
+    def to_flat(z):
+        return x_map + w @ z
+
+    def potential(z):
+        e = both(unravel(to_flat(z)))
+        return e[0] - e[1]
+
+    return potential, to_flat, unravel
+
+
+def _starts(potential, key, num_chains: int, d: int, scale: float, notes: list, max_tries: int = 8):
+    """z (num_chains, d) ~ N(0, scale^2 I), each redrawn with half the scale where the potential or its gradient is
+    not finite (after max_tries: z = 0, the MAP)."""
+    vg = jax.jit(jax.vmap(jax.value_and_grad(potential)))
+    z = scale * jax.random.normal(key, (num_chains, d))
+    bad = np.ones(num_chains, bool)
+    tries = 0
+    for tries in range(max_tries):
+        v, g = vg(z)
+        bad = ~np.asarray(jnp.isfinite(v) & jnp.all(jnp.isfinite(g), axis=1))
+        if not bad.any():
+            break
+        key, k = jax.random.split(key)
+        z = jnp.where(jnp.asarray(bad)[:, None], scale * 0.5 ** (tries + 1) * jax.random.normal(k, z.shape), z)
+    if bad.any():
+        z = jnp.where(jnp.asarray(bad)[:, None], 0.0, z)
+        notes.append(f"{int(bad.sum())} chain start(s) had no finite potential or gradient near the MAP: started at "
+                     "the MAP itself")
+    elif tries:
+        notes.append(f"chain starts redrawn closer to the MAP {tries} time(s) (non-finite potential or gradient)")
+    return z
+
+
 def run_nuts(
     spec: ModelSpec,
     *,
@@ -99,12 +180,21 @@ def run_nuts(
     max_tree_depth: int = 10,
     forward_mode_differentiation: bool = False,
     chain_method: str | None = None,
+    start_scale: float = 1.0,
+    max_retries: int = 2,
+    retry_warmup_factor: int = 2,
     init_jitter: float = 1e-3,
     laplace_mass: bool = True,
     regularize_mass_matrix: bool = False,
 ) -> NutsResult:
-    """NUTS on `spec.model`. init: a MAPResult (or a dict of unconstrained values); every chain
-    starts there plus N(0, init_jitter^2) in unconstrained space. None: numpyro's init_to_uniform."""
+    """NUTS on `spec.model`.
+
+    init: a MAPResult (the default route): NUTS in the Laplace-whitened coordinates, chains started at draws from
+    N(MAP, start_scale^2 Sigma), frozen chains rerun (max_retries, warm-up x retry_warmup_factor) or dropped (module
+    docstring). A dict of unconstrained values or None: the plain model, every chain at init plus N(0, init_jitter^2)
+    (numpyro's init_to_uniform for None), a dense metric from the MAPResult's Laplace covariance when laplace_mass;
+    kept for comparison (the frozen chains of that route are what the whitened one fixes).
+    samples: site -> (chains, draws, ...), numpy."""
     if num_chains < 1 or num_samples < 1:
         raise ValueError("num_chains and num_samples must be >= 1")
     method = chain_method or choose_chain_method(num_chains, spec.forward.vectorizable)
@@ -112,6 +202,84 @@ def run_nuts(
         raise ValueError(f"chain_method='parallel' needs a device per chain: {num_chains} chains, "
                          f"{jax.device_count()} device(s); on a CPU call request_host_devices({num_chains}) before "
                          f"jax starts (or set XLA_FLAGS={HOST_DEVICE_FLAG}={num_chains}), or use 'vectorized'")
+    if not hasattr(init, "laplace"):
+        return _run_plain(spec, init, num_warmup, num_samples, num_chains, seed, progress_bar, dense_mass,
+                          target_accept_prob, max_tree_depth, forward_mode_differentiation, method, init_jitter,
+                          laplace_mass, regularize_mass_matrix)
+    t0 = time.perf_counter()
+    notes = []
+    lap = init.laplace()
+    if lap.repaired:
+        notes.append(lap.describe())
+    potential, to_flat, unravel = whitened_potential(spec, init)
+    d = lap.whitening.shape[0]
+    kernel = NUTS(potential_fn=potential, dense_mass=dense_mass, target_accept_prob=target_accept_prob,
+                  max_tree_depth=max_tree_depth, forward_mode_differentiation=forward_mode_differentiation)
+
+    def sample(key, n_chains, warmup, scale):
+        k_start, k_run = jax.random.split(key)
+        z0 = _starts(potential, k_start, n_chains, d, scale, notes)
+        m = MCMC(kernel, num_warmup=warmup, num_samples=num_samples, num_chains=n_chains,
+                 chain_method=chain_method or choose_chain_method(n_chains, spec.forward.vectorizable),
+                 progress_bar=progress_bar)
+        m.run(k_run, init_params=z0 if n_chains > 1 else z0[0], extra_fields=EXTRA_FIELDS)
+        z = np.array(m.get_samples(group_by_chain=True))
+        ex = {k: np.array(v) for k, v in m.get_extra_fields(group_by_chain=True).items()}
+        return m, z, ex
+
+    key = jax.random.PRNGKey(seed)
+    mcmc, z, extra = sample(key, num_chains, num_warmup, start_scale)
+    health = chain_health(extra)
+    origin = list(range(num_chains))
+    n_retries = 0
+    for attempt in range(1, max_retries + 1):
+        frozen = [c for c, h in enumerate(health) if h["frozen"]]
+        if not frozen:
+            break
+        n_retries += 1
+        warm = num_warmup * retry_warmup_factor**attempt
+        notes.append(f"retry {attempt}: chain(s) {[origin[c] for c in frozen]} frozen ("
+                     + "; ".join(health[c]["reason"] for c in frozen) + f"), rerun from new starts with warm-up {warm}")
+        _, z2, ex2 = sample(jax.random.fold_in(key, attempt), len(frozen), warm, start_scale * 0.5**attempt)
+        for j, c in enumerate(frozen):
+            z[c] = z2[j]
+            for k in extra:
+                extra[k][c] = ex2[k][j]
+        health = chain_health(extra)
+    keep = [c for c, h in enumerate(health) if not h["frozen"]]
+    dropped = [origin[c] for c, h in enumerate(health) if h["frozen"]]
+    if dropped and keep:
+        notes.append(f"chain(s) {dropped} still frozen after {n_retries} retry(ies): dropped, not pooled ("
+                     + "; ".join(health[c]["reason"] for c in range(len(health)) if health[c]["frozen"]) + ")")
+        z = z[keep]
+        extra = {k: v[keep] for k, v in extra.items()}
+        health = [health[c] for c in keep]
+    elif dropped:
+        notes.append(f"every chain is frozen after {n_retries} retry(ies) ("
+                     + "; ".join(h["reason"] for h in health) + "): the posterior was not explored")
+        dropped = []
+    samples = _constrained_samples(spec, z, to_flat, unravel, extra["potential_energy"])
+    return NutsResult(mcmc, samples, extra, time.perf_counter() - t0, method, notes, health, dropped, n_retries)
+
+
+def _constrained_samples(spec: ModelSpec, z: np.ndarray, to_flat, unravel, potential: np.ndarray) -> dict:
+    """Site -> (chains, draws, ...) constrained values (and deterministic sites) of whitened draws z (chains, draws, d).
+    The deterministics come from the closed-form twin (the transforms do not depend on the forward model); n_failed
+    is 1 where the potential is not finite (never at an accepted draw: a failed solve is a rejected proposal)."""
+    aux = spec.closed()
+    kw = spec.observed
+    c, n = z.shape[:2]
+    flat = z.reshape(c * n, -1)
+    values = jax.jit(jax.vmap(lambda zz: constrain_fn(aux.model, (), kw, unravel(to_flat(zz)),
+                                                      return_deterministic=True)))(jnp.asarray(flat))
+    out = {k: np.asarray(v).reshape((c, n) + np.shape(v)[1:]) for k, v in values.items() if k != "n_failed"}
+    out["n_failed"] = (~np.isfinite(np.asarray(potential))).astype(np.int64)
+    return out
+
+
+def _run_plain(spec, init, num_warmup, num_samples, num_chains, seed, progress_bar, dense_mass, target_accept_prob,
+               max_tree_depth, forward_mode_differentiation, method, init_jitter, laplace_mass, regularize_mass_matrix):
+    """NUTS on the model's own unconstrained coordinates (the route before whitening; see run_nuts)."""
     imm = None
     if laplace_mass and dense_mass and hasattr(init, "inverse_mass_matrix"):
         imm = jnp.asarray(init.inverse_mass_matrix())
@@ -139,9 +307,10 @@ def run_nuts(
     mcmc.run(k_run, init_params=init_params, extra_fields=EXTRA_FIELDS, **spec.observed)
     samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
     extra = {k: np.asarray(v) for k, v in mcmc.get_extra_fields(group_by_chain=True).items()}
-    return NutsResult(mcmc, samples, extra, time.perf_counter() - t0, method)
+    return NutsResult(mcmc, samples, extra, time.perf_counter() - t0, method, health=chain_health(extra))
 
 
 __all__ = [
-    "EXTRA_FIELDS", "HOST_DEVICE_FLAG", "NutsResult", "choose_chain_method", "request_host_devices", "run_nuts"
+    "EXTRA_FIELDS", "FROZEN_SHARE", "FROZEN_STEP_RATIO", "HOST_DEVICE_FLAG", "NutsResult", "chain_health",
+    "choose_chain_method", "request_host_devices", "run_nuts", "whitened_potential"
 ]

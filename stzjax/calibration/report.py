@@ -324,7 +324,14 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
               f"tail min {diag.min_ess_tail:.0f} (threshold {ESS_MIN})",
               f"- failed forward solves: {diag.n_solver_failures} accepted draws; posterior-predictive pass: "
               + ", ".join(f"{k} {v['n_failed']}/{v['n_evaluated']}" for k, v in res.curves.items()),
-              "- timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in res.timings.items()), ""]
+              "- timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in res.timings.items()),
+              "- chains' step sizes after warm-up: " + ", ".join(f"{h['step_size']:.3g}" for h in res.nuts.health)
+              + " (whitened by the Laplace covariance at the MAP)",
+              "- " + res.map.laplace().describe()]
+    lines += [f"- sampler: {note}" for note in res.nuts.notes]
+    if not res.nuts.notes:
+        lines += ["- sampler: nothing repaired or retried (no frozen chain: calibration.nuts.chain_health)"]
+    lines += [""]
     chk = getattr(res, "element_check", None)
     if chk is not None:
         lines += ["## Element table check", "",
@@ -339,7 +346,7 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
         if max(chk["max_softening_in_sd"], chk.get("max_compaction_in_sd", 0.0),
                chk.get("max_dissipation_in_sd", 0.0)) > 0.1:
             lines += ["> **WARNING: the table error exceeds 0.1 noise sd: rerun with --element ode.**", ""]
-    lines += ["## MAP (gradient fit, optax Adam from prior draws)", "", "```", res.map.table(), "```", ""]
+    lines += ["## MAP (the best of many prior draws, then Adam and Newton to the mode)", "", "```", res.map.table(), "```", ""]
     lines += ["## Posterior summary (94% HDI)", "", _fmt_table(res.summary), ""]
     lines += ["## Identifiability (posterior sd / prior sd)", "",
               "| parameter | prior sd | posterior sd | ratio | verdict |", "|---|---|---|---|---|"]

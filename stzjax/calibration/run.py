@@ -63,8 +63,9 @@ def _map(spec: ModelSpec, cfg: CalibrationConfig) -> MAPResult:
         if ref is None:
             ref = fit_map(closed, n_restarts=cfg.n_restarts, seed=cfg.seed).values
         start = {k: v for k, v in ref.items() if k in set(latent_sites(closed))}
+        # a polish from a nearby start: a few Newton iterations suffice, and each differentiates direct solves twice
         m = fit_map(spec, n_restarts=1, num_steps=200 if cfg.map_steps is None else cfg.map_steps, seed=cfg.seed,
-                    start=start, learning_rate=0.01)
+                    start=start, learning_rate=0.01, newton_steps=10, extra_newton_steps=0)
         m.wall_s = time.perf_counter() - t
         return m
     return fit_map(spec, n_restarts=cfg.n_restarts, seed=cfg.seed,
@@ -101,13 +102,15 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
     timings["map_s"] = m.wall_s
     say("%s", m.table())
     t = time.perf_counter()
-    m.inverse_mass_matrix()  # Laplace metric for NUTS (cached on the MAPResult)
+    say("%s", m.laplace().describe())  # the Laplace approximation NUTS is whitened by (cached on the MAPResult)
     timings["laplace_s"] = time.perf_counter() - t
     nuts = run_nuts(spec, init=m, num_warmup=cfg.num_warmup, num_samples=cfg.num_samples, num_chains=cfg.num_chains,
                     seed=cfg.seed, progress_bar=progress_enabled(cfg.progress),
                     target_accept_prob=cfg.target_accept_prob,
                     forward_mode_differentiation=cfg.forward_mode_differentiation, chain_method=cfg.chain_method)
     timings["nuts_s"] = nuts.wall_s
+    for note in nuts.notes:
+        log.warning("NUTS: %s", note)
     t = time.perf_counter()
     prior = prior_draws(spec, seed=cfg.seed)
     preds = posterior_predictions(spec, nuts.samples)
