@@ -196,7 +196,7 @@ def score(res, truth: dict) -> list[dict]:
         flat = draws.reshape(draws.shape[:2] + (-1,))
         for j in range(flat.shape[-1]):
             x = flat[..., j]
-            lo, hi = (float(v) for v in az.hdi(x, hdi_prob=HDI_PROB))
+            lo, hi = (float(v) for v in az.hdi(x.ravel(), hdi_prob=HDI_PROB))
             mean, sd = float(x.mean()), float(x.std())
             rows.append({"parameter": name if flat.shape[-1] == 1 and np.ndim(truth[name]) == 0 else f"{name}[{j}]",
                          "truth": float(tv[j]), "mean": mean, "sd": sd, "hdi": [lo, hi],

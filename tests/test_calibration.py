@@ -197,6 +197,9 @@ def test_recovery_diagnostics(recovery):
     assert res.diagnostics.n_divergent == 0
     assert res.diagnostics.max_rhat <= 1.01
     assert res.diagnostics.n_solver_failures == 0
+    # the default route: the MAP at a Newton-converged mode, no chain frozen, retried or repaired
+    assert res.map.best_at_mode and res.map.n_converged >= 2, res.map.table()
+    assert not any(h["frozen"] for h in res.nuts.health) and res.nuts.n_retries == 0 and not res.nuts.notes
 
 
 def test_report_files(recovery):

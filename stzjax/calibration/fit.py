@@ -430,6 +430,25 @@ def map_optimizer(energy_flat, num_steps: int, lbfgs_steps: int = 0, learning_ra
 NEWTON_LINE_SEARCH = 16
 
 
+#: Step of the central differences of the gradient that give the Hessian (unconstrained coordinates, whose posterior
+#: sds are >~ 1e-5 on informative data): truncation error ~ (h / sd)^2, rounding ~ 1e-16 |g| / h, both far below
+#: what Newton's direction or a Laplace metric needs.
+HESSIAN_STEP = 1e-5
+
+
+def derivatives(energy_flat, x, h: float = HESSIAN_STEP):
+    """(gradient (2, d), Hessian (2, d, d)) of energy_flat (d,) -> (2,) at x: the exact reverse-mode gradient, and
+    the Hessian by central differences of it (the gradient program vmapped over x +- h e_i). Why not jax.hessian:
+    forward-over-reverse through the numpyro model costs ~15 s more compilation per dataset (measured on the shipped
+    closed-form calibration), a fixed cost every new dataset pays, where the differences reuse the gradient."""
+    d = x.shape[0]
+    steps = jnp.concatenate([jnp.eye(d), -jnp.eye(d)]) * h
+    jac = jax.jacrev(energy_flat)
+    gs = jax.vmap(jac)(jnp.concatenate([x[None, :], x[None, :] + steps]))  # (1 + 2d, 2, d)
+    hs = jnp.transpose(gs[1:d + 1] - gs[d + 1:], (1, 2, 0)) / (2.0 * h)  # (2, d, d): hs[k, j, i] = d g_kj / d x_i
+    return gs[0], 0.5 * (hs + jnp.transpose(hs, (0, 2, 1)))
+
+
 def newton_polish(energy_flat, max_iter: int, decrement_tol: float = DECREMENT_TOL):
     """Newton's method on the loss energy_flat(x)[0] with a parallel line search, as a traceable (x0, f0) -> (x, f,
     decrement, at_mode, Hessian of the potential energy_flat[0] - energy_flat[1] at x).
@@ -447,7 +466,7 @@ def newton_polish(energy_flat, max_iter: int, decrement_tol: float = DECREMENT_T
         return jnp.where(jnp.isfinite(v), v, jnp.inf)
 
     def direction(x):
-        gs, hs = jax.jacrev(energy_flat)(x), jax.hessian(energy_flat)(x)
+        gs, hs = derivatives(energy_flat, x)
         g, h = gs[0], 0.5 * (hs[0] + hs[0].T)
         ok = jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(h))
         ev, vec = jnp.linalg.eigh(jnp.where(ok, h, jnp.eye(x.shape[0])))
