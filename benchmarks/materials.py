@@ -258,6 +258,20 @@ def summarize(recs: list[dict]) -> dict:
     return out
 
 
+def _commit() -> str | None:
+    """HEAD, with '+dirty' when the working tree differs from it."""
+    import subprocess
+
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=Path(__file__).parent,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + ("+dirty" if dirty else "")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=8, help="materials (default 8)")
@@ -286,6 +300,7 @@ def main(argv=None) -> int:
             r = json.loads(line)
             done[(r["material"], r["model"])] = r
     t_all = time.perf_counter()
+    commit = _commit()  # the code this process runs (read at its start, not when it ends)
     mats = draw_materials(n, a.seed)
     print(f"{len(mats)} materials (seed {a.seed}), models {models}; {len(done)} runs already in {reps_path}", flush=True)
     for m in mats:
@@ -296,6 +311,7 @@ def main(argv=None) -> int:
             if (m["index"], model) in done:
                 continue
             r = calibrate(m, model, data_dir, seed=0)
+            r["commit"] = commit
             done[(m["index"], model)] = r
             with reps_path.open("a") as fh:
                 fh.write(json.dumps(r) + "\n")
@@ -305,13 +321,6 @@ def main(argv=None) -> int:
                   f"{sum(p['inside'] for p in r['parameters'])}/{len(r['parameters'])} truths in their 94 % HDI, "
                   f"{r['wall_s']:.0f} s", flush=True)
     recs = [done[(m["index"], model)] for m in mats for model in models]
-    import subprocess
-
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
-                                text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        commit = None
     doc = {"study": "materials", "mode": "tiny" if a.tiny else "full", "seed": a.seed, "models": models,
            "materials": mats, "summary": summarize(recs), "runs": recs,
            "machine": {"machine": platform.machine(), "platform": platform.platform(),

@@ -288,14 +288,15 @@ def replication(spec, a, names_fn):
             _, long_loss, _, _, _ = map_search(k_long, model_kw, unravel, 10 * a.global_draws, 10 * a.map_steps)
         else:
             long_loss = jnp.nan
-        w, n_neg, n_flat, _ = whitening_of(h_pot)
+        w, n_neg, n_flat, _, flat = whitening_of(h_pot)
         both = energies(spec, model_kw)
         pot = lambda z: (lambda e: e[0] - e[1])(both(unravel(x_map + w @ z)))  # noqa: E731
         init_kernel, sample_kernel = hmc(potential_fn=pot, algo="NUTS")
 
         def chain(k):
             k_start, k_init = jax.random.split(k)
-            z0 = jax.random.normal(k_start, x_map.shape)  # run_nuts: a draw from the Laplace approximation
+            # run_nuts: a draw from the Laplace approximation, at the MAP in its floored (flat) directions
+            z0 = jnp.where(flat, 0.0, jax.random.normal(k_start, x_map.shape))
             z0 = jnp.where(jnp.isfinite(pot(z0)), z0, 0.0)
             st = init_kernel(z0, a.warmup, dense_mass=True, target_accept_prob=0.9, max_tree_depth=10,
                              rng_key=k_init)

@@ -10,7 +10,7 @@ import pytest
 
 import stzjax  # noqa: F401  (float64)
 from stzjax.calibration.fit import DECREMENT_TOL, derivatives, laplace_of, newton_polish
-from stzjax.calibration.nuts import FROZEN_STEP_RATIO, chain_health
+from stzjax.calibration.nuts import FROZEN_STEP_RATIO, chain_health, separate_modes
 
 
 def _ill_conditioned(d=12, seed=0):
@@ -68,7 +68,7 @@ def test_finite_difference_hessian_matches_exact():
 def test_laplace_whitens_and_reports_repairs():
     rng = np.random.default_rng(2)
     q, _ = np.linalg.qr(rng.standard_normal((5, 5)))
-    h = q @ np.diag([1e-2, 1.0, 10.0, 1e4, 1e7]) @ q.T
+    h = q @ np.diag([2e-2, 1.0, 10.0, 1e4, 1e7]) @ q.T
     lap = laplace_of(h)
     assert not lap.repaired
     np.testing.assert_allclose(lap.whitening.T @ h @ lap.whitening, np.eye(5), atol=1e-8)
@@ -76,7 +76,7 @@ def test_laplace_whitens_and_reports_repairs():
     np.testing.assert_allclose(lap.covariance, np.linalg.inv(h), rtol=1e-6, atol=1e-14)
     saddle = laplace_of(q @ np.diag([-3.0, 1.0, 10.0, 1e4, 1e7]) @ q.T)
     assert saddle.n_negative == 1 and saddle.n_floored == 0 and saddle.repaired
-    flat = laplace_of(q @ np.diag([0.0, 1.0, 10.0, 1e4, 1e7]) @ q.T)
+    flat = laplace_of(q @ np.diag([1e-3, 1.0, 10.0, 1e4, 1e7]) @ q.T)  # below CURVATURE_FLOOR
     assert flat.n_floored == 1 and flat.repaired and np.all(np.isfinite(flat.covariance))
     bad = laplace_of(np.full((3, 3), np.nan))
     assert not bad.finite and bad.repaired and np.array_equal(bad.covariance, np.eye(3))
@@ -135,3 +135,14 @@ def test_unregularized_metric_freezes_whitened_one_mixes(gaussian_30):
     assert not h["frozen"] and h["divergent_share"] == 0.0, h
     # whitened draws are standard normal: the sample sd of 100 draws is within 4 of its sampling sd (0.07) of 1
     assert abs(float(np.std(z)) - 1.0) < 0.15
+
+
+def test_separate_modes_groups_chains_by_log_density():
+    rng = np.random.default_rng(4)
+    lp = np.concatenate([rng.normal(100.0, 1.0, (3, 500)), rng.normal(80.0, 1.0, (1, 500))])
+    modes = separate_modes({"potential_energy": -lp})
+    assert [sorted(m["chains"]) for m in modes] == [[0, 1, 2], [3]]
+    assert [m["weight"] for m in modes] == [0.75, 0.25]
+    one = separate_modes(
+        {"potential_energy": -rng.normal(100.0, 1.0, (4, 500))})
+    assert len(one) == 1

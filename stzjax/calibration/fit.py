@@ -292,8 +292,11 @@ def _global_losses(spec: ModelSpec, unravel, batch_size: int = 128):
     return jax.jit(lambda xs: jax.lax.map(one, xs, batch_size=batch_size))
 
 
-#: Laplace covariance: |eigenvalues| of the potential's Hessian floored at this times the largest.
+#: Laplace covariance: |eigenvalues| of the potential's Hessian floored at this times the largest ...
 EIG_FLOOR = 1e-12
+#: ... and at this curvature (an sd of 10 in the unconstrained space, wider than every prior there: a direction this
+#: flat is one the data and the prior leave open, e.g. a bounded parameter at its bound, or alpha >> w).
+CURVATURE_FLOOR = 1e-2
 
 
 @dataclass(frozen=True)
@@ -311,6 +314,8 @@ class Laplace:
     n_negative: int
     n_floored: int
     finite: bool
+    #: (d,) the whitened coordinates (columns of whitening) whose eigenvalue was floored
+    floored: np.ndarray | None = None
 
     @property
     def repaired(self) -> bool:
@@ -339,21 +344,23 @@ def potential_hessian(spec: ModelSpec, unconstrained: dict) -> np.ndarray:
 
 def laplace_of(h, eig_floor: float = EIG_FLOOR) -> Laplace:
     """The Laplace approximation from the potential's Hessian h (d, d), repaired where it is not positive definite."""
-    w, n_neg, n_flat, finite = (np.asarray(v) for v in jax.device_get(whitening_of(jnp.asarray(h, float), eig_floor)))
-    return Laplace(w @ w.T, w, int(n_neg), int(n_flat), bool(finite))
+    w, n_neg, n_flat, finite, flat = (np.asarray(v) for v in jax.device_get(whitening_of(jnp.asarray(h, float),
+                                                                                           eig_floor)))
+    return Laplace(w @ w.T, w, int(n_neg), int(n_flat), bool(finite), flat.astype(bool))
 
 
 def whitening_of(h, eig_floor: float = EIG_FLOOR):
     """Traceable core of laplace_of: (W (d, d) with W W^T the repaired inverse of h, number of negative eigenvalues,
-    number of flat ones, h finite); the identity where h is not finite."""
+    number of flat ones (below EIG_FLOOR of the largest or CURVATURE_FLOOR), h finite, (d,) which columns of W were
+    floored); the identity where h is not finite."""
     h = 0.5 * (h + h.T)
     finite = jnp.all(jnp.isfinite(h))
     ev, vec = jnp.linalg.eigh(jnp.where(finite, h, jnp.eye(h.shape[0])))
-    floor = eig_floor * jnp.maximum(jnp.max(jnp.abs(ev)), 1e-300)
+    floor = jnp.maximum(eig_floor * jnp.max(jnp.abs(ev)), CURVATURE_FLOOR)
     a = jnp.maximum(jnp.abs(ev), floor)
+    flat = finite & (jnp.abs(ev) < floor)
     n_neg = jnp.where(finite, jnp.sum(ev < 0), 0)
-    n_flat = jnp.where(finite, jnp.sum(jnp.abs(ev) < floor), 0)
-    return vec / jnp.sqrt(a), n_neg, n_flat, finite
+    return vec / jnp.sqrt(a), n_neg, jnp.sum(flat), finite, flat
 
 
 def laplace_inverse_hessian(spec: ModelSpec, unconstrained: dict, eig_floor: float = EIG_FLOOR) -> np.ndarray:
@@ -501,7 +508,7 @@ def newton_polish(energy_flat, max_iter: int, decrement_tol: float = DECREMENT_T
 
 
 __all__ = [
-    "DECREMENT_TOL", "EIG_FLOOR", "Laplace", "MAPResult", "NEWTON_LINE_SEARCH", "SAME_MODE_NATS", "energies",
+    "CURVATURE_FLOOR", "DECREMENT_TOL", "EIG_FLOOR", "Laplace", "MAPResult", "NEWTON_LINE_SEARCH", "SAME_MODE_NATS", "energies",
     "fit_map", "laplace_inverse_hessian", "laplace_of", "map_optimizer", "newton_polish", "paper_start",
     "potential_hessian", "whitening_of"
 ]

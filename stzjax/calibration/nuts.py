@@ -125,6 +125,23 @@ def chain_health(extra: dict) -> list[dict]:
     return out
 
 
+def separate_modes(extra: dict, sd_factor: float = 3.0) -> list[dict]:
+    """Groups of chains whose mean log density differ by more than sd_factor times the largest within-chain sd: chains
+    that each mix but sit in different modes (retrying them would not help). One group: a single mode. Each group:
+    its chains, mean log density, and weight = its share of the chains (a rough estimate: more chains refine it)."""
+    lp = -np.asarray(extra["potential_energy"], float)
+    means, sds = lp.mean(axis=1), lp.std(axis=1)
+    tol = sd_factor * float(np.max(sds)) if np.all(np.isfinite(sds)) else np.inf
+    order = np.argsort(-means)
+    groups = [[int(order[0])]]
+    for c in order[1:]:
+        if means[groups[-1][-1]] - means[c] > tol:
+            groups.append([])
+        groups[-1].append(int(c))
+    n = lp.shape[0]
+    return [{"chains": g, "mean_log_density": float(np.mean(means[g])), "weight": len(g) / n} for g in groups]
+
+
 def whitened_potential(spec: ModelSpec, init):
     """(potential z -> (), to_unconstrained z -> flat x, unravel) for NUTS in the Laplace-whitened coordinates of the
     MAPResult init: x = x_map + W z."""
@@ -143,11 +160,13 @@ def whitened_potential(spec: ModelSpec, init):
     return potential, to_flat, unravel
 
 
-def _starts(potential, key, num_chains: int, d: int, scale: float, notes: list, max_tries: int = 8):
-    """z (num_chains, d) ~ N(0, scale^2 I), each redrawn with half the scale where the potential or its gradient is
-    not finite (after max_tries: z = 0, the MAP)."""
+def _starts(potential, key, num_chains: int, d: int, scale: float, notes: list, floored=None, max_tries: int = 8):
+    """z (num_chains, d) ~ N(0, scale^2 I), 0 in the floored (flat) directions of the Laplace approximation (whose
+    width there is a floor, not the posterior's), each redrawn with half the scale where the potential or its gradient
+    is not finite (after max_tries: z = 0, the MAP)."""
     vg = jax.jit(jax.vmap(jax.value_and_grad(potential)))
-    z = scale * jax.random.normal(key, (num_chains, d))
+    keep = jnp.ones(d) if floored is None else jnp.where(jnp.asarray(floored), 0.0, 1.0)
+    z = scale * keep * jax.random.normal(key, (num_chains, d))
     bad = np.ones(num_chains, bool)
     tries = 0
     for tries in range(max_tries):
@@ -156,7 +175,7 @@ def _starts(potential, key, num_chains: int, d: int, scale: float, notes: list, 
         if not bad.any():
             break
         key, k = jax.random.split(key)
-        z = jnp.where(jnp.asarray(bad)[:, None], scale * 0.5 ** (tries + 1) * jax.random.normal(k, z.shape), z)
+        z = jnp.where(jnp.asarray(bad)[:, None], scale * 0.5 ** (tries + 1) * keep * jax.random.normal(k, z.shape), z)
     if bad.any():
         z = jnp.where(jnp.asarray(bad)[:, None], 0.0, z)
         notes.append(f"{int(bad.sum())} chain start(s) had no finite potential or gradient near the MAP: started at "
@@ -218,7 +237,7 @@ def run_nuts(
 
     def sample(key, n_chains, warmup, scale):
         k_start, k_run = jax.random.split(key)
-        z0 = _starts(potential, k_start, n_chains, d, scale, notes)
+        z0 = _starts(potential, k_start, n_chains, d, scale, notes, lap.floored)
         m = MCMC(kernel, num_warmup=warmup, num_samples=num_samples, num_chains=n_chains,
                  chain_method=chain_method or choose_chain_method(n_chains, spec.forward.vectorizable),
                  progress_bar=progress_bar)
@@ -258,6 +277,12 @@ def run_nuts(
         notes.append(f"every chain is frozen after {n_retries} retry(ies) ("
                      + "; ".join(h["reason"] for h in health) + "): the posterior was not explored")
         dropped = []
+    modes = separate_modes(extra) if len(health) > 1 else []
+    if len(modes) > 1:
+        notes.append(f"the chains sit in {len(modes)} separate modes (each chain mixes; not retried): "
+                     + "; ".join(f"chains {m['chains']} at mean log density {m['mean_log_density']:.2f}, weight "
+                                 f"{m['weight']:.2f}" for m in modes)
+                     + " (weights: the share of chains, a rough estimate; more chains refine it)")
     samples = _constrained_samples(spec, z, to_flat, unravel, extra["potential_energy"])
     return NutsResult(mcmc, samples, extra, time.perf_counter() - t0, method, notes, health, dropped, n_retries)
 
@@ -312,5 +337,5 @@ def _run_plain(spec, init, num_warmup, num_samples, num_chains, seed, progress_b
 
 __all__ = [
     "EXTRA_FIELDS", "FROZEN_SHARE", "FROZEN_STEP_RATIO", "HOST_DEVICE_FLAG", "NutsResult", "chain_health",
-    "choose_chain_method", "request_host_devices", "run_nuts", "whitened_potential"
+    "choose_chain_method", "request_host_devices", "run_nuts", "separate_modes", "whitened_potential"
 ]
