@@ -199,8 +199,9 @@ def sbc_block(results: Path) -> str:
     rows = ["| model | prior | replications | per replication | min ECDF p (13 parameters; x 13, Bonferroni) | "
             "outside the 95 % band | "
             "min chi-square p | divergences (replications with any) | R-hat > 1.01 | sampler failed: replications "
-            "(median chi0 there / elsewhere) | replications per minute |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "(median chi0 there / elsewhere) | healthy: no frozen chain, R-hat <= 1.01, divergences <= 0.1 % | "
+            "replications per minute |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     sources = []
     for name, label in SBC_FILES:
         if name != SBC_FILES[0][0] and not (results / name).is_file():
@@ -212,14 +213,39 @@ def sbc_block(results: Path) -> str:
         outside = "none" if not out else (f"all {len(out)}" if len(out) == len(d["columns"]) else ", ".join(out))
         mf, mo = d["median_truth_failed"]["chi0"], d["median_truth_ok"]["chi0"]
         failed = f"{d['reps_failed']} ({'-' if mf is None else f'{mf:.3f}'} / {'-' if mo is None else f'{mo:.3f}'})"
+        if "global_draws" in st:  # the route of issue 23: global stage, Adam, Newton; whitened NUTS
+            route = (f"MAP (best {st['restarts']} of {st['global_draws']} prior draws, {st['map_steps']} Adam steps, "
+                     f"Newton), whitened NUTS {st['chains']} x ({st['warmup']} + {st['samples']})")
+        else:
+            route = (f"MAP ({st['restarts']} restarts x {st['map_steps']} Adam steps), NUTS {st['chains']} x "
+                     f"({st['warmup']} + {st['samples']})")
+        healthy = f"{d['reps_healthy']} ({d['share_healthy']:.1%})" if "reps_healthy" in d else "-"
         rows.append(f"| {label} | {'production' if st['prior'] == 'default' else 'narrow'} | {reps} | "
-                    f"MAP ({st['restarts']} restarts x {st['map_steps']} Adam steps), NUTS {st['chains']} x "
-                    f"({st['warmup']} + {st['samples']}), L = {st['L']} | {d['min_p_ecdf']:.3f}; "
+                    f"{route}, L = {st['L']} | {d['min_p_ecdf']:.3f}; "
                     f"{d['min_p_ecdf_bonferroni']:.3f} | {outside} | "
                     f"{min(d['p_chisquare'].values()):.3f} | {d['n_divergent_total']} ({d['reps_with_divergences']}) | "
-                    f"{d['reps_rhat_over_1.01']} | {failed} | {d['reps_per_minute']:.1f} |")
+                    f"{d['reps_rhat_over_1.01']} | {failed} | {healthy} | {d['reps_per_minute']:.1f} |")
         sources.append(_source(name, d))
     return "\n".join(rows + [""] + sources)
+
+
+def materials_block(results: Path) -> str:
+    """The set of materials (benchmarks/materials.py): one row per forward model."""
+    name = "materials.json"
+    if not (results / name).is_file():
+        return f"_No materials results in {results.name}/ (benchmarks/materials.py writes them)._"
+    d = _load(results, name)
+    rows = ["| model | materials | healthy (no dropped chain or retry, R-hat <= 1.01, ESS bulk and tail >= 400) | "
+            "max R-hat | min ESS bulk / tail | fit verdict passes | truths inside their 94 % HDI | binomial p "
+            "(against 94 %) | max abs(z) |", "|---|---|---|---|---|---|---|---|---|"]
+    for model, s_ in d["summary"].items():
+        if model == "nonlinear_and_auto":
+            continue
+        rows.append(f"| {model} | {s_['materials']} | {s_['healthy_materials']} | {s_['max_rhat']:.4f} | "
+                    f"{s_['min_ess_bulk']:.0f} / {s_['min_ess_tail']:.0f} | {s_['fit_passes']} | "
+                    f"{s_['n_inside_hdi94']}/{s_['n_truths']} ({s_['coverage']:.1%}) | {s_['binomial_p']:.3f} | "
+                    f"{s_['max_abs_z']:.2f} |")
+    return "\n".join(rows + ["", _source(name, d)])
 
 
 def identifiability_block(results: Path) -> str:
@@ -267,7 +293,7 @@ def sweep_workflow_block(results: Path) -> str:
 
 
 BLOCKS = {"speed": speed_block, "calibration": calibration_block, "main-job": main_job_block,
-          "work-precision": work_precision_block, "chi-dynamics": chi_dynamics_block, "sbc": sbc_block,
+          "work-precision": work_precision_block, "chi-dynamics": chi_dynamics_block, "sbc": sbc_block, "materials": materials_block,
           "identifiability": identifiability_block, "sweep-workflow": sweep_workflow_block}
 
 

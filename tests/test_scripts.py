@@ -177,6 +177,19 @@ def test_benchmark_scripts_outside_stzjax_bench_run_tiny(script, tmp_path):
         assert docs and json.loads(docs[0].read_text())
 
 
+def test_materials_tiny_closed_form_misfits_element_data_and_still_mixes(tmp_path):
+    """The cheapest member of the materials set (benchmarks/materials.py --tiny: material 0, far from the paper's values,
+    made by direct element solves), calibrated with the closed form at the defaults: its verdict says the model misfits
+    (the element is needed at these drives), and its chains still move (no frozen chain, R-hat <= 1.01)."""
+    r = _run([str(ROOT / "benchmarks" / "materials.py"), "--tiny", "--out", str(tmp_path)], timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    doc = json.loads((tmp_path / "materials_tiny.json").read_text())
+    (run,) = doc["runs"]
+    assert run["model"] == "closed" and not run["fit_passes"], run["fit_verdict"]
+    assert run["max_rhat"] <= 1.01 and not run["chains_dropped"] and run["n_retries"] == 0, run
+    assert min(run["step_sizes"]) > 1e-3 * max(run["step_sizes"]), run["step_sizes"]
+
+
 def test_shipped_sweeps_extract_then_calibrate(tmp_path):
     """The sweep workflow from the command line: stzjax extract on the shipped synthetic sweeps, and the one-command
     path stzjax calibrate --sweeps (tiny sampler), which extracts the same dataset beside its report: the report has

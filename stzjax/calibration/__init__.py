@@ -1,4 +1,5 @@
-"""Bayesian calibration of the STZ model (numpyro): MAP by optax, NUTS, diagnostics, report.
+"""Bayesian calibration of the STZ model (numpyro): MAP (global stage, Adam, Newton), NUTS (Laplace-whitened),
+diagnostics, report.
 
     cfg = CalibrationConfig(model="closed", alpha_law="power")        # one set of defaults
     res = run_calibration("path/to/dataset", cfg, out_dir="results/x")  # -> CalibrationResult
@@ -7,8 +8,8 @@
 
 Modules, bottom to top: priors (every prior number), points (the dataset as static arrays), adapter
 (stzjax.forward at the observed points; the auto mask), model (the numpyro model), spec (ModelSpec),
-fit (optax MAP), build (build_spec), nuts, diagnostics, posterior (post-processing), report, config
-(CalibrationConfig), run (orchestration).
+fit (the MAP and the Laplace approximation), build (build_spec), nuts, diagnostics, posterior (post-processing),
+report, config (CalibrationConfig), run (orchestration).
 """
 
 from .build import build_spec

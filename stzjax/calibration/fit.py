@@ -247,7 +247,8 @@ def fit_map(
             if k in draws:
                 draws[k][i] = v
     kw = spec.observed
-    u0 = jax.jit(jax.vmap(lambda p: unconstrain_fn(aux.model, (), kw, p)))({k: jnp.asarray(v) for k, v in draws.items()})
+    u0 = jax.jit(jax.vmap(lambda p: unconstrain_fn(aux.model, (), kw, p)))(
+        {k: jnp.asarray(v) for k, v in draws.items()})
     _, unravel = ravel_pytree(jax.tree_util.tree_map(lambda x: x[0], u0))
     x_all = jax.vmap(lambda u: ravel_pytree(u)[0])(u0)
     n_given = min(len(given), n_restarts)
@@ -508,7 +509,8 @@ def newton_polish(energy_flat, max_iter: int, decrement_tol: float = DECREMENT_T
 
 
 __all__ = [
-    "CURVATURE_FLOOR", "DECREMENT_TOL", "EIG_FLOOR", "Laplace", "MAPResult", "NEWTON_LINE_SEARCH", "SAME_MODE_NATS", "energies",
+    "CURVATURE_FLOOR", "DECREMENT_TOL", "EIG_FLOOR", "Laplace", "MAPResult", "NEWTON_LINE_SEARCH", "SAME_MODE_NATS",
+    "derivatives", "energies",
     "fit_map", "laplace_inverse_hessian", "laplace_of", "map_optimizer", "newton_polish", "paper_start",
     "potential_hessian", "whitening_of"
 ]

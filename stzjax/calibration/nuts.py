@@ -113,7 +113,8 @@ def chain_health(extra: dict) -> list[dict]:
         others = np.delete(step, c)
         reasons = []
         if len(others) and step[c] < FROZEN_STEP_RATIO * np.median(others):
-            reasons.append(f"step size {step[c]:.3g} < {FROZEN_STEP_RATIO:g} x the others' median {np.median(others):.3g}")
+            reasons.append(f"step size {step[c]:.3g} < {FROZEN_STEP_RATIO:g} x the others' median "
+                           f"{np.median(others):.3g}")
         if div[c] > FROZEN_SHARE:
             reasons.append(f"{div[c]:.0%} of its draws divergent")
         if depth1[c] > FROZEN_SHARE:
