@@ -279,6 +279,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=2312)
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--tiny", action="store_true", help="the first material, closed form only (a smoke run)")
+    ap.add_argument("--summarize", action="store_true", help="run nothing: write the summary of the runs already in "
+                    "the out folder (a stopped run's partial result, marked mode 'partial')")
     a = ap.parse_args(argv)
     import stzjax  # noqa: F401  (float64 before anything else of jax)
     from stzjax.cache import enable_compilation_cache
@@ -303,7 +305,7 @@ def main(argv=None) -> int:
     commit = _commit()  # the code this process runs (read at its start, not when it ends)
     mats = draw_materials(n, a.seed)
     print(f"{len(mats)} materials (seed {a.seed}), models {models}; {len(done)} runs already in {reps_path}", flush=True)
-    for m in mats:
+    for m in [] if a.summarize else mats:
         data_dir = out / f"{stem}_data" / f"material_{m['index']}"
         ds = make_dataset(m, a.seed + 100 * m["index"])
         write_dataset(data_dir, ds)
@@ -320,8 +322,14 @@ def main(argv=None) -> int:
                   f"{r['chains_dropped']}, fit {'passes' if r['fit_passes'] else 'FAILS'}, "
                   f"{sum(p['inside'] for p in r['parameters'])}/{len(r['parameters'])} truths in their 94 % HDI, "
                   f"{r['wall_s']:.0f} s", flush=True)
-    recs = [done[(m["index"], model)] for m in mats for model in models]
-    doc = {"study": "materials", "mode": "tiny" if a.tiny else "full", "seed": a.seed, "models": models,
+    recs = [done[(m["index"], model)] for m in mats for model in models if (m["index"], model) in done]
+    complete = len(recs) == len(mats) * len(models)
+    if not recs:
+        raise SystemExit(f"error: no runs in {reps_path} to summarize")
+    run_commits = sorted({str(r.get("commit")) for r in recs})
+    commit = run_commits[0] if len(run_commits) == 1 else "mixed: " + ", ".join(run_commits)  # the runs' code
+    doc = {"study": "materials", "mode": "tiny" if a.tiny else ("full" if complete else "partial"), "seed": a.seed,
+           "models": models, "materials_done": sorted({r["material"] for r in recs}),
            "materials": mats, "summary": summarize(recs), "runs": recs,
            "machine": {"machine": platform.machine(), "platform": platform.platform(),
                        "python": sys.version.split()[0], "commit": commit},
