@@ -46,7 +46,7 @@ def sampling_throughput(r, pairs: int = 2) -> dict:
     import jax
     import numpy as np
 
-    from stzjax.calibration.nuts import EXTRA_FIELDS
+    from stzjax.calibration.nuts import EXTRA_FIELDS, constrained_samples, whitened_potential
     from stzjax.calibration.posterior import sampled_names
 
     mcmc, spec = r.nuts.mcmc, r.spec
@@ -56,14 +56,17 @@ def sampling_throughput(r, pairs: int = 2) -> dict:
         mcmc.num_samples = k
         mcmc.post_warmup_state = mcmc.last_state
         t = time.perf_counter()
-        mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS, **spec.observed)
+        # NUTS runs on the whitened potential (calibration.nuts): no model arguments
+        mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS)
         jax.block_until_ready(mcmc.get_samples())
         times.append(time.perf_counter() - t)
     first_pair, times = times[:2], times[-2:]
     mcmc.num_samples = n
     per_draw = max(times[1] - times[0], 1e-9) / n
     sampling_s = 2 * n * per_draw
-    samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
+    _, to_flat, unravel = whitened_potential(spec, r.map)
+    samples = constrained_samples(spec, np.asarray(mcmc.get_samples(group_by_chain=True)), to_flat, unravel,
+                                  np.asarray(mcmc.get_extra_fields(group_by_chain=True)["potential_energy"]))
     names = [v for v in sampled_names(spec) if v in samples]
     ds = az.convert_to_dataset({v: samples[v] for v in names})
     bulk, tail = az.ess(ds, method="bulk"), az.ess(ds, method="tail")

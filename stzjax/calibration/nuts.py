@@ -284,11 +284,11 @@ def run_nuts(
                      + "; ".join(f"chains {m['chains']} at mean log density {m['mean_log_density']:.2f}, weight "
                                  f"{m['weight']:.2f}" for m in modes)
                      + " (weights: the share of chains, a rough estimate; more chains refine it)")
-    samples = _constrained_samples(spec, z, to_flat, unravel, extra["potential_energy"])
+    samples = constrained_samples(spec, z, to_flat, unravel, extra["potential_energy"])
     return NutsResult(mcmc, samples, extra, time.perf_counter() - t0, method, notes, health, dropped, n_retries)
 
 
-def _constrained_samples(spec: ModelSpec, z: np.ndarray, to_flat, unravel, potential: np.ndarray) -> dict:
+def constrained_samples(spec: ModelSpec, z: np.ndarray, to_flat, unravel, potential: np.ndarray) -> dict:
     """Site -> (chains, draws, ...) constrained values (and deterministic sites) of whitened draws z (chains, draws, d).
     The deterministics come from the closed-form twin (the transforms do not depend on the forward model); n_failed
     is 1 where the potential is not finite (never at an accepted draw: a failed solve is a rejected proposal)."""
@@ -338,5 +338,6 @@ def _run_plain(spec, init, num_warmup, num_samples, num_chains, seed, progress_b
 
 __all__ = [
     "EXTRA_FIELDS", "FROZEN_SHARE", "FROZEN_STEP_RATIO", "HOST_DEVICE_FLAG", "NutsResult", "chain_health",
-    "choose_chain_method", "request_host_devices", "run_nuts", "separate_modes", "whitened_potential"
+    "choose_chain_method", "constrained_samples", "request_host_devices", "run_nuts", "separate_modes",
+    "whitened_potential"
 ]
