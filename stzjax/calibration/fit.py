@@ -46,7 +46,8 @@ class MAPResult:
     restart_log_density: np.ndarray
     n_restarts: int
     wall_s: float
-    inverse_hessian: "Laplace | None" = None
+    #: the Laplace approximation, computed on first use (laplace())
+    laplace_cache: "Laplace | None" = None
     #: Newton decrement (nats) at every restart's result; at_mode: below DECREMENT_TOL at a positive-definite Hessian
     decrement: np.ndarray | None = None
     at_mode: np.ndarray | None = None
@@ -62,12 +63,12 @@ class MAPResult:
 
     def laplace(self) -> "Laplace":
         """The Laplace approximation at the MAP (cached): covariance, whitening factor and what was repaired."""
-        if self.inverse_hessian is None:
+        if self.laplace_cache is None:
             h = self.potential_hessian
             if h is None:
                 h = potential_hessian(self.spec, self.unconstrained)
-            self.inverse_hessian = laplace_of(h)
-        return self.inverse_hessian
+            self.laplace_cache = laplace_of(h)
+        return self.laplace_cache
 
     def stz_params(self):
         return stz_params_from(self.values)
@@ -364,12 +365,6 @@ def whitening_of(h, eig_floor: float = EIG_FLOOR):
     return vec / jnp.sqrt(a), n_neg, jnp.sum(flat), finite, flat
 
 
-def laplace_inverse_hessian(spec: ModelSpec, unconstrained: dict, eig_floor: float = EIG_FLOOR) -> np.ndarray:
-    """Inverse Hessian of the potential energy (numpyro's, with the Jacobian of the transforms) at
-    `unconstrained`, flat in ravel_pytree order; |eigenvalues| floored at eig_floor * max (`laplace_of`)."""
-    return laplace_of(potential_hessian(spec, unconstrained), eig_floor).covariance
-
-
 def _optimize(spec: ModelSpec, unravel, num_steps: int, lbfgs_steps: int, learning_rate: float, newton_steps: int,
               decrement_tol: float):
     """Compiled, vmapped (over restarts) Adam, L-BFGS and Newton on the flat unconstrained vector."""
@@ -511,6 +506,6 @@ def newton_polish(energy_flat, max_iter: int, decrement_tol: float = DECREMENT_T
 __all__ = [
     "CURVATURE_FLOOR", "DECREMENT_TOL", "EIG_FLOOR", "Laplace", "MAPResult", "NEWTON_LINE_SEARCH", "SAME_MODE_NATS",
     "derivatives", "energies",
-    "fit_map", "laplace_inverse_hessian", "laplace_of", "map_optimizer", "newton_polish", "paper_start",
+    "fit_map", "laplace_of", "map_optimizer", "newton_polish", "paper_start",
     "potential_hessian", "whitening_of"
 ]
