@@ -3,26 +3,27 @@
 Each replication does what a user of `stzjax calibrate` does, on a dataset simulated from the prior:
   1. draw the parameters from the prior and the data from the SAME numpyro model, with the shipped design
      (pressures, f grids, the files' sigma); draws the model rejects (a failed solve: outside the table's
-     domain) are redrawn, so the truths follow the prior the posterior uses (the prior truncated to the domain);
-  2. the MAP of that dataset as `calibration.fit_map` finds it (restarts from prior draws plus the paper's values,
-     Adam), and the Laplace inverse Hessian there as the initial dense metric: never the truth;
-  3. NUTS as `calibration.run_nuts` runs it: every chain starts at the MAP (jitter 1e-3), dense metric,
-     target_accept_prob 0.9, max tree depth 10; only warmup and sampling lengths are shorter than production;
+     domain) are redrawn, and draws of the box priors are kept with the probability the prior's packing bound gives
+     (calibration.model.packing_bound, spec.narrowed_prior_mask), so the truths follow the prior the posterior uses;
+  2. the MAP as `calibration.fit_map` finds it: the global stage over --global-draws prior draws, Adam and Newton
+     from the best --restarts (never the truth, never the paper's values), the Laplace approximation there;
+  3. NUTS as `calibration.run_nuts` runs it: in the Laplace-whitened coordinates, every chain started at a draw of
+     the Laplace approximation, dense metric, target_accept_prob 0.9, max tree depth 10, and the chains' health
+     (calibration.nuts.chain_health); the retry of a frozen chain is the one production step a traced replication
+     cannot take, so frozen chains are counted instead;
   4. the rank of the true value among L draws thinned evenly from the pooled post-warmup draws.
 Uniform ranks <=> calibrated inference. Per parameter: the ECDF-difference plot with a simultaneous 95 % band
 (Saeilynoja, Buerkner and Vehtari 2022, the simulation method), its Monte Carlo p-value (the share of uniform
 rank sets whose least likely ECDF point is as extreme) and the chi-square p-value of a rank histogram.
-Per replication the divergences, the mean tree size, the worst split R-hat and the MAP's log density are kept.
+Per replication the divergences, the mean tree size, the worst split R-hat, the MAP's log density and convergence,
+the Laplace repairs, the frozen chains and the step sizes are kept. The issue's pass rule (`passes`): >= 98 % of the
+replications healthy (no frozen chain, split R-hat <= 1.01, divergences <= 0.1 % of the draws) and every parameter's
+ECDF inside its band with a Bonferroni correction over the parameters.
 
-Priors: --prior narrow (the default) centres every prior on the paper's values with a few times the shipped
-posterior's widths (SBC_NARROW), for both the simulation and the inference; --prior default uses the production
-priors (calibration.Priors()). Why the main runs are narrow: the production priors put much of their mass at
-chi0 > 0.09, where the softening saturates at zero drive (kappa(0) >> 1) and the data pin the parameters to
-sharp ridges; there the MAP search often ends far from the mode, NUTS then needs trees of depth 10, and a
-replication costs ~20x more (1.8 against 43 replications per minute here). The production prior is run on a
-subset (sbc_closed_default.json) so that this is measured, not assumed.
-Sampler lengths: 2 chains x (200 warmup + 250 draws) per replication (production: 4 x (1000 + 1000)); the start
-at the MAP with the Laplace metric is what makes the short warmup adequate, and the ranks would show it if not.
+Priors: --prior default (the production priors, calibration.Priors(), narrowed by the packing bound) is what users
+run; --prior narrow centres every prior on the paper's values with a few times the shipped posterior's widths
+(SBC_NARROW): it checks the paper's neighbourhood only, and is kept for comparison with the earlier runs.
+Sampler lengths: --chains, --warmup, --samples (production: 4 x (1000 + 1000)).
 
 One replication (simulation aside) is one traced function of (key, data); it is vmapped over --batch
 replications, sharded over the devices when there are several (jax.shard_map: each device runs its own
@@ -34,7 +35,8 @@ temporary name first.
 
     python benchmarks/sbc.py --model closed --reps 500 --devices 2      # sbc_closed.json
     python benchmarks/sbc.py --model nonlinear --reps 100 --devices 2   # sbc_nonlinear.json
-    python benchmarks/sbc.py --model closed --prior default --reps 40 --devices 2   # sbc_closed_default.json
+    python benchmarks/sbc.py --model closed --prior default --reps 200 --chains 4 --warmup 1000 --samples 1000 \
+        --batch 10 --devices 2   # sbc_closed_default.json
     python benchmarks/sbc.py --tiny --out /tmp/sbc   # seconds: the CI run of this script
 """
 
@@ -57,6 +59,9 @@ RESULTS = Path(__file__).resolve().parent / "results"
 SBC_NARROW = dict(chi0_loc=0.065, chi0_scale=0.005, chi1_loc=0.015, chi1_scale=0.004, log10_p0_loc=31.3,
                   log10_p0_scale=0.5, log10_epsM_loc=7.3, log10_epsM_scale=0.3, log10_alpha_ref_loc=4.7,
                   log10_alpha_ref_scale=0.3, alpha_n_loc=0.5, alpha_n_scale=0.1, alpha_lag_scale=1.0)
+
+#: run_nuts's settings: the target acceptance probability, and the divergence remedy's
+TARGET_ACCEPT = 0.9
 
 #: A replication "failed" (its sampler visibly did) with any divergence or a split R-hat above this.
 FAILED_RHAT = 1.05
@@ -218,7 +223,7 @@ def simulate(spec, reps: int, seed: int) -> tuple[dict, int]:
     import jax
     from numpyro.infer import Predictive
 
-    from stzjax.calibration.spec import latent_sites
+    from stzjax.calibration.spec import latent_sites, narrowed_prior_mask
 
     keep = latent_sites(spec) + list(spec.observed) + ["n_failed", "log10_alpha"]
     out, n_rejected, round_ = None, 0, 0
@@ -227,6 +232,8 @@ def simulate(spec, reps: int, seed: int) -> tuple[dict, int]:
             k, **{k2: None for k2 in spec.observed}))(jax.random.fold_in(jax.random.PRNGKey(seed), round_))
         draw = {k: np.asarray(v) for k, v in draw.items()}
         good = draw["n_failed"] == 0
+        # the prior's packing bound (calibration.model.packing_bound): rejection, so the truths follow the narrowed prior
+        good &= narrowed_prior_mask(spec, {k: draw[k] for k in latent_sites(spec)}, seed + 1000 * round_)
         for k in spec.observed:
             good &= np.all(np.isfinite(draw[k].reshape(len(good), -1)), axis=1)
         n_rejected += int(np.sum(~good))
@@ -276,7 +283,7 @@ def replication(spec, a, names_fn):
         best = jnp.argmin(bl)
         return bx[best], bl[best], mode[best], hp[best], jnp.sum(bl < bl[best] + 0.1)
 
-    def one_rep(key, y):
+    def one_rep(key, y, target):
         k_restart, k_chain, k_long = jax.random.split(key, 3)
         model_kw = y
         u_example = unconstrain_fn(spec.model, (), model_kw, jax.tree_util.tree_map(
@@ -298,7 +305,7 @@ def replication(spec, a, names_fn):
             # run_nuts: a draw from the Laplace approximation, at the MAP in its floored (flat) directions
             z0 = jnp.where(flat, 0.0, jax.random.normal(k_start, x_map.shape))
             z0 = jnp.where(jnp.isfinite(pot(z0)), z0, 0.0)
-            st = init_kernel(z0, a.warmup, dense_mass=True, target_accept_prob=0.9, max_tree_depth=10,
+            st = init_kernel(z0, a.warmup, dense_mass=True, target_accept_prob=target, max_tree_depth=10,
                              rng_key=k_init)
 
             def step(s, _):
@@ -367,6 +374,7 @@ def run(a) -> dict:
 
     import stzjax
     from stzjax.cache import enable_compilation_cache
+    from stzjax.calibration.nuts import DIVERGENT_SHARE, REMEDY_TARGET_ACCEPT
 
     enable_compilation_cache()
     spec = build_problem(a)
@@ -391,20 +399,23 @@ def run(a) -> dict:
         one_rep = replication(spec, a, stack)
         obs = list(spec.observed)
 
-        def batch_args(rs):
+        def batch_args(rs, target):
             keys = jax.vmap(lambda r: jax.random.fold_in(jax.random.PRNGKey(a.seed + 1), r))(jnp.asarray(rs))
-            return keys, {k: jnp.asarray(sim[k][rs]) for k in obs}
+            return keys, {k: jnp.asarray(sim[k][rs]) for k in obs}, jnp.full(len(rs), target)
 
-        fn, compile_s, n_dev = compiled_batch(one_rep, a.batch, batch_args(np.resize(np.asarray(todo), a.batch)))
+        fn, compile_s, n_dev = compiled_batch(one_rep, a.batch,
+                                              batch_args(np.resize(np.asarray(todo), a.batch), TARGET_ACCEPT))
         print(f"compiled one batch of {a.batch} in {compile_s:.1f} s ({n_dev} device(s))", flush=True)
-        for b0 in range(0, len(todo), a.batch):
-            rs = todo[b0:b0 + a.batch]
+
+        def run_batch(rs, target, first=None):
+            """Records of replications rs (at most a.batch) sampled at `target`; first: their first runs' records."""
+            nonlocal t_run
             padded = np.resize(np.asarray(rs), a.batch)  # a fixed batch shape: one compilation
             t0 = time.perf_counter()
-            res = jax.device_get(fn(*batch_args(padded)))
+            res = jax.device_get(fn(*batch_args(padded, target)))
             dt = time.perf_counter() - t0
             t_run += dt
-            lines = []
+            recs = []
             for j, r in enumerate(rs):
                 draws = np.asarray(res["draws"][j])  # (chains, samples, n_cols)
                 pooled = draws.reshape(-1, draws.shape[-1])[thin]
@@ -418,15 +429,35 @@ def run(a) -> dict:
                        "map_at_mode": bool(res["map_at_mode"][j]),
                        "map_restarts_at_mode": int(res["map_restarts_at_mode"][j]),
                        "laplace_repaired": int(res["laplace_repaired"][j]), "n_frozen": int(res["n_frozen"][j]),
-                       "step_sizes": [float(x) for x in res["step_sizes"][j]], "batch_s": dt / len(rs)}
-                lines.append(json.dumps(rec) + "\n")
-                done[r] = rec
+                       "step_sizes": [float(x) for x in res["step_sizes"][j]], "target_accept_prob": target,
+                       "batch_s": dt / len(rs) + (first[j]["batch_s"] if first else 0.0)}
+                if first:
+                    rec["first_run"] = {k: first[j][k] for k in ("divergences", "max_rhat", "n_frozen", "batch_s")}
+                recs.append(rec)
+            return recs
+
+        def write(recs):
             with reps_path.open("a") as fh:
-                fh.write("".join(lines))
+                fh.write("".join(json.dumps(rec) + "\n" for rec in recs))
                 fh.flush()
                 os.fsync(fh.fileno())
-            print(f"{len(done)}/{a.reps} replications, {t_run:.0f} s sampling; divergences in this batch "
-                  f"{sum(done[r]['divergences'] for r in rs)}", flush=True)
+            for rec in recs:
+                done[rec["rep"]] = rec
+
+        # run_nuts's divergence remedy, batched: a replication with more than DIVERGENT_SHARE of its draws divergent
+        # is rerun at REMEDY_TARGET_ACCEPT (the rerun replaces it, as in production); queued until a batch is full
+        queue = []
+        for b0 in range(0, len(todo), a.batch):
+            recs = run_batch(todo[b0:b0 + a.batch], TARGET_ACCEPT)
+            over = [rec for rec in recs if rec["divergences"] > DIVERGENT_SHARE * a.chains * a.samples]
+            write([rec for rec in recs if rec not in over])
+            queue += over
+            last = b0 + a.batch >= len(todo)
+            while queue and (len(queue) >= a.batch or last):
+                first, queue = queue[:a.batch], queue[a.batch:]
+                write(run_batch([rec["rep"] for rec in first], REMEDY_TARGET_ACCEPT, first))
+            print(f"{len(done)}/{a.reps} replications, {t_run:.0f} s sampling; {len(over)} of this batch's "
+                  f"{len(recs)} queued for the divergence remedy, {len(queue)} waiting", flush=True)
     if not done:
         raise SystemExit(f"error: no replications in {reps_path} to summarize")
     return summarize(a, spec, cols, done, n_rejected, compile_s, t_run, n_dev, stzjax.__version__)
@@ -463,6 +494,8 @@ def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_
         "healthy_rule": "no frozen chain, split R-hat <= 1.01, divergences <= 0.1 % of the draws",
         "reps_healthy": int(healthy.sum()), "share_healthy": float(healthy.mean()),
         "reps_with_frozen_chain": int(np.sum(frozen > 0)),
+        # run_nuts's divergence remedy (a rerun at a higher target acceptance probability) was taken by these
+        "reps_divergence_remedy": int(np.sum(["first_run" in r for r in recs])),
         "reps_map_not_at_mode": int(np.sum([not r.get("map_at_mode", True) for r in recs])),
         "reps_laplace_repaired": int(np.sum([r.get("laplace_repaired", 0) > 0 for r in recs])),
         "map_check_reps": int(checked.sum()),
@@ -493,8 +526,8 @@ def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_
     out = Path(a.out)
     write_atomic(out / f"{stem(a)}.json", lambda t: t.write_text(json.dumps(doc, indent=1)))
     plot(a, cols, ranks, band, p_ecdf, p_chi2, out / f"{stem(a)}_ecdf.png")
-    print(f"healthy replications {doc['reps_healthy']}/{n} ({doc['healthy_rule']}); frozen chains in "
-          f"{doc['reps_with_frozen_chain']}; MAP not at a mode in {doc['reps_map_not_at_mode']}; Bonferroni min ECDF p "
+    print(f"healthy replications {doc['reps_healthy']}/{n} ({doc['healthy_rule']}); divergence remedy in "
+          f"{doc['reps_divergence_remedy']}; frozen chains in {doc['reps_with_frozen_chain']}; MAP not at a mode in {doc['reps_map_not_at_mode']}; Bonferroni min ECDF p "
           f"{bonf:.3f}; passes: {doc['passes']}")
     if checked.any():
         print(f"MAP against a 10x longer search ({int(checked.sum())} replications): largest gain "

@@ -317,3 +317,40 @@ def test_shipped_data_closed_verdict_passes():
     res = run_calibration(load_dataset(reconstructed_path()), model="closed", **SHORT)
     assert res.fit.ok, res.fit.verdict()
     assert res.fit.overall["p_value"] > 0.01  # statistical: achieved p = 0.29
+
+
+def test_packing_bound_narrows_the_prior_by_its_stated_rule():
+    """The prior's physical criterion (calibration.model.packing_bound): its log weight is the stated formula of the
+    compaction predicted at every point of the design, prior_draws keep draws with probability exp(weight), and the
+    narrowed prior still spans the ranges the issue requires (chi0 0.03-0.12, log10 p0 +- 3, log10 epsM +- 1.5)."""
+    from stzjax.calibration import Priors, build_spec
+    from stzjax.calibration.model import PACKING_WALL_WIDTH
+    from stzjax.calibration.posterior import prior_draws
+    from numpyro.infer import Predictive
+
+    from stzjax.calibration.spec import packing_log_weights, predict_points
+
+    spec = build_spec(load_dataset(reconstructed_path()), "closed")
+    d = spec.data
+    box = Predictive(spec.model, num_samples=64, return_sites=latent_sites(spec))(
+        jax.random.PRNGKey(1), y_soft=None, y_comp=None)
+    box = {k: np.asarray(v) for k, v in box.items()}
+    w = packing_log_weights(spec, {k: box[k] for k in latent_sites(spec)})
+    b = Priors().packing_bound
+    for i in range(8):
+        comp = np.asarray(predict_points(spec, {k: v[i] for k, v in box.items()}, d.cond_idx, d.f).compaction)
+        want = -0.5 * np.sum((np.log(np.maximum(np.abs(comp), b) / b) / PACKING_WALL_WIDTH) ** 2)
+        assert w[i] == pytest.approx(want, rel=1e-9, abs=1e-12)
+    assert np.any(w < -10) and np.any(w == 0)  # the box priors put draws on both sides of the bound
+    draws = prior_draws(spec, num_samples=2000, seed=0)
+    assert len(draws["chi0"]) == 2000
+    # kept draws: every weight within what rejection leaves (a weight of -20 is kept with probability 2e-9)
+    assert np.min(packing_log_weights(spec, {k: draws[k] for k in latent_sites(spec)})) > -20
+    q = lambda k, p: float(np.quantile(draws[k], p))  # noqa: E731
+    # measured on the shipped design, 2000 draws: chi0 0.030 .. 0.176, q99.5 0.136-0.146 over seeds 0-4; log10 p0
+    # q01 23.7, q99 38.1; log10 epsM q01 2.8, q99 9.5
+    assert q("chi0", 0.0) < 0.035 and q("chi0", 0.995) > 0.12
+    assert q("log10_p0", 0.01) < 28.0 and q("log10_p0", 0.99) > 34.0
+    assert q("log10_epsM", 0.01) < 5.5 and q("log10_epsM", 0.99) > 8.5
+    off = build_spec(load_dataset(reconstructed_path()), "closed", priors=Priors(packing_bound=np.inf))
+    assert np.all(packing_log_weights(off, {k: box[k] for k in latent_sites(off)}) == 0.0)

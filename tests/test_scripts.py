@@ -96,7 +96,8 @@ def test_sbc_sharded_over_two_devices_resumes_after_a_kill(tmp_path):
     first_out = p.communicate()[0]
     first = _reps_done(reps)
     assert p.returncode == -signal.SIGKILL, first_out[-2000:]
-    assert 2 <= len(first) < 8 and sorted(first) == list(range(len(first))), first
+    # replications queued for the divergence remedy are written after their rerun, so the order may have gaps
+    assert 1 <= len(first) < 8 and len(set(first)) == len(first), first
     r = _run(args)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert f"8 replications, {len(first)} already in" in r.stdout
@@ -106,6 +107,18 @@ def test_sbc_sharded_over_two_devices_resumes_after_a_kill(tmp_path):
     assert all(0 <= k <= doc["settings"]["L"] for row in doc["ranks"] for k in row)
     assert set(doc["p_ecdf"]) == set(doc["columns"]) and len(doc["divergences_per_rep"]) == 8
     assert (tmp_path / "sbc_closed_ecdf.png").stat().st_size > 10_000
+    # run_nuts's divergence remedy: a first run over DIVERGENT_SHARE was rerun at REMEDY_TARGET_ACCEPT, the rest not
+    from stzjax.calibration.nuts import DIVERGENT_SHARE, REMEDY_TARGET_ACCEPT
+
+    recs = [json.loads(x) for x in reps.read_text().splitlines()[1:]]
+    n_draws = doc["settings"]["chains"] * doc["settings"]["samples"]
+    for rec in recs:
+        if "first_run" in rec:
+            assert rec["target_accept_prob"] == REMEDY_TARGET_ACCEPT
+            assert rec["first_run"]["divergences"] > DIVERGENT_SHARE * n_draws
+        else:
+            assert rec["divergences"] <= DIVERGENT_SHARE * n_draws
+    assert doc["reps_divergence_remedy"] == sum("first_run" in rec for rec in recs)
 
 
 def _digest(path: Path) -> str:

@@ -60,6 +60,16 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
 * log10_f_hat_scale ~ Normal(0, sd), only with metadata f_hat_scale_sd_dex = sd > 0: the files' f_hat are known up
   to a common factor (a per-setup drive calibration, e.g. sweeps with drive_mapping "constant" and its sd_dex); the
   model's drive is f_hat * 10**log10_f_hat_scale. The user states sd (the calibration's own uncertainty).
+* The joint prior is narrowed by one physical criterion (the prior above, times packing_bound's weight): the
+  compaction predicted at every point of the design, softening points included, stays within what a bead pack can
+  compact or dilate, |dV/V| <= Priors.packing_bound = 1 - 0.55/0.64 = 0.14 (random loose to random close
+  packing). Why: under the box priors above about half of the prior's draws predict |dV/V| > 0.14 on the shipped
+  design (up to dV/V ~ 1e2, a pack a hundred times its volume), and with a file's sigma of 2e-6 such a draw pins
+  the parameters to a valley of relative width 1e-8 (Hessian eigenvalues to 1e20) that no search or sampler
+  resolves; no bead pack produces those data. The criterion couples chi0, epsM and alpha and removes none of the
+  boxes' marginal ranges (chi0 to 0.19, q99 0.15, on the shipped design). It is a smooth wall (a Gaussian
+  penalty in ln |dV/V| beyond the bound, PACKING_WALL_WIDTH), so that its weight exp(penalty) <= 1 is a rejection
+  probability: benchmarks/sbc.py draws its truths from exactly this prior. packing_bound = inf switches it off.
 * noise: the file's sigma where given; otherwise one sd per observable family,
   sigma_soft ~ HalfNormal(0.01) (a resonance-frequency resolution of ~0.1-0.5 % in modulus),
   sigma_comp ~ HalfNormal(1e-5) (sub-micrometre height resolution over an 18.5 mm pack),
@@ -115,6 +125,24 @@ def alpha_per_pressure(priors: Priors, data: CalibrationData, alpha_law: str):
     law = a_ref - n * jnp.log10(jnp.asarray(pressures) / p_ref)
     with numpyro.plate("pressure", n_p):
         return numpyro.sample("log10_alpha", dist.Normal(law, priors.alpha_scatter))
+
+
+#: The packing wall's width in ln |dV/V|: the penalty is -(ln(|dV/V| / bound) / width)^2 / 2 per point beyond the
+#: bound (a factor 2 over it costs 3.8 nats, 4 costs 15). In log space because the compaction is a product
+#: (Lambda^2 epsM m_hat^2): a wall linear in dV/V would be super-exponential in the sampled log10 epsM, a
+#: wall that NUTS's trajectories diverge on.
+PACKING_WALL_WIDTH = 0.25
+
+
+def packing_bound(priors: Priors, compaction):
+    """The physical narrowing of the prior (module docstring): a factor 'packing_bound' of
+    -sum_i (ln(max(|dV/V_i|, b) / b) / PACKING_WALL_WIDTH)^2 / 2 over the predicted compaction (n,) at every point,
+    b = priors.packing_bound; returns that log weight (<= 0)."""
+    b = priors.packing_bound
+    excess = jnp.log(jnp.maximum(jnp.abs(compaction), b) / b) / PACKING_WALL_WIDTH
+    log_weight = -0.5 * jnp.sum(excess**2)
+    numpyro.factor("packing_bound", log_weight)
+    return log_weight
 
 
 def noise_sd(name: str, file_sigma: np.ndarray, scale: float):
@@ -186,6 +214,8 @@ def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
     n_failed = numpyro.deterministic("n_failed", jnp.sum(~ok))
     # A failed solve is a rejected proposal, not a data point.
     numpyro.factor("solver_failure", jnp.where(n_failed > 0, -jnp.inf, 0.0))
+    if np.isfinite(priors.packing_bound):
+        packing_bound(priors, pred.compaction)
     softening_likelihood(pred.softening[data.family_slice("soft")],
                          noise_sd("sigma_soft", data.sigma_soft, priors.sigma_soft_scale), y_soft)
     if data.n_comp:
@@ -200,4 +230,4 @@ def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
 
 
 __all__ = ["ALPHA_LAG_FLOOR", "alpha_per_pressure", "chi_law", "compaction_likelihood", "dissipation_likelihood",
-           "drive_scale", "global_parameters", "noise_sd", "qinv_baselines", "series_likelihood", "softening_likelihood", "stz_model"]
+           "drive_scale", "global_parameters", "noise_sd", "packing_bound", "PACKING_WALL_WIDTH", "qinv_baselines", "series_likelihood", "softening_likelihood", "stz_model"]

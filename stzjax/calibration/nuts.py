@@ -17,6 +17,9 @@ Health and retries. After the run each chain's step size, divergent share and sh
 (`chain_health`); a chain is frozen when its step size is below FROZEN_STEP_RATIO times the median of the others',
 or more than half its draws are divergent or of tree depth 1. Frozen chains are rerun from new starts with a longer
 warm-up, at most max_retries times; a chain still frozen then is dropped (never pooled) and the result says so.
+Where more than DIVERGENT_SHARE of the pooled draws diverged (typically at a sharp feature of the posterior, such as
+the data's lower wall on alpha where alpha >> w and the data bound alpha from below only), every chain is rerun once
+with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps), and the rerun replaces the first run.
 
 Chains are vectorized on one device; pmap ("parallel") when there are >= num_chains devices
 (not with direct element solves: pmap is known to fail with implicit diffrax solvers). On a CPU, XLA makes one
@@ -95,6 +98,11 @@ def choose_chain_method(num_chains: int, vectorizable: bool) -> str:
         return "parallel"
     return "vectorized"
 
+
+#: More divergent draws than this share (the SBC's healthy rule) trigger the divergence remedy of run_nuts ...
+DIVERGENT_SHARE = 1e-3
+#: ... a rerun of every chain with this target acceptance probability.
+REMEDY_TARGET_ACCEPT = 0.99
 
 #: A chain is frozen when its step size is below this times the median of the other chains' step sizes ...
 FROZEN_STEP_RATIO = 1e-6
@@ -186,6 +194,55 @@ def _starts(potential, key, num_chains: int, d: int, scale: float, notes: list, 
     return z
 
 
+def _sample_with_retries(kernel, potential, key, num_chains, num_warmup, num_samples, d, start_scale, floored,
+                         max_retries, retry_warmup_factor, chain_method, spec, progress_bar, notes, label):
+    """One NUTS run in whitened coordinates, its frozen chains rerun (new starts, longer warm-up) or dropped:
+    (mcmc, z (chains, draws, d), extra, health, dropped chain indices, number of retries)."""
+
+    def sample(key, n_chains, warmup, scale):
+        k_start, k_run = jax.random.split(key)
+        z0 = _starts(potential, k_start, n_chains, d, scale, notes, floored)
+        m = MCMC(kernel, num_warmup=warmup, num_samples=num_samples, num_chains=n_chains,
+                 chain_method=chain_method or choose_chain_method(n_chains, spec.forward.vectorizable),
+                 progress_bar=progress_bar)
+        m.run(k_run, init_params=z0 if n_chains > 1 else z0[0], extra_fields=EXTRA_FIELDS)
+        z = np.array(m.get_samples(group_by_chain=True))
+        ex = {k: np.array(v) for k, v in m.get_extra_fields(group_by_chain=True).items()}
+        return m, z, ex
+
+    mcmc, z, extra = sample(key, num_chains, num_warmup, start_scale)
+    health = chain_health(extra)
+    origin = list(range(num_chains))
+    n_retries = 0
+    for attempt in range(1, max_retries + 1):
+        frozen = [c for c, h in enumerate(health) if h["frozen"]]
+        if not frozen:
+            break
+        n_retries += 1
+        warm = num_warmup * retry_warmup_factor**attempt
+        notes.append(f"{label}retry {attempt}: chain(s) {[origin[c] for c in frozen]} frozen ("
+                     + "; ".join(health[c]["reason"] for c in frozen) + f"), rerun from new starts with warm-up {warm}")
+        _, z2, ex2 = sample(jax.random.fold_in(key, attempt), len(frozen), warm, start_scale * 0.5**attempt)
+        for j, c in enumerate(frozen):
+            z[c] = z2[j]
+            for k in extra:
+                extra[k][c] = ex2[k][j]
+        health = chain_health(extra)
+    keep = [c for c, h in enumerate(health) if not h["frozen"]]
+    dropped = [origin[c] for c, h in enumerate(health) if h["frozen"]]
+    if dropped and keep:
+        notes.append(f"{label}chain(s) {dropped} still frozen after {n_retries} retry(ies): dropped, not pooled ("
+                     + "; ".join(health[c]["reason"] for c in range(len(health)) if health[c]["frozen"]) + ")")
+        z = z[keep]
+        extra = {k: v[keep] for k, v in extra.items()}
+        health = [health[c] for c in keep]
+    elif dropped:
+        notes.append(f"{label}every chain is frozen after {n_retries} retry(ies) ("
+                     + "; ".join(h["reason"] for h in health) + "): the posterior was not explored")
+        dropped = []
+    return mcmc, z, extra, health, dropped, n_retries
+
+
 def run_nuts(
     spec: ModelSpec,
     *,
@@ -206,6 +263,7 @@ def run_nuts(
     init_jitter: float = 1e-3,
     laplace_mass: bool = True,
     regularize_mass_matrix: bool = False,
+    divergence_remedy: bool = True,
 ) -> NutsResult:
     """NUTS on `spec.model`.
 
@@ -214,6 +272,9 @@ def run_nuts(
     docstring). A dict of unconstrained values or None: the plain model, every chain at init plus N(0, init_jitter^2)
     (numpyro's init_to_uniform for None), a dense metric from the MAPResult's Laplace covariance when laplace_mass;
     kept for comparison (the frozen chains of that route are what the whitened one fixes).
+    divergence_remedy (whitened route): where more than DIVERGENT_SHARE of the draws diverged, every chain is rerun
+    once with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps) and the rerun replaces the first run; the
+    notes say so.
     samples: site -> (chains, draws, ...), numpy."""
     if num_chains < 1 or num_samples < 1:
         raise ValueError("num_chains and num_samples must be >= 1")
@@ -233,51 +294,27 @@ def run_nuts(
         notes.append(lap.describe())
     potential, to_flat, unravel = whitened_potential(spec, init)
     d = lap.whitening.shape[0]
-    kernel = NUTS(potential_fn=potential, dense_mass=dense_mass, target_accept_prob=target_accept_prob,
-                  max_tree_depth=max_tree_depth, forward_mode_differentiation=forward_mode_differentiation)
-
-    def sample(key, n_chains, warmup, scale):
-        k_start, k_run = jax.random.split(key)
-        z0 = _starts(potential, k_start, n_chains, d, scale, notes, lap.floored)
-        m = MCMC(kernel, num_warmup=warmup, num_samples=num_samples, num_chains=n_chains,
-                 chain_method=chain_method or choose_chain_method(n_chains, spec.forward.vectorizable),
-                 progress_bar=progress_bar)
-        m.run(k_run, init_params=z0 if n_chains > 1 else z0[0], extra_fields=EXTRA_FIELDS)
-        z = np.array(m.get_samples(group_by_chain=True))
-        ex = {k: np.array(v) for k, v in m.get_extra_fields(group_by_chain=True).items()}
-        return m, z, ex
-
     key = jax.random.PRNGKey(seed)
-    mcmc, z, extra = sample(key, num_chains, num_warmup, start_scale)
-    health = chain_health(extra)
-    origin = list(range(num_chains))
-    n_retries = 0
-    for attempt in range(1, max_retries + 1):
-        frozen = [c for c, h in enumerate(health) if h["frozen"]]
-        if not frozen:
-            break
-        n_retries += 1
-        warm = num_warmup * retry_warmup_factor**attempt
-        notes.append(f"retry {attempt}: chain(s) {[origin[c] for c in frozen]} frozen ("
-                     + "; ".join(health[c]["reason"] for c in frozen) + f"), rerun from new starts with warm-up {warm}")
-        _, z2, ex2 = sample(jax.random.fold_in(key, attempt), len(frozen), warm, start_scale * 0.5**attempt)
-        for j, c in enumerate(frozen):
-            z[c] = z2[j]
-            for k in extra:
-                extra[k][c] = ex2[k][j]
-        health = chain_health(extra)
-    keep = [c for c, h in enumerate(health) if not h["frozen"]]
-    dropped = [origin[c] for c, h in enumerate(health) if h["frozen"]]
-    if dropped and keep:
-        notes.append(f"chain(s) {dropped} still frozen after {n_retries} retry(ies): dropped, not pooled ("
-                     + "; ".join(health[c]["reason"] for c in range(len(health)) if health[c]["frozen"]) + ")")
-        z = z[keep]
-        extra = {k: v[keep] for k, v in extra.items()}
-        health = [health[c] for c in keep]
-    elif dropped:
-        notes.append(f"every chain is frozen after {n_retries} retry(ies) ("
-                     + "; ".join(h["reason"] for h in health) + "): the posterior was not explored")
-        dropped = []
+
+    def run(target, key, label):
+        kernel = NUTS(potential_fn=potential, dense_mass=dense_mass, target_accept_prob=target,
+                      max_tree_depth=max_tree_depth, forward_mode_differentiation=forward_mode_differentiation)
+        return _sample_with_retries(kernel, potential, key, num_chains, num_warmup, num_samples, d, start_scale,
+                                    lap.floored, max_retries, retry_warmup_factor, chain_method, spec, progress_bar,
+                                    notes, label)
+
+    mcmc, z, extra, health, dropped, n_retries = run(target_accept_prob, key, "")
+    share = float(np.mean(extra["diverging"]))
+    if divergence_remedy and share > DIVERGENT_SHARE and target_accept_prob < REMEDY_TARGET_ACCEPT:
+        # Stan's remedy for divergences at a sharp feature (e.g. the data's lower wall on alpha where alpha >> w):
+        # smaller steps. The rerun replaces the first run (it is not pooled with it).
+        notes.append(f"{int(np.sum(extra['diverging']))} divergent draws ({share:.2%} > {DIVERGENT_SHARE:.1%}): "
+                     f"every chain rerun with target_accept_prob {REMEDY_TARGET_ACCEPT} (was {target_accept_prob})")
+        mcmc, z2, extra2, health2, dropped2, r2 = run(REMEDY_TARGET_ACCEPT, jax.random.fold_in(key, 1000),
+                                                      f"(target_accept_prob {REMEDY_TARGET_ACCEPT}) ")
+        notes.append(f"after the rerun: {int(np.sum(extra2['diverging']))} divergent draws "
+                     f"({np.mean(extra2['diverging']):.2%})")
+        z, extra, health, dropped, n_retries = z2, extra2, health2, dropped2, n_retries + r2
     modes = separate_modes(extra) if len(health) > 1 else []
     if len(modes) > 1:
         notes.append(f"the chains sit in {len(modes)} separate modes (each chain mixes; not retried): "
@@ -337,7 +374,7 @@ def _run_plain(spec, init, num_warmup, num_samples, num_chains, seed, progress_b
 
 
 __all__ = [
-    "EXTRA_FIELDS", "FROZEN_SHARE", "FROZEN_STEP_RATIO", "HOST_DEVICE_FLAG", "NutsResult", "chain_health",
+    "DIVERGENT_SHARE", "EXTRA_FIELDS", "FROZEN_SHARE", "FROZEN_STEP_RATIO", "HOST_DEVICE_FLAG", "NutsResult", "REMEDY_TARGET_ACCEPT", "chain_health",
     "choose_chain_method", "constrained_samples", "request_host_devices", "run_nuts", "separate_modes",
     "whitened_potential"
 ]

@@ -18,7 +18,7 @@ from .fit import MAPResult
 from .nuts import NutsResult
 from .points import FAMILY_ATTR
 from .priors import GLOBAL_SITES
-from .spec import ModelSpec, parameter_sites, predict_points, predict_series
+from .spec import ModelSpec, latent_sites, narrowed_prior_mask, parameter_sites, predict_points, predict_series
 
 
 def sampled_names(spec: ModelSpec) -> list[str]:
@@ -48,9 +48,17 @@ def prior_draws(spec: ModelSpec, num_samples: int = 4000, seed: int = 0) -> dict
     """Prior draws of every latent/deterministic parameter (closed form: the forward model does not
     change the prior, and it is never solved here)."""
     closed = spec.closed()
-    pred = Predictive(closed.model, num_samples=num_samples, return_sites=parameter_sites(closed))
-    d = jax.jit(lambda k: pred(k, y_soft=None, y_comp=None, y_series=None, y_diss=None))(jax.random.PRNGKey(seed + 7))
-    return {k: np.asarray(v) for k, v in d.items()}
+    sites, latent = parameter_sites(closed), latent_sites(closed)
+    pred = Predictive(closed.model, num_samples=num_samples, return_sites=sorted(set(sites) | set(latent)))
+    draw = jax.jit(lambda k: pred(k, y_soft=None, y_comp=None, y_series=None, y_diss=None))
+    out, round_ = None, 0
+    while out is None or (len(out["chi0"]) < num_samples and round_ < 50):
+        # the box priors' draws, kept by the packing bound's rejection rule (spec.narrowed_prior_mask)
+        d = {k: np.asarray(v) for k, v in draw(jax.random.fold_in(jax.random.PRNGKey(seed + 7), round_)).items()}
+        keep = narrowed_prior_mask(closed, {k: d[k] for k in latent}, seed + round_)
+        out = {k: d[k][keep] if out is None else np.concatenate([out[k], d[k][keep]]) for k in d}
+        round_ += 1
+    return {k: v[:num_samples] for k, v in out.items() if k in sites}
 
 
 def posterior_predictions(spec: ModelSpec, samples: dict) -> dict:

@@ -28,6 +28,12 @@ LABELS = {
 }
 
 
+#: The largest volume change a bead pack can show: from random loose (volume fraction ~0.55) to random close packing
+#: (~0.64), |dV/V| <= 1 - 0.55 / 0.64 = 0.14. The prior is narrowed to parameters whose predicted |dV/V| stays
+#: below it at every point of the design (calibration.model.packing_bound).
+PACKING_VOLUME_RANGE = 1.0 - 0.55 / 0.64
+
+
 @dataclass(frozen=True)
 class Priors:
     """Every prior hyper-parameter (justifications in the module docstring)."""
@@ -57,6 +63,8 @@ class Priors:
     log10_qinv0_loc: float = -2.5
     log10_qinv0_scale: float = 1.0
     sigma_diss_scale: float = 1e-3
+    #: the physical criterion that narrows the joint prior (model.packing_bound): |dV/V| <= this at every point
+    packing_bound: float = PACKING_VOLUME_RANGE
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "Priors":
@@ -93,9 +101,11 @@ class Priors:
             f"sigma_series ~ HalfNormal({self.sigma_series_scale}) (only where the file gives no sigma)",
             f"with dissipation.csv: log10 Q0^-1 ~ Normal({self.log10_qinv0_loc}, {self.log10_qinv0_scale}) per "
             f"condition (the non-STZ loss), sigma_diss ~ HalfNormal({self.sigma_diss_scale}) where the file gives none",
+            f"narrowed to |dV/V| <= {self.packing_bound:.3g} (random loose to random close packing) predicted at "
+            f"every point of the design",
             f"with compaction_time.csv: log10(tau_chi / s) ~ Normal({self.log10_tau_chi_loc}, "
             f"{self.log10_tau_chi_scale}) (chi's relaxation time at f_ref = 1e-5, one for every condition)",
         ]
 
 
-__all__ = ["ALPHA_LAWS", "GLOBAL_SITES", "LABELS", "PAPER_VALUES", "Priors"]
+__all__ = ["ALPHA_LAWS", "GLOBAL_SITES", "LABELS", "PACKING_VOLUME_RANGE", "PAPER_VALUES", "Priors"]

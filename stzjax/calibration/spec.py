@@ -110,6 +110,27 @@ def parameter_sites(spec: ModelSpec) -> list[str]:
             if (s["type"] == "sample" and not s["is_observed"]) or (s["type"] == "deterministic" and k != "n_failed")]
 
 
+def packing_log_weights(spec: ModelSpec, draws: dict) -> np.ndarray:
+    """The log weight (<= 0) of the prior's packing bound (model.packing_bound) at every draw of the box priors
+    (site -> (n, ...), e.g. numpyro Predictive's prior draws): (n,) numpy, 0 when the bound is off. A box-prior draw
+    kept with probability exp(weight) is a draw of the narrowed prior (`narrowed_prior_mask`)."""
+    kw = {k: None for k in ("y_soft", "y_comp", "y_series", "y_diss")}
+
+    def one(v):
+        model = numpyro.handlers.substitute(numpyro.handlers.seed(spec.model, 0), v)
+        site = numpyro.handlers.trace(model).get_trace(**kw).get("packing_bound")
+        return jnp.zeros(()) if site is None else site["fn"].log_factor
+
+    return np.asarray(jax.jit(jax.vmap(one))({k: jnp.asarray(v) for k, v in draws.items()}))
+
+
+def narrowed_prior_mask(spec: ModelSpec, draws: dict, seed: int = 0) -> np.ndarray:
+    """(n,) bool: which box-prior draws to keep so that the kept ones follow the narrowed prior (rejection with
+    acceptance probability exp(packing weight))."""
+    w = packing_log_weights(spec, draws)
+    return np.random.default_rng(seed).uniform(size=w.shape) < np.exp(w)
+
+
 def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward | None = None):
     """adapter.PointPredictions (softening, compaction, Q^-1 with the baseline where values hold log10_Qinv0, ok)
     at arbitrary (condition row, f) points for one parameter set.
@@ -133,4 +154,4 @@ def predict_series(spec: ModelSpec, values: dict, data: CalibrationData | None =
     return series_predictions(params, cond, law, data)
 
 
-__all__ = ["ModelSpec", "latent_sites", "model_trace", "parameter_sites", "predict_points", "predict_series"]
+__all__ = ["ModelSpec", "latent_sites", "model_trace", "narrowed_prior_mask", "packing_log_weights", "parameter_sites", "predict_points", "predict_series"]
