@@ -25,10 +25,10 @@ run: $(STAMP)
 # longest calibrations (marker long) are `make examples`: CI runs both.
 JOBS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup -m "not examples and not long"
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup -m "not examples and not long" --durations=25
 
 examples: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup -m "examples or long"
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup -m "examples or long" --durations=25
 
 # Every study the README quotes, into benchmarks/results/, then the README's tables re-rendered (~30 min).
 bench: $(STAMP)

@@ -148,3 +148,55 @@ def test_architecture_doc_import_graph_is_current():
         if doc_edges != got:
             stale.append(f"{short}: doc {doc_edges} != code {got}")
     assert not stale, stale
+
+
+def _xdist_groups(decorators) -> set:
+    """Group names of pytest.mark.xdist_group(...) among decorator or pytestmark expressions."""
+    out = set()
+    for node in decorators:
+        for call in ast.walk(node):
+            if (isinstance(call, ast.Call) and isinstance(call.func, ast.Attribute) and call.func.attr == "xdist_group"
+                    and call.args and isinstance(call.args[0], ast.Constant)):
+                out.add(call.args[0].value)
+    return out
+
+
+def _shared_fixture_violations(source: str) -> list[str]:
+    """Tests that use a module-scoped fixture of their file outside an xdist group shared with its other users:
+    under `--dist loadgroup` they may land on another worker, which computes the fixture a second time."""
+    tree = ast.parse(source)
+    module_marks = [n.value for n in tree.body if isinstance(n, ast.Assign)
+                    and any(isinstance(t, ast.Name) and t.id == "pytestmark" for t in n.targets)]
+    file_groups = _xdist_groups(module_marks)
+    fixtures = set()
+    for fn in tree.body:
+        if isinstance(fn, ast.FunctionDef):
+            for dec in fn.decorator_list:
+                if isinstance(dec, ast.Call) and any(isinstance(k.value, ast.Constant) and k.arg == "scope"
+                                                     and k.value.value in ("module", "session") for k in dec.keywords):
+                    fixtures.add(fn.name)
+    users = {f: [] for f in fixtures}
+    for fn in tree.body:
+        if isinstance(fn, ast.FunctionDef) and fn.name.startswith("test"):
+            groups = file_groups or _xdist_groups(fn.decorator_list)
+            for a in fn.args.args:
+                if a.arg in users:
+                    users[a.arg].append((fn.name, frozenset(groups)))
+    bad = []
+    for fixture, tests in users.items():
+        if len(tests) > 1 and (any(not g for _, g in tests) or len({g for _, g in tests}) > 1):
+            bad.append(f"{fixture}: used by {[t for t, _ in tests]} without one shared xdist_group")
+    return bad
+
+
+def test_shared_module_fixtures_carry_their_xdist_group():
+    """A module-scoped fixture used by several tests is computed once only if those tests run on one worker: the
+    file's pytestmark, or every user's decorator, names one xdist_group (the check itself is checked on two
+    snippets)."""
+    grouped = ("import pytest\npytestmark = pytest.mark.xdist_group('g')\n@pytest.fixture(scope='module')\n"
+               "def data(): pass\ndef test_a(data): pass\ndef test_b(data): pass\n")
+    loose = grouped.replace("pytestmark = pytest.mark.xdist_group('g')\n", "")
+    assert _shared_fixture_violations(grouped) == [] and len(_shared_fixture_violations(loose)) == 1
+    bad = {p.name: v for p in sorted((ROOT / "tests").glob("test_*.py"))
+           if (v := _shared_fixture_violations(p.read_text()))}
+    assert not bad, bad

@@ -13,16 +13,12 @@ from stzjax.calibration import build_spec
 from stzjax.calibration.spec import latent_sites
 from stzjax.choices import MODELS
 from stzjax.data import DataError, generate_synthetic, load_dataset, reconstructed_path, write_dataset
-from stzjax.params import STZParams
+
+from helpers import TRUTH_PARAMS, truth_alpha
 
 #: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
 pytestmark = pytest.mark.xdist_group("test_calibration")
 
-TRUTH_PARAMS = STZParams(chi0=0.07, chi1_S=0.025, chi1_P=0.011, log10_p0=30.8, epsM=3.0e7)
-
-
-def truth_alpha(p):
-    return 6.0e4 * (np.asarray(p) / 0.3e6) ** (-0.7)
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +99,6 @@ def test_grad_closed_matches_finite_differences(synthetic, alpha_law):
     _grad_check(build_spec(synthetic, "closed", alpha_law=alpha_law), seed=1)
 
 
-@pytest.mark.slow
 # ode: a gradient through a batch of direct solves (~26 s on a cold JAX cache) runs in `make examples` (CI)
 @pytest.mark.parametrize("element", ["table", pytest.param("ode", marks=pytest.mark.long)])
 def test_grad_nonlinear_matches_finite_differences(element):

@@ -27,6 +27,8 @@ from stzjax.data import (DataError, add_compaction_series, generate_reconstructe
 from stzjax.data.synthetic import series_times
 from stzjax.params import STZParams, reconstructed_condition
 
+from helpers import TRUTH_PARAMS, truth_alpha
+
 
 PARAMS = STZParams()
 COND = reconstructed_condition("S", 0.141e6)
@@ -112,12 +114,7 @@ def test_recovery_rate_is_refused_by_the_exact_path():
 
 
 TRUTH_LOG10_TAU = 2.3
-TRUTH_PARAMS = STZParams(chi0=0.07, chi1_S=0.025, chi1_P=0.011, log10_p0=30.8, epsM=3.0e7)
 PRESSURES = (0.071e6, 0.141e6, 0.566e6)
-
-
-def truth_alpha(p):
-    return 6.0e4 * (np.asarray(p) / 0.3e6) ** (-0.7)
 
 
 @pytest.fixture(scope="module")

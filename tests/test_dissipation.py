@@ -24,6 +24,9 @@ from stzjax.forward import observables
 from stzjax.params import STZParams, reconstructed_alpha, reconstructed_condition
 from stzjax.solve import loop
 
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_dissipation")
+
 PARAMS = STZParams()
 
 

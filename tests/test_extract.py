@@ -22,6 +22,9 @@ from stzjax.data.sweeps import generate_sweeps, load_sweeps, write_sweeps
 from stzjax.extract import extract_dataset
 from stzjax.params import STZParams, reconstructed_alpha, reconstructed_condition
 
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_extract")
+
 PARAMS = STZParams()
 QINV0 = 5e-3
 

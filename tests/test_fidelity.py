@@ -73,14 +73,11 @@ def test_table_matches_the_code_that_made_it():
     field, the closed form, the settings), and one node's G, recomputed here as benchmarks/fidelity_map.py computes
     it (2 waves x 4 pressures x 8 drives, each a direct element solve), equals the stored value."""
     import math
-    import sys
-    from pathlib import Path
 
     tab = fidelity.load_table()
     assert tab.get("fingerprint") == fidelity.fingerprint(), (
         "stzjax/fidelity_table.json was made by other code than this (its fingerprint differs): rebuild it with "
         "`python benchmarks/fidelity_map.py --write-table`")
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from fidelity_map import batch_conditions
 
     from stzjax import closed_form as cf

@@ -7,7 +7,6 @@ tests/test_scripts.py (`make examples`)."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +15,8 @@ import pytest
 from stzjax.files import PARTIAL_PREFIX, staged_folder, write_atomic, write_text_atomic
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
-import sbc  # noqa: E402
+import sbc
 
 
 def test_interrupted_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):

@@ -26,9 +26,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
-import sys
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -42,8 +40,7 @@ from stzjax.params import RECON_PRESSURES_MPA, STZParams, fundamental_omega, rec
 from stzjax.results import describe_result
 from stzjax.solve import steady_state
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the reference next to this file, in any import mode
-import independent_element as ie  # noqa: E402
+import independent_element as ie  # tests/ is on pytest's pythonpath (pyproject.toml)
 
 #: one worker runs the whole file (make test: --dist loadgroup), so the module fixtures are computed once
 pytestmark = pytest.mark.xdist_group("test_independent_element")

@@ -21,7 +21,6 @@ import pytest
 pytestmark = pytest.mark.examples
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "benchmarks"))
 CONFIGS = sorted((ROOT / "inference").glob("*.toml"))
 #: tiny sampler settings: the scripts' code paths and file formats, not their statistics
 TINY = ["--set", "num_warmup=20", "--set", "num_samples=20", "--set", "num_chains=1", "--set", "n_restarts=2",
