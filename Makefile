@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 # Scratch venv of `make lock` (outside the checkout; removed and rebuilt each time).
 LOCK_VENV ?= /tmp/stzjax-lock
 
-.PHONY: run test examples bench bench-quick clean lock
+.PHONY: run test examples docs bench bench-quick clean lock
 
 # constraints.txt pins every dependency (see its header); pyproject.toml gives the ranges.
 $(STAMP): pyproject.toml constraints.txt
@@ -30,6 +30,16 @@ test: $(STAMP)
 examples: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup -m "examples or long" --durations=25
 
+# The documentation site (mkdocs.yml) into site/, warnings as errors; its docs extras installed on first use. The
+# code on its pages is executed by tests/test_docs.py (make test).
+DOCS_STAMP := $(VENV)/.installed-docs
+$(DOCS_STAMP): $(STAMP) pyproject.toml constraints.txt
+	$(BIN)/pip install -q -c constraints.txt -e ".[test,docs]"
+	touch $(DOCS_STAMP)
+
+docs: $(DOCS_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
 # Every study the README quotes, into benchmarks/results/, then the README's tables re-rendered (~30 min).
 bench: $(STAMP)
 	$(BIN)/stzjax bench
@@ -43,7 +53,7 @@ lock:
 	rm -rf $(LOCK_VENV)
 	$(PY) -m venv $(LOCK_VENV)
 	$(LOCK_VENV)/bin/pip install -q --upgrade pip
-	$(LOCK_VENV)/bin/pip install -q ".[test]"
+	$(LOCK_VENV)/bin/pip install -q ".[test,docs]"
 	awk '/^#/ {print; next} {exit}' constraints.txt > constraints.txt.new
 	$(LOCK_VENV)/bin/pip freeze --exclude-editable \
 	  | grep -Ev '^(stzjax|pip|setuptools|wheel|distribute)([=@ ]|$$)' >> constraints.txt.new
@@ -51,4 +61,4 @@ lock:
 	rm -rf $(LOCK_VENV)
 
 clean:
-	rm -rf $(VENV) results
+	rm -rf $(VENV) results site
