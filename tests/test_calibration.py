@@ -299,8 +299,11 @@ def test_small_drives_neither_model_preferred():
     results = {m: run_calibration(ds, model=m, **dict(SHORT, num_warmup=150, num_samples=150))
                for m in ("closed", "nonlinear")}
     res = ComparisonResult(compare_table(results), results)
-    # statistical (LOO on short seeded chains): achieved |margin| 1.87 dse, close to the 2 dse it must stay within
-    assert abs(res.margin_dse) <= 2.0, res.table
+    # statistical (LOO on short seeded chains): the lead in dse is noise when the models agree (0.82 dse here, 1.87
+    # and 2.16 on other machines), its size in nats is not: achieved 0.19 +- 0.23 nats, a tenth of the 2 nats asserted
+    # (half of compare.SMALL_ELPD_DIFF, under which the verdict does not prefer either model whatever the dse)
+    lead = float(res.table.loc[res.runner_up, "elpd_diff"])
+    assert abs(lead) < 2.0, res.table
     assert "do not distinguish" in res.verdict()
     assert all(r.fit.ok for r in results.values())
 

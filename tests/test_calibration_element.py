@@ -108,9 +108,9 @@ def test_compare_prefers_nonlinear_on_element_data(nonlinear_recovery, closed_on
 
     results = {"closed": closed_on_element_data, "nonlinear": nonlinear_recovery[0]}
     res = ComparisonResult(compare_table(results), results)
-    # statistical (LOO on seeded chains; a CPU's floating-point order moves the draws): achieved 4.57 dse, close to
-    # the threshold 4
-    assert res.preferred == "nonlinear" and res.margin_dse > 4.0, res.table
+    # statistical (LOO on seeded chains; a CPU's floating-point order moves the draws): achieved 4.57 dse, 2.3 times
+    # the verdict's 2 dse (a test at 4 dse had sat at its threshold)
+    assert res.preferred == "nonlinear" and res.margin_dse > 2.0, res.table
     assert "the data prefer nonlinear over closed" in res.verdict()
     files = write_comparison(res, tmp_path)
     for k in ("csv", "json", "markdown", "png"):

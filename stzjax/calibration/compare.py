@@ -26,8 +26,13 @@ from .run import CalibrationResult, run_calibration
 
 log = logging.getLogger("stzjax.calibration")
 
-#: The preferred model "wins" when its elpd lead over the runner-up exceeds this many dse.
+#: The preferred model "wins" when its elpd lead over the runner-up exceeds this many dse ...
 CLEAR_MARGIN_DSE = 2.0
+#: ... and this many nats: below it the models predict alike, and the dse, itself estimated from the pointwise
+#: differences, is too unreliable for the ratio to decide (Sivula, Magnusson and Vehtari 2022, "Uncertainty in
+#: Bayesian leave-one-out cross-validation based model comparison"). Two models that agree far inside the noise
+#: give a lead of a few tenths of a nat whose ratio to its dse is noise (0.8 dse on one machine, 2.2 on another).
+SMALL_ELPD_DIFF = 4.0
 
 
 @dataclass
@@ -60,10 +65,11 @@ class ComparisonResult:
             return f"only one model ({self.preferred}) was calibrated: nothing to compare"
         row = self.table.loc[self.runner_up]
         lead = (f"by {self.margin_dse:.1f} dse (elpd_loo difference {row['elpd_diff']:.1f} +- {row['dse']:.1f})")
-        if self.margin_dse > CLEAR_MARGIN_DSE:
+        if self.margin_dse > CLEAR_MARGIN_DSE and row["elpd_diff"] > SMALL_ELPD_DIFF:
             return f"the data prefer {self.preferred} over {self.runner_up} {lead}"
-        return (f"the data do not distinguish {self.preferred} from {self.runner_up}: the lead is {lead}, within "
-                f"{CLEAR_MARGIN_DSE:g} dse")
+        within = (f"within {CLEAR_MARGIN_DSE:g} dse" if self.margin_dse <= CLEAR_MARGIN_DSE
+                  else f"under {SMALL_ELPD_DIFF:g} nats, too small a difference for its dse to decide")
+        return f"the data do not distinguish {self.preferred} from {self.runner_up}: the lead is {lead}, {within}"
 
     def to_dict(self) -> dict:
         rows = []
@@ -77,7 +83,7 @@ class ComparisonResult:
                          "sampler_ok": bool(self.results[name].diagnostics.ok),
                          "total_s": float(self.results[name].timings.get("total_s", np.nan))})
         return {"preferred": self.preferred, "runner_up": self.runner_up, "margin_dse": self.margin_dse,
-                "clear_margin_dse": CLEAR_MARGIN_DSE, "verdict": self.verdict(), "models": rows,
+                "clear_margin_dse": CLEAR_MARGIN_DSE, "small_elpd_diff": SMALL_ELPD_DIFF, "verdict": self.verdict(), "models": rows,
                 "timings": self.timings}
 
 
@@ -182,5 +188,5 @@ def plot_comparison(res: ComparisonResult, path: Path) -> Path:
     return path
 
 
-__all__ = ["CLEAR_MARGIN_DSE", "ComparisonResult", "compare_models", "compare_table", "plot_comparison",
+__all__ = ["CLEAR_MARGIN_DSE", "SMALL_ELPD_DIFF", "ComparisonResult", "compare_models", "compare_table", "plot_comparison",
            "write_comparison"]
