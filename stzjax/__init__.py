@@ -7,7 +7,9 @@ closed_form, data, fidelity, forward. The layers above (solve, element_table, re
 scenes) are imported by name: see docs/ARCHITECTURE.md.
 
 Importing stzjax turns on float64 (`jax_enable_x64`): the observables are differences of
-order 1e-6 between numbers of order 1, and the ODE tolerances go to 1e-12.
+order 1e-6 between numbers of order 1, and the ODE tolerances go to 1e-12. Switched off later (or given float32
+arrays), the forward dispatcher and the element's solves raise PrecisionError (stzjax.precision), never return
+float32 results.
 """
 
 import os
@@ -35,6 +37,7 @@ from .params import (  # noqa: E402
     reconstructed_condition,
     reconstructed_v0,
 )
+from .precision import PrecisionError  # noqa: E402
 from .results import Result, SolveError  # noqa: E402
 from .version import __version__  # noqa: E402, F401  (stzjax.__version__)
 
@@ -43,6 +46,7 @@ __all__ = [
     "MODELS",
     "Condition",
     "Observables",
+    "PrecisionError",
     "Result",
     "STZParams",
     "SolveError",

@@ -24,6 +24,7 @@ from .observables import (Observables, closed_observables, element_observables, 
                           table_observables)
 from .orbit import SolverConfig
 from .params import Condition, STZParams, take_rows
+from .precision import require_float64
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,6 +55,7 @@ class Forward:
         return "linear" if self.model == "linear" else "nonlinear"
 
     def __call__(self, params: STZParams, cond: Condition, f, group=None) -> Observables:
+        require_float64("stzjax.forward (model evaluation)", params, cond, f)
         f = jnp.asarray(f, dtype=float)
         group = None if group is None else np.asarray(group, int)
         if self.model == "closed":

@@ -92,6 +92,7 @@ from .element import (
 from .harmonics import dissipation_per_cycle, moduli_from_projections
 from .orbit import SolverConfig, shoot, solve_segment, transient
 from .params import Condition, STZParams, take_rows
+from .precision import require_float64
 from .results import Result, SolveError, describe_result, first_failure
 
 # ----------------------------------------------------------------------------- defaults
@@ -328,19 +329,6 @@ def _steady_state_impl(params, cond, f, model: str, drive: str, config: SolverCo
     )
 
 
-def _check_float64(*trees) -> None:
-    """Refuse float32 (or lower) work: the solves run at rtol ~1e-10, far below float32's 1e-7."""
-    if not jax.config.jax_enable_x64:
-        raise TypeError("stzjax needs float64: jax_enable_x64 is off (import stzjax before creating arrays, "
-                        "or jax.config.update('jax_enable_x64', True)); float32 cannot meet rtol ~1e-10")
-    for tree in trees:
-        for x in jax.tree.leaves(tree):
-            dt = getattr(x, "dtype", None)
-            if dt is not None and jnp.issubdtype(dt, jnp.floating) and jnp.finfo(dt).bits < 64:
-                raise TypeError(f"stzjax needs float64 inputs, got a {dt} array (shape {jnp.shape(x)}); "
-                                "float32 cannot meet the solver tolerances (rtol ~1e-10): pass float64 arrays")
-
-
 def steady_state(params: STZParams, cond: Condition, f, *, model: str = "nonlinear", drive: str = "stress",
                  config: SolverConfig | None = None, form: str = "auto", **options) -> SteadyState:
     """Periodic steady state of one element (scalar cond and f; jax.vmap for batches).
@@ -367,7 +355,7 @@ def steady_state(params: STZParams, cond: Condition, f, *, model: str = "nonline
     Under vmap every element runs as many Newton iterations / steps as the slowest one: group
     conditions of similar stiffness (alpha cosh(x_hat) / w, element.stiffness_ratio) in one batch.
     """
-    _check_float64(params, cond, f)
+    require_float64("stzjax.solve.steady_state", params, cond, f)
     config = _config_of(config, options)
     if is_concrete((params, cond, f)):
         config = choose_config(params, cond, f, config)
@@ -413,7 +401,7 @@ def steady_state_batch(params: STZParams, cond: Condition, f, *, model: str = "n
     batch_size neighbours, one compiled call per chunk: a chunk costs what its stiffest member costs. Traced inputs (inside jax.jit) cannot be inspected: then all points are one
     vmapped batch on config's solver (nonstiff default). config / options / form: as steady_state.
     batch_size: the widest chunk (a power of two); chunks are compiled once per (regime, width)."""
-    _check_float64(params, cond, f)
+    require_float64("stzjax.solve.steady_state_batch", params, cond, f)
     config = SolverConfig.from_options(config, **options)
     f = jnp.asarray(f, dtype=float)
     shape = jnp.broadcast_shapes(f.shape, *(jnp.shape(x) for x in jax.tree.leaves(cond)))

@@ -173,6 +173,16 @@ def test_float32_is_refused():
     with jax.enable_x64(False):
         with pytest.raises(TypeError, match="jax_enable_x64"):
             steady_state(P, c, 1e-4)
+    # the forward dispatcher, every model (the calibration's and the scenes' path), says so too: never float32 results
+    from stzjax.forward import observables
+    from stzjax.precision import PrecisionError
+
+    for model in ("closed", "nonlinear"):
+        with jax.enable_x64(False):
+            with pytest.raises(PrecisionError, match="stzjax.forward .*jax_enable_x64"):
+                observables(P, c, 1e-4, model=model)
+        with pytest.raises(PrecisionError, match="float32"):
+            observables(P, c32, 1e-4, model=model)
 
 
 # ----------------------------------------------------------------------------- extreme parameters
