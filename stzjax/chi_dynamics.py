@@ -42,7 +42,7 @@ from jax import Array
 from . import closed_form as cf
 from .choices import MODELS, check_choice
 from .element import TWO_PI, stz_rates
-from .fidelity import needs_nonlinear
+from .fidelity import DEFAULT_TOL, needs_nonlinear
 from .orbit import SolverConfig, result_from_diffrax
 from .params import Condition, STZParams
 from .results import Result, check_result_codes, first_failure
@@ -55,8 +55,8 @@ DEFAULT_F_REF = 1e-5
 #: Fig. 1(d)-like staircase: 10 rising levels (log-spaced), each held 1e3 s.
 FIG1D_LEVELS = tuple(float(x) for x in np.geomspace(2e-6, 3e-5, 10))
 FIG1D_HOLD_S = 1.0e3
-#: Default tolerances of the fidelity rule (model "auto"), as `stzjax predict`.
-AUTO_TOL = {"softening": 1e-4, "compaction": 1e-7}
+#: Default tolerances of the fidelity rule (model "auto"): fidelity.DEFAULT_TOL, as `stzjax predict`.
+AUTO_TOL = DEFAULT_TOL
 N_FACTORS = 3  # P, mu/mu0, m_hat
 
 

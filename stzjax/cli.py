@@ -474,11 +474,14 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--L-mm", dest="L_mm", type=float, default=18.5, help="pack height, mm")
     pr.add_argument("--rho", type=float, default=2400.0, help="density in modulus = rho v^2, kg/m^3")
     _model_args(pr)
-    pr.add_argument("--tol", type=float, default=1e-4,
+    from .fidelity import DEFAULT_TOL
+
+    pr.add_argument("--tol", type=float, default=DEFAULT_TOL["softening"],
                     help="absolute tolerance of the closed form's softening error (validity, and auto's choice; "
-                         "default 1e-4)")
-    pr.add_argument("--tol-compaction", dest="tol_compaction", type=float, default=1e-7,
-                    help="absolute tolerance of the closed form's compaction error dV/V (default 1e-7)")
+                         f"default {DEFAULT_TOL['softening']:g})")
+    pr.add_argument("--tol-compaction", dest="tol_compaction", type=float, default=DEFAULT_TOL["compaction"],
+                    help=f"absolute tolerance of the closed form's compaction error dV/V (default "
+                         f"{DEFAULT_TOL['compaction']:g})")
     pr.add_argument("--param", nargs="*", metavar="NAME=VALUE", help="override STZ parameters, e.g. chi0=0.07")
     pr.add_argument("--json", action="store_true", help="print JSON instead of a table")
     pr.set_defaults(func=cmd_predict)

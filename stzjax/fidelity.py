@@ -32,6 +32,10 @@ from .observables import closed_observables, element_observables
 from .params import Condition, STZParams
 
 TABLE_PATH = Path(__file__).with_name("fidelity_table.json")
+#: The fidelity rule's default absolute tolerances per observable (model "auto" outside a calibration, `stzjax
+#: predict`, the chi(t) dynamics): the one place they are set. A calibration's auto mask uses noise sd / 3 instead
+#: (calibration.adapter.auto_tolerances).
+DEFAULT_TOL = {"softening": 1e-4, "compaction": 1e-7}
 OBSERVABLES = ("softening", "m_hat", "compaction")
 SAFETY = 1.25
 X_HAT_MAX = 1.0
@@ -176,6 +180,6 @@ def fingerprint() -> str:
 
 
 __all__ = [
-    "FINGERPRINT_DIGITS", "OBSERVABLES", "SAFETY", "TABLE_PATH", "X_HAT_MAX", "choose_model", "closed_form_errors",
+    "DEFAULT_TOL", "FINGERPRINT_DIGITS", "OBSERVABLES", "SAFETY", "TABLE_PATH", "X_HAT_MAX", "choose_model", "closed_form_errors",
     "error_bounds", "fingerprint", "load_table", "needs_nonlinear"
 ]
