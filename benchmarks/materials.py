@@ -44,6 +44,9 @@ KAPPA0_MAX = 1.0
 MIN_SOFTENING = 0.01
 
 
+#: The set's seed: which materials are drawn and the noise of their data.
+DEFAULT_SEED = 2312
+
 def draw_material(rng: np.random.Generator) -> dict:
     """One candidate material (plain numbers, JSON-ready) from the production prior and a random cell."""
     from scipy.stats import truncnorm
@@ -276,7 +279,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=8, help="materials (default 8)")
     ap.add_argument("--models", default=",".join(MODELS))
-    ap.add_argument("--seed", type=int, default=2312)
+    ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--tiny", action="store_true", help="the first material, closed form only (a smoke run)")
     ap.add_argument("--summarize", action="store_true", help="run nothing: write the summary of the runs already in "

@@ -226,7 +226,25 @@ def sbc_block(results: Path) -> str:
                     f"{min(d['p_chisquare'].values()):.3f} | {d['n_divergent_total']} ({d['reps_with_divergences']}) | "
                     f"{d['reps_rhat_over_1.01']} | {failed} | {healthy} | {d['reps_per_minute']:.1f} |")
         sources.append(_source(name, d))
-    return "\n".join(rows + [""] + sources)
+    notes = []
+    for name, label in SBC_FILES:
+        check = name.replace(".json", "_production_check.json")
+        if (results / check).is_file():
+            c = _load(results, check)
+            walls = [x["wall_s"] for x in c["replications"]]
+            notes.append(f"_{label}, {'production' if 'default' in name else 'narrow'} prior: of the "
+                         f"{c['unhealthy_in_short_run']} replications not healthy at the SBC's chain lengths among "
+                         f"the first {c['reps_in_file']}, "
+                         f"{c['checked']} calibrated again at the production defaults ({c['production']}): "
+                         f"{c['healthy_at_production']} healthy ({c['healthy_rule']}); worst R-hat "
+                         f"{max(x['max_rhat'] for x in c['replications']):.4f}, smallest ESS bulk / tail "
+                         f"{min(x['min_ess_bulk'] for x in c['replications']):.0f} / "
+                         f"{min(x['min_ess_tail'] for x in c['replications']):.0f}, divergences "
+                         f"{sum(x['divergences'] for x in c['replications'])}, divergence remedy taken in "
+                         f"{sum(any('rerun with target_accept_prob' in n for n in x['notes']) for x in c['replications'])}"
+                         f", {min(walls):.0f}-{max(walls):.0f} s each. Source: `benchmarks/results/{check}` (commit "
+                         f"`{(c['machine'].get('commit') or 'unknown')[:12]}`)._")
+    return "\n".join(rows + [""] + sources + ([""] + notes if notes else []))
 
 
 def materials_block(results: Path) -> str:

@@ -35,8 +35,10 @@ temporary name first.
 
     python benchmarks/sbc.py --model closed --reps 500 --devices 2      # sbc_closed.json
     python benchmarks/sbc.py --model nonlinear --reps 100 --devices 2   # sbc_nonlinear.json
-    python benchmarks/sbc.py --model closed --prior default --reps 200 --chains 4 --warmup 1000 --samples 1000 \
-        --batch 10 --devices 2   # sbc_closed_default.json
+    python benchmarks/sbc.py --model closed --prior default --reps 200 --chains 4 --warmup 300 --samples 300 \
+        --batch 4                # sbc_closed_default.json (one device: --devices 2 hung here, every thread idle)
+    python benchmarks/sbc.py --model closed --prior default --reps 200 --chains 4 --warmup 300 --samples 300 \
+        --production-check 10    # its unhealthy replications again at 4 x (1000 + 1000): ..._production_check.json
     python benchmarks/sbc.py --tiny --out /tmp/sbc   # seconds: the CI run of this script
 """
 
@@ -101,6 +103,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                     "the replications already in the out folder (a stopped run's partial result)")
     ap.add_argument("--fresh", action="store_true", help="discard the replications already in the out folder")
     ap.add_argument("--tiny", action="store_true", help="4 replications, short chains: a smoke run (CI)")
+    ap.add_argument("--production-check", type=int, default=0, metavar="K",
+                    help="run nothing else: take up to K replications already in the out folder that were not healthy "
+                         "at this run's chain lengths and calibrate their data again as `stzjax calibrate` does at its "
+                         "defaults (fit_map, run_nuts: 4 x (1000 + 1000), retries and the divergence remedy); writes "
+                         "..._production_check.json")
     a = ap.parse_args(argv)
     if a.tiny:
         a.reps = a.reps or 4
@@ -588,6 +595,63 @@ def plot(a, cols, ranks, band, p_ecdf, p_chi2, path: Path) -> None:
     plt.close(fig)
 
 
+def production_check(a) -> dict:
+    """The replications that were not healthy at the SBC's chain lengths, calibrated again at the production defaults:
+    is the failure the short chains' or the pipeline's? Each: the same simulated data, calibration.fit_map (seed =
+    replication) and calibration.run_nuts at its defaults; the split R-hat, ESS (arviz), divergences, frozen and
+    dropped chains, and the sampler's notes (what it retried or rerun)."""
+    import dataclasses
+
+    import arviz as az
+
+    from stzjax.cache import enable_compilation_cache
+    from stzjax.calibration import fit_map, run_nuts
+    from stzjax.calibration.spec import latent_sites
+
+    enable_compilation_cache()
+    spec = build_problem(a)
+    out = Path(a.out)
+    done = read_replications(out / f"{stem(a)}_reps.jsonl", {k: getattr(a, k) for k in SETTINGS})
+    n_draws = a.chains * a.samples
+    bad = [r for r in sorted(done) if not (done[r].get("n_frozen", 0) == 0 and done[r]["max_rhat"] <= 1.01
+                                           and done[r]["divergences"] <= 0.001 * n_draws)][: a.production_check]
+    sim, _ = simulate(spec, a.reps, a.seed)
+    sites = [k for k in latent_sites(spec) if k != "log10_alpha"]
+    rows = []
+    for r in bad:
+        data = dataclasses.replace(spec.data, **{k: np.asarray(sim[k][r]) for k in spec.observed})
+        one = dataclasses.replace(spec, data=data)
+        t0 = time.perf_counter()
+        m = fit_map(one, seed=r)
+        res = run_nuts(one, init=m, seed=r)
+        # unrounded (az.summary rounds to 2 decimals by default: 1.0149 would read 1.01)
+        summ = az.summary({k: res.samples[k] for k in sites + ["log10_alpha"]}, kind="diagnostics", round_to="none")
+        row = {"rep": r, "short_run": {k: done[r][k] for k in ("max_rhat", "divergences", "n_frozen")},
+               "max_rhat": float(summ["r_hat"].max()), "min_ess_bulk": float(summ["ess_bulk"].min()),
+               "min_ess_tail": float(summ["ess_tail"].min()), "divergences": res.n_divergent,
+               "dropped_chains": len(res.dropped), "n_retries": res.n_retries, "notes": res.notes,
+               "map_at_mode": bool(m.best_at_mode), "wall_s": time.perf_counter() - t0}
+        row["healthy"] = bool(row["max_rhat"] <= 1.01 and row["divergences"] <= 0.001 * 4000
+                              and row["dropped_chains"] == 0 and row["min_ess_bulk"] >= 400 and row["min_ess_tail"] >= 400)
+        rows.append(row)
+        print(f"replication {r}: R-hat {row['max_rhat']:.4f}, ESS bulk/tail {row['min_ess_bulk']:.0f}/"
+              f"{row['min_ess_tail']:.0f}, divergences {row['divergences']}, healthy {row['healthy']} "
+              f"({row['wall_s']:.0f} s){'; ' + '; '.join(res.notes) if res.notes else ''}", flush=True)
+    doc = {"study": "sbc_production_check", "of": f"{stem(a)}_reps.jsonl", "short_settings": {k: getattr(a, k) for k in SETTINGS},
+           "production": "fit_map and run_nuts at their defaults: 4 chains x (1000 + 1000)",
+           "healthy_rule": "arviz rank-normalized R-hat <= 1.01 (unrounded), ESS bulk and tail >= 400, divergences "
+                           "<= 0.1 % of 4000, no dropped chain",
+           "unhealthy_in_short_run": int(sum(1 for r in done if not (done[r].get("n_frozen", 0) == 0
+                                                                   and done[r]["max_rhat"] <= 1.01
+                                                                   and done[r]["divergences"] <= 0.001 * n_draws))),
+           "reps_in_file": len(done), "checked": len(rows), "healthy_at_production": int(sum(x["healthy"] for x in rows)), "replications": rows,
+           "machine": {"machine": platform.machine(), "cpu_count": os.cpu_count(), "commit": _commit()}}
+    write_atomic(out / f"{stem(a)}_production_check.json", lambda t: t.write_text(json.dumps(doc, indent=1)))
+    print(f"healthy at the production defaults: {doc['healthy_at_production']} of {len(rows)} checked "
+          f"({doc['unhealthy_in_short_run']} not healthy at {a.chains} x ({a.warmup} + {a.samples}))")
+    return doc
+
+
 def main(argv=None) -> int:
     a = parse_args(argv)
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -595,6 +659,9 @@ def main(argv=None) -> int:
         from stzjax.calibration.nuts import request_host_devices
 
         request_host_devices(a.devices)  # before jax starts its backends
+    if a.production_check:
+        production_check(a)
+        return 0
     run(a)
     return 0
 

@@ -24,7 +24,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--material", type=int, default=1, help="index in the materials set (default 1: with dissipation)")
-    ap.add_argument("--seed", type=int, default=2312, help="the materials set's seed")
+    ap.add_argument("--seed", type=int, default=None, help="the materials set's seed (default: its own)")
     ap.add_argument("--models", default="closed,nonlinear")
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--tiny", action="store_true")
@@ -41,10 +41,16 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import materials
 
+    a.seed = materials.DEFAULT_SEED if a.seed is None else a.seed
+
     m = materials.draw_materials(a.material + 1, a.seed)[a.material]
     out = Path(a.out)
-    data_dir = out / "wall_time_data"
-    write_dataset(data_dir, materials.make_dataset(m, a.seed + 100 * m["index"]))
+    made = RESULTS / "materials_data" / f"material_{a.material}"
+    if a.seed == materials.DEFAULT_SEED and (made / "metadata.json").is_file():
+        data_dir = made  # the materials set's own file of this material (same seed: the same direct solves)
+    else:
+        data_dir = out / "wall_time_data"
+        write_dataset(data_dir, materials.make_dataset(m, a.seed + 100 * m["index"]))
     runs = []
     models = ["closed"] if a.tiny else a.models.split(",")
     for model in models:
@@ -58,7 +64,8 @@ def main(argv=None) -> int:
                          "min_ess_bulk": float(res.summary["ess_bulk"].min()), "n_retries": res.nuts.n_retries})
             print(f"{model} {attempt}: {wall:.1f} s ({', '.join(f'{k} {v:.1f}' for k, v in res.timings.items())})",
                   flush=True)
-    doc = {"study": "wall_time", "mode": "tiny" if a.tiny else "full", "material": m, "runs": runs,
+    doc = {"study": "wall_time", "mode": "tiny" if a.tiny else "full", "material": m, "dataset": str(data_dir),
+           "runs": runs, "commit": materials._commit(),
            "targets_s": {"closed": 20.0, "nonlinear": 90.0},
            "machine": {"machine": platform.machine(), "platform": platform.platform(), "python": sys.version.split()[0]}}
     write_atomic(out / ("wall_time_tiny.json" if a.tiny else "wall_time.json"),
