@@ -261,18 +261,11 @@ def summarize(recs: list[dict]) -> dict:
     return out
 
 
-def _commit() -> str | None:
-    """HEAD, with '+dirty' when the working tree differs from it."""
-    import subprocess
+def _commit() -> str:
+    """_common.commit, imported after request_host_devices (_common imports jax)."""
+    from _common import commit
 
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True,
-                              check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=Path(__file__).parent,
-                               capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return head + ("+dirty" if dirty else "")
+    return commit()
 
 
 def main(argv=None) -> int:

@@ -38,7 +38,7 @@ temporary name first.
     python benchmarks/sbc.py --model closed --prior default --reps 200 --chains 4 --warmup 300 --samples 300 \
         --batch 4                # sbc_closed_default.json (one device: --devices 2 hung here, every thread idle)
     python benchmarks/sbc.py --model closed --prior default --reps 200 --chains 4 --warmup 300 --samples 300 \
-        --production-check 10    # its unhealthy replications again at 4 x (1000 + 1000): ..._production_check.json
+        --production-check 8     # its unhealthy replications again at 4 x (1000 + 1000): ..._production_check.json
     python benchmarks/sbc.py --tiny --out /tmp/sbc   # seconds: the CI run of this script
 """
 
@@ -67,6 +67,19 @@ TARGET_ACCEPT = 0.9
 
 #: A replication "failed" (its sampler visibly did) with any divergence or a split R-hat above this.
 FAILED_RHAT = 1.05
+
+#: The issue's healthy rule for one replication: no frozen chain, split R-hat <= HEALTHY_RHAT, divergences at most
+#: run_nuts's DIVERGENT_SHARE of the draws.
+HEALTHY_RHAT = 1.01
+
+
+def is_healthy(rec: dict, n_draws: int) -> bool:
+    """The healthy rule for a replication record of n_draws pooled draws."""
+    from stzjax.calibration.nuts import DIVERGENT_SHARE
+
+    return (rec.get("n_frozen", 0) == 0 and rec["max_rhat"] <= HEALTHY_RHAT
+            and rec["divergences"] <= DIVERGENT_SHARE * n_draws)
+
 
 #: What decides the replications' numbers: a resumed run must match the file's header on all of these.
 SETTINGS = ("model", "prior", "alpha_law", "chains", "warmup", "samples", "L", "restarts", "map_steps", "global_draws",
@@ -490,7 +503,7 @@ def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_
                                 for j, c in enumerate(cols)}
     frozen = np.array([r.get("n_frozen", 0) for r in recs])
     draws_per_rep = a.chains * a.samples
-    healthy = (frozen == 0) & (rhat <= 1.01) & (div <= 0.001 * draws_per_rep)
+    healthy = np.array([is_healthy(r, draws_per_rep) for r in recs])
     gap = np.array([r.get("map_long_log_density", np.nan) - r["map_log_density"] for r in recs])
     checked = np.isfinite(gap)
     bonf = min(1.0, len(cols) * min(p_ecdf.values()))
@@ -554,14 +567,12 @@ def stem(a) -> str:
     return f"sbc_{a.model}" + ("_default" if a.prior == "default" else "")
 
 
-def _commit() -> str | None:
-    import subprocess
+def _commit() -> str:
+    """_common.commit (HEAD, "+dirty" when a source file differs), imported late: _common imports jax, which must
+    start after --devices has asked XLA for its devices."""
+    from _common import commit
 
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
-                              text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
+    return commit()
 
 
 def plot(a, cols, ranks, band, p_ecdf, p_chi2, path: Path) -> None:
@@ -606,6 +617,7 @@ def production_check(a) -> dict:
 
     from stzjax.cache import enable_compilation_cache
     from stzjax.calibration import fit_map, run_nuts
+    from stzjax.calibration.nuts import DIVERGENT_SHARE
     from stzjax.calibration.spec import latent_sites
 
     enable_compilation_cache()
@@ -613,8 +625,8 @@ def production_check(a) -> dict:
     out = Path(a.out)
     done = read_replications(out / f"{stem(a)}_reps.jsonl", {k: getattr(a, k) for k in SETTINGS})
     n_draws = a.chains * a.samples
-    bad = [r for r in sorted(done) if not (done[r].get("n_frozen", 0) == 0 and done[r]["max_rhat"] <= 1.01
-                                           and done[r]["divergences"] <= 0.001 * n_draws)][: a.production_check]
+    unhealthy = [r for r in sorted(done) if not is_healthy(done[r], n_draws)]
+    bad = unhealthy[: a.production_check]
     sim, _ = simulate(spec, a.reps, a.seed)
     sites = [k for k in latent_sites(spec) if k != "log10_alpha"]
     rows = []
@@ -631,8 +643,9 @@ def production_check(a) -> dict:
                "min_ess_tail": float(summ["ess_tail"].min()), "divergences": res.n_divergent,
                "dropped_chains": len(res.dropped), "n_retries": res.n_retries, "notes": res.notes,
                "map_at_mode": bool(m.best_at_mode), "wall_s": time.perf_counter() - t0}
-        row["healthy"] = bool(row["max_rhat"] <= 1.01 and row["divergences"] <= 0.001 * 4000
-                              and row["dropped_chains"] == 0 and row["min_ess_bulk"] >= 400 and row["min_ess_tail"] >= 400)
+        n_pooled = int(np.prod(np.shape(res.extra["diverging"])))
+        row["healthy"] = bool(row["max_rhat"] <= HEALTHY_RHAT and row["divergences"] <= DIVERGENT_SHARE * n_pooled
+                              and row["dropped_chains"] == 0 and min(row["min_ess_bulk"], row["min_ess_tail"]) >= 400)
         rows.append(row)
         print(f"replication {r}: R-hat {row['max_rhat']:.4f}, ESS bulk/tail {row['min_ess_bulk']:.0f}/"
               f"{row['min_ess_tail']:.0f}, divergences {row['divergences']}, healthy {row['healthy']} "
@@ -641,9 +654,7 @@ def production_check(a) -> dict:
            "production": "fit_map and run_nuts at their defaults: 4 chains x (1000 + 1000)",
            "healthy_rule": "arviz rank-normalized R-hat <= 1.01 (unrounded), ESS bulk and tail >= 400, divergences "
                            "<= 0.1 % of 4000, no dropped chain",
-           "unhealthy_in_short_run": int(sum(1 for r in done if not (done[r].get("n_frozen", 0) == 0
-                                                                   and done[r]["max_rhat"] <= 1.01
-                                                                   and done[r]["divergences"] <= 0.001 * n_draws))),
+           "unhealthy_in_short_run": len(unhealthy),
            "reps_in_file": len(done), "checked": len(rows), "healthy_at_production": int(sum(x["healthy"] for x in rows)), "replications": rows,
            "machine": {"machine": platform.machine(), "cpu_count": os.cpu_count(), "commit": _commit()}}
     write_atomic(out / f"{stem(a)}_production_check.json", lambda t: t.write_text(json.dumps(doc, indent=1)))

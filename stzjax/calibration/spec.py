@@ -3,6 +3,7 @@ numpyro model bound to it (`spec.model`), and what can be read off its trace."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import jax
@@ -114,6 +115,13 @@ def packing_log_weights(spec: ModelSpec, draws: dict) -> np.ndarray:
     """The log weight (<= 0) of the prior's packing bound (model.packing_bound) at every draw of the box priors
     (site -> (n, ...), e.g. numpyro Predictive's prior draws): (n,) numpy, 0 when the bound is off. A box-prior draw
     kept with probability exp(weight) is a draw of the narrowed prior (`narrowed_prior_mask`)."""
+    return np.asarray(_packing_weights_fn(spec)({k: jnp.asarray(v) for k, v in draws.items()}))
+
+
+@functools.lru_cache(maxsize=8)
+def _packing_weights_fn(spec: ModelSpec):
+    """The jitted, vmapped weight of packing_log_weights, one per spec (prior_draws and the SBC call it once per
+    round of rejection: one compilation, not one a round)."""
     kw = {k: None for k in ("y_soft", "y_comp", "y_series", "y_diss")}
 
     def one(v):
@@ -121,7 +129,7 @@ def packing_log_weights(spec: ModelSpec, draws: dict) -> np.ndarray:
         site = numpyro.handlers.trace(model).get_trace(**kw).get("packing_bound")
         return jnp.zeros(()) if site is None else site["fn"].log_factor
 
-    return np.asarray(jax.jit(jax.vmap(one))({k: jnp.asarray(v) for k, v in draws.items()}))
+    return jax.jit(jax.vmap(one))
 
 
 def narrowed_prior_mask(spec: ModelSpec, draws: dict, seed: int = 0) -> np.ndarray:
