@@ -42,11 +42,11 @@ docs: $(DOCS_STAMP)
 
 # Every study the README quotes, into benchmarks/results/, then the README's tables re-rendered (~30 min).
 bench: $(STAMP)
-	$(BIN)/stzjax bench
+	$(BIN)/python benchmarks/run_all.py
 
 # The same studies, small, into a scratch folder (the committed results and the README untouched).
 bench-quick: $(STAMP)
-	$(BIN)/stzjax bench --quick
+	$(BIN)/python benchmarks/run_all.py --quick
 
 # Re-resolve pyproject.toml's ranges in a scratch venv and rewrite constraints.txt (its header kept).
 lock:

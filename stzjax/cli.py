@@ -195,17 +195,64 @@ def _dataset_arg(path):
         raise SystemExit(f"error: {e}") from None
 
 
-def calibration_config(args):
-    """The CalibrationConfig of a fit/calibrate command: --config TOML (if given), then the flags given."""
-    from .calibration import CalibrationConfig
+def parse_setting(text: str) -> tuple[str, object]:
+    """'KEY=VALUE' of --set: VALUE in TOML syntax (a bare word that is not TOML is taken as a string)."""
+    import tomllib
 
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"--set {text!r}: expected KEY=VALUE")
     try:
-        cfg = CalibrationConfig.from_toml(args.config) if getattr(args, "config", None) else CalibrationConfig()
-        flags = {"model": args.model, "element": args.element, "alpha_law": args.alpha_law, "seed": args.seed,
-                 "progress": args.progress}
-        for name in ("num_warmup", "num_samples", "num_chains", "n_restarts"):
-            flags[name] = getattr(args, name, None)
-        return cfg.replace(**{k: v for k, v in flags.items() if v is not None})
+        return key.strip(), tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        return key.strip(), value
+
+
+def _config_of(args):
+    """The CalibrationConfig of a command: --config TOML (if given), then its --set KEY=VALUE settings (a field,
+    a flat name of calibration.config.FLAT_FIELDS, or map.FIELD / nuts.FIELD), then the flags given. ValueError
+    names the file, the setting or the flag."""
+    from .calibration import CalibrationConfig
+    from .calibration.config import FLAT_FIELDS
+
+    where = args.config if getattr(args, "config", None) else "flags"
+    doc = {}
+    if getattr(args, "config", None):
+        import tomllib
+
+        try:
+            doc = tomllib.loads(Path(args.config).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise ValueError(f"{args.config}: cannot read the config: {e}") from None
+    sets = getattr(args, "set", None) or []
+    for text in sets:
+        key, value = parse_setting(text)
+        group, dot, name = key.partition(".")
+        if key in FLAT_FIELDS and key not in doc:  # into its table, where the file may set it too
+            group, name = FLAT_FIELDS[key]
+            dot = "."
+        if dot:
+            doc.setdefault(group, {})
+            if not isinstance(doc[group], dict):
+                raise ValueError(f"--set {text!r}: {group!r} is not a table of the config")
+            doc[group][name] = value
+        else:
+            doc[key] = value
+    if sets:
+        where += f" with --set {' '.join(sets)}"
+    cfg = CalibrationConfig.from_dict(doc, where=where)
+    flags = {"model": args.model, "element": args.element, "alpha_law": args.alpha_law, "seed": args.seed,
+             "progress": args.progress}
+    for name in ("num_warmup", "num_samples", "num_chains", "n_restarts"):
+        flags[name] = getattr(args, name, None)
+    return cfg.replace(**{k: v for k, v in flags.items() if v is not None})
+
+
+def calibration_config(args):
+    """The CalibrationConfig of a fit/calibrate/compare/design command (_config_of); a bad one exits with its
+    error."""
+    try:
+        return _config_of(args)
     except (TypeError, ValueError) as e:
         raise SystemExit(f"error: {e}") from None
 
@@ -216,14 +263,21 @@ def _check_calibration_args(cfg, ds):
                          "alpha(p) power law is not estimable; use --alpha-law free (one alpha per pressure)")
 
 
+def _spec(ds, cfg):
+    """The ModelSpec of a command's dataset and config ('auto': its mask at the closed-form MAP of the data)."""
+    from .calibration import auto_reference, build_spec
+
+    return build_spec(ds, cfg, reference=auto_reference(ds, cfg) if cfg.model == "auto" else None)
+
+
 def cmd_fit(args) -> int:
-    from .calibration import build_spec, fit_map
+    from .calibration import fit_map
 
     cfg = calibration_config(args)
     ds = _dataset_arg(args.dataset or cfg.dataset)
     _check_calibration_args(cfg, ds)
-    spec = build_spec(ds, cfg.model, alpha_law=cfg.alpha_law, priors=cfg.priors, element=cfg.element)
-    res = fit_map(spec, n_restarts=cfg.n_restarts, seed=cfg.seed)
+    spec = _spec(ds, cfg)
+    res = fit_map(spec, cfg.map, seed=cfg.seed)
     print(res.table())
     if args.json:
         doc = {k: np.asarray(v).tolist() for k, v in res.values.items()}
@@ -304,24 +358,6 @@ def cmd_compare(args) -> int:
     return max(codes)
 
 
-#: `stzjax bench`: the studies whose results the README quotes, in order (script, flags of a full run).
-BENCH_STUDIES = (("speed.py", ()), ("work_precision.py", ()), ("fidelity_map.py", ()),
-                 ("bench_calibration.py", ("--nonlinear",)), ("main_job.py", ()), ("chi_dynamics.py", ()))
-
-
-def _run_script(path: Path, argv: list) -> None:
-    """Run a benchmark script as __main__ in this process (sharing its compiled code); its exit status 0 is
-    not the end of the bench, any other is."""
-    import runpy
-
-    sys.argv = [str(path), *argv]
-    try:
-        runpy.run_path(str(path), run_name="__main__")
-    except SystemExit as e:
-        if e.code not in (None, 0):
-            raise SystemExit(f"error: benchmarks/{path.name} exited with {e.code}") from None
-
-
 def cmd_extract(args) -> int:
     from .data import DataError
     from .extract import extract_dataset
@@ -345,14 +381,14 @@ def cmd_extract(args) -> int:
 def cmd_design(args) -> int:
     import csv
 
-    from .calibration import build_spec, fit_map
+    from .calibration import fit_map
     from .data import f_hat_problem
     from .design import candidate_grid, design, laplace_draws, plot_design
 
     cfg = calibration_config(args)
     ds = _dataset_arg(args.dataset or cfg.dataset)
     _check_calibration_args(cfg, ds)
-    spec = build_spec(ds, cfg.model, alpha_law=cfg.alpha_law, priors=cfg.priors, element=cfg.element)
+    spec = _spec(ds, cfg)
     try:
         families = [f.strip() for f in args.families.split(",") if f.strip()]
         modes = [int(m) for m in args.modes.split(",")]
@@ -376,7 +412,7 @@ def cmd_design(args) -> int:
         draws = {k: np.asarray(post[k]).reshape((-1,) + post[k].shape[2:]) for k in post.data_vars}
         source = f"posterior draws of {args.posterior}"
     else:
-        m = fit_map(spec, n_restarts=cfg.n_restarts, seed=cfg.seed)
+        m = fit_map(spec, cfg.map, seed=cfg.seed)
         draws = laplace_draws(m, seed=cfg.seed)
         source = "Laplace approximation at the MAP"
     try:
@@ -400,61 +436,25 @@ def cmd_design(args) -> int:
     return 0
 
 
-def cmd_bench(args) -> int:
-    import tempfile
+def cmd_bench(bench_args: list) -> int:
+    """`stzjax bench ARGS`: an alias of `python benchmarks/run_all.py ARGS` (the studies are scripts of the source
+    checkout, not of the installed package), run in this process."""
+    import runpy
 
-    root = Path(__file__).resolve().parent.parent / "benchmarks"
-    if not root.is_dir():
-        raise SystemExit(f"error: benchmarks/ not found next to the package ({root}); run from a source checkout")
-    small = "tiny" if args.tiny else "quick" if args.quick else None
-    # A quick or tiny run's numbers are not the README's: it never overwrites the committed results unless told to.
-    out = Path(args.out) if args.out else (Path(tempfile.mkdtemp(prefix=f"stzjax-bench-{small}-")) if small
-                                           else root / "results")
-    out.mkdir(parents=True, exist_ok=True)
-    only = set(args.only or [s for s, _ in BENCH_STUDIES])
-    unknown = only - {s for s, _ in BENCH_STUDIES}
-    if unknown:
-        raise SystemExit(f"error: --only: unknown studies {sorted(unknown)}; choose from "
-                         f"{[s for s, _ in BENCH_STUDIES]}")
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "run_all.py"
+    if not script.is_file():
+        raise SystemExit(f"error: {script} not found: `stzjax bench` runs the studies of a source checkout")
     argv0 = sys.argv
-    # A tiny run measures nothing: the main job's two fresh processes (one core, mostly compiling) run beside the
-    # in-process studies instead of after them (a full or quick run keeps them apart: they time themselves).
-    background = None
+    sys.argv = [str(script), *bench_args]
     try:
-        for script, flags in sorted(BENCH_STUDIES, key=lambda s: not (args.tiny and s[0] == "main_job.py")):
-            if script not in only:
-                continue
-            argv = [*flags, *([f"--{small}"] if small else []), "--out", str(out)]
-            if args.tiny and script == "main_job.py":
-                import subprocess
-
-                print(f"== benchmarks/{script} {' '.join(argv)} (in the background)", flush=True)
-                # its own process group: a failure or Ctrl-C here stops it and the calibrations it started
-                background = subprocess.Popen([sys.executable, str(root / script), *argv], start_new_session=True)
-                continue
-            print(f"== benchmarks/{script} {' '.join(argv)}", flush=True)
-            _run_script(root / script, argv)
-        if background is not None and background.wait() != 0:
-            raise SystemExit(f"error: benchmarks/main_job.py exited with {background.returncode}")
-        print("== benchmarks/render.py", flush=True)
-        # The README's tables are rendered from the committed results folder only, and never from a tiny run (a
-        # smoke test of the scripts and of render.py, whatever --out says): that one writes every block into a
-        # copy of the README in its folder, so that each results file must render.
-        readme = (root.parent / "README.md" if out.resolve() == (root / "results").resolve() and not args.tiny
-                  else None)
-        if args.tiny and not args.only:
-            readme = out / "README.rendered.md"
-            readme.write_text((root.parent / "README.md").read_text())
-        _run_script(root / "render.py", ["--results", str(out), *(["--write", str(readme)] if readme else [])])
+        runpy.run_path(str(script), run_name="__main__")
+    except SystemExit as e:
+        if isinstance(e.code, str):  # an error message: shown as the script shows it
+            print(e.code, file=sys.stderr)
+            return 1
+        return int(e.code or 0)
     finally:
         sys.argv = argv0
-        if background is not None and background.poll() is None:  # a study failed or was interrupted
-            import os
-            import signal
-
-            os.killpg(background.pid, signal.SIGKILL)
-            background.wait()
-    print(f"results: {out}")
     return 0
 
 
@@ -498,6 +498,9 @@ def build_parser() -> argparse.ArgumentParser:
         c = sub.add_parser(name, help=text)
         c.add_argument("dataset", nargs="?", help="dataset folder (default: the shipped reconstruction)")
         c.add_argument("--config", help="TOML file of CalibrationConfig fields (flags given here override it)")
+        c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="one config field (TOML value syntax; map.FIELD / nuts.FIELD for a MapConfig / NutsConfig "
+                       "field), over --config and under the flags; repeatable")
         _model_args(c, default=None)
         c.add_argument("--alpha-law", dest="alpha_law", choices=("power", "free"), default=None,
                        help="alpha(p): hierarchical power law (default) or free per pressure")
@@ -557,16 +560,9 @@ def build_parser() -> argparse.ArgumentParser:
     _progress_args(de)
     de.set_defaults(func=cmd_design)
 
-    be = sub.add_parser("bench", help="the speed and accuracy studies whose results the README quotes")
-    size = be.add_mutually_exclusive_group()
-    size.add_argument("--quick", action="store_true", help="small grids, few draws (minutes); writes to a scratch "
-                      "folder unless --out is given")
-    size.add_argument("--tiny", action="store_true", help="the smallest run of every study and of render.py (a "
-                      "smoke test, CI); writes to a scratch folder unless --out is given, never the README")
-    be.add_argument("--out", default=None, help="results folder (default: benchmarks/results; --quick, --tiny: a new "
-                    "temporary folder). The README's tables are re-rendered when it is benchmarks/results")
-    be.add_argument("--only", nargs="+", metavar="SCRIPT", help="run only these studies (e.g. speed.py)")
-    be.set_defaults(func=cmd_bench)
+    be = sub.add_parser("bench", help="the speed and accuracy studies whose results the README quotes (an alias of "
+                        "`python benchmarks/run_all.py`; its flags: --quick, --tiny, --out, --only)", add_help=False)
+    be.add_argument("bench_args", nargs=argparse.REMAINDER)  # main() forwards them before parsing
     return ap
 
 
@@ -591,13 +587,12 @@ def _chains_wanted(args) -> int:
     asked for as CPU devices before jax starts; commands that sample nothing get the default."""
     from .calibration import CalibrationConfig
 
-    chains = getattr(args, "num_chains", None)
-    if chains is None and getattr(args, "config", None):
+    if hasattr(args, "alpha_law"):  # a command that builds a CalibrationConfig
         try:
-            chains = CalibrationConfig.from_toml(args.config).num_chains
-        except (OSError, ValueError):
-            chains = None  # the command itself reports the bad config
-    return int(chains or CalibrationConfig().num_chains)
+            return _config_of(args).nuts.num_chains
+        except (OSError, TypeError, ValueError):
+            pass  # the command itself reports the bad config
+    return CalibrationConfig().nuts.num_chains
 
 
 def configure_logging(verbose: int = 0, quiet: bool = False) -> None:
@@ -612,6 +607,9 @@ def configure_logging(verbose: int = 0, quiet: bool = False) -> None:
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["bench"]:
+        return cmd_bench(argv[1:])
     args = build_parser().parse_args(argv)
     configure_logging(args.verbose, args.quiet)
     from .cache import enable_compilation_cache

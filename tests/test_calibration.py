@@ -214,9 +214,13 @@ def test_report_files(recovery):
 
 @pytest.fixture(scope="module")
 def auto_spec():
-    # build_spec(model="auto") fits the closed-form MAP (8 restarts) and masks the points whose closed-form error
-    # bound exceeds noise sd / 3 there; the MAP values are kept as spec.auto_reference.
-    return build_spec(load_dataset(reconstructed_path()), "auto", alpha_law="power")
+    # auto_reference fits the closed-form MAP (8 restarts); build_spec masks the points whose closed-form error
+    # bound exceeds noise sd / 3 there (and runs no optimizer itself)
+    from stzjax.calibration import auto_reference
+
+    ds = load_dataset(reconstructed_path())
+    ref = auto_reference(ds, "auto", alpha_law="power")
+    return build_spec(ds, "auto", alpha_law="power", reference=ref), ref
 
 
 def test_auto_mask_nontrivial_and_forward_matches_parts(auto_spec):
@@ -225,14 +229,13 @@ def test_auto_mask_nontrivial_and_forward_matches_parts(auto_spec):
     from stzjax.calibration.spec import predict_points
     from stzjax.forward import make_forward
 
-    spec = auto_spec
+    spec, ref = auto_spec
     d = spec.data
     mask = np.asarray(spec.forward.use_nonlinear, bool)
     n = d.n_soft + d.n_comp
     assert mask.shape == (n,)
     assert 0 < mask.sum() < 0.5 * n, (int(mask.sum()), n)
-    ref = spec.auto_reference
-    assert ref is not None and np.shape(ref["log10_alpha"]) == (d.n_pressures,)
+    assert np.shape(ref["log10_alpha"]) == (d.n_pressures,)
     soft, comp, _, ok = (np.asarray(x) for x in predict_points(spec, ref, d.cond_idx, d.f))
     s_cf, c_cf, _, _ = (np.asarray(x) for x in predict_points(spec, ref, d.cond_idx, d.f,
                                                               forward=make_forward("closed")))

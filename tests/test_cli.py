@@ -161,3 +161,42 @@ def test_inference_configs_are_valid():
         bad = Path(pytest.importorskip("tempfile").mkdtemp()) / "bad.toml"
         bad.write_text("nmu_samples = 3\n")
         CalibrationConfig.from_toml(bad)
+
+
+def test_config_nested_and_flat_names_are_one_setting(tmp_path):
+    """A MAP or NUTS field set by its flat name (CLI flag, older TOML) or in its [map] / [nuts] table gives the same
+    config; an unknown key inside a table, or one field given both ways, is an error naming the file and table."""
+    from stzjax.calibration import CalibrationConfig, MapConfig, NutsConfig
+
+    flat = CalibrationConfig().replace(num_samples=300, n_restarts=4, map_steps=50, target_accept_prob=0.95)
+    nested = CalibrationConfig(map=MapConfig(n_restarts=4, num_steps=50),
+                               nuts=NutsConfig(num_samples=300, target_accept_prob=0.95))
+    assert flat == nested and flat.nuts.num_warmup == 1000
+    (tmp_path / "a.toml").write_text("model = 'closed'\n[nuts]\nnum_samples = 300\ntarget_accept_prob = 0.95\n"
+                                     "[map]\nn_restarts = 4\nnum_steps = 50\n")
+    (tmp_path / "b.toml").write_text("num_samples = 300\ntarget_accept_prob = 0.95\nn_restarts = 4\nmap_steps = 50\n")
+    assert CalibrationConfig.from_toml(tmp_path / "a.toml") == CalibrationConfig.from_toml(tmp_path / "b.toml") == flat
+    (tmp_path / "c.toml").write_text("[nuts]\nnum_sample = 3\n")
+    with pytest.raises(ValueError, match=r"c\.toml: unknown key\(s\) \['num_sample'\] in \[nuts\]"):
+        CalibrationConfig.from_toml(tmp_path / "c.toml")
+    (tmp_path / "d.toml").write_text("num_samples = 3\n[nuts]\nnum_samples = 4\n")
+    with pytest.raises(ValueError, match=r"d\.toml: \['num_samples'\] given both"):
+        CalibrationConfig.from_toml(tmp_path / "d.toml")
+    with pytest.raises(ValueError, match="num_chains must be an integer >= 1"):
+        CalibrationConfig().replace(num_chains=0)
+
+
+def test_build_spec_runs_no_optimizer_for_auto():
+    """'auto' without its mask or a reference point is refused (building a spec never fits a MAP); with a mask it is
+    built as given."""
+    from stzjax.calibration import build_spec
+    from stzjax.data import load_dataset, reconstructed_path
+
+    ds = load_dataset(reconstructed_path())
+    with pytest.raises(ValueError, match="model 'auto' needs its mask"):
+        build_spec(ds, "auto")
+    n = len(ds.softening) + len(ds.compaction)
+    mask = np.zeros(n, bool)
+    mask[:3] = True
+    spec = build_spec(ds, "auto", use_nonlinear=mask)
+    np.testing.assert_array_equal(spec.forward.use_nonlinear, mask)

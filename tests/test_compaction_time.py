@@ -194,8 +194,8 @@ def calibrated(staircase_data, tmp_path_factory):
     """A closed-form calibration of the staircase data: fewer and shorter chains (2 x (1000 + 400)), restarts (4) and
     MAP steps (300) than the defaults, to keep the suite's time; the sampler and its adaptation are the default."""
     out = tmp_path_factory.mktemp("staircase")
-    cfg = CalibrationConfig(num_warmup=1000, num_samples=400, num_chains=2, n_restarts=4, map_steps=300,
-                            n_curve_draws=50)
+    cfg = CalibrationConfig(n_curve_draws=50).replace(num_warmup=1000, num_samples=400, num_chains=2, n_restarts=4,
+                                                      map_steps=300)
     return run_calibration(staircase_data, cfg, out_dir=out), out
 
 

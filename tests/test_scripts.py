@@ -23,7 +23,7 @@ pytestmark = pytest.mark.examples
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = sorted((ROOT / "inference").glob("*.toml"))
 #: tiny sampler settings: the scripts' code paths and file formats, not their statistics
-TINY = ["--set", "num_warmup=20", "--set", "num_samples=20", "--set", "num_chains=1", "--set", "n_restarts=2",
+TINY = ["--set", "nuts.num_warmup=20", "--set", "num_samples=20", "--set", "num_chains=1", "--set", "n_restarts=2",
         "--set", "n_curve_draws=20"]
 
 
@@ -48,8 +48,8 @@ def test_calibrate_script_runs_each_shipped_config(config, tmp_path):
 
     out = tmp_path / "cal"
     r = _run(["inference/calibrate.py", "--config", str(config), *TINY, "--set", f"out_dir='{out}'"])
-    # 2 = ran, but the diagnostics flag 20-draw chains (as they should); anything else is a failure
-    assert r.returncode in (0, 2), r.stderr[-3000:]
+    # `stzjax calibrate` without --strict: 0 although the diagnostics flag 20-draw chains (as they should)
+    assert r.returncode == 0, r.stderr[-3000:]
     assert f"report: {out / 'report.md'}" in r.stdout
     cfg = tomllib.loads(config.read_text())
     idata = az.from_netcdf(out / "posterior.nc")

@@ -1,44 +1,62 @@
-"""build_spec: a ModelSpec from a dataset and the calibration's choices (the auto model's mask included)."""
+"""build_spec: a ModelSpec from a dataset and a CalibrationConfig. It runs no optimizer: the auto model's mask is
+computed at a reference point that the caller gives (auto_reference fits one)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..choices import check_choice, resolve_element
 from ..data import load_dataset
 from ..forward import make_forward
-from ..orbit import SolverConfig
 from .adapter import auto_mask, auto_tolerances, stz_params_from
+from .config import CalibrationConfig
 from .fit import fit_map
 from .points import CalibrationData
-from .priors import ALPHA_LAWS, Priors
 from .spec import ModelSpec
 
-#: Restarts of the closed-form MAP at which 'auto' evaluates its mask.
+#: Restarts of the closed-form MAP at which 'auto' evaluates its mask (auto_reference).
 AUTO_MAP_RESTARTS = 8
 
 
-def build_spec(dataset, model: str = "closed", *, alpha_law: str = "power", priors: Priors | dict | None = None,
-               use_nonlinear=None, element: str | None = None, solver: SolverConfig | None = None,
-               closed_reference: dict | None = None) -> ModelSpec:
-    """ModelSpec from a Dataset (or a path to one). model and element: stzjax.choices (element None: the
-    model's default, the table for nonlinear/auto). Model 'auto' with use_nonlinear=None gets its mask from
-    `adapter.auto_mask` at the closed-form MAP (8 restarts; closed_reference: the constrained values of a
-    closed-form MAP already fitted to these data, used instead). solver: the SolverConfig of "ode" elements."""
-    check_choice("alpha law", alpha_law, ALPHA_LAWS)
-    ds = load_dataset(dataset) if isinstance(dataset, (str, bytes)) or hasattr(dataset, "__fspath__") else dataset
-    data = CalibrationData.from_dataset(ds)
-    pri = priors if isinstance(priors, Priors) else Priors.from_dict(priors)
-    ref = None
-    resolve_element(model, element)  # the names, checked before the auto MAP
-    if model == "auto" and use_nonlinear is None:
-        ref = closed_reference
-        if ref is None:
-            ref = fit_map(ModelSpec(data, make_forward("closed"), pri, alpha_law), n_restarts=AUTO_MAP_RESTARTS).values
-        tol = auto_tolerances(data, ref.get("sigma_soft"), ref.get("sigma_comp"))
-        use_nonlinear = auto_mask(data, stz_params_from(ref), 10.0 ** np.asarray(ref["log10_alpha"]), tol)
-    return ModelSpec(data, make_forward(model, element, use_nonlinear, solver), pri, alpha_law,
-                     auto_reference=None if ref is None else dict(ref))
+def _config(config, options) -> CalibrationConfig:
+    cfg = CalibrationConfig(model=config) if isinstance(config, str) else (config or CalibrationConfig())
+    return cfg.replace(**options)
 
 
-__all__ = ["AUTO_MAP_RESTARTS", "build_spec"]
+def _dataset(dataset):
+    return load_dataset(dataset) if isinstance(dataset, (str, bytes)) or hasattr(dataset, "__fspath__") else dataset
+
+
+def build_spec(dataset, config: CalibrationConfig | str | None = None, *, reference: dict | None = None,
+               use_nonlinear=None, **options) -> ModelSpec:
+    """ModelSpec from a Dataset (or a path to one) and a CalibrationConfig, passed whole (its model, element,
+    alpha_law, priors and solver are what a spec holds; a model name stands for CalibrationConfig(model=name));
+    options: config fields applied on top, e.g. `build_spec(ds, "closed", alpha_law="free")`.
+
+    Model 'auto' needs its per-point mask: `use_nonlinear` (a ready boolean mask over the points), or `reference`,
+    the constrained values of a closed-form MAP of these data, at which `adapter.auto_mask` computes it
+    (auto_reference(dataset, config) fits one). Building a spec never runs an optimizer."""
+    cfg = _config(config, options)
+    data = CalibrationData.from_dataset(_dataset(dataset))
+    if cfg.model == "auto" and use_nonlinear is None:
+        if reference is None:
+            raise ValueError("model 'auto' needs its mask: pass reference= (the values of a closed-form MAP of these "
+                             "data, e.g. calibration.auto_reference(dataset, config)) or use_nonlinear= (a mask)")
+        use_nonlinear = auto_mask_at(data, reference)
+    return ModelSpec(data, make_forward(cfg.model, cfg.element, use_nonlinear, cfg.solver), cfg.priors, cfg.alpha_law)
+
+
+def auto_mask_at(data: CalibrationData, reference: dict) -> np.ndarray:
+    """auto's mask (bool, (n_soft + n_comp,)) at the constrained site values `reference` (a closed-form MAP)."""
+    tol = auto_tolerances(data, reference.get("sigma_soft"), reference.get("sigma_comp"))
+    return auto_mask(data, stz_params_from(reference), 10.0 ** np.asarray(reference["log10_alpha"]), tol)
+
+
+def auto_reference(dataset, config: CalibrationConfig | str | None = None, **options) -> dict:
+    """The constrained values (numpy) of the closed-form MAP of `dataset` under `config` (its model replaced by
+    'closed'; AUTO_MAP_RESTARTS restarts, seed 0): the point at which 'auto' computes its mask."""
+    cfg = _config(config, options).replace(model="closed", element=None)
+    m = fit_map(build_spec(dataset, cfg), n_restarts=AUTO_MAP_RESTARTS)
+    return {k: np.asarray(v) for k, v in m.values.items()}
+
+
+__all__ = ["AUTO_MAP_RESTARTS", "auto_mask_at", "auto_reference", "build_spec"]

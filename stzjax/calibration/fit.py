@@ -25,6 +25,7 @@ from numpyro.infer.util import constrain_fn, log_density, unconstrain_fn
 
 from ..params import reconstructed_alpha
 from .adapter import stz_params_from
+from .config import MapConfig
 from .priors import GLOBAL_SITES, PAPER_VALUES
 from .spec import ModelSpec, latent_sites
 
@@ -187,26 +188,21 @@ def _objective(spec: ModelSpec):
 
 #: Newton stage: converged when the Newton decrement (the quadratic model's predicted rise of the log density to
 #: the mode, in nats) is below this; well under the 0.1 nat at which two restarts count as the same mode.
-DECREMENT_TOL = 1e-4
+DECREMENT_TOL = MapConfig.decrement_tol
+#: Adam steps before Newton when MapConfig.num_steps is None.
+ADAM_STEPS = 300
 #: Two restarts reached the same mode when their log densities differ by less than this (nats).
 SAME_MODE_NATS = 0.1
 
 
 def fit_map(
     spec: ModelSpec,
+    config: MapConfig | None = None,
     *,
-    n_restarts: int = 16,
-    n_global: int = 1024,
-    num_steps: int = 300,
-    newton_steps: int = 30,
-    extra_newton_steps: int = 200,
-    learning_rate: float = 0.1,
     seed: int = 0,
     starts: list[dict] | None = None,
     start: dict | None = None,
-    include_paper_start: bool = False,
-    decrement_tol: float = DECREMENT_TOL,
-    lbfgs_steps: int = 0,
+    **options,
 ) -> MAPResult:
     """MAP in three stages, each vmapped over restarts in one compiled run:
 
@@ -223,16 +219,19 @@ def fit_map(
     densities of the others, and whether the best one converged. The paper's values are not a start unless asked
     (include_paper_start): they generated the shipped data, so a study that started there would start at the truth.
 
-    spec: the problem (calibration.build_spec(dataset, model, ...)).
+    spec: the problem (calibration.build_spec(dataset, cfg)).
+    config: a MapConfig (default MapConfig()), passed whole; options: its fields applied on top (e.g.
+    n_restarts=4), so `fit_map(spec, n_restarts=4)` and `fit_map(spec, MapConfig(n_restarts=4))` are the same.
+    seed: the global stage's prior draws.
     starts / start: constrained site values (e.g. the closed-form MAP's `values`) used as the first restarts;
     n_global=0 with n_restarts=1 and a start polishes that start only (the MAP of direct ODE solves).
-    lbfgs_steps: optional optax L-BFGS after Adam (before Newton); off by default.
     """
     t0 = time.perf_counter()
-    if n_restarts < 1:
-        raise ValueError(f"n_restarts must be >= 1, got {n_restarts}")
-    if n_global < 0 or num_steps < 0 or newton_steps < 0:
-        raise ValueError("n_global, num_steps and newton_steps must be >= 0")
+    c = (config or MapConfig()).replace(**options)  # names and ranges checked there
+    n_restarts, n_global, newton_steps, extra_newton_steps = c.n_restarts, c.n_global, c.newton_steps, c.extra_newton_steps
+    num_steps = ADAM_STEPS if c.num_steps is None else c.num_steps
+    learning_rate, decrement_tol, lbfgs_steps, include_paper_start = (c.learning_rate, c.decrement_tol, c.lbfgs_steps,
+                                                                      c.include_paper_start)
     given = list(starts or []) + ([start] if start is not None else []) + (
         [paper_start(spec)] if include_paper_start else [])
     # Prior draws and the (un)constraining transforms do not depend on the forward model: take them from the

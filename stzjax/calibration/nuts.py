@@ -42,6 +42,7 @@ from jax.flatten_util import ravel_pytree
 from numpyro.infer import MCMC, NUTS, init_to_median, init_to_value
 from numpyro.infer.util import constrain_fn
 
+from .config import NutsConfig
 from .fit import energies
 from .spec import ModelSpec
 
@@ -245,25 +246,12 @@ def _sample_with_retries(kernel, potential, key, num_chains, num_warmup, num_sam
 
 def run_nuts(
     spec: ModelSpec,
+    config: NutsConfig | None = None,
     *,
     init=None,
-    num_warmup: int = 1000,
-    num_samples: int = 1000,
-    num_chains: int = 4,
     seed: int = 0,
     progress_bar: bool = False,
-    dense_mass: bool = True,
-    target_accept_prob: float = 0.9,
-    max_tree_depth: int = 10,
-    forward_mode_differentiation: bool = False,
-    chain_method: str | None = None,
-    start_scale: float = 1.0,
-    max_retries: int = 2,
-    retry_warmup_factor: int = 2,
-    init_jitter: float = 1e-3,
-    laplace_mass: bool = True,
-    regularize_mass_matrix: bool = False,
-    divergence_remedy: bool = True,
+    **options,
 ) -> NutsResult:
     """NUTS on `spec.model`.
 
@@ -275,9 +263,15 @@ def run_nuts(
     divergence_remedy (whitened route): where more than DIVERGENT_SHARE of the draws diverged, every chain is rerun
     once with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps) and the rerun replaces the first run; the
     notes say so.
+    config: a NutsConfig (default NutsConfig()), passed whole; options: its fields applied on top (e.g.
+    num_samples=300). seed: the chains' starts and draws.
     samples: site -> (chains, draws, ...), numpy."""
-    if num_chains < 1 or num_samples < 1:
-        raise ValueError("num_chains and num_samples must be >= 1")
+    c = (config or NutsConfig()).replace(**options)  # names and ranges checked there
+    num_warmup, num_samples, num_chains, chain_method = c.num_warmup, c.num_samples, c.num_chains, c.chain_method
+    dense_mass, target_accept_prob, max_tree_depth = c.dense_mass, c.target_accept_prob, c.max_tree_depth
+    forward_mode_differentiation, start_scale = c.forward_mode_differentiation, c.start_scale
+    max_retries, retry_warmup_factor, divergence_remedy = c.max_retries, c.retry_warmup_factor, c.divergence_remedy
+    init_jitter, laplace_mass, regularize_mass_matrix = c.init_jitter, c.laplace_mass, c.regularize_mass_matrix
     method = chain_method or choose_chain_method(num_chains, spec.forward.vectorizable)
     if method == "parallel" and num_chains > jax.device_count():
         raise ValueError(f"chain_method='parallel' needs a device per chain: {num_chains} chains, "

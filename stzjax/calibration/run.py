@@ -12,7 +12,7 @@ import numpy as np
 from ..data import load_dataset, reconstructed_path
 from . import diagnostics as dg
 from .checks import FitCheck, fit_checks
-from .build import build_spec
+from .build import auto_reference, build_spec
 from .config import CalibrationConfig
 from .fit import MAPResult, fit_map
 from .nuts import NutsResult, run_nuts
@@ -53,23 +53,23 @@ class CalibrationResult:
         return self.spec.alpha_law
 
 
-def _map(spec: ModelSpec, cfg: CalibrationConfig) -> MAPResult:
-    """The MAP: restarts from prior draws, or (direct ODE solves) the closed-form MAP polished."""
-    map_from_closed = (not spec.forward.vectorizable) if cfg.map_from_closed is None else cfg.map_from_closed
-    if map_from_closed and spec.forward.model != "closed":
+def _map(spec: ModelSpec, cfg: CalibrationConfig, reference: dict | None = None) -> MAPResult:
+    """The MAP: restarts from prior draws, or (direct ODE solves) the closed-form MAP polished. reference: a
+    closed-form MAP of these data already fitted (auto's), reused as the polish's start."""
+    mc = cfg.map
+    from_closed = (not spec.forward.vectorizable) if mc.from_closed is None else mc.from_closed
+    if from_closed and spec.forward.model != "closed":
         t = time.perf_counter()
         closed = spec.closed()
-        ref = spec.auto_reference  # 'auto': build_spec already fitted the closed-form MAP
-        if ref is None:
-            ref = fit_map(closed, n_restarts=cfg.n_restarts, seed=cfg.seed).values
+        ref = reference if reference is not None else fit_map(closed, mc, seed=cfg.seed).values
         start = {k: v for k, v in ref.items() if k in set(latent_sites(closed))}
         # a polish from a nearby start: a few Newton iterations suffice, and each differentiates direct solves twice
-        m = fit_map(spec, n_restarts=1, num_steps=200 if cfg.map_steps is None else cfg.map_steps, seed=cfg.seed,
-                    start=start, learning_rate=0.01, newton_steps=10, extra_newton_steps=0)
+        polish = mc.replace(n_restarts=1, num_steps=200 if mc.num_steps is None else mc.num_steps, learning_rate=0.01,
+                            newton_steps=10, extra_newton_steps=0)
+        m = fit_map(spec, polish, seed=cfg.seed, start=start)
         m.wall_s = time.perf_counter() - t
         return m
-    return fit_map(spec, n_restarts=cfg.n_restarts, seed=cfg.seed,
-                   **({} if cfg.map_steps is None else {"num_steps": cfg.map_steps}))
+    return fit_map(spec, mc, seed=cfg.seed)
 
 
 def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, out_dir=None, truth: dict | None = None,
@@ -95,19 +95,18 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
     if isinstance(dataset, (str, bytes)) or hasattr(dataset, "__fspath__"):
         dataset = load_dataset(dataset)
     t = time.perf_counter()
-    spec = build_spec(dataset, cfg.model, alpha_law=cfg.alpha_law, priors=cfg.priors, use_nonlinear=use_nonlinear,
-                      element=cfg.element, solver=cfg.solver, closed_reference=closed_reference)
+    reference = None
+    if cfg.model == "auto" and use_nonlinear is None:
+        reference = closed_reference if closed_reference is not None else auto_reference(dataset, cfg)
+    spec = build_spec(dataset, cfg, reference=reference, use_nonlinear=use_nonlinear)
     timings["setup_s"] = time.perf_counter() - t
-    m = _map(spec, cfg)
+    m = _map(spec, cfg, reference)
     timings["map_s"] = m.wall_s
     say("%s", m.table())
     t = time.perf_counter()
     say("%s", m.laplace().describe())  # the Laplace approximation NUTS is whitened by (cached on the MAPResult)
     timings["laplace_s"] = time.perf_counter() - t
-    nuts = run_nuts(spec, init=m, num_warmup=cfg.num_warmup, num_samples=cfg.num_samples, num_chains=cfg.num_chains,
-                    seed=cfg.seed, progress_bar=progress_enabled(cfg.progress),
-                    target_accept_prob=cfg.target_accept_prob,
-                    forward_mode_differentiation=cfg.forward_mode_differentiation, chain_method=cfg.chain_method)
+    nuts = run_nuts(spec, cfg.nuts, init=m, seed=cfg.seed, progress_bar=progress_enabled(cfg.progress))
     timings["nuts_s"] = nuts.wall_s
     for note in nuts.notes:
         log.warning("NUTS: %s", note)

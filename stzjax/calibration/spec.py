@@ -28,9 +28,6 @@ class ModelSpec:
     forward: Forward
     priors: Priors = Priors()
     alpha_law: str = "power"
-    #: 'auto' built by build_spec without a mask: the closed-form MAP values (constrained, numpy) the mask was
-    #: computed at (auto_mask); None otherwise.
-    auto_reference: dict | None = None
 
     def __post_init__(self):
         check_choice("alpha law", self.alpha_law, ALPHA_LAWS)
