@@ -2,8 +2,9 @@
 
     python benchmarks/fidelity_map.py [--quick | --tiny] [--write-table] [--out benchmarks/results]
 
-1. Table: at log-spaced alpha/w nodes, the maxima over S and P, p in [0.05, 3] MPa and
-   x_hat <= 1 of G_s = err_softening / (kappa x_hat^2) and G_m = |m_n/m_l - 1| / x_hat^2.
+1. Table: stzjax.fidelity.build_fidelity_table (the library's build, also `python -m stzjax.fidelity`): at
+   log-spaced alpha/w nodes, the maxima over S and P, p in [0.05, 3] MPa and x_hat <= 1 of
+   G_s = err_softening / (kappa x_hat^2) and G_m = |m_n/m_l - 1| / x_hat^2, timed here.
    --write-table stores them in stzjax/fidelity_table.json (what choose_model uses).
 2. Heat maps (PNG): closed-form error over f in [1e-7, 1e-4] and p in [0.05, 3] MPa at the
    reconstruction's alpha(p), for softening, m_hat and compaction, with the noise level of the
@@ -17,85 +18,33 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-import stzjax
 from _common import add_mode_args, mode_of, out_dir, tiny_cache
 from stzjax import fidelity
-from stzjax.params import Condition, STZParams, reconstructed_alpha, reconstructed_v0, fundamental_omega
+from stzjax.artefacts import write_json_table
+from stzjax.params import STZParams, reconstructed_alpha
 
 NOISE = {"softening": 2e-3, "compaction": 2e-6}
 
 
-def batch_conditions(waves, p, alpha_over_omega=None, alpha=None):
-    """Flat batched Condition from arrays (reconstruction's v0(p), fundamental drive)."""
-    waves = np.asarray(waves)
-    v0 = np.where(waves == "P", np.asarray(reconstructed_v0("P", p)), np.asarray(reconstructed_v0("S", p)))
-    omega = np.asarray(fundamental_omega(v0))
-    a = alpha if alpha is not None else alpha_over_omega * omega
-    n = len(p)
-    return Condition(is_p=jnp.asarray((waves == "P").astype(float)), p=jnp.asarray(p, dtype=float),
-                     modulus0=jnp.asarray(2400.0 * v0**2), omega=jnp.asarray(omega), alpha=jnp.asarray(a, dtype=float),
-                     rho=jnp.full(n, 2400.0), L=jnp.full(n, 0.0185))
+batch_conditions = fidelity.reconstruction_conditions
+_errors = fidelity.batched_errors()
 
-
-_errors = jax.jit(jax.vmap(fidelity.closed_form_errors, (None, 0, 0)))
-
-
-# (table: alpha/w nodes, pressures, f per row; maps: f, p) per mode. tiny: 2 x 1 x 3 x 3 = 18 = 6 x 3 points, the
-# batch shape of both parts (_errors compiles once per shape)
-GRIDS = {"full": ((17, 4, 8), (31, 21)), "quick": ((9, 2, 5), (12, 6)), "tiny": ((3, 1, 3), (6, 3))}
-
-
-def table(params, mode):
-    n_nodes, n_p, n_f = GRIDS[mode][0]
-    nodes = np.linspace(np.log10(0.02), np.log10(100.0), n_nodes)
-    pressures = np.geomspace(0.05e6, 3e6, n_p)
-    rows = [(w, p, a) for w in ("S", "P") for p in pressures for a in nodes]
-    waves, ps, las, fs = [], [], [], []
-    for w, p, la in rows:
-        # f chosen so that x_hat spans 1e-3..1 at this condition (x_hat is ~linear in f).
-        c = batch_conditions(np.array([w]), np.array([p]), alpha_over_omega=np.array([10**la]))
-        c1 = jax.tree_util.tree_map(lambda x: x[0], c)
-        x_per_f = float(stzjax.closed_form.x_hat(params, c1, 1e-9)) / 1e-9
-        for x in np.geomspace(1e-3, 1.0, n_f):
-            waves.append(w); ps.append(p); las.append(la); fs.append(x / x_per_f)
-    c = batch_conditions(np.array(waves), np.array(ps), alpha_over_omega=10 ** np.array(las))
-    t = time.perf_counter()
-    err = {k: np.asarray(v) for k, v in _errors(params, c, jnp.asarray(fs)).items()}
-    elapsed = time.perf_counter() - t
-    ok = err["result"] == 0
-    x = err["x_hat"]
-    g_s = np.where(ok & (x <= 1.0), err["softening"] / (err["kappa"] * x**2), 0.0)
-    g_m = np.where(ok & (x <= 1.0), err["m_hat_rel"] / x**2, 0.0)
-    las = np.asarray(las)
-    tab = {
-        "log10_alpha_over_omega": nodes.tolist(),
-        "g_softening": [float(g_s[las == la].max()) for la in nodes],
-        "g_m_hat": [float(g_m[las == la].max()) for la in nodes],
-        "pressures_Pa": pressures.tolist(),
-        "x_hat_max": 1.0,
-        "n_points": int(len(fs)),
-        "n_failed": int((~ok).sum()),
-        "generated_by": "benchmarks/fidelity_map.py" + ("" if mode == "full" else f" --{mode}"),
-        "stzjax_version": stzjax.__version__,
-        # of the code that computed these G (tests/test_fidelity.py: a table made by other code fails)
-        "fingerprint": fidelity.fingerprint(),
-    }
-    return tab, elapsed
+#: heat maps (f, p) per mode; tiny: 6 x 3 = 18 points, the batch shape of the tiny table (fidelity.BUILD_GRIDS:
+#: 2 x 1 x 3 x 3), so that _errors compiles once
+MAP_GRIDS = {"full": (31, 21), "quick": (12, 6), "tiny": (6, 3)}
 
 
 def heat_maps(params, mode, out_dir):
     from stzjax.scenes._style import plt, save
 
-    n_f, n_p = GRIDS[mode][1]
+    n_f, n_p = MAP_GRIDS[mode]
     f = np.geomspace(1e-7, 1e-4, n_f)
     p = np.geomspace(0.05e6, 3e6, n_p)
     result = {}
@@ -142,15 +91,16 @@ def main(argv=None):
     out = out_dir(args)
     tiny_cache(mode)
     params = STZParams()
-    tab, t_tab = table(params, mode)
+    tab, t_tab = fidelity.build_fidelity_table(mode, params)
+    tab["generated_by"] = "benchmarks/fidelity_map.py" + ("" if mode == "full" else f" --{mode}")
     print(f"fidelity table: {tab['n_points']} nonlinear solves in {t_tab:.1f} s, {tab['n_failed']} failed")
     for la, gs, gm in zip(tab["log10_alpha_over_omega"], tab["g_softening"], tab["g_m_hat"]):
         print(f"  alpha/w = {10**la:9.3g}   G_s = {gs:.4e}   G_m = {gm:.4f}")
     if args.write_table:
-        fidelity.TABLE_PATH.write_text(json.dumps(tab, indent=1) + "\n")
-        print(f"wrote {fidelity.TABLE_PATH}")
+        write_json_table(fidelity.FIDELITY_TABLE_PATH, tab)
+        print(f"wrote {fidelity.FIDELITY_TABLE_PATH}")
     maps = None
-    if fidelity.TABLE_PATH.exists():
+    if fidelity.FIDELITY_TABLE_PATH.exists():
         maps = heat_maps(params, mode, out)
         print(f"wrote {out}/fidelity_map_S.png, fidelity_map_P.png")
     (out / "fidelity.json").write_text(json.dumps({"mode": mode, "table": tab, "maps": maps}) + "\n")

@@ -17,9 +17,9 @@ microseconds, is smooth (its gradient is exact for the interpolant) and is check
 
 The table
 ---------
-L_k = s * T_k(t_a, t_x, t_r), s = x_hat / X_HAT_MAX (L vanishes at x_hat = 0 like x_hat (r0 + x_hat), so
+L_k = s * T_k(t_a, t_x, t_r), s = x_hat / TABLE_X_HAT_MAX (L vanishes at x_hat = 0 like x_hat (r0 + x_hat), so
 the closed form is recovered exactly at f -> 0), T_k a tensor Chebyshev series in the affine maps
-t_a of log10 alpha/w on LOG10_AW, t_x of x_hat on [0, X_HAT_MAX], t_r of r0 on [0, R0_MAX], fitted at the
+t_a of log10 alpha/w on LOG10_AW, t_x of x_hat on [0, TABLE_X_HAT_MAX], t_r of r0 on [0, R0_MAX], fitted at the
 Chebyshev-Gauss nodes from direct solves (element.deviation_vector_field with stzjax.orbit.shoot, rtol 1e-10).
 Domain: alpha/w in [1e-2, 1e4], x_hat <= 14, r0 <= 0.75 (the stress stays below 3/4 of the yield
 scale s0: at r0 -> 1 the factor 1 - m s / s0 can vanish and the element leaves its subyield model).
@@ -30,7 +30,7 @@ it into a rejected proposal, like a failed solve.
 Build with `python -m stzjax.element_table` (minutes; writes element_table.npz next to this file,
 with its accuracy against direct solves at random points of the domain).
 
-Staleness: the build records fingerprint() in table_info()["fingerprint"]: a sha256 of the node vector field's
+Staleness: the build records element_fingerprint() in table_info()["fingerprint"]: a sha256 of the node vector field's
 values at fixed inputs and of the build settings (degrees, domain, node solvers and their settings). When the
 code's fingerprint differs from the stored one, the table no longer matches the code that made it: rebuild
 (tests/test_independent_element.py checks this, and recomputes a few nodes).
@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 import math
 import time
@@ -55,6 +54,7 @@ import optimistix as optx
 from jax import Array
 
 from . import closed_form as cf
+from .artefacts import FINGERPRINT_DIGITS, fingerprint_of
 from .files import write_atomic
 from .element import (TWO_PI, X_CLIP, ElementArgs, compress_amplitude, deviation_m, deviation_vector_field,
                       saturated_scale)
@@ -62,9 +62,9 @@ from .params import Condition, STZParams, take_rows
 from .orbit import DEFAULT_MAX_STEPS_PERIOD, SolverConfig, shoot
 from .results import Result, SolveError, first_failure
 
-TABLE_PATH = Path(__file__).with_name("element_table.npz")
+ELEMENT_TABLE_PATH = Path(__file__).with_name("element_table.npz")
 LOG10_AW = (-2.0, 4.0)
-X_HAT_MAX = 14.0
+TABLE_X_HAT_MAX = 14.0
 R0_MAX = 0.75
 #: Chebyshev degrees + 1 in (log10 alpha/w, x_hat, r0).
 DEGREES = (48, 40, 10)
@@ -165,7 +165,7 @@ def node_grid(degrees=DEGREES):
     """Physical coordinates (log10 alpha/w, x_hat, r0) of the tensor grid of nodes, each (Na, Nx, Nr)."""
     ta, tx, tr = (chebyshev_nodes(n) for n in degrees)
     la = _from_t(ta, *LOG10_AW)
-    xh = _from_t(tx, 0.0, X_HAT_MAX)
+    xh = _from_t(tx, 0.0, TABLE_X_HAT_MAX)
     rh = _from_t(tr, 0.0, R0_MAX)
     return np.meshgrid(la, xh, rh, indexing="ij")
 
@@ -202,16 +202,16 @@ class ElementTable(eqx.Module):
     coeffs: Array | np.ndarray
 
 
-def load_table(path=TABLE_PATH) -> ElementTable:
+def load_element_table(path=ELEMENT_TABLE_PATH) -> ElementTable:
     """The table at path; coeffs stay a numpy array (a constant under jit: a cached jax array created inside
     a trace would leak the tracer)."""
     with np.load(path) as z:
         return ElementTable(coeffs=np.asarray(z["coeffs"], dtype=float))
 
 
-def table_info(path=TABLE_PATH) -> dict:
+def table_info(path=ELEMENT_TABLE_PATH) -> dict:
     """The build record stored with the table (degrees, domain, node tolerance, measured accuracy, time, and the
-    fingerprint() of the code that built it)."""
+    element_fingerprint() of the code that built it)."""
     with np.load(path) as z:
         return json.loads(str(z["info"]))
 
@@ -219,7 +219,7 @@ def table_info(path=TABLE_PATH) -> dict:
 @functools.cache
 def default_table() -> ElementTable:
     """The shipped table, loaded once."""
-    return load_table()
+    return load_element_table()
 
 
 def logratios(table: ElementTable, log10_aw, x_hat, r0, group=None):
@@ -236,8 +236,8 @@ def logratios(table: ElementTable, log10_aw, x_hat, r0, group=None):
     if group is not None:
         la = la[jnp.asarray(group)]
     la, x_hat, r0 = jnp.broadcast_arrays(la, jnp.asarray(x_hat, dtype=float), jnp.asarray(r0, dtype=float))
-    inside = (la >= LOG10_AW[0]) & (x_hat <= X_HAT_MAX) & (r0 >= 0.0) & (r0 <= R0_MAX)
-    s = jnp.clip(x_hat, 0.0, X_HAT_MAX) / X_HAT_MAX
+    inside = (la >= LOG10_AW[0]) & (x_hat <= TABLE_X_HAT_MAX) & (r0 >= 0.0) & (r0 <= R0_MAX)
+    s = jnp.clip(x_hat, 0.0, TABLE_X_HAT_MAX) / TABLE_X_HAT_MAX
     na, nx, nr = table.coeffs.shape[1:]
     Ba = _cheb_basis(jnp.clip(_to_t(la, *LOG10_AW), -1.0, 1.0), na)
     Bx = _cheb_basis(2.0 * s - 1.0, nx)
@@ -298,10 +298,6 @@ def steady_state(params: STZParams, cond: Condition, f, table: ElementTable | No
 # ----------------------------------------------------------------------------- staleness fingerprint
 #: Inputs of the fingerprint's vector-field evaluations (a Weyl sequence: fixed, no RNG whose stream could change).
 FINGERPRINT_POINTS = 48
-#: Significant digits each vector-field value is rounded to before hashing: 10, not more, so that the last-bit
-#: differences between machines and XLA versions (a few ulps of tanh, cosh, log1p) cannot flip a digit except by
-#: a ~1e-5 chance per value, while any change of the equations or their coefficients beyond 1e-10 relative shows.
-FINGERPRINT_DIGITS = 10
 
 
 def _settings_of(obj):
@@ -322,9 +318,9 @@ def _settings_of(obj):
 
 
 def build_settings() -> dict:
-    """The settings that, with the vector field, determine the table's coefficients (hashed by fingerprint())."""
+    """The settings that, with the vector field, determine the table's coefficients (hashed by element_fingerprint())."""
     return {
-        "degrees": list(DEGREES), "log10_alpha_over_omega": list(LOG10_AW), "x_hat_max": X_HAT_MAX,
+        "degrees": list(DEGREES), "log10_alpha_over_omega": list(LOG10_AW), "x_hat_max": TABLE_X_HAT_MAX,
         "r0_max": R0_MAX, "outputs": list(OUTPUTS), "node_rtol": NODE_RTOL,
         "node_stiff_threshold": NODE_STIFF_THRESHOLD, "x_clip": X_CLIP, "max_steps": DEFAULT_MAX_STEPS_PERIOD,
         "node_solvers": {regime: _settings_of(node_solver(regime)) for regime in ("nonstiff", "stiff")},
@@ -337,12 +333,12 @@ def _fingerprint_inputs(n: int = FINGERPRINT_POINTS):
     k sqrt(p) for the primes p = 2, 3, 5, 7, 11 (exact in IEEE float64, the same on every machine)."""
     k = np.arange(1, n + 1, dtype=float)
     u = [np.mod(k * math.sqrt(p), 1.0) for p in (2.0, 3.0, 5.0, 7.0, 11.0)]
-    return (_from_t(2.0 * u[0] - 1.0, *LOG10_AW), X_HAT_MAX * (0.02 + 0.98 * u[1]), R0_MAX * u[2], u[3],
+    return (_from_t(2.0 * u[0] - 1.0, *LOG10_AW), TABLE_X_HAT_MAX * (0.02 + 0.98 * u[1]), R0_MAX * u[2], u[3],
             1.98 * u[4] - 0.99)
 
 
 def _fingerprint_values(la, xh, rh, tau, m):
-    """The vector-field values fingerprint() hashes (one flat array)."""
+    """The vector-field values element_fingerprint() hashes (one flat array)."""
     a = TWO_PI * 10.0**la
     m_scale = saturated_scale(jnp.abs(1j * xh * a / (a - 1j * TWO_PI)))  # as solve_logratios
     args = ElementArgs(a=a, x_hat=xh, K=jnp.ones_like(a), r0=rh, m_scale=m_scale)
@@ -354,7 +350,7 @@ def _fingerprint_values(la, xh, rh, tau, m):
     return jnp.concatenate([dy.ravel(), obs.ravel(), m_scale.ravel()])
 
 
-def fingerprint() -> str:
+def element_fingerprint() -> str:
     """sha256 (hex) of the node vector field evaluated at fixed inputs and of build_settings().
 
     The vector field is element.deviation_vector_field (and element.deviation_m) with the coefficients the node
@@ -365,9 +361,7 @@ def fingerprint() -> str:
     # jitted afresh per call (a new closure: jax's jit cache, keyed by the function, would keep the first trace of
     # the vector field)
     vals = np.asarray(jax.jit(lambda *z: _fingerprint_values(*z))(*(jnp.asarray(v) for v in _fingerprint_inputs())))
-    digits = [f"{v + 0.0:.{FINGERPRINT_DIGITS - 1}e}" for v in vals.tolist()]  # + 0.0: no "-0"
-    blob = json.dumps({"vector_field": digits, "settings": build_settings()}, sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()
+    return fingerprint_of(vals, "vector_field", FINGERPRINT_DIGITS, settings=build_settings())
 
 
 def _save_table(path, coeffs: np.ndarray, info: dict) -> None:
@@ -383,19 +377,19 @@ def _save_table(path, coeffs: np.ndarray, info: dict) -> None:
 def random_points(n: int, seed: int = 0):
     """n uniform random points of the domain (log10 alpha/w, x_hat, r0)."""
     rng = np.random.default_rng(seed)
-    return (rng.uniform(*LOG10_AW, n), rng.uniform(1e-3, X_HAT_MAX, n), rng.uniform(0.0, R0_MAX, n))
+    return (rng.uniform(*LOG10_AW, n), rng.uniform(1e-3, TABLE_X_HAT_MAX, n), rng.uniform(0.0, R0_MAX, n))
 
 
-def build(degrees=DEGREES, n_check: int = 256, path=TABLE_PATH, verbose: bool = True) -> dict:
+def build(degrees=DEGREES, n_check: int = 256, path=ELEMENT_TABLE_PATH, verbose: bool = True) -> dict:
     """Solve the nodes, fit the coefficients, measure the error at n_check random points, save (with the code's
-    fingerprint(), written atomically)."""
+    element_fingerprint(), written atomically)."""
     t0 = time.time()
-    code_fingerprint = fingerprint()
+    code_fingerprint = element_fingerprint()
     la, xh, rh = node_grid(degrees)
     if verbose:
         print(f"solving {la.size} nodes {degrees} ...", flush=True)
     L = solve_points(la, xh, rh, verbose=verbose).reshape(la.shape + (3,))
-    s = xh / X_HAT_MAX
+    s = xh / TABLE_X_HAT_MAX
     coeffs = chebyshev_coefficients(np.moveaxis(L / s[..., None], -1, 0))
     t_nodes = time.time() - t0
     table = ElementTable(coeffs=coeffs)
@@ -404,11 +398,11 @@ def build(degrees=DEGREES, n_check: int = 256, path=TABLE_PATH, verbose: bool = 
     got = np.stack([np.asarray(v) for v in logratios(table, *(jnp.asarray(p) for p in pts))[:3]], axis=1)
     err = np.abs(got - ref)
     # quasi-static clamp: how much L still changes over the last decade of alpha/w, at the table's top
-    top = solve_points(np.full(16, LOG10_AW[1] - 1.0), np.linspace(0.5, X_HAT_MAX, 16), np.full(16, 0.3))
+    top = solve_points(np.full(16, LOG10_AW[1] - 1.0), np.linspace(0.5, TABLE_X_HAT_MAX, 16), np.full(16, 0.3))
     top_end = np.stack([np.asarray(v) for v in logratios(table, jnp.full(16, LOG10_AW[1]),
-                                                         jnp.linspace(0.5, X_HAT_MAX, 16), jnp.full(16, 0.3))[:3]], 1)
+                                                         jnp.linspace(0.5, TABLE_X_HAT_MAX, 16), jnp.full(16, 0.3))[:3]], 1)
     info = dict(
-        degrees=list(degrees), log10_alpha_over_omega=list(LOG10_AW), x_hat_max=X_HAT_MAX, r0_max=R0_MAX,
+        degrees=list(degrees), log10_alpha_over_omega=list(LOG10_AW), x_hat_max=TABLE_X_HAT_MAX, r0_max=R0_MAX,
         node_rtol=NODE_RTOL, n_nodes=int(la.size), node_seconds=round(t_nodes, 1),
         n_check=n_check, max_abs_error=dict(zip(OUTPUTS, err.max(axis=0).round(12).tolist())),
         median_abs_error=dict(zip(OUTPUTS, np.median(err, axis=0).round(12).tolist())),
@@ -427,15 +421,15 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description="Build the nonlinear element's steady-state table.")
     ap.add_argument("--degrees", type=int, nargs=3, default=list(DEGREES), metavar=("NA", "NX", "NR"))
     ap.add_argument("--check", type=int, default=256, help="random points to measure the table's error at")
-    ap.add_argument("--out", default=str(TABLE_PATH))
+    ap.add_argument("--out", default=str(ELEMENT_TABLE_PATH))
     a = ap.parse_args()
     build(tuple(a.degrees), a.check, a.out)
 
 
 __all__ = [
     "DEGREES", "ElementTable", "FINGERPRINT_DIGITS", "FINGERPRINT_POINTS", "LOG10_AW", "NODE_RTOL",
-    "NODE_STIFF_THRESHOLD", "OUTPUTS", "R0_MAX", "TABLE_PATH", "TableSteadyState", "X_HAT_MAX", "build",
-    "build_settings", "chebyshev_coefficients", "chebyshev_nodes", "default_table", "fingerprint", "load_table",
+    "NODE_STIFF_THRESHOLD", "OUTPUTS", "R0_MAX", "ELEMENT_TABLE_PATH", "TableSteadyState", "TABLE_X_HAT_MAX", "build",
+    "build_settings", "chebyshev_coefficients", "chebyshev_nodes", "default_table", "element_fingerprint", "load_element_table",
     "logratios", "node_grid", "node_solver", "node_stiffness", "random_points", "solve_logratios", "solve_points",
     "steady_state", "table_coordinates", "table_info"
 ]

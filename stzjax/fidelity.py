@@ -16,10 +16,14 @@ nonlinear element.
 
 The promise -- the chosen model's error is at most `tol` against the nonlinear reference --
 is tested at random points (tests/test_fidelity.py).
+
+The table is built by `python -m stzjax.fidelity` (build_fidelity_table; benchmarks/fidelity_map.py draws its
+heat maps) and records fidelity_fingerprint() of the code that built it (stzjax.artefacts).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -29,19 +33,20 @@ import numpy as np
 from . import closed_form as cf
 from .choices import check_choice
 from .observables import closed_observables, element_observables
-from .params import Condition, STZParams
+from .artefacts import FINGERPRINT_DIGITS, fingerprint_of
+from .params import Condition, STZParams, take_rows
 
-TABLE_PATH = Path(__file__).with_name("fidelity_table.json")
+FIDELITY_TABLE_PATH = Path(__file__).with_name("fidelity_table.json")
 #: The fidelity rule's default absolute tolerances per observable (model "auto" outside a calibration, `stzjax
 #: predict`, the chi(t) dynamics): the one place they are set. A calibration's auto mask uses noise sd / 3 instead
 #: (calibration.adapter.auto_tolerances).
 DEFAULT_TOL = {"softening": 1e-4, "compaction": 1e-7}
 OBSERVABLES = ("softening", "m_hat", "compaction")
 SAFETY = 1.25
-X_HAT_MAX = 1.0
+TRUSTED_X_HAT_MAX = 1.0
 
 
-def load_table(path=TABLE_PATH) -> dict:
+def load_fidelity_table(path=FIDELITY_TABLE_PATH) -> dict:
     """{'log10_alpha_over_omega': (n,), 'g_softening': (n,), 'g_m_hat': (n,), ...}."""
     with open(path) as fh:
         doc = json.load(fh)
@@ -54,7 +59,7 @@ _TABLE = None
 def _table():
     global _TABLE
     if _TABLE is None:
-        _TABLE = load_table()
+        _TABLE = load_fidelity_table()
     return _TABLE
 
 
@@ -73,7 +78,7 @@ def error_bounds(params: STZParams, cond: Condition, f) -> dict:
     """Bounds on the closed form's errors at (cond, f), from the fidelity table (jit-able).
 
     Returns {'softening': absolute, 'm_hat': absolute, 'compaction': absolute, 'x_hat': x_hat};
-    bounds are +inf where x_hat > X_HAT_MAX (the closed form is not trusted there).
+    bounds are +inf where x_hat > TRUSTED_X_HAT_MAX (the closed form is not trusted there).
     """
     tab = _table()
     f = jnp.asarray(f, dtype=float)
@@ -90,7 +95,7 @@ def error_bounds(params: STZParams, cond: Condition, f) -> dict:
     ex0 = cf.volume_excess(params, cf.chi(params, cond, 0.0), 0.0)
     dm2 = m_lin**2 * (2 * rel_m + rel_m**2)
     e_comp = 0.5 * lam**2 * params.epsM * dm2 / (1.0 + ex0)
-    bad = x > X_HAT_MAX
+    bad = x > TRUSTED_X_HAT_MAX
     inf = jnp.inf
     return {
         "softening": jnp.where(bad, inf, e_soft),
@@ -141,18 +146,14 @@ def closed_form_errors(params: STZParams, cond: Condition, f) -> dict:
     }
 
 
-#: Significant digits of each value fingerprint() hashes (last-bit differences between machines cannot flip them
-#: except by chance ~1e-5 per value; a change of the equations beyond 1e-10 relative shows).
-FINGERPRINT_DIGITS = 10
 
 
-def fingerprint() -> str:
+def fidelity_fingerprint() -> str:
     """sha256 (hex) of what the fidelity table's G values depend on: the nonlinear stress-driven element's vector
     field (what element_observables integrates) and the closed form's softening, m_hat and compaction, each at fixed
     inputs (fractional parts of k sqrt(p), no RNG stream), rounded to FINGERPRINT_DIGITS digits, with OBSERVABLES
-    and X_HAT_MAX. benchmarks/fidelity_map.py --write-table stores it in fidelity_table.json; a difference means
+    and TRUSTED_X_HAT_MAX. build_fidelity_table stores it in fidelity_table.json; a difference means
     the table was made by other code (tests/test_fidelity.py checks it, and recomputes one node's G)."""
-    import hashlib
     import math
 
     import jax
@@ -174,12 +175,112 @@ def fingerprint() -> str:
         obs = closed_observables(params, cond, jnp.asarray(f))
         closed += [obs.softening, obs.m_hat, obs.compaction]
     vals = np.concatenate([np.asarray(vf).ravel(), np.asarray(jnp.stack(closed))])
-    digits = [f"{v + 0.0:.{FINGERPRINT_DIGITS - 1}e}" for v in vals.tolist()]
-    blob = json.dumps({"values": digits, "observables": list(OBSERVABLES), "x_hat_max": X_HAT_MAX}, sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()
+    return fingerprint_of(vals, "values", FINGERPRINT_DIGITS, observables=list(OBSERVABLES),
+                          x_hat_max=TRUSTED_X_HAT_MAX)
+
+
+#: The build's grid per size: (alpha/w nodes, pressures, drives per (wave, pressure, node)).
+BUILD_GRIDS = {"full": (17, 4, 8), "quick": (9, 2, 5), "tiny": (3, 1, 3)}
+
+
+def reconstruction_conditions(waves, p, alpha_over_omega=None, alpha=None) -> Condition:
+    """A flat batched Condition of the reconstruction's cell (rho 2400 kg/m^3, L 18.5 mm, v0(p) of its laws, the
+    fundamental's frequency) at waves (n,) 'S'/'P', pressures p (n,) Pa and alpha (n,) 1/s (or alpha/w)."""
+    from .params import fundamental_omega, reconstructed_v0
+
+    waves = np.asarray(waves)
+    v0 = np.where(waves == "P", np.asarray(reconstructed_v0("P", p)), np.asarray(reconstructed_v0("S", p)))
+    omega = np.asarray(fundamental_omega(v0))
+    a = alpha if alpha is not None else alpha_over_omega * omega
+    n = len(p)
+    return Condition(is_p=jnp.asarray((waves == "P").astype(float)), p=jnp.asarray(p, dtype=float),
+                     modulus0=jnp.asarray(2400.0 * v0**2), omega=jnp.asarray(omega), alpha=jnp.asarray(a, dtype=float),
+                     rho=jnp.full(n, 2400.0), L=jnp.full(n, 0.0185))
+
+
+@functools.cache
+def batched_errors():
+    """closed_form_errors vmapped over (cond, f) and jitted (compiled once per batch shape)."""
+    import jax
+
+    return jax.jit(jax.vmap(closed_form_errors, (None, 0, 0)))
+
+
+def build_fidelity_table(size: str = "full", params: STZParams | None = None) -> tuple[dict, float]:
+    """The fidelity table (fidelity_table.json's document) and the seconds its element solves took: at
+    BUILD_GRIDS[size] log-spaced alpha/w nodes on [0.02, 100], the maxima over S and P, p in [0.05, 3] MPa and
+    x_hat in [1e-3, 1] of G_s = err_softening / (kappa x_hat^2) and G_m = |m_n/m_l - 1| / x_hat^2 (failed solves
+    counted, not used)."""
+    import time
+
+    from .version import __version__
+
+    check_choice("size", size, tuple(BUILD_GRIDS))
+    params = STZParams() if params is None else params
+    n_nodes, n_p, n_f = BUILD_GRIDS[size]
+    nodes = np.linspace(np.log10(0.02), np.log10(100.0), n_nodes)
+    pressures = np.geomspace(0.05e6, 3e6, n_p)
+    waves, ps, las, fs = [], [], [], []
+    for w, p, la in [(w, p, a) for w in ("S", "P") for p in pressures for a in nodes]:
+        # f chosen so that x_hat spans 1e-3..1 at this condition (x_hat is linear in f to first order)
+        c = reconstruction_conditions(np.array([w]), np.array([p]), alpha_over_omega=np.array([10**la]))
+        c1 = take_rows(c, 0)
+        x_per_f = float(cf.x_hat(params, c1, 1e-9)) / 1e-9
+        for x in np.geomspace(1e-3, 1.0, n_f):
+            waves.append(w)
+            ps.append(p)
+            las.append(la)
+            fs.append(x / x_per_f)
+    c = reconstruction_conditions(np.array(waves), np.array(ps), alpha_over_omega=10 ** np.array(las))
+    t = time.perf_counter()
+    err = {k: np.asarray(v) for k, v in batched_errors()(params, c, jnp.asarray(fs)).items()}
+    elapsed = time.perf_counter() - t
+    ok = err["result"] == 0
+    x = err["x_hat"]
+    g_s = np.where(ok & (x <= TRUSTED_X_HAT_MAX), err["softening"] / (err["kappa"] * x**2), 0.0)
+    g_m = np.where(ok & (x <= TRUSTED_X_HAT_MAX), err["m_hat_rel"] / x**2, 0.0)
+    las = np.asarray(las)
+    tab = {
+        "log10_alpha_over_omega": nodes.tolist(),
+        "g_softening": [float(g_s[las == la].max()) for la in nodes],
+        "g_m_hat": [float(g_m[las == la].max()) for la in nodes],
+        "pressures_Pa": pressures.tolist(),
+        "x_hat_max": TRUSTED_X_HAT_MAX,
+        "n_points": int(len(fs)),
+        "n_failed": int((~ok).sum()),
+        "generated_by": "python -m stzjax.fidelity" + ("" if size == "full" else f" --{size}"),
+        "stzjax_version": __version__,
+        # of the code that computed these G (tests/test_fidelity.py: a table made by other code fails)
+        "fingerprint": fidelity_fingerprint(),
+    }
+    return tab, elapsed
+
+
+def main(argv=None) -> int:
+    """python -m stzjax.fidelity [--quick] [--out PATH]: build the fidelity table and write it (default: the
+    package's fidelity_table.json, which the rule reads)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description="build the closed form's fidelity table (stzjax.fidelity)")
+    ap.add_argument("--quick", action="store_true", help=f"the quick grid {BUILD_GRIDS['quick']} (not the package's)")
+    ap.add_argument("--out", default=str(FIDELITY_TABLE_PATH))
+    a = ap.parse_args(argv)
+    from .artefacts import write_json_table
+    from .cache import enable_compilation_cache
+
+    enable_compilation_cache()
+    tab, seconds = build_fidelity_table("quick" if a.quick else "full")
+    write_json_table(a.out, tab)
+    print(f"fidelity table: {tab['n_points']} element solves in {seconds:.1f} s, {tab['n_failed']} failed; wrote {a.out}")
+    return 0
 
 
 __all__ = [
-    "DEFAULT_TOL", "FINGERPRINT_DIGITS", "OBSERVABLES", "SAFETY", "TABLE_PATH", "X_HAT_MAX", "choose_model", "closed_form_errors",
-    "error_bounds", "fingerprint", "load_table", "needs_nonlinear"
+    "BUILD_GRIDS", "DEFAULT_TOL", "FIDELITY_TABLE_PATH", "FINGERPRINT_DIGITS", "OBSERVABLES", "SAFETY",
+    "TRUSTED_X_HAT_MAX", "batched_errors", "build_fidelity_table", "choose_model", "closed_form_errors",
+    "error_bounds", "fidelity_fingerprint", "load_fidelity_table", "needs_nonlinear", "reconstruction_conditions",
 ]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -69,13 +69,13 @@ def test_unknown_observable_is_rejected(random_points):
 
 
 def test_table_matches_the_code_that_made_it():
-    """Staleness: fidelity_table.json records fidelity.fingerprint() of the code that built it (the element's vector
+    """Staleness: fidelity_table.json records fidelity.fidelity_fingerprint() of the code that built it (the element's vector
     field, the closed form, the settings), and one node's G, recomputed here as benchmarks/fidelity_map.py computes
     it (2 waves x 4 pressures x 8 drives, each a direct element solve), equals the stored value."""
     import math
 
-    tab = fidelity.load_table()
-    assert tab.get("fingerprint") == fidelity.fingerprint(), (
+    tab = fidelity.load_fidelity_table()
+    assert tab.get("fingerprint") == fidelity.fidelity_fingerprint(), (
         "stzjax/fidelity_table.json was made by other code than this (its fingerprint differs): rebuild it with "
         "`python benchmarks/fidelity_map.py --write-table`")
     from fidelity_map import batch_conditions

@@ -12,7 +12,7 @@ r0 = 0.749: stiffness 5.9e9) and at 6 seeded random points of the domain. The ta
 checked against, the deviation-form solver (et.solve_points); this reference shares none of its code (nor the
 Riccati-collocation reference of tests/test_stiff_element.py: a second, independent method).
 
-Staleness: element_table.fingerprint() (a sha256 of the node vector field's values at fixed inputs and of the
+Staleness: element_table.element_fingerprint() (a sha256 of the node vector field's values at fixed inputs and of the
 build settings) must equal the one stored in the table, build() must store it, and three nodes recomputed with the
 table's own node solver must equal the table there.
 
@@ -73,7 +73,7 @@ NAMED = {
 def random_specs(n: int = 6, seed: int = 20261216) -> dict:
     rng = np.random.default_rng(seed)
     la = rng.uniform(*et.LOG10_AW, n)
-    xh = rng.uniform(0.05, et.X_HAT_MAX, n)
+    xh = rng.uniform(0.05, et.TABLE_X_HAT_MAX, n)
     r0 = rng.uniform(0.02, et.R0_MAX, n)
     waves = rng.choice(["S", "P"], n)
     ps = rng.choice(RECON_PRESSURES_MPA, n)
@@ -183,7 +183,7 @@ def test_table_fingerprint_is_current():
     """The table records the fingerprint of the code that built it; it must be this code's."""
     stored = et.table_info().get("fingerprint")
     assert stored is not None, f"element_table.npz records no fingerprint: {REBUILD}"
-    now = et.fingerprint()
+    now = et.element_fingerprint()
     assert stored == now, (f"element_table.npz is stale: it was built by code with fingerprint {stored}, the code "
                            f"now gives {now} (the node vector field or the build settings changed, "
                            f"element_table.build_settings()): {REBUILD}")
@@ -192,8 +192,8 @@ def test_table_fingerprint_is_current():
 def test_fingerprint_sees_changes(monkeypatch):
     """The fingerprint is deterministic, and changes with the vector field (its Pc component scaled by 1 + 1e-8)
     and with a build setting (NODE_RTOL)."""
-    now = et.fingerprint()
-    assert et.fingerprint() == now
+    now = et.element_fingerprint()
+    assert et.element_fingerprint() == now
     original = et.deviation_vector_field
 
     def perturbed():
@@ -201,11 +201,11 @@ def test_fingerprint_sees_changes(monkeypatch):
         return lambda t, y, args: vf(t, y, args) * jnp.array([1.0, 1.0 + 1e-8, 1.0])
 
     monkeypatch.setattr(et, "deviation_vector_field", perturbed)
-    assert et.fingerprint() != now
+    assert et.element_fingerprint() != now
     monkeypatch.setattr(et, "deviation_vector_field", original)
-    assert et.fingerprint() == now
+    assert et.element_fingerprint() == now
     monkeypatch.setattr(et, "NODE_RTOL", 1e-11)
-    assert et.fingerprint() != now
+    assert et.element_fingerprint() != now
 
 
 #: node indices (i_a, i_x, i_r) into node_grid (index 0 is each axis's top: Chebyshev-Gauss nodes run downwards):
@@ -241,8 +241,8 @@ def test_build_records_the_fingerprint(tmp_path, monkeypatch):
     monkeypatch.setattr(et, "solve_points", lambda la, xh, rh, **kw: np.zeros((np.size(la), 3)))
     path = tmp_path / "table.npz"
     info = et.build(degrees=(4, 3, 2), n_check=4, path=path, verbose=False)
-    assert info["fingerprint"] == et.fingerprint() == et.table_info(path)["fingerprint"]
-    assert et.load_table(path).coeffs.shape == (3, 4, 3, 2)
+    assert info["fingerprint"] == et.element_fingerprint() == et.table_info(path)["fingerprint"]
+    assert et.load_element_table(path).coeffs.shape == (3, 4, 3, 2)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["table.npz"]  # no temporary left behind
 
 
@@ -266,7 +266,7 @@ def test_points_are_placed(table, refs):
         t_la, t_xh, t_r0 = table[name]["coords"]
         assert abs(t_la - math.log10(co.alpha_over_w)) < 1e-12, (name, t_la)
         assert rel(t_xh, co.x_hat) < 1e-12 and rel(t_r0, co.r0) < 1e-12, (name, t_xh, t_r0)
-        assert et.LOG10_AW[0] <= t_la <= et.LOG10_AW[1] + 1e-12 and 0 < t_xh <= et.X_HAT_MAX, name
+        assert et.LOG10_AW[0] <= t_la <= et.LOG10_AW[1] + 1e-12 and 0 < t_xh <= et.TABLE_X_HAT_MAX, name
         assert 0 <= t_r0 <= et.R0_MAX, name
     for name, target in (("stiffness_1e5", 1e5), ("stiffness_1e7", 1e7), ("table_corner", 1e4 * math.cosh(13.99))):
         assert rel(refs[name]["co"].stiffness, target) < 1e-9, (name, refs[name]["co"].stiffness)

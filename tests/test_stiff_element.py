@@ -277,7 +277,7 @@ RADAU_POINTS = ["stiff_1e7", "edge_quasistatic", "edge_lagging", "regression"]
 def random_points(n: int = 8, seed: int = 20261214):
     rng = np.random.default_rng(seed)
     la = rng.uniform(*element_table.LOG10_AW, n)
-    xh = rng.uniform(0.05, element_table.X_HAT_MAX, n)
+    xh = rng.uniform(0.05, element_table.TABLE_X_HAT_MAX, n)
     r0 = rng.uniform(0.02, element_table.R0_MAX, n)
     waves = rng.choice(["S", "P"], n)
     return {f"random_{i}": (place(str(waves[i]), la[i], xh[i], r0[i]), None) for i in range(n)}
@@ -360,7 +360,7 @@ def test_points_are_placed(refs, table):
         assert rel(la, math.log10(co["alpha_over_w"])) < 1e-13 and rel(xh, co["x_hat"]) < 1e-13, name
         assert rel(r0, co["r0"]) < 1e-13, name
         assert element_table.LOG10_AW[0] <= la <= element_table.LOG10_AW[1], name
-        assert 0.0 < xh <= element_table.X_HAT_MAX and 0.0 <= r0 <= element_table.R0_MAX, name
+        assert 0.0 < xh <= element_table.TABLE_X_HAT_MAX and 0.0 <= r0 <= element_table.R0_MAX, name
 
 
 def test_reference_converged(refs):
