@@ -42,7 +42,8 @@ from jax import Array
 from . import closed_form as cf
 from .choices import MODELS, check_choice
 from .element import TWO_PI, stz_rates
-from .fidelity import DEFAULT_TOL, needs_nonlinear
+from .fidelity import DEFAULT_TOL
+from .forward import Forward, make_forward
 from .orbit import SolverConfig, result_from_diffrax
 from .params import Condition, STZParams
 from .results import Result, check_result_codes, first_failure
@@ -257,18 +258,22 @@ def chi_bounds(params: STZParams, cond: Condition, drive: Drive, chi_init) -> tu
     return lo, hi
 
 
-def element_factors(params: STZParams, cond: Condition, drive: Drive, model: str, chi_init=None, *,
+def element_factors(params: STZParams, cond: Condition, drive: Drive, model: "str | Forward", chi_init=None, *,
                     n_nodes: int = 12, tol=None, config: SolverConfig | None = None) -> ElementFactors:
     """Factors element / closed form of (P, mu/mu0, m_hat) per level of `drive`, from the driven element's
     periodic steady state (stzjax.solve.steady_state, stress drive) at n_nodes Chebyshev nodes in chi over
     chi_bounds.
 
-    model: "closed" (factors 1), "linear" / "nonlinear" (that element at every level with f > 0), "auto" (the
-    nonlinear element where stzjax.fidelity.needs_nonlinear(params, cond, f_k, tol) says the closed form misses
-    tol, default AUTO_TOL; the closed form elsewhere). Levels with f = 0 keep the closed form (exact there: no
+    model: a stzjax.forward.Forward or its name: "closed" (factors 1), "linear" / "nonlinear" (that element at every level with f > 0), "auto" (the
+    nonlinear element where auto's rule, stzjax.forward.Forward.element_mask at (params, cond, f_k), says the
+    closed form misses tol, default AUTO_TOL; the closed form elsewhere). Levels with f = 0 keep the closed form (exact there: no
     drive, P = 0, m_hat = 0). config: the element's SolverConfig (default: chosen from the stiffest node when the
     inputs are concrete, else the nonstiff default). One compiled, vmapped batch of n_levels * n_nodes solves.
     The element solves' first failure is the factors' result (the factors are then 1)."""
+    if isinstance(model, Forward):  # its rule's tolerances and its ode element's SolverConfig, unless given here
+        tol = model.tol if tol is None else tol
+        config = model.config if config is None else config
+        model = model.model
     check_choice("model", model, MODELS)
     if model == "closed":
         return closed_factors(drive.levels.shape[0])
@@ -296,7 +301,7 @@ def _factors_impl(params, cond, drive, chi_init, model, n_nodes, config, tol):
     on = drive.levels > 0
     # levels without drive are solved at f_ref (any positive drive: their factors are replaced by 1 below)
     f_eval = jnp.where(on, drive.levels, DEFAULT_F_REF)
-    el_model = "nonlinear" if model == "auto" else model
+    el_model = make_forward(model).model_of_element
 
     def one(chi, f):
         ss = steady_state(with_chi(params, chi), cond, f, model=el_model, drive="stress", config=config)
@@ -308,7 +313,7 @@ def _factors_impl(params, cond, drive, chi_init, model, n_nodes, config, tol):
 
     chi_g, f_g = jnp.meshgrid(chi_nodes, f_eval)  # (n_levels, n_nodes)
     vals, codes = jax.vmap(jax.vmap(one))(chi_g, f_g)  # (n_levels, n_nodes, 3), (n_levels, n_nodes)
-    use = on & needs_nonlinear(params, cond, drive.levels, tol) if model == "auto" else on
+    use = on & make_forward(model).element_mask(params, cond, drive.levels, tol=tol)
     # Chebyshev coefficients from the values at the first-kind nodes (a discrete cosine transform)
     dct = jnp.cos(jnp.pi * jnp.outer(j, j + 0.5) / n_nodes) * (2.0 / n_nodes)
     coef = jnp.einsum("kj,ljf->lkf", dct, vals).at[:, 0].multiply(0.5)

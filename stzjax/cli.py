@@ -76,8 +76,9 @@ def cmd_predict(args) -> int:
     params = STZParams(**_param_overrides(args.param))
     tol = {"softening": args.tol, "compaction": args.tol_compaction}
     try:
-        mask = forward.auto_mask(params, cond, f, tol) if args.model == "auto" else None
-        fwd = forward.make_forward(args.model, args.element, mask)
+        fwd = forward.make_forward(args.model, args.element, tol=tol if args.model == "auto" else None)
+        fwd = fwd.at(params, cond, f)
+        mask = fwd.use_nonlinear
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
     # The direct element is called on concrete values: it then picks each point's solver and form by its

@@ -6,8 +6,14 @@
     obs = observables(params, cond, f, model="closed")    # the same, in one call
 
 Calibration, the scenes, the fidelity map and the CLI all evaluate models through here. "auto" is the
-closed form everywhere and the element only where a static boolean mask says so (`auto_mask`: the
-fidelity rule, stzjax.fidelity, at a tolerance); the mask is over the points of the call.
+closed form everywhere and the element only where its rule says so: `Forward.element_mask`, the one place the
+rule is applied (stzjax.fidelity's error bound against a tolerance: `tol`, default fidelity.DEFAULT_TOL). An
+evaluation needs the mask as a static boolean array over the points of the call: `fwd.at(params, cond, f)` fixes
+it at a reference point (a calibration fixes it at the closed-form MAP), or an auto Forward with tolerances only
+computes it at each call from concrete inputs.
+
+    fwd = make_forward("auto", tol={"softening": 1e-4, "compaction": 1e-7}).at(params, cond, f)
+    fwd.use_nonlinear                                     # the mask, (n_points,) bool
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from .observables import (Observables, closed_observables, element_observables, 
 from .orbit import SolverConfig
 from .params import Condition, STZParams, take_rows
 from .precision import require_float64
+from .solve import is_concrete
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,7 +40,9 @@ class Forward:
 
     model: one of stzjax.choices.MODELS. element: "table" or "ode" (how the element is evaluated; see
     stzjax.choices.resolve_element). use_nonlinear (auto only): static boolean mask over the points of a
-    call, True where the element is evaluated. config: SolverConfig of the "ode" element.
+    call, True where the element is evaluated (None: computed by element_mask at each call, which then needs
+    concrete inputs). config: SolverConfig of the "ode" element. tol (auto only): the rule's absolute tolerances,
+    a scalar or {observable: tol} (None: fidelity.DEFAULT_TOL).
     group: None (cond broadcasts against f) or an (n,) int array (cond holds one row per experimental
     condition and point i belongs to row group[i]).
     """
@@ -42,6 +51,29 @@ class Forward:
     element: str
     use_nonlinear: np.ndarray | None = None
     config: SolverConfig | None = None
+    tol: dict | float | None = None
+
+    def element_mask(self, params: STZParams, cond: Condition, f, observables=("softening", "compaction"),
+                     tol=None):
+        """Where this model evaluates the element, by its rule (not a fixed mask): bool over the broadcast of
+        cond and f. closed: nowhere; linear, nonlinear: everywhere; auto: where the closed form's error bound
+        (stzjax.fidelity.needs_nonlinear, over `observables`) exceeds tol (default self.tol, else
+        fidelity.DEFAULT_TOL; an array broadcasts per point). jit-able."""
+        f = jnp.asarray(f, dtype=float)
+        shape = jnp.broadcast_shapes(jnp.shape(f), *(jnp.shape(x) for x in jax.tree_util.tree_leaves(cond)))
+        if self.model != "auto":
+            return jnp.full(shape, self.model != "closed")
+        tol = tol if tol is not None else (self.tol if self.tol is not None else fidelity.DEFAULT_TOL)
+        return jnp.broadcast_to(fidelity.needs_nonlinear(params, cond, f, tol, observables), shape)
+
+    def at(self, params: STZParams, cond: Condition, f, group=None) -> "Forward":
+        """auto with its mask fixed by element_mask at (params, cond, f) (concrete values; group as in a call):
+        the mask over the points of that call, flattened. Any other model: itself."""
+        if self.model != "auto":
+            return self
+        c = cond if group is None else take_rows(cond, np.asarray(group, int))
+        mask = np.asarray(self.element_mask(params, c, f)).reshape(-1)
+        return Forward(self.model, self.element, mask, self.config, self.tol)
 
     def _element(self, params, cond, f, group):
         if self.model == "linear" or self.element == "ode":
@@ -62,6 +94,11 @@ class Forward:
             return closed_observables(params, take_rows(cond, group), f)
         if self.model in ("linear", "nonlinear"):
             return self._element(params, cond, f, group)
+        if self.use_nonlinear is None:
+            if not is_concrete((params, cond, f)):
+                raise ValueError("model 'auto' with tolerances only needs concrete inputs (its mask selects which "
+                                 "points are solved); under jit fix the mask first: fwd.at(params, cond, f)")
+            return self.at(params, cond, f, group)(params, cond, f, group)
         out = closed_observables(params, take_rows(cond, group), f)
         idx = np.nonzero(np.asarray(self.use_nonlinear, bool))[0]
         if idx.size == 0:
@@ -91,7 +128,7 @@ class Forward:
 
     def with_element(self, element: str) -> "Forward":
         """The same model with another element evaluation (e.g. "ode" to check a table run)."""
-        return make_forward(self.model, element, self.use_nonlinear, self.config)
+        return make_forward(self.model, element, self.use_nonlinear, self.config, tol=self.tol)
 
 
 def broadcast_rows(cond: Condition, f) -> Condition:
@@ -101,33 +138,28 @@ def broadcast_rows(cond: Condition, f) -> Condition:
 
 
 def make_forward(model: str = "closed", element: str | None = None, use_nonlinear=None,
-                 config: SolverConfig | None = None) -> Forward:
+                 config: SolverConfig | None = None, *, tol=None) -> Forward:
     """Forward model by name (stzjax.choices): model closed|linear|nonlinear|auto, element table|ode (None:
-    the model's default). use_nonlinear: auto's per-point boolean mask (e.g. from auto_mask); required for
-    auto, refused otherwise. config: the ode element's SolverConfig."""
+    the model's default). auto only: use_nonlinear, a fixed per-point boolean mask (e.g. Forward.at's), or tol,
+    the rule's tolerances (Forward.element_mask; None: fidelity.DEFAULT_TOL). config: the ode element's
+    SolverConfig."""
     check_choice("model", model, MODELS)
     element = resolve_element(model, element)
     if model == "auto":
-        if use_nonlinear is None:
-            raise ValueError("model 'auto' needs a per-point boolean mask use_nonlinear (see forward.auto_mask)")
-        use_nonlinear = np.asarray(use_nonlinear, bool)
-    elif use_nonlinear is not None:
-        raise ValueError(f"use_nonlinear is only meaningful with model 'auto', not {model!r}")
-    return Forward(model, element, use_nonlinear, config)
-
-
-def auto_mask(params: STZParams, cond: Condition, f, tol, observables=("softening", "compaction")) -> np.ndarray:
-    """auto's per-point mask (flattened over the broadcast of cond and f): True where the closed form's
-    error bound (stzjax.fidelity.needs_nonlinear) exceeds tol. Needs concrete inputs."""
-    return np.asarray(fidelity.needs_nonlinear(params, cond, jnp.asarray(f, dtype=float), tol, observables)).reshape(-1)
+        if use_nonlinear is not None:
+            use_nonlinear = np.asarray(use_nonlinear, bool)
+    elif use_nonlinear is not None or tol is not None:
+        raise ValueError(f"use_nonlinear and tol (auto's mask and rule) are only meaningful with model 'auto', not "
+                         f"{model!r}")
+    return Forward(model, element, use_nonlinear, config, tol)
 
 
 def observables(params: STZParams, cond: Condition, f, model: str = "closed", element: str | None = None, *,
-                use_nonlinear=None, config: SolverConfig | None = None, group=None) -> Observables:
-    """Evaluate `model` at (params, cond, f): make_forward(model, element, use_nonlinear, config)(params,
-    cond, f, group). jit with model and element static."""
-    return make_forward(model, element, use_nonlinear, config)(params, cond, f, group)
+                use_nonlinear=None, config: SolverConfig | None = None, tol=None, group=None) -> Observables:
+    """Evaluate `model` at (params, cond, f): make_forward(model, element, use_nonlinear, config, tol=tol)(params,
+    cond, f, group). jit with model and element static (and auto's mask fixed)."""
+    return make_forward(model, element, use_nonlinear, config, tol=tol)(params, cond, f, group)
 
 
-__all__ = ["Forward", "Observables", "auto_mask", "broadcast_rows", "closed_observables", "element_observables", "from_steady_state",
+__all__ = ["Forward", "Observables", "broadcast_rows", "closed_observables", "element_observables", "from_steady_state",
            "make_forward", "observables", "table_observables"]

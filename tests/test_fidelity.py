@@ -104,3 +104,28 @@ def test_table_matches_the_code_that_made_it():
     # SAFETY margin (25 %) the rule adds to G, and a changed equation moves G by far more
     assert math.isclose(g_s, tab["g_softening"][node], rel_tol=1e-3), (g_s, tab["g_softening"][node])
     assert math.isclose(g_m, tab["g_m_hat"][node], rel_tol=1e-7), (g_m, tab["g_m_hat"][node])
+
+
+def test_auto_rule_is_one_method_of_forward(random_points):
+    """auto's rule lives in Forward.element_mask: it equals fidelity.needs_nonlinear point by point; an auto Forward
+    with tolerances only evaluates exactly as the one with its mask fixed there (Forward.at), refuses traced inputs
+    with advice, and the other models' masks are constant."""
+    from stzjax.forward import make_forward
+
+    cond, f, _, _ = random_points
+    tol = {"softening": 2e-3, "compaction": 2e-6}
+    rule = make_forward("auto", tol=tol)
+    mask = np.asarray(rule.element_mask(PARAMS, cond, f))
+    expect = np.asarray(jax.vmap(lambda c, fi: fidelity.needs_nonlinear(PARAMS, c, fi, tol))(cond, f))
+    np.testing.assert_array_equal(mask, expect)
+    assert 0 < mask.sum() < N
+    fixed = rule.at(PARAMS, cond, f)
+    np.testing.assert_array_equal(fixed.use_nonlinear, mask)
+    a, b = rule(PARAMS, cond, f), fixed(PARAMS, cond, f)
+    np.testing.assert_array_equal(np.asarray(a.softening), np.asarray(b.softening))
+    with pytest.raises(ValueError, match="fix the mask first"):
+        jax.jit(rule.__call__)(PARAMS, cond, f)
+    assert not np.asarray(make_forward("closed").element_mask(PARAMS, cond, f)).any()
+    assert np.asarray(make_forward("nonlinear").element_mask(PARAMS, cond, f)).all()
+    with pytest.raises(ValueError, match="only meaningful with model 'auto'"):
+        make_forward("closed", tol=1e-3)

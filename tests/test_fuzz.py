@@ -278,10 +278,12 @@ def test_malformed_command_lines_end_in_a_usage_error_never_a_traceback(argv):
     `error: ...` exit, or the stand-in; a DataError, ValueError or any other exception is a failure."""
     from stzjax import cli
 
+    _import_every_module()
     with pytest.MonkeyPatch.context() as mp:
-        for target in ("stzjax.calibration.build_spec", "stzjax.calibration.run_calibration",
+        for target in ("stzjax.calibration.build_spec", "stzjax.calibration.auto_reference",
+                       "stzjax.calibration.run_calibration",
                        "stzjax.calibration.compare.compare_models", "stzjax.forward.make_forward",
-                       "stzjax.forward.auto_mask", "stzjax.cli._run_script", "stzjax.scenes.softening.render",
+                       "stzjax.cli.cmd_bench", "stzjax.scenes.softening.render",
                        "stzjax.scenes.compaction.render", "stzjax.scenes.hysteresis.render",
                        "stzjax.scenes.resonance.render", "stzjax.scenes.compaction_steps.render"):
             mp.setattr(target, _refuse)
@@ -301,6 +303,18 @@ def test_malformed_command_lines_end_in_a_usage_error_never_a_traceback(argv):
                 _count("cli", "accepted (stopped before computing)")
                 return
     pytest.fail(f"{argv}: returned {rc} without computing anything")
+
+
+def _import_every_module():
+    """Every stzjax module imported before the stand-ins go in: a module first imported while they are in place
+    would keep a stand-in under a name it imported (`from ..forward import make_forward`) for the rest of the run."""
+    import importlib
+    import pkgutil
+
+    import stzjax
+
+    for info in pkgutil.walk_packages(stzjax.__path__, "stzjax."):
+        importlib.import_module(info.name)
 
 
 class _Reached(Exception):

@@ -20,7 +20,6 @@ import numpy as np
 from .. import closed_form as cf
 from ..chi_dynamics import ChiLaw, series_dV_rel
 from ..forward import Forward, make_forward
-from ..forward import auto_mask as auto_mask_of
 from ..params import STZParams, take_rows
 from .points import CalibrationData
 
@@ -156,8 +155,8 @@ def auto_tolerances(data: CalibrationData, sigma_soft=None, sigma_comp=None) -> 
 
 
 def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure, tol=None) -> np.ndarray:
-    """Per-point mask (True = nonlinear element) at reference values (the closed-form MAP), from
-    stzjax.fidelity.needs_nonlinear: softening points test the softening bound, compaction points the
+    """Per-point mask (True = nonlinear element) at reference values (the closed-form MAP), by auto's rule
+    (stzjax.forward.Forward.element_mask) at per-point tolerances: softening points test the softening bound, compaction points the
     compaction bound, each against its own tolerance (default auto_tolerances(data): noise sd / 3); dissipation
     points are always True (no closed-form Q^-1 bound exists)."""
     cond = take_rows(data.conditions(jnp.asarray(alpha_per_pressure)), data.cond_idx)
@@ -167,8 +166,9 @@ def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure, tol=
     family = np.empty(f.shape[0], dtype=object)
     for fam in data.families:
         family[data.family_slice(fam)] = fam
-    m_soft = auto_mask_of(params, cond, f, jnp.asarray(tol), ("softening",))
-    m_comp = auto_mask_of(params, cond, f, jnp.asarray(tol), ("compaction",))
+    rule = make_forward("auto")
+    m_soft = np.asarray(rule.element_mask(params, cond, f, ("softening",), tol=jnp.asarray(tol))).reshape(-1)
+    m_comp = np.asarray(rule.element_mask(params, cond, f, ("compaction",), tol=jnp.asarray(tol))).reshape(-1)
     return np.where(family == "soft", m_soft, np.where(family == "comp", m_comp, True)).astype(bool)
 
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from .. import chi_dynamics as cd
 from .. import closed_form as cf
-from ..fidelity import needs_nonlinear
+from ..forward import make_forward
 from ..params import STZParams, reconstructed_condition
 
 P_DEFAULT = 0.141e6  # Pa
@@ -70,10 +70,7 @@ def compute(params: STZParams | None = None, law: cd.ChiLaw | None = None, drive
     _, _, soft_ss, _, dv_ss = (np.asarray(x) for x in jax.vmap(
         lambda tk, fk: cd.observables_at(params, cond, factors, drive, tk, cf.chi(params, cond, fk)))(
         drive.times, drive.levels))
-    if model == "auto":
-        element = np.asarray(needs_nonlinear(params, cond, jnp.asarray(levels), cd.AUTO_TOL)) & (levels > 0)
-    else:
-        element = np.full(levels.shape, model in ("linear", "nonlinear")) & (levels > 0)
+    element = np.asarray(make_forward(model).element_mask(params, cond, jnp.asarray(levels))) & (levels > 0)
     return CompactionStepsScene(
         history=hist, drive=drive, law=law, model=model, p=float(p), t_end=float(t_end),
         slopes=cd.log_slopes(hist, drive, SLOPE_WINDOW),

@@ -15,9 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import closed_form as cf
-from .. import fidelity
 from ..data import Dataset, load_dataset, reconstructed_path
-from ..forward import element_observables
+from ..forward import element_observables, make_forward
 from ..params import STZParams, reconstructed_alpha, take_rows
 from ..results import check_result_codes
 
@@ -30,7 +29,7 @@ SCENE_TOL = 1e-3
 class SofteningScene:
     """Arrays of the figure, (n_cond, n_f) on f_grid; data as in dataset.softening.
 
-    curves: the least model meeting `tol` at each point (fidelity.needs_nonlinear);
+    curves: the least model meeting `tol` at each point (auto's rule, forward.Forward.element_mask);
     closed: the closed form everywhere; nonlinear: mask of the points computed with the element.
     """
 
@@ -48,7 +47,8 @@ _softening_grid = jax.jit(jax.vmap(jax.vmap(cf.softening, (None, None, 0)), (Non
 
 @jax.jit
 def _mask_grid(params, conds, f, tol):
-    one = lambda c, fi: fidelity.needs_nonlinear(params, c, fi, tol, ("softening",))  # noqa: E731
+    rule = make_forward("auto")
+    one = lambda c, fi: rule.element_mask(params, c, fi, ("softening",), tol=tol)  # noqa: E731
     return jax.vmap(jax.vmap(one, (None, 0)), (0, None))(conds, f)
 
 
