@@ -25,9 +25,11 @@ import sys
 import time
 from pathlib import Path
 
-# stzjax before diffrax/equinox: its EQX_ON_ERROR=nan default (read once, at equinox's import) keeps host
+# stzjax.configure() before diffrax/equinox: its EQX_ON_ERROR=nan (read once, at equinox's import) keeps host
 # callbacks out of the solves, whose compiled code can then be cached on disk, as under `stzjax bench`
 import stzjax
+
+stzjax.configure()
 import diffrax as dfx
 import jax
 import jax.numpy as jnp

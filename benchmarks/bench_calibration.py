@@ -178,6 +178,9 @@ def main() -> None:
     if a.tiny:
         closed_kw = {"num_warmup": 20, "num_samples": 20, "num_chains": 2, **tiny_kw}
     pairs = 1 if a.tiny else 2
+    import stzjax
+
+    stzjax.configure()  # float64 and equinox's NaN error mode first (stzjax.runtime)
     from stzjax.calibration.nuts import request_host_devices
 
     request_host_devices(max(4, a.nl_chains))  # as the CLI does: a CPU device per chain, before jax starts

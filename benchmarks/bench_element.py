@@ -18,7 +18,9 @@ import argparse
 import math
 import time
 
-import stzjax  # noqa: I001  (before diffrax: its EQX_ON_ERROR=nan default keeps the solves cacheable on disk)
+import stzjax
+
+stzjax.configure()  # float64, and equinox's NaN error mode before diffrax is imported (stzjax.runtime)
 import diffrax as dfx
 import jax
 import jax.numpy as jnp

@@ -64,7 +64,9 @@ def main(argv=None) -> int:
     if a.tiny:
         rep_kw.update(base_kw)
 
-    import stzjax  # noqa: F401
+    import stzjax
+
+    stzjax.configure()  # float64 and equinox's NaN error mode first (stzjax.runtime)
     from stzjax.cache import enable_compilation_cache
     from stzjax.calibration import run_calibration
     from stzjax.calibration.checks import VERDICT_RULE

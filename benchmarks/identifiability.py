@@ -35,7 +35,9 @@ FOCUS_MPA = (0.071, 0.141)
 
 def datasets():
     """(softening + compaction, the same + dissipation), the truth's log10 alpha per pressure, and Q0^-1."""
-    import stzjax  # noqa: F401  (float64)
+    import stzjax
+
+    stzjax.configure()  # float64 and equinox's NaN error mode first (stzjax.runtime)
     from stzjax.data import add_dissipation, load_dataset, reconstructed_path
     from stzjax.data.synthetic import RECON_QINV0
     from stzjax.params import STZParams, reconstructed_alpha

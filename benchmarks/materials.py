@@ -278,7 +278,9 @@ def main(argv=None) -> int:
     ap.add_argument("--summarize", action="store_true", help="run nothing: write the summary of the runs already in "
                     "the out folder (a stopped run's partial result, marked mode 'partial')")
     a = ap.parse_args(argv)
-    import stzjax  # noqa: F401  (float64 before anything else of jax)
+    import stzjax
+
+    stzjax.configure()  # float64 and equinox's NaN error mode first (stzjax.runtime)
     from stzjax.cache import enable_compilation_cache
     from stzjax.calibration.nuts import request_host_devices
     from stzjax.data import write_dataset

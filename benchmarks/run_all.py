@@ -98,7 +98,9 @@ def main(argv=None) -> int:
                     "temporary folder). The README's tables are re-rendered when it is benchmarks/results")
     ap.add_argument("--only", nargs="+", metavar="SCRIPT", help="run only these studies (e.g. speed.py)")
     args = ap.parse_args(argv)
-    import stzjax  # noqa: F401  (float64 and equinox's error mode before the studies import jax)
+    import stzjax
+
+    stzjax.configure()  # float64 and equinox's NaN error mode first (stzjax.runtime)
     from stzjax.cache import enable_compilation_cache
     from stzjax.calibration.nuts import request_host_devices
 

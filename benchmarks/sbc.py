@@ -393,6 +393,8 @@ def run(a) -> dict:
     import jax.numpy as jnp
 
     import stzjax
+
+    stzjax.configure()  # float64 and equinox's NaN error mode first (stzjax.runtime)
     from stzjax.cache import enable_compilation_cache
     from stzjax.calibration.nuts import DIVERGENT_SHARE, REMEDY_TARGET_ACCEPT
 

@@ -76,6 +76,8 @@ import numpy as np
 from scipy.optimize import brentq, root_scalar
 
 import stzjax
+
+stzjax.configure()  # float64, and equinox's NaN error mode before diffrax is imported (stzjax.runtime)
 from _common import (ATOL_FACTOR, P_REF, REF_RTOL, TARGET, NumpyElement, banner, document, parse_args, rel,
                      scipy_solve, timed, write)
 from stzjax import element_table, solve

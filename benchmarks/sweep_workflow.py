@@ -34,7 +34,9 @@ def main(argv=None) -> int:
     ap = calibration_study_parser(__doc__)
     a = ap.parse_args(argv)
     mode, out = calibration_study_mode(a)
-    import stzjax  # noqa: F401  (float64)
+    import stzjax
+
+    stzjax.configure()  # float64 and equinox's NaN error mode first (stzjax.runtime)
     from stzjax.calibration import run_calibration
     from stzjax.calibration.diagnostics import hdi
     from stzjax.calibration.nuts import request_host_devices

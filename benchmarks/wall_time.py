@@ -29,7 +29,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--tiny", action="store_true")
     a = ap.parse_args(argv)
-    import stzjax  # noqa: F401
+    import stzjax
+
+    stzjax.configure()  # float64 and equinox's NaN error mode first (stzjax.runtime)
     from stzjax.cache import enable_compilation_cache
     from stzjax.calibration import run_calibration
     from stzjax.calibration.nuts import request_host_devices

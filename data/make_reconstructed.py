@@ -14,6 +14,9 @@ import argparse
 import pathlib
 import sys
 
+import stzjax
+
+stzjax.configure()  # float64, and equinox's NaN error mode before diffrax is imported (stzjax.runtime)
 from stzjax.data import DEFAULT_SEED, generate_reconstructed, load_dataset, write_dataset
 
 HERE = pathlib.Path(__file__).resolve().parent

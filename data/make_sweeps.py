@@ -16,6 +16,9 @@ import sys
 
 import numpy as np
 
+import stzjax
+
+stzjax.configure()  # float64, and equinox's NaN error mode before diffrax is imported (stzjax.runtime)
 from stzjax.data import generate_sweeps, load_sweeps, write_sweeps
 
 HERE = pathlib.Path(__file__).resolve().parent

@@ -1,6 +1,7 @@
 """Display helpers shared by the notebooks (imported by their first cell; no physics here).
 
-Importing it turns on stzjax's persistent compilation cache (stzjax.cache).
+Importing it calls stzjax.configure() (float64, equinox's NaN error mode) and turns on the persistent compilation
+cache (stzjax.cache).
 FAST: True when the test suite runs the notebooks (STZJAX_FAST=1: small grids, few samples).
 ROOT: the repository root (the folder holding pyproject.toml). show(fig): a figure inline as PNG.
 fmt(df): numeric columns as text for display. stack_conditions(*conds): S and P rows in one batch.
@@ -15,6 +16,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # figures are rendered to PNG and displayed inline by show()
+import stzjax  # noqa: E402
+
+stzjax.configure()  # float64 and equinox's NaN error mode (stzjax.runtime), before any notebook makes an array
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402

@@ -608,6 +608,9 @@ def configure_logging(verbose: int = 0, quiet: bool = False) -> None:
 
 
 def main(argv=None) -> int:
+    from .runtime import configure
+
+    configure()  # the command line owns its process: float64 and equinox's NaN error mode (stzjax.runtime)
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["bench"]:
         return cmd_bench(argv[1:])

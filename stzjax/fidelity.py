@@ -32,7 +32,7 @@ import numpy as np
 
 from . import closed_form as cf
 from .choices import check_choice
-from .observables import closed_observables, element_observables
+from .evaluators import closed_observables, element_observables
 from .artefacts import FINGERPRINT_DIGITS, fingerprint_of
 from .params import Condition, STZParams, take_rows
 

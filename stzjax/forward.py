@@ -1,7 +1,7 @@
 """The forward dispatcher: one model vocabulary (stzjax.choices), one way to evaluate it.
 
     fwd = make_forward("nonlinear", element="table")      # or "closed", "linear", "auto"
-    obs = fwd(params, cond, f)                            # -> Observables (stzjax.observables)
+    obs = fwd(params, cond, f)                            # -> Observables (stzjax.evaluators)
     obs = fwd(params, cond_rows, f, group=row_of_point)   # points grouped by condition row
     obs = observables(params, cond, f, model="closed")    # the same, in one call
 
@@ -26,7 +26,7 @@ import numpy as np
 
 from . import fidelity
 from .choices import MODELS, check_choice, resolve_element
-from .observables import (Observables, closed_observables, element_observables, from_steady_state,
+from .evaluators import (Observables, closed_observables, element_observables, from_steady_state,
                           table_observables)
 from .orbit import SolverConfig
 from .params import Condition, STZParams, take_rows

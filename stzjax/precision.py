@@ -1,5 +1,5 @@
-"""float64 as a checked precondition. Importing stzjax switches on jax_enable_x64; a caller that switches it off
-afterwards (or passes float32 arrays) would otherwise get float32 results silently: the observables are differences
+"""float64 as a checked precondition. stzjax.configure() switches on jax_enable_x64; a caller that does not (or
+switches it off afterwards, or passes float32 arrays) would otherwise get float32 results silently: the observables are differences
 of order 1e-6 between numbers of order 1 and the solves run at rtol ~1e-10, both far below float32's 1e-7. The entry
 points (the forward dispatcher, the element's steady state) call require_float64 at trace time: no cost in compiled
 code."""
@@ -18,7 +18,7 @@ def require_float64(where: str, *trees) -> None:
     """Raise PrecisionError naming `where` unless jax_enable_x64 is on and every floating leaf of `trees` is 64-bit."""
     if not jax.config.read("jax_enable_x64"):
         raise PrecisionError(
-            f"{where} needs float64, but jax_enable_x64 is off (import stzjax before creating arrays, or call "
+            f"{where} needs float64, but jax_enable_x64 is off (call stzjax.configure() before creating arrays, or "
             "jax.config.update('jax_enable_x64', True)); float32 cannot resolve the model's differences of order 1e-6 "
             "nor meet the solver tolerances (rtol ~1e-10)")
     for tree in trees:

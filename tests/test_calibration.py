@@ -8,7 +8,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import stzjax  # noqa: F401  (float64)
 from stzjax.calibration import build_spec
 from stzjax.calibration.spec import latent_sites
 from stzjax.choices import MODELS

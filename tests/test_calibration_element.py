@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import pytest
 
-import stzjax  # noqa: F401  (float64)
 from stzjax.calibration import build_spec
 from stzjax.data import generate_synthetic, write_dataset
 from test_calibration import SHORT, TRUTH_PARAMS, assert_recovers_every_parameter, recovery_truth, truth_alpha

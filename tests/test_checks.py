@@ -11,7 +11,6 @@ import json
 import numpy as np
 import pytest
 
-import stzjax  # noqa: F401
 from stzjax import cli
 from stzjax.calibration.checks import OUTLIER_SD, PPC_ALPHA, judge, ppc_pvalue
 

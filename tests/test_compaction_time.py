@@ -14,7 +14,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import stzjax  # noqa: F401  (float64)
 from stzjax import chi_dynamics as cd
 from stzjax import closed_form as cf
 from stzjax.calibration import CalibrationConfig

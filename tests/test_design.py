@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import stzjax  # noqa: F401  (float64)
 from stzjax import closed_form as cf
 from stzjax.calibration.build import build_spec
 from stzjax.calibration.fit import fit_map

@@ -17,7 +17,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import stzjax  # noqa: F401  (float64)
 from stzjax import closed_form as cf
 from stzjax.data import DataError, add_dissipation, load_dataset, reconstructed_path, regenerate, write_dataset
 from stzjax.forward import observables

@@ -17,7 +17,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import stzjax  # noqa: F401  (float64)
 from stzjax import closed_form as cf
 from stzjax import element_table as et
 from stzjax import forward

@@ -15,7 +15,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import stzjax  # noqa: F401  (float64)
 from stzjax import closed_form as cf
 from stzjax.data import DataError, load_dataset
 from stzjax.data.sweeps import generate_sweeps, load_sweeps, write_sweeps

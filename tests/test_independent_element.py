@@ -34,7 +34,6 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-import stzjax  # noqa: F401  (float64)
 from stzjax import element_table as et
 from stzjax.params import RECON_PRESSURES_MPA, STZParams, fundamental_omega, reconstructed_condition, reconstructed_v0
 from stzjax.results import describe_result

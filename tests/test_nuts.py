@@ -11,7 +11,6 @@ import jax
 import numpy as np
 import pytest
 
-import stzjax  # noqa: F401  (float64)
 from stzjax.calibration import build_spec, fit_map
 from stzjax.calibration.nuts import HOST_DEVICE_FLAG, request_host_devices, run_nuts
 from stzjax.calibration.priors import GLOBAL_SITES

@@ -8,7 +8,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import stzjax  # noqa: F401  (float64)
 from stzjax.calibration.fit import DECREMENT_TOL, derivatives, laplace_of, newton_polish
 from stzjax.calibration.nuts import FROZEN_STEP_RATIO, chain_health, separate_modes
 

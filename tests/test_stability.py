@@ -248,3 +248,20 @@ def test_extreme_parameters_finite_values_and_gradients():
             # own cross-checks agree to < 1e-11, so this is about as tight as it can stay meaningful
             assert rel(ss.modulus_ratio[k], REF_STIFF["modulus_ratio"]) < 1e-12
             assert rel(ss.m_hat[k], REF_STIFF["m_hat"]) < 1e-12
+
+
+def test_importing_stzjax_changes_no_process_setting():
+    """`import stzjax` (and its public names) leaves float64 and equinox's error mode alone; stzjax.configure() is
+    the one explicit switch, and reports what it set (a fresh process: this one is configured by conftest)."""
+    import subprocess
+    import sys
+
+    code = ("import os, sys, jax; import stzjax; stzjax.STZParams; "
+            "print(jax.config.read('jax_enable_x64'), os.environ.get('EQX_ON_ERROR'), 'equinox' in sys.modules); "
+            "print(stzjax.configure()['jax_enable_x64'], jax.numpy.ones(1).dtype)")
+    env = {k: v for k, v in __import__("os").environ.items() if k not in ("EQX_ON_ERROR", "JAX_ENABLE_X64")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    before, after = out.stdout.split("\n")[:2]
+    assert before.split()[:2] == ["False", "None"], before
+    assert after == "True float64", after

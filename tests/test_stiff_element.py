@@ -49,7 +49,6 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import lu_factor, lu_solve
 from scipy.optimize import minimize_scalar
 
-import stzjax  # noqa: F401  (float64)
 from stzjax import element, element_table
 from stzjax.params import Condition, STZParams, make_condition
 from stzjax.results import describe_result
