@@ -1,7 +1,8 @@
 """A set of materials far from the paper's: does `stzjax calibrate` at its defaults recover each of them?
 
 Each material is drawn, from a seed, from the production prior (calibration.Priors: chi0, chi1_S, chi1_P, log10 p0,
-log10 epsM, log10 alpha_ref) with an alpha(p) exponent uniform on [0, 1], and a cell of its own: pack height L, grain
+log10 epsM), with log10 alpha_ref from MATERIAL_LOG10_ALPHA_REF (more materials at alpha >> w than the production
+prior gives) and an alpha(p) exponent uniform on [0, 1], and a cell of its own: pack height L, grain
 density rho, wave speeds and their pressure law, 4-6 pressures over a range of 1-1.7 decades starting anywhere from
 0.02 to 0.3 MPa, its own drive range, noise levels, and (every other material) a dissipation curve with a baseline
 loss Q0^-1 per condition. A draw is kept when it is a material the tool is for, by physical criteria stated in
@@ -44,6 +45,11 @@ KAPPA0_MAX = 1.0
 MIN_SOFTENING = 0.01
 
 
+#: alpha_ref of the materials: log10 alpha_ref ~ Normal(4.5, 1) (1/s), not the production prior's lag
+#: w_ref / alpha_ref ~ Normal(0, 5): this spread puts ~2 % of the draws at alpha/w > 100, where the data bound alpha
+#: from below only (the hardest geometry for the sampler), against ~0.2 % under the production prior.
+MATERIAL_LOG10_ALPHA_REF = (4.5, 1.0)
+
 #: The set's seed: which materials are drawn and the noise of their data.
 DEFAULT_SEED = 2312
 
@@ -67,7 +73,7 @@ def draw_material(rng: np.random.Generator) -> dict:
         "chi1_P": tn(pr.chi1_loc, pr.chi1_scale, 0.0, pr.chi1_high),
         "log10_p0": float(rng.normal(pr.log10_p0_loc, pr.log10_p0_scale)),
         "log10_epsM": float(rng.normal(pr.log10_epsM_loc, pr.log10_epsM_scale)),
-        "log10_alpha_ref": float(rng.normal(pr.log10_alpha_ref_loc, pr.log10_alpha_ref_scale)),
+        "log10_alpha_ref": float(rng.normal(*MATERIAL_LOG10_ALPHA_REF)),
         "alpha_n": float(rng.uniform(0.0, 1.0)),
         "pressures_Pa": [float(p) for p in press],
         "L_m": float(rng.uniform(12e-3, 35e-3)),

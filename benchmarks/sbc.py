@@ -59,8 +59,10 @@ from stzjax.files import write_atomic
 RESULTS = Path(__file__).resolve().parent / "results"
 
 SBC_NARROW = dict(chi0_loc=0.065, chi0_scale=0.005, chi1_loc=0.015, chi1_scale=0.004, log10_p0_loc=31.3,
-                  log10_p0_scale=0.5, log10_epsM_loc=7.3, log10_epsM_scale=0.3, log10_alpha_ref_loc=4.7,
-                  log10_alpha_ref_scale=0.3, alpha_n_loc=0.5, alpha_n_scale=0.1, alpha_lag_scale=1.0)
+                  log10_p0_scale=0.5, log10_epsM_loc=7.3, log10_epsM_scale=0.3, alpha_n_loc=0.5, alpha_n_scale=0.1,
+                  alpha_lag_scale=1.0)
+#: the narrow prior's alpha_ref: around 10^4.7 1/s, +-0.3 dex, as a lag w_ref / alpha_ref ~ Normal(z, 0.3 ln10 z)
+SBC_NARROW_LOG10_ALPHA_REF, SBC_NARROW_ALPHA_REF_DEX = 4.7, 0.3
 
 #: run_nuts's settings: the target acceptance probability, and the divergence remedy's
 TARGET_ACCEPT = 0.9
@@ -233,8 +235,15 @@ def build_problem(a):
     from stzjax.calibration import Priors, build_spec
     from stzjax.data import load_dataset, reconstructed_path
 
-    priors = Priors() if a.prior == "default" else Priors(**SBC_NARROW)
-    return build_spec(load_dataset(reconstructed_path()), a.model, alpha_law=a.alpha_law, priors=priors)
+    from stzjax.calibration.points import CalibrationData
+
+    ds = load_dataset(reconstructed_path())
+    if a.prior == "default":
+        priors = Priors()
+    else:
+        z = CalibrationData.from_dataset(ds).omega_law_ref / 10.0**SBC_NARROW_LOG10_ALPHA_REF
+        priors = Priors(**SBC_NARROW, alpha_lag_ref_loc=z, alpha_lag_ref_scale=SBC_NARROW_ALPHA_REF_DEX * np.log(10) * z)
+    return build_spec(ds, a.model, alpha_law=a.alpha_law, priors=priors)
 
 
 def simulate(spec, reps: int, seed: int) -> tuple[dict, int]:
@@ -245,7 +254,9 @@ def simulate(spec, reps: int, seed: int) -> tuple[dict, int]:
 
     from stzjax.calibration.spec import latent_sites, narrowed_prior_mask
 
-    keep = latent_sites(spec) + list(spec.observed) + ["n_failed", "log10_alpha"]
+    # + the deterministic sites the ranks are taken of (columns: log10_alpha, and the power law's log10_alpha_ref)
+    keep = latent_sites(spec) + list(spec.observed) + ["n_failed", "log10_alpha"] + (
+        ["log10_alpha_ref"] if spec.alpha_law == "power" else [])
     out, n_rejected, round_ = None, 0, 0
     while out is None or len(out["n_failed"]) < reps:
         draw = jax.jit(lambda k: Predictive(spec.model, num_samples=2 * reps, return_sites=keep)(
@@ -455,6 +466,11 @@ def run(a) -> dict:
                        "batch_s": dt / len(rs) + (first[j]["batch_s"] if first else 0.0)}
                 if first:
                     rec["first_run"] = {k: first[j][k] for k in ("divergences", "max_rhat", "n_frozen", "batch_s")}
+                    # as run_nuts: the rerun is kept unless it froze more chains or diverged more often
+                    if (rec["n_frozen"], rec["divergences"]) > (first[j]["n_frozen"], first[j]["divergences"]):
+                        rec = {**first[j], "batch_s": rec["batch_s"], "first_run": rec["first_run"],
+                               "remedy_rerun_kept": False,
+                               "rerun": {k: rec[k] for k in ("divergences", "max_rhat", "n_frozen")}}
                 recs.append(rec)
             return recs
 
@@ -467,7 +483,8 @@ def run(a) -> dict:
                 done[rec["rep"]] = rec
 
         # run_nuts's divergence remedy, batched: a replication with more than DIVERGENT_SHARE of its draws divergent
-        # is rerun at REMEDY_TARGET_ACCEPT (the rerun replaces it, as in production); queued until a batch is full
+        # is rerun at REMEDY_TARGET_ACCEPT (the rerun replaces it unless it is worse, as in production); queued until a
+        # batch is full
         queue = []
         for b0 in range(0, len(todo), a.batch):
             recs = run_batch(todo[b0:b0 + a.batch], TARGET_ACCEPT)
@@ -620,7 +637,7 @@ def production_check(a) -> dict:
     from stzjax.cache import enable_compilation_cache
     from stzjax.calibration import fit_map, run_nuts
     from stzjax.calibration.nuts import DIVERGENT_SHARE
-    from stzjax.calibration.spec import latent_sites
+    from stzjax.calibration.posterior import sampled_names
 
     enable_compilation_cache()
     spec = build_problem(a)
@@ -630,7 +647,7 @@ def production_check(a) -> dict:
     unhealthy = [r for r in sorted(done) if not is_healthy(done[r], n_draws)]
     bad = unhealthy[: a.production_check]
     sim, _ = simulate(spec, a.reps, a.seed)
-    sites = [k for k in latent_sites(spec) if k != "log10_alpha"]
+    sites = [k for k in sampled_names(spec) if k != "log10_alpha"]  # what run_calibration's diagnostics check
     rows = []
     for r in bad:
         data = dataclasses.replace(spec.data, **{k: np.asarray(sim[k][r]) for k in spec.observed})

@@ -332,7 +332,7 @@ def test_packing_bound_narrows_the_prior_by_its_stated_rule():
 
     spec = build_spec(load_dataset(reconstructed_path()), "closed")
     d = spec.data
-    box = Predictive(spec.model, num_samples=64, return_sites=latent_sites(spec))(
+    box = Predictive(spec.model, num_samples=64, return_sites=latent_sites(spec) + ["log10_alpha"])(
         jax.random.PRNGKey(1), y_soft=None, y_comp=None)
     box = {k: np.asarray(v) for k, v in box.items()}
     w = packing_log_weights(spec, {k: box[k] for k in latent_sites(spec)})
@@ -354,3 +354,40 @@ def test_packing_bound_narrows_the_prior_by_its_stated_rule():
     assert q("log10_epsM", 0.01) < 5.5 and q("log10_epsM", 0.99) > 8.5
     off = build_spec(load_dataset(reconstructed_path()), "closed", priors=Priors(packing_bound=np.inf))
     assert np.all(packing_log_weights(off, {k: box[k] for k in latent_sites(off)}) == 0.0)
+
+
+def test_power_law_samples_the_lag_smooth_through_alpha_to_infinity():
+    """The power law samples z_ref = w_ref / alpha_ref (calibration.model): log10_alpha_ref = log10(w_ref / |z_ref|) is
+    deterministic, and the log density is smooth through z_ref = 0 (alpha_ref -> infinity, where the data bound
+    alpha from below only): even in z_ref, finite, and with a slope that shrinks to 0 there, instead of the wall
+    of the log10 alpha_ref parameterization."""
+    import jax
+    import jax.numpy as jnp
+    import numpyro
+    from numpyro.infer.util import log_density
+
+    from stzjax.calibration.fit import paper_start
+    from stzjax.calibration.spec import latent_sites
+
+    spec = build_spec(load_dataset(reconstructed_path()), "closed")
+    sites = latent_sites(spec)
+    assert {"alpha_lag_ref", "alpha_n", "alpha_scatter_z"} <= set(sites) and "log10_alpha_ref" not in sites
+    base = {k: jnp.asarray(v) for k, v in paper_start(spec).items() if k in sites}
+
+    def logp(z):
+        vals = {**base, "alpha_lag_ref": z}
+        return log_density(numpyro.handlers.substitute(spec.model, data=vals), (), spec.observed, {})[0]
+
+    tr = numpyro.handlers.trace(numpyro.handlers.substitute(spec.model, data={**base, "alpha_lag_ref": 0.3})).get_trace(
+        **spec.observed)
+    np.testing.assert_allclose(float(tr["log10_alpha_ref"]["value"]), np.log10(spec.data.omega_law_ref / 0.3), rtol=1e-12)
+    zs = jnp.array([1e-5, 1e-4, 1e-3, 1e-2])
+    lp, grad = jax.vmap(jax.value_and_grad(logp))(zs)
+    lm = jax.vmap(logp)(-zs)
+    assert np.all(np.isfinite(np.asarray(lp))) and np.all(np.isfinite(np.asarray(grad)))
+    np.testing.assert_allclose(np.asarray(lm), np.asarray(lp), rtol=1e-12)  # even in z (the sign is not identified)
+    g = np.abs(np.asarray(grad))
+    # the slope vanishes linearly towards z = 0 (the likelihood is quadratic in the lag there): achieved d log p / dz
+    # = 1.477e5 z to 0.3 % over z = 1e-5 .. 1e-2; the old coordinate's slope grew without bound as alpha rose
+    slope = g / np.asarray(zs)
+    np.testing.assert_allclose(slope, slope[0], rtol=0.02)

@@ -113,8 +113,12 @@ def test_sbc_sharded_over_two_devices_resumes_after_a_kill(tmp_path):
     n_draws = doc["settings"]["chains"] * doc["settings"]["samples"]
     for rec in recs:
         if "first_run" in rec:
-            assert rec["target_accept_prob"] == REMEDY_TARGET_ACCEPT
             assert rec["first_run"]["divergences"] > DIVERGENT_SHARE * n_draws
+            if rec.get("remedy_rerun_kept", True):
+                assert rec["target_accept_prob"] == REMEDY_TARGET_ACCEPT
+            else:  # the rerun was worse: the first run is kept, as run_nuts keeps it
+                assert rec["target_accept_prob"] != REMEDY_TARGET_ACCEPT
+                assert rec["rerun"]["divergences"] > rec["divergences"] or rec["rerun"]["n_frozen"] > rec["n_frozen"]
         else:
             assert rec["divergences"] <= DIVERGENT_SHARE * n_draws
     assert doc["reps_divergence_remedy"] == sum("first_run" in rec for rec in recs)

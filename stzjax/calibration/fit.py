@@ -23,7 +23,7 @@ import numpyro
 from numpyro.distributions.transforms import biject_to
 from numpyro.infer.util import constrain_fn, log_density, unconstrain_fn
 
-from ..params import reconstructed_alpha
+from ..params import RECON_ALPHA_EXPONENT, reconstructed_alpha
 from .adapter import stz_params_from
 from .config import MapConfig
 from .priors import GLOBAL_SITES, PAPER_VALUES
@@ -133,8 +133,11 @@ def paper_start(spec: ModelSpec) -> dict:
     if spec.alpha_law == "free":
         d["alpha_lag"] = spec.data.omega_ref / 10.0**la
     if spec.alpha_law == "power":
-        d["log10_alpha_ref"] = float(np.log10(reconstructed_alpha(spec.data.p_ref)))
-        d["alpha_n"] = 0.5
+        d["alpha_lag_ref"] = spec.data.omega_law_ref / float(reconstructed_alpha(spec.data.p_ref))
+        d["alpha_n"] = RECON_ALPHA_EXPONENT
+        law = (np.log10(spec.data.omega_law_ref / d["alpha_lag_ref"])
+               - RECON_ALPHA_EXPONENT * np.log10(spec.data.pressures / spec.data.p_ref))
+        d["alpha_scatter_z"] = (la - law) / spec.priors.alpha_scatter
     if spec.fit_sigma_soft:
         d["sigma_soft"] = 0.5 * spec.priors.sigma_soft_scale
     if spec.fit_sigma_comp:

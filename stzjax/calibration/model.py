@@ -35,10 +35,16 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
   0.1 w would already suppress the softening a hundredfold; 1/tau ~ 1e4 1/s for 0.7 mm glass beads at 0.1 MPa
   against w ~ 3e4 .. 1e5 rad/s) and an e^-ln(alpha/w) tail towards alpha >> w, where the data bound alpha
   from below only (the report says so). The sign of z is not identified: summaries use log10_alpha.
-* "power": log10 alpha_i ~ Normal(log10 alpha_ref - n log10(p_i / p_ref), tau) (centred), p_ref the geometric
-  mean of the pressures (decorrelates alpha_ref and n), log10 alpha_ref ~ Normal(4.5, 1), n ~ Normal(0.5, 0.5)
-  and a FIXED scatter tau = 0.02 dex (Priors.alpha_scatter): the power law is a soft constraint that lets each
-  alpha_i deviate from it by ~5 %. tau is not sampled: with six pressures and alpha_i known to 0.01-0.04 dex
+* "power": log10 alpha_i = log10 alpha_ref - n log10(p_i / p_ref) + tau eps_i, p_ref the geometric mean of the
+  pressures (decorrelates alpha_ref and n), n ~ Normal(0.5, 0.5), eps_i ~ Normal(0, 1) (non-centred) and a FIXED
+  scatter tau = 0.02 dex (Priors.alpha_scatter): the power law is a soft constraint that lets each alpha_i
+  deviate from it by ~5 %. alpha_ref is sampled as the free law's alpha is, through the lag z_ref = w_ref /
+  alpha_ref ~ Normal(0, 5) (Priors.alpha_lag_ref_loc, alpha_lag_ref_scale; w_ref: the geometric mean of the
+  pressures' drive frequencies, CalibrationData.omega_law_ref), for the same reason: where alpha >> w the data
+  bound alpha from below only, and in log10 alpha_ref (the earlier parameterization, with log10 alpha_ref ~
+  Normal(4.5, 1)) that bound is a super-exponential wall, and on a material with alpha/w ~ 100-1000 the chains
+  diverged and did not mix. In z_ref every lag w_i / alpha_i is linear in z_ref and the likelihood
+  is smooth through z_ref = 0 (alpha -> infinity). tau is not sampled: with six pressures and alpha_i known to 0.01-0.04 dex
   the data only say tau < ~0.03 dex (a sampled HalfNormal(0.1) tau had posterior 0.014 +- 0.012), and a
   sampled tau -> 0 makes a funnel (centred or non-centred alike) that cost divergences. With tau = 0.05 the
   bounded-below-only alpha at the lowest pressure (alpha/w ~ 5.5) still had a sharp lower data wall and gave
@@ -120,11 +126,14 @@ def alpha_per_pressure(priors: Priors, data: CalibrationData, alpha_law: str):
         la = jnp.log10(jnp.asarray(data.omega_ref)) - jnp.log10(jnp.maximum(jnp.abs(z), ALPHA_LAG_FLOOR))
         return numpyro.deterministic("log10_alpha", la)
     pressures, p_ref = data.pressures, data.p_ref
-    a_ref = numpyro.sample("log10_alpha_ref", dist.Normal(priors.log10_alpha_ref_loc, priors.log10_alpha_ref_scale))
+    z_ref = numpyro.sample("alpha_lag_ref", dist.Normal(priors.alpha_lag_ref_loc, priors.alpha_lag_ref_scale))
     n = numpyro.sample("alpha_n", dist.Normal(priors.alpha_n_loc, priors.alpha_n_scale))
-    law = a_ref - n * jnp.log10(jnp.asarray(pressures) / p_ref)
+    a_ref = numpyro.deterministic("log10_alpha_ref", jnp.log10(data.omega_law_ref)
+                                  - jnp.log10(jnp.maximum(jnp.abs(z_ref), ALPHA_LAG_FLOOR)))
     with numpyro.plate("pressure", n_p):
-        return numpyro.sample("log10_alpha", dist.Normal(law, priors.alpha_scatter))
+        eps = numpyro.sample("alpha_scatter_z", dist.Normal(0.0, 1.0))
+    law = a_ref - n * jnp.log10(jnp.asarray(pressures) / p_ref)
+    return numpyro.deterministic("log10_alpha", law + priors.alpha_scatter * eps)
 
 
 #: The packing wall's width in ln |dV/V|: the penalty is -(ln(|dV/V| / bound) / width)^2 / 2 per point beyond the

@@ -19,7 +19,8 @@ or more than half its draws are divergent or of tree depth 1. Frozen chains are 
 warm-up, at most max_retries times; a chain still frozen then is dropped (never pooled) and the result says so.
 Where more than DIVERGENT_SHARE of the pooled draws diverged (typically at a sharp feature of the posterior, such as
 the data's lower wall on alpha where alpha >> w and the data bound alpha from below only), every chain is rerun once
-with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps), and the rerun replaces the first run.
+with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps), and the rerun replaces the first run unless it is
+worse (more chains dropped, or more divergent draws).
 
 Chains are vectorized on one device; pmap ("parallel") when there are >= num_chains devices
 (not with direct element solves: pmap is known to fail with implicit diffrax solvers). On a CPU, XLA makes one
@@ -261,8 +262,8 @@ def run_nuts(
     (numpyro's init_to_uniform for None), a dense metric from the MAPResult's Laplace covariance when laplace_mass;
     kept for comparison (the frozen chains of that route are what the whitened one fixes).
     divergence_remedy (whitened route): where more than DIVERGENT_SHARE of the draws diverged, every chain is rerun
-    once with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps) and the rerun replaces the first run; the
-    notes say so.
+    once with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps); the rerun replaces the first run unless it
+    dropped more chains or diverged more often (then the first run is kept); the notes say which.
     config: a NutsConfig (default NutsConfig()), passed whole; options: its fields applied on top (e.g.
     num_samples=300). seed: the chains' starts and draws.
     samples: site -> (chains, draws, ...), numpy."""
@@ -301,14 +302,21 @@ def run_nuts(
     share = float(np.mean(extra["diverging"]))
     if divergence_remedy and share > DIVERGENT_SHARE and target_accept_prob < REMEDY_TARGET_ACCEPT:
         # Stan's remedy for divergences at a sharp feature (e.g. the data's lower wall on alpha where alpha >> w):
-        # smaller steps. The rerun replaces the first run (it is not pooled with it).
+        # smaller steps. The rerun replaces the first run (it is not pooled with it) unless it is worse.
         notes.append(f"{int(np.sum(extra['diverging']))} divergent draws ({share:.2%} > {DIVERGENT_SHARE:.1%}): "
                      f"every chain rerun with target_accept_prob {REMEDY_TARGET_ACCEPT} (was {target_accept_prob})")
-        mcmc, z2, extra2, health2, dropped2, r2 = run(REMEDY_TARGET_ACCEPT, jax.random.fold_in(key, 1000),
-                                                      f"(target_accept_prob {REMEDY_TARGET_ACCEPT}) ")
-        notes.append(f"after the rerun: {int(np.sum(extra2['diverging']))} divergent draws "
-                     f"({np.mean(extra2['diverging']):.2%})")
-        z, extra, health, dropped, n_retries = z2, extra2, health2, dropped2, n_retries + r2
+        mcmc2, z2, extra2, health2, dropped2, r2 = run(REMEDY_TARGET_ACCEPT, jax.random.fold_in(key, 1000),
+                                                       f"(target_accept_prob {REMEDY_TARGET_ACCEPT}) ")
+        n1, n2 = int(np.sum(extra["diverging"])), int(np.sum(extra2["diverging"]))
+        # smaller steps do not always help (a wall the chains reach more often with them): keep the better run
+        if (len(dropped2), n2) <= (len(dropped), n1):
+            notes.append(f"after the rerun: {n2} divergent draws ({np.mean(extra2['diverging']):.2%}); the rerun is "
+                         "kept")
+            mcmc, z, extra, health, dropped = mcmc2, z2, extra2, health2, dropped2
+        else:
+            notes.append(f"the rerun did not help ({n2} divergent draws, {len(dropped2)} chain(s) dropped, against "
+                         f"{n1} and {len(dropped)}): the first run is kept")
+        n_retries += r2
     modes = separate_modes(extra) if len(health) > 1 else []
     if len(modes) > 1:
         notes.append(f"the chains sit in {len(modes)} separate modes (each chain mixes; not retried): "

@@ -139,6 +139,11 @@ class CalibrationData:
         return np.array([np.exp(np.mean(np.log(self.cond_omega[self.cond_pidx == i])))
                          for i in range(self.n_pressures)])
 
+    @property
+    def omega_law_ref(self) -> float:
+        """The power law's reference frequency (rad/s): the geometric mean of omega_ref over the pressures."""
+        return float(np.exp(np.mean(np.log(self.omega_ref))))
+
     def omega_per_pressure(self, wave: str) -> np.ndarray:
         """(n_p,) drive angular frequency w (rad/s) of the given wave at every pressure (NaN where absent)."""
         out = np.full(self.n_pressures, np.nan)

@@ -50,8 +50,8 @@ class Priors:
     log10_epsM_loc: float = 7.0
     log10_epsM_scale: float = 1.5
     alpha_lag_scale: float = 5.0
-    log10_alpha_ref_loc: float = 4.5
-    log10_alpha_ref_scale: float = 1.0
+    alpha_lag_ref_loc: float = 0.0
+    alpha_lag_ref_scale: float = 5.0
     alpha_n_loc: float = 0.5
     alpha_n_scale: float = 0.5
     alpha_scatter: float = 0.02
@@ -94,9 +94,9 @@ class Priors:
             f"log10(p0/Pa) ~ Normal({self.log10_p0_loc}, {self.log10_p0_scale})",
             f"log10 epsM ~ Normal({self.log10_epsM_loc}, {self.log10_epsM_scale})",
             f"free: w_ref / alpha ~ Normal(0, {self.alpha_lag_scale}) per pressure (alpha = w_ref / |z|)",
-            f"power: log10 alpha_i ~ Normal(log10 alpha_ref - n log10(p_i/p_ref), {self.alpha_scatter}) (fixed scatter, "
-            f"dex), log10 alpha_ref ~ Normal({self.log10_alpha_ref_loc}, {self.log10_alpha_ref_scale}), "
-            f"n ~ Normal({self.alpha_n_loc}, {self.alpha_n_scale})",
+            f"power: log10 alpha_i = log10 alpha_ref - n log10(p_i/p_ref) + {self.alpha_scatter} eps_i (fixed scatter, "
+            f"dex; eps_i ~ Normal(0, 1)), w_ref / alpha_ref ~ Normal({self.alpha_lag_ref_loc}, "
+            f"{self.alpha_lag_ref_scale}), n ~ Normal({self.alpha_n_loc}, {self.alpha_n_scale})",
             f"sigma_soft ~ HalfNormal({self.sigma_soft_scale}), sigma_comp ~ HalfNormal({self.sigma_comp_scale}), "
             f"sigma_series ~ HalfNormal({self.sigma_series_scale}) (only where the file gives no sigma)",
             f"with dissipation.csv: log10 Q0^-1 ~ Normal({self.log10_qinv0_loc}, {self.log10_qinv0_scale}) per "
