@@ -4,7 +4,7 @@
 
 Data: the shipped reconstruction (its softening and compaction curves, made with the shipped laws: the paper's
 parameters, alpha = 1e5 (p / 0.141 MPa)^-1/2 1/s) and, for the second run, the same data plus synthetic
-internal-friction curves (`stzjax.data.add_dissipation`: Q^-1 = Q0^-1 + the closed form's STZ loss, Q0^-1 = 5e-3
+internal-friction curves (`stzjax.synthetic.add_dissipation`: Q^-1 = Q0^-1 + the closed form's STZ loss, Q0^-1 = 5e-3
 at every condition, noise sd 3e-4, at every softening point). Both runs calibrate the closed form with the free
 alpha law (one alpha per pressure: the power law would tie the bounded pressures to the others) at the shipped
 default sampler settings (NUTS 4 x (1000 + 1000), 16 MAP restarts); --quick: 2 x (300 + 300); --tiny (a smoke run
@@ -38,8 +38,8 @@ def datasets():
     import stzjax
 
     stzjax.configure()  # float64 and equinox's NaN error mode first (stzjax.runtime)
-    from stzjax.data import add_dissipation, load_dataset, reconstructed_path
-    from stzjax.data.synthetic import RECON_QINV0
+    from stzjax.data import load_dataset, reconstructed_path
+    from stzjax.synthetic import RECON_QINV0, add_dissipation
     from stzjax.params import STZParams, reconstructed_alpha
 
     base = load_dataset(reconstructed_path())

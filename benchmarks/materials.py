@@ -149,8 +149,7 @@ def draw_materials(n: int, seed: int, max_draws: int = 2000) -> list[dict]:
 def make_dataset(m: dict, seed: int):
     """The material's dataset from direct element solves (softening at every pressure, compaction at two,
     dissipation where m says)."""
-    from stzjax.data import generate_synthetic
-    from stzjax.data.synthetic import add_dissipation
+    from stzjax.synthetic import add_dissipation, generate_synthetic
     from stzjax.forward import element_observables
 
     params, alpha, v0_of, _ = conditions_of(m)

@@ -4,7 +4,7 @@
 
 These data are RECONSTRUCTED, NOT MEASURED: the paper prints no data values (MODEL.md section 7).
 The settings (pressures, v0(p), alpha(p), f_hat grids, noise) are the defaults of
-`stzjax.data.generate_reconstructed`; every one is recorded in metadata.json's `generator`.
+`stzjax.synthetic.generate_reconstructed`; every one is recorded in metadata.json's `generator`.
 The folder is package data of stzjax.data (`stzjax.data.reconstructed_path()`), so it ships in the wheel.
 """
 
@@ -17,7 +17,8 @@ import sys
 import stzjax
 
 stzjax.configure()  # float64, and equinox's NaN error mode before diffrax is imported (stzjax.runtime)
-from stzjax.data import DEFAULT_SEED, generate_reconstructed, load_dataset, write_dataset
+from stzjax.data import load_dataset, write_dataset
+from stzjax.synthetic import DEFAULT_SEED, generate_reconstructed
 
 HERE = pathlib.Path(__file__).resolve().parent
 #: The package-data folder in this checkout (not reconstructed_path(), which may be an installed copy).

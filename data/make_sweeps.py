@@ -2,7 +2,7 @@
 
     python data/make_sweeps.py [--out DIR]
 
-These sweeps are SYNTHETIC, NOT MEASURED: `stzjax.data.generate_sweeps` with its defaults (the resonator with the
+These sweeps are SYNTHETIC, NOT MEASURED: `stzjax.synthetic.generate_sweeps` with its defaults (the resonator with the
 closed-form STZ modulus at the paper's parameters and the reconstruction's laws, S and P at 0.071, 0.141 and 0.566
 MPa, nine drive levels f_hat = 1e-6 .. 1e-4 rising as in Fig. 1(b), 41 frequencies each, a baseline loss
 Q0^-1 = 5e-3 and 1 % amplitude noise); every setting is recorded in metadata.json's `generator`.
@@ -19,7 +19,8 @@ import numpy as np
 import stzjax
 
 stzjax.configure()  # float64, and equinox's NaN error mode before diffrax is imported (stzjax.runtime)
-from stzjax.data import generate_sweeps, load_sweeps, write_sweeps
+from stzjax.data import load_sweeps, write_sweeps
+from stzjax.synthetic import generate_sweeps
 
 HERE = pathlib.Path(__file__).resolve().parent
 SHIPPED = HERE.parent / "stzjax" / "data" / "sweeps_synthetic"

@@ -12,7 +12,7 @@ scenes) are imported by name: see docs/ARCHITECTURE.md.
 
 import importlib
 
-from .runtime import configure
+from .runtime import configure  # noqa: F401  (in __all__)
 from .version import __version__  # noqa: F401  (stzjax.__version__)
 
 #: public name -> the module it lives in; imported when first asked for, so that `import stzjax` imports no JAX

@@ -11,7 +11,8 @@ import pytest
 from stzjax.calibration import build_spec
 from stzjax.calibration.spec import latent_sites
 from stzjax.choices import MODELS
-from stzjax.data import DataError, generate_synthetic, load_dataset, reconstructed_path, write_dataset
+from stzjax.data import DataError, load_dataset, reconstructed_path, write_dataset
+from stzjax.synthetic import generate_synthetic
 
 from helpers import TRUTH_PARAMS, truth_alpha
 

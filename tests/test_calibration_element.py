@@ -7,7 +7,8 @@ from __future__ import annotations
 import pytest
 
 from stzjax.calibration import build_spec
-from stzjax.data import generate_synthetic, write_dataset
+from stzjax.data import write_dataset
+from stzjax.synthetic import generate_synthetic
 from test_calibration import SHORT, TRUTH_PARAMS, assert_recovers_every_parameter, recovery_truth, truth_alpha
 
 #: one worker runs the whole file (--dist loadgroup): its module fixtures are computed once. Every test here needs the

@@ -15,15 +15,16 @@ import numpy as np
 import pytest
 
 from stzjax import chi_dynamics as cd
+from stzjax.chi_dynamics import series as cd_series
 from stzjax import closed_form as cf
 from stzjax.calibration import CalibrationConfig
 from stzjax.calibration.adapter import stz_params_from
 from stzjax.calibration.posterior import sampled_names
 from stzjax.calibration.run import run_calibration
 from stzjax.calibration.spec import predict_series
-from stzjax.data import (DataError, add_compaction_series, generate_reconstructed, generate_synthetic, load_dataset,
-                         regenerate, write_dataset)
-from stzjax.data.synthetic import series_times
+from stzjax.data import DataError, load_dataset, write_dataset
+from stzjax.synthetic import (add_compaction_series, generate_reconstructed, generate_synthetic, regenerate,
+                              series_times)
 from stzjax.params import STZParams, reconstructed_condition
 
 from helpers import TRUTH_PARAMS, truth_alpha
@@ -71,13 +72,13 @@ def test_iteration_flag_is_honest_and_the_quadrature_is_converged():
     d0 = np.concatenate([np.linspace(-11, -0.01, 30), np.linspace(0.01, 11, 30)])
     D, T = (jnp.asarray(x) for x in np.meshgrid(d0, np.geomspace(1e-4, 1e4, 25)))
     a = 0.08
-    got, ok = (np.asarray(x) for x in cd._relax(D, T, a))
-    nodes, steps = cd.QUAD_NODES, cd.NEWTON_STEPS
-    try:
-        cd.QUAD_NODES, cd.NEWTON_STEPS = 48, 60
-        ref, ok_ref = (np.asarray(x) for x in cd._relax(D, T, a))
+    got, ok = (np.asarray(x) for x in cd_series._relax(D, T, a))
+    nodes, steps = cd_series.QUAD_NODES, cd_series.NEWTON_STEPS
+    try:  # the module's own globals (chi_dynamics.series), which _relax reads
+        cd_series.QUAD_NODES, cd_series.NEWTON_STEPS = 48, 60
+        ref, ok_ref = (np.asarray(x) for x in cd_series._relax(D, T, a))
     finally:
-        cd.QUAD_NODES, cd.NEWTON_STEPS = nodes, steps
+        cd_series.QUAD_NODES, cd_series.NEWTON_STEPS = nodes, steps
     inside = np.abs(np.asarray(D)) <= cd.DELTA_MAX
     assert ok_ref[inside].all()
     chi_err = np.abs(got - ref) * a**2  # d chi = chi^2 d delta

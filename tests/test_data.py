@@ -15,16 +15,8 @@ import numpy as np
 import pytest
 
 from stzjax import STZParams, closed_form, reconstructed_condition
-from stzjax.data import (
-    DataError,
-    Dataset,
-    generate_reconstructed,
-    generate_synthetic,
-    load_dataset,
-    reconstructed_path,
-    regenerate,
-    write_dataset,
-)
+from stzjax.data import DataError, Dataset, load_dataset, reconstructed_path, write_dataset
+from stzjax.synthetic import generate_reconstructed, generate_synthetic, regenerate
 from stzjax.params import RECON_PRESSURES_MPA
 
 # A small valid dataset, as text, that each validation test breaks in one place.

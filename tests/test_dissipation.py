@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from stzjax import closed_form as cf
-from stzjax.data import DataError, add_dissipation, load_dataset, reconstructed_path, regenerate, write_dataset
+from stzjax.data import DataError, load_dataset, reconstructed_path, write_dataset
+from stzjax.synthetic import add_dissipation, regenerate
 from stzjax.forward import observables
 from stzjax.params import STZParams, reconstructed_alpha, reconstructed_condition
 from stzjax.solve import loop

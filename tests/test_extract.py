@@ -17,7 +17,8 @@ import pytest
 
 from stzjax import closed_form as cf
 from stzjax.data import DataError, load_dataset
-from stzjax.data.sweeps import generate_sweeps, load_sweeps, write_sweeps
+from stzjax.data.sweeps import load_sweeps, write_sweeps
+from stzjax.synthetic import generate_sweeps
 from stzjax.extract import extract_dataset
 from stzjax.params import STZParams, reconstructed_alpha, reconstructed_condition
 

@@ -19,7 +19,7 @@
 # steady curves as a `compaction_time.csv` file, the calibration samples $\log_{10}\tau_\chi$ with the other
 # parameters, and we check that its 94 % HDI covers the value that made the data.
 #
-# The data are **synthetic** (the reconstruction plus a staircase made by `stzjax.data.add_compaction_series`),
+# The data are **synthetic** (the reconstruction plus a staircase made by `stzjax.synthetic.add_compaction_series`),
 # so the truth is known. The series is predicted by the closed-form chi law solved exactly per drive level
 # (`stzjax.chi_dynamics.relaxed_chi`), which is first compared here with a diffrax integration of the same law.
 
@@ -40,7 +40,8 @@ from nbsetup import FAST, fmt, plt, show  # notebooks/nbsetup.py: display helper
 import stzjax
 from stzjax import chi_dynamics as cd
 from stzjax.calibration import run_calibration
-from stzjax.data import add_compaction_series, generate_reconstructed, load_dataset, write_dataset
+from stzjax.data import load_dataset, write_dataset
+from stzjax.synthetic import add_compaction_series, generate_reconstructed
 from stzjax.params import STZParams, reconstructed_alpha, reconstructed_condition
 
 warnings.filterwarnings("ignore", category=FutureWarning)

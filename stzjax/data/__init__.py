@@ -1,4 +1,5 @@
-"""Dataset folders: load and validate, write, and generate synthetic data from the model.
+"""Dataset folders: load and validate, and write (the generators of synthetic data are stzjax.synthetic: this
+package imports no physics).
 
 A dataset is a folder holding four files (full description with units in data/README.md):
 
@@ -12,10 +13,8 @@ A dataset is a folder holding four files (full description with units in data/RE
 `load_dataset` turns a folder into a `Dataset` (SI units, rows sorted by wave S then P, pressure,
 f_hat) or raises a `DataError` naming the file, column and row of every problem it finds.
 `write_dataset` writes a `Dataset` so that `load_dataset` gives it back exactly, bit for bit.
-`generate_synthetic` makes a dataset from a forward model (closed form by default) with Gaussian
-noise; `add_compaction_series` adds a synthetic drive-staircase time series (stzjax.chi_dynamics), and
-`add_dissipation` synthetic internal-friction curves;
-`generate_reconstructed` is the shipped dataset, `reconstructed_path()` (package data,
+stzjax.synthetic makes datasets from a forward model (`generate_synthetic`), the shipped one
+(`generate_reconstructed`), and raw sweeps; the shipped dataset is `reconstructed_path()` (package data,
 stzjax/data/reconstructed; MODEL.md section 7: the paper prints no data, so the shipped curves are
 the paper's model, not measurements).
 
@@ -28,8 +27,7 @@ Modules (import order, no cycles):
     text         exact number <-> text conversions
     read         CSV / JSON reading, validation, load_dataset
     write        write_dataset
-    synthetic    generate_synthetic, generate_reconstructed, regenerate
-    sweeps       raw resonance sweeps: load_sweeps, write_sweeps, generate_sweeps (synthetic)
+    sweeps       raw resonance sweeps: load_sweeps, write_sweeps
     shipped      reconstructed_path, sweeps_path (the package-data folders reconstructed/, sweeps_synthetic/)
 """
 
@@ -38,28 +36,19 @@ from __future__ import annotations
 from .containers import ConditionTable, Curves, DataError, Dataset, Series
 from .read import f_hat_problem, load_dataset
 from .shipped import reconstructed_path, sweeps_path
-from .sweeps import Sweeps, generate_sweeps, load_sweeps, write_sweeps
-from .synthetic import (DEFAULT_SEED, add_compaction_series, add_dissipation, generate_reconstructed,
-                        generate_synthetic, regenerate)
+from .sweeps import Sweeps, load_sweeps, write_sweeps
 from .write import write_dataset
 
 __all__ = [
-    "add_compaction_series",
-    "add_dissipation",
     "ConditionTable",
     "Curves",
     "DataError",
     "Dataset",
-    "DEFAULT_SEED",
     "f_hat_problem",
-    "generate_reconstructed",
-    "generate_synthetic",
     "load_dataset",
     "reconstructed_path",
-    "regenerate",
     "Series",
     "Sweeps",
-    "generate_sweeps",
     "load_sweeps",
     "sweeps_path",
     "write_dataset",

@@ -1,5 +1,5 @@
-"""Raw resonance sweeps: a folder of `resonance.csv` + `metadata.json` (`load_sweeps`, `write_sweeps`), and the
-synthetic sweep generator (`generate_sweeps`).
+"""Raw resonance sweeps: a folder of `resonance.csv` + `metadata.json` (`load_sweeps`, `write_sweeps`); the
+synthetic sweep generator lives apart, in stzjax.synthetic (`generate_sweeps`).
 
     resonance.csv   wave, p_MPa, drive_level, f_Hz, amplitude_<unit>[, sigma]
     metadata.json   L_mm, rho_kg_per_m3, grain_diameter_mm, provenance, synthetic, generator, drive_mapping
@@ -25,19 +25,16 @@ import dataclasses
 import json
 import math
 import pathlib
-from collections.abc import Sequence
 
 import numpy as np
 
-import jax.numpy as jnp
 
-from .. import closed_form
-from ..params import WAVES, STZParams, reconstructed_alpha
+from ..params import WAVES
 from .containers import DataError, Problems, frozen
 from .read import check_metadata, parse_number, parse_pressure, parse_wave, read_table, read_utf8
-from .text import fmt_float, m_from_mm, mm_from_m, mpa_text
+from .text import fmt_float, m_from_mm, mpa_text
 
-__all__ = ["DRIVE_MAPPINGS", "RESONANCE_FILE", "SWEEP_METADATA_FILE", "Sweeps", "generate_sweeps", "load_sweeps",
+__all__ = ["DRIVE_MAPPINGS", "RESONANCE_FILE", "SWEEP_METADATA_FILE", "Sweeps", "load_sweeps", "sweeps_from_rows",
            "write_sweeps"]
 
 RESONANCE_FILE = "resonance.csv"
@@ -208,89 +205,7 @@ def write_sweeps(path, sweeps: Sweeps) -> pathlib.Path:
     return folder
 
 
-def generate_sweeps(
-    params: STZParams | None = None,
-    pressures_Pa: Sequence[float] = (0.071e6, 0.141e6, 0.566e6),
-    waves: Sequence[str] = WAVES,
-    levels: Sequence[float] = tuple(np.geomspace(1e-6, 1e-4, 9)),
-    n_freq: int = 41,
-    qinv0: float = 5e-3,
-    noise_rel: float = 0.01,
-    seed: int = 20221003,
-    alpha_of_p=reconstructed_alpha,
-    L: float | None = None,
-    rho: float | None = None,
-) -> Sweeps:
-    """Synthetic resonance sweeps at rising drive (Fig. 1(b)): the single-mode resonator (stzjax.resonator, k = pi/L,
-    the fundamental) with the closed-form STZ modulus at chi(f_hat) of each drive level, plus a non-STZ loss
-    Q0^-1, and multiplicative Gaussian noise.
-
-    Each sweep: u(w) = F / |k^2 mu' (1 - i (Q_STZ^-1 + qinv0)) - rho w^2| (mu' = Re mu*, Q_STZ^-1 =
-    closed_form.q_inverse; the total loss tangent is the STZ's plus the baseline, the convention of the
-    calibration's dissipation model), i.e. stzjax.resonator.constant_modulus_amplitude, with F chosen so that the
-    peak strain k u_peak is the level's f_hat. The modulus is the STZ's at the condition's reference resonance
-    w_ref (rho w_ref^2 = k^2 mu'(w_ref) at the lowest drive) for every level and frequency: the stated model
-    defines the softening at one frequency, and this keeps the generator to it (the STZ dispersion across a sweep
-    and between levels is left out). n_freq frequencies span 4 half-widths (at least +-2 %) around each level's
-    resonance. amplitude_m = u (1 + noise_rel z), z ~ N(0, 1) from numpy default_rng(seed); sigma = noise_rel u.
-    drive_level = F in units of the first sweep's F (a source voltage), mapping "strain". The reconstruction's v0 and
-    alpha laws; L, rho default the shipped pack's. Not measured: the metadata says so and records these settings.
-    """
-    from ..params import DEFAULT_GRAIN_DIAMETER, DEFAULT_L, DEFAULT_RHO, reconstructed_condition
-
-    import equinox as eqx
-
-    params = STZParams() if params is None else params
-    L = DEFAULT_L if L is None else float(L)
-    rho = DEFAULT_RHO if rho is None else float(rho)
-    rng = np.random.default_rng(seed)
-    k = np.pi / L
-    rows = []
-    f_ref = None
-    levels = sorted(float(x) for x in levels)
-    for wave in [w for w in WAVES if w in {str(x).upper() for x in waves}]:
-        for p in sorted(pressures_Pa):
-            cond0 = reconstructed_condition(wave, p, alpha=float(alpha_of_p(p)), rho=rho, L=L)
-
-            def modulus(w, f_hat, cond0=cond0):
-                c = eqx.tree_at(lambda c: c.omega, cond0, jnp.asarray(w, dtype=float))
-                mu = complex(closed_form.complex_modulus(params, c, f_hat))
-                return mu.real, float(closed_form.q_inverse(params, c, f_hat)) + qinv0
-
-            w_ref = k * float(cond0.v0)
-            for _ in range(20):  # the reference resonance: rho w^2 = k^2 mu'(w) at the lowest drive
-                w_ref = k * np.sqrt(modulus(w_ref, levels[0])[0] / rho)
-            for f_hat in levels:
-                mu_r, q_r = modulus(w_ref, f_hat)
-                w_r = k * np.sqrt(mu_r / rho)
-                half = max(2.0 * q_r, 0.02)
-                w = w_r * np.linspace(1.0 - half, 1.0 + half, n_freq)
-                u_peak = f_hat / k
-                u = u_peak * q_r / np.abs(1.0 - (w / w_r) ** 2 - 1j * q_r)
-                F = rho * w_r**2 * q_r * u_peak  # the force per volume that holds this peak
-                f_ref = F if f_ref is None else f_ref
-                amp = u * (1.0 + noise_rel * rng.standard_normal(n_freq))
-                for wi, ai, ui in zip(w, amp, u):
-                    rows.append((wave, p, F, wi / (2 * np.pi), ai, noise_rel * ui))
-    settings = {"function": "stzjax.data.generate_sweeps", "params": {f.name: float(getattr(params, f.name))
-                                                                     for f in dataclasses.fields(params)},
-                "pressures_MPa": [float(mpa_text(p)) for p in sorted(pressures_Pa)], "waves": list(waves),
-                "f_hat_levels": [float(x) for x in sorted(levels)], "n_freq": int(n_freq), "qinv0": float(qinv0),
-                "noise_rel": float(noise_rel), "seed": int(seed),
-                "alpha_per_s": [float(alpha_of_p(p)) for p in sorted(pressures_Pa)],
-                "model": "linear resonator, closed-form STZ modulus at chi(f_hat) of each level at the condition's "
-                         "reference resonance, plus a baseline loss qinv0; drive_level = F / F(first sweep)"}
-    meta = {"L_mm": mm_from_m(L), "rho_kg_per_m3": rho, "grain_diameter_mm": mm_from_m(DEFAULT_GRAIN_DIAMETER),
-            "provenance": "Synthetic: resonance sweeps generated by stzjax.data.generate_sweeps from the closed-form "
-                          "STZ resonator with a baseline loss and 1 % amplitude noise; not measured.",
-            "synthetic": True, "generator": settings, "drive_mapping": {"kind": "strain"}}
-    rows.sort(key=lambda r: (WAVES.index(r[0]), r[1], r[2], r[3]))
-    keys = list(dict.fromkeys((r[0], r[1], r[2]) for r in rows))
-    # through text and back, as the loader would give it
-    return _from_rows(meta, rows, [keys.index((r[0], r[1], r[2])) for r in rows], f_ref, L, rho)
-
-
-def _from_rows(meta, rows, sweep, f_ref, L, rho) -> Sweeps:
+def sweeps_from_rows(meta, rows, sweep, f_ref, L, rho) -> Sweeps:
     num = lambda x: float(fmt_float(x))  # noqa: E731
     return Sweeps(None, meta, frozen([r[0] for r in rows], "<U1"), frozen([r[1] for r in rows]),
                   frozen([num(r[2] / f_ref) for r in rows]), frozen([num(r[3]) for r in rows]),
