@@ -13,8 +13,10 @@ nav:
   - Getting started: index.md
   - The model: MODEL.md
   - Data format: data.md
+  - Command line: cli.md
   - Calibration and its checks: calibration.md
-  - Performance: performance.md
+  - Choosing the model; compaction in time: models.md
+  - Performance and tests: performance.md
   - Architecture: ARCHITECTURE.md
   - API reference:
       - Parameters and forward model: api/forward.md
@@ -29,8 +31,7 @@ markdown_extensions:
   - pymdownx.arithmatex:
       generic: true
   - pymdownx.superfences
-  # the pages on calibration, performance and the data format include the README's and data/README.md's
-  # sections (one source of text): --8<-- "README.md:section" between <!-- --8<-- [start:section] --> markers
+  # the data format page includes data/README.md (one source of text): --8<-- "data/README.md"
   - pymdownx.snippets:
       base_path: ["."]
       check_paths: true
@@ -51,8 +52,8 @@ plugins:
             members_order: source
             filters: ["!^_"]
 validation:
-  # the included README sections link to files relative to the repository root (docs/MODEL.md, benchmarks/...):
-  # those links are for readers of the README on the forge; the site's own pages link within docs/
+  # the pages link to files of the repository outside docs/ (../benchmarks/README.md, ../data/README.md): those
+  # links are for readers of the pages on the forge; the site's own pages link within docs/
   links:
     not_found: info
     unrecognized_links: info

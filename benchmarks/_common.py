@@ -346,9 +346,10 @@ def commit() -> str:
                                capture_output=True, text=True, check=True)
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-    # the results and the README's rendered tables are what a bench run itself rewrites: not a source change
+    # the results and the pages' rendered tables are what a bench run itself rewrites: not a source change
     changed = [ln[3:] for ln in dirty.stdout.splitlines() if ln.strip()]
-    source = [f for f in changed if not (f.startswith("benchmarks/results/") or f == "README.md")]
+    pages = {"README.md", "docs/cli.md", "docs/calibration.md", "docs/models.md", "docs/performance.md"}  # render.PAGES
+    source = [f for f in changed if not (f.startswith("benchmarks/results/") or f in pages)]
     return head.stdout.strip() + ("+dirty" if source else "")
 
 

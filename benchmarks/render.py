@@ -1,13 +1,13 @@
-"""The README's performance tables, rendered from the results files (so that README and results cannot drift).
+"""The documentation's tables of results, rendered from the results files (so that pages and results cannot drift).
 
     python benchmarks/render.py [--results benchmarks/results]                 # print the tables
-    python benchmarks/render.py --write README.md                              # replace the README's blocks
-    python benchmarks/render.py --check README.md                              # exit 1 if they differ
+    python benchmarks/render.py --write [PAGE ...]                             # replace the blocks (default: PAGES)
+    python benchmarks/render.py --check [PAGE ...]                             # exit 1 if they differ
 
-Each table sits in the README between `<!-- bench:NAME -->` and `<!-- /bench:NAME -->`; only those blocks
-are rewritten. Every number in them is read from one results file (named under each table, with the commit
+Each table sits in one of the pages (PAGES: the README and docs/*.md) between `<!-- bench:NAME -->` and
+`<!-- /bench:NAME -->`; only those blocks are rewritten. Every number in them is read from one results file (named under each table, with the commit
 and machine it was measured on); nothing here measures or derives a timing. `stzjax bench` runs the studies
-and then this script. tests/test_bench_render.py checks that the committed README matches the committed
+and then this script. tests/test_bench_render.py checks that the committed pages match the committed
 results.
 """
 
@@ -19,7 +19,8 @@ import re
 import sys
 from pathlib import Path
 
-RESULTS = Path(__file__).resolve().parent / "results"
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results"
 
 
 def _load(results: Path, name: str) -> dict:
@@ -310,6 +311,9 @@ def sweep_workflow_block(results: Path) -> str:
                                  f"{d['fit_verdict'].split(':')[0]}.", "", _source(name, d)])
 
 
+#: the pages that hold the rendered blocks (each block in exactly one), relative to the repository root
+PAGES = ("README.md", "docs/cli.md", "docs/calibration.md", "docs/models.md", "docs/performance.md")
+
 BLOCKS = {"speed": speed_block, "calibration": calibration_block, "main-job": main_job_block,
           "work-precision": work_precision_block, "chi-dynamics": chi_dynamics_block, "sbc": sbc_block, "materials": materials_block,
           "identifiability": identifiability_block, "sweep-workflow": sweep_workflow_block}
@@ -321,40 +325,60 @@ def render(results: Path) -> dict[str, str]:
 
 def replace_blocks(text: str, blocks: dict[str, str], file: str) -> str:
     for name, body in blocks.items():
-        pattern = re.compile(rf"(<!-- bench:{re.escape(name)} -->\n)(.*?)(<!-- /bench:{re.escape(name)} -->)", re.S)
+        pattern = _pattern(name)
         if not pattern.search(text):
             raise SystemExit(f"error: {file} has no block <!-- bench:{name} --> ... <!-- /bench:{name} -->")
         text = pattern.sub(lambda m: m.group(1) + body + "\n" + m.group(3), text)
     return text
 
 
+def _pattern(name: str):
+    return re.compile(rf"(<!-- bench:{re.escape(name)} -->\n)(.*?)(<!-- /bench:{re.escape(name)} -->)", re.S)
+
+
+def replace_in_pages(texts: dict[str, str], blocks: dict[str, str]) -> dict[str, str]:
+    """The pages' texts (file -> text) with every block replaced; each block must sit in exactly one page."""
+    out = dict(texts)
+    for name, body in blocks.items():
+        where = [f for f, t in out.items() if _pattern(name).search(t)]
+        if len(where) != 1:
+            raise SystemExit(f"error: the block <!-- bench:{name} --> ... <!-- /bench:{name} --> is in "
+                             f"{len(where)} of the pages {sorted(out)} ({where}); it must be in exactly one")
+        out[where[0]] = replace_blocks(out[where[0]], {name: body}, where[0])
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--results", default=str(RESULTS), help="folder of the results files")
     g = ap.add_mutually_exclusive_group()
-    g.add_argument("--write", metavar="README", help="rewrite the blocks of this file")
-    g.add_argument("--check", metavar="README", help="exit 1 when the blocks of this file differ from the results")
+    g.add_argument("--write", nargs="*", metavar="PAGE", help="rewrite the blocks of these pages (default: PAGES)")
+    g.add_argument("--check", nargs="*", metavar="PAGE", help="exit 1 when the blocks of these pages (default: "
+                   "PAGES) differ from the results")
     a = ap.parse_args(argv)
-    target = a.write or a.check
-    if target is None:  # printing a (possibly partial) results folder: skip what it lacks
+    targets = a.write if a.write is not None else a.check
+    if targets is None:  # printing a (possibly partial) results folder: skip what it lacks
         for name, fn in BLOCKS.items():
             try:
                 print(f"<!-- bench:{name} -->\n{fn(Path(a.results))}\n<!-- /bench:{name} -->\n")
             except SystemExit as e:
                 print(f"({name}: {e})\n")
         return 0
+    files = [Path(t) for t in targets] or [ROOT / p for p in PAGES]
     blocks = render(Path(a.results))
-    text = Path(target).read_text()
-    new = replace_blocks(text, blocks, target)
-    if a.check:
-        if new != text:
-            print(f"{target}: the performance tables differ from {a.results}; run python benchmarks/render.py "
-                  f"--write {target}", file=sys.stderr)
+    texts = {str(f): f.read_text() for f in files}
+    new = replace_in_pages(texts, blocks)
+    changed = [f for f in texts if new[f] != texts[f]]
+    if a.check is not None:
+        if changed:
+            print(f"{', '.join(changed)}: the rendered tables differ from {a.results}; run python "
+                  f"benchmarks/render.py --write", file=sys.stderr)
             return 1
-        print(f"{target}: the performance tables match {a.results}")
+        print(f"{len(files)} pages: the rendered tables match {a.results}")
         return 0
-    Path(target).write_text(new)
-    print(f"rewrote {len(blocks)} blocks of {target}")
+    for f in changed:
+        Path(f).write_text(new[f])
+    print(f"rewrote {len(blocks)} blocks in {len(files)} pages ({len(changed)} changed)")
     return 0
 
 

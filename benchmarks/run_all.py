@@ -1,4 +1,4 @@
-"""Every study whose results the README quotes, into benchmarks/results/, then the README's tables re-rendered:
+"""Every study whose results the documentation quotes, into benchmarks/results/, then its tables re-rendered:
 
     python benchmarks/run_all.py            # the full set (~30 min; `make bench`)
     python benchmarks/run_all.py --quick    # small grids, few draws (minutes), into a scratch folder
@@ -66,15 +66,19 @@ def run_all(args) -> int:
         if background is not None and background.wait() != 0:
             raise SystemExit(f"error: benchmarks/main_job.py exited with {background.returncode}")
         print("== benchmarks/render.py", flush=True)
-        # The README's tables are rendered from the committed results folder only, and never from a tiny run (a
-        # smoke test of the scripts and of render.py, whatever --out says): that one writes every block into a
-        # copy of the README in its folder, so that each results file must render.
-        readme = (root.parent / "README.md" if out.resolve() == (root / "results").resolve() and not args.tiny
-                  else None)
+        # The pages' tables are rendered from the committed results folder only, and never from a tiny run (a
+        # smoke test of the scripts and of render.py, whatever --out says): that one writes every block into
+        # copies of the pages in its folder (pages/), so that each results file must render.
+        import render
+
+        write = out.resolve() == (root / "results").resolve() and not args.tiny
+        pages = [root.parent / p for p in render.PAGES] if write else []
         if args.tiny and not args.only:
-            readme = out / "README.rendered.md"
-            readme.write_text((root.parent / "README.md").read_text())
-        _run_script(root / "render.py", ["--results", str(out), *(["--write", str(readme)] if readme else [])])
+            (out / "pages").mkdir(exist_ok=True)
+            pages = [out / "pages" / p.replace("/", "_") for p in render.PAGES]
+            for p, copy in zip(render.PAGES, pages):
+                copy.write_text((root.parent / p).read_text())
+        _run_script(root / "render.py", ["--results", str(out), *(["--write", *map(str, pages)] if pages else [])])
     finally:
         sys.argv = argv0
         if background is not None and background.poll() is None:  # a study failed or was interrupted
@@ -95,7 +99,7 @@ def main(argv=None) -> int:
     size.add_argument("--tiny", action="store_true", help="the smallest run of every study and of render.py (a "
                       "smoke test, CI); writes to a scratch folder unless --out is given, never the README")
     ap.add_argument("--out", default=None, help="results folder (default: benchmarks/results; --quick, --tiny: a new "
-                    "temporary folder). The README's tables are re-rendered when it is benchmarks/results")
+                    "temporary folder). The pages' tables are re-rendered when it is benchmarks/results")
     ap.add_argument("--only", nargs="+", metavar="SCRIPT", help="run only these studies (e.g. speed.py)")
     args = ap.parse_args(argv)
     import stzjax

@@ -1,6 +1,6 @@
-"""mkdocs hooks: the README's figures on the site. The pages include README sections, whose images live in
-benchmarks/results/ (outside docs/): the PNGs there are added to the site under results/, and the included image
-links rewritten to point at them."""
+"""mkdocs hooks: the figures of the results on the site. The pages' images live in benchmarks/results/ (outside
+docs/, linked as ../benchmarks/results/ so that the pages read on the forge too): the PNGs there are added to the
+site under results/, and the image links rewritten to point at them."""
 
 from __future__ import annotations
 
@@ -20,7 +20,9 @@ def on_files(files, config):
 
 
 def on_page_content(html, page, config, files):
-    # after the snippets are expanded (they are a markdown preprocessor: the included links exist only in the HTML)
+    # in the HTML (after the snippets are expanded: an included page's links exist only there)
     up = "../" * (page.url.count("/"))
-    return html.replace('src="benchmarks/results/', f'src="{up}results/').replace(
-        'href="benchmarks/results/', f'href="{up}results/')
+    for attr in ("src", "href"):
+        for prefix in ("../benchmarks/results/", "benchmarks/results/"):
+            html = html.replace(f'{attr}="{prefix}', f'{attr}="{up}results/')
+    return html

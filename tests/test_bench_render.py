@@ -1,5 +1,5 @@
-"""The README's performance tables are rendered from the committed results files (benchmarks/render.py):
-the README must match them, and the renderer must fail loudly on a missing block or file."""
+"""The documentation's tables are rendered from the committed results files (benchmarks/render.py): the pages
+(README and docs/*.md) must match them, and the renderer must fail loudly on a missing block or file."""
 
 from __future__ import annotations
 
@@ -19,15 +19,15 @@ import render
 def test_readme_tables_match_committed_results():
     """Fails when a results file was regenerated without re-rendering the README, or the README's tables were
     edited by hand."""
-    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "render.py"), "--check", str(ROOT / "README.md")],
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "render.py"), "--check"],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr + out.stdout
 
 
-def test_every_block_is_in_the_readme():
-    text = (ROOT / "README.md").read_text()
+def test_every_block_is_in_exactly_one_page():
+    texts = [(ROOT / p).read_text() for p in render.PAGES]
     for name in render.BLOCKS:
-        assert f"<!-- bench:{name} -->" in text and f"<!-- /bench:{name} -->" in text, name
+        assert sum(f"<!-- bench:{name} -->" in t and f"<!-- /bench:{name} -->" in t for t in texts) == 1, name
 
 
 def test_rendered_numbers_follow_the_files(tmp_path):
@@ -52,5 +52,11 @@ def test_missing_block_or_file_is_an_error(tmp_path):
         render.replace_blocks("no markers here", {"speed": "x"}, "README.md")
     with pytest.raises(SystemExit, match="speed.json not found"):
         render.speed_block(tmp_path)
+    block = "<!-- bench:speed -->\nold\n<!-- /bench:speed -->"
+    with pytest.raises(SystemExit, match="in 2 of the pages"):
+        render.replace_in_pages({"A.md": block, "B.md": block}, {"speed": "x"})
+    with pytest.raises(SystemExit, match="in 0 of the pages"):
+        render.replace_in_pages({"A.md": "nothing"}, {"speed": "x"})
+    assert render.replace_in_pages({"A.md": "a", "B.md": block}, {"speed": "new"})["B.md"] == block.replace("old", "new")
     text = "a\n<!-- bench:speed -->\nold\n<!-- /bench:speed -->\nb"
     assert render.replace_blocks(text, {"speed": "new"}, "R") == "a\n<!-- bench:speed -->\nnew\n<!-- /bench:speed -->\nb"

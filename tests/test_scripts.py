@@ -162,7 +162,7 @@ BENCH_FILES = ("speed.json", "integrators.json", "steady_vs_transient.json", "gr
 def test_stzjax_bench_tiny_runs_every_study_and_renders_their_tables(tmp_path):
     import render  # benchmarks/render.py: every block must render from the tiny results
 
-    committed = [ROOT / "README.md", *sorted((ROOT / "benchmarks" / "results").glob("*.json"))]
+    committed = [*(ROOT / p for p in render.PAGES), *sorted((ROOT / "benchmarks" / "results").glob("*.json"))]
     before = {f: _digest(f) for f in committed}
     cli = str(Path(sys.executable).parent / "stzjax")
     r = subprocess.run([cli, "bench", "--tiny", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
@@ -173,7 +173,7 @@ def test_stzjax_bench_tiny_runs_every_study_and_renders_their_tables(tmp_path):
         assert isinstance(doc, dict) and doc, name
     blocks = render.render(tmp_path)
     assert set(blocks) == set(render.BLOCKS) and all(b.strip() for b in blocks.values())
-    # the README and the committed results are untouched by a tiny run
+    # the pages and the committed results are untouched by a tiny run
     assert {f: _digest(f) for f in committed} == before
 
 
