@@ -50,7 +50,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jax import Array
 
 from . import closed_form as cf
@@ -61,6 +60,7 @@ from .element import (TWO_PI, X_CLIP, ElementArgs, compress_amplitude, deviation
 from .params import Condition, STZParams, take_rows
 from .orbit import DEFAULT_MAX_STEPS_PERIOD, SolverConfig, shoot
 from .results import Result, SolveError, first_failure
+from .solve import regime_config
 
 ELEMENT_TABLE_PATH = Path(__file__).with_name("element_table.npz")
 LOG10_AW = (-2.0, 4.0)
@@ -78,13 +78,12 @@ NODE_RTOL = 1e-10
 
 
 def node_solver(regime: str, rtol: float = NODE_RTOL):
-    """(solver, controller) for the deviation-form element. The stiff Chord root finder runs at 10 rtol:
+    """(solver, controller) for the deviation-form element: the one solver policy of stzjax.solve
+    (solve.regime_config) at rtol, atol 1e-2 rtol. Its stiff Chord root finder runs at 10 rtol:
     at the controller's own tolerance it cannot converge near stiffness 1e6 (rounding), and every step is
     rejected."""
-    if regime == "stiff":
-        return (dfx.Kvaerno5(root_finder=optx.Chord(rtol=10 * rtol, atol=0.1 * rtol)),
-                dfx.PIDController(rtol=rtol, atol=1e-2 * rtol, pcoeff=0.3, icoeff=0.4, dtmax=1.0 / 64))
-    return dfx.Dopri8(), dfx.PIDController(rtol=rtol, atol=1e-2 * rtol)
+    c = regime_config(SolverConfig(rtol=rtol, atol=1e-2 * rtol), regime)
+    return c.solver, c.controller
 
 
 def solve_logratios(log10_aw, x_hat, r0, solver, controller, max_steps: int = DEFAULT_MAX_STEPS_PERIOD):

@@ -153,10 +153,9 @@ _stiffness = jax.jit(stiffness_ratio)
 def choose_solver(params: STZParams, cond: Condition, f, rtol: float = None, atol: float = None):
     """(solver, controller) of the regime choose_regime(params, cond, f) selects, for SolverConfig's
     solver= / controller= fields (so a jitted or vmapped caller can decide once, outside)."""
-    regime = choose_regime(params, cond, f)
-    rtol = SolverConfig.rtol if rtol is None else rtol
-    atol = SolverConfig.atol if atol is None else atol
-    return default_solver(regime, rtol), default_controller(regime, rtol, atol)
+    tol = {k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None}
+    c = regime_config(SolverConfig(**tol), choose_regime(params, cond, f))  # the one policy (regime_config)
+    return c.solver, c.controller
 
 
 def choose_config(params: STZParams, cond: Condition, f, config: SolverConfig | None = None) -> SolverConfig:
@@ -188,7 +187,9 @@ def _config_of(config: SolverConfig | None, options: dict) -> SolverConfig:
 
 
 def regime_config(config: SolverConfig, regime: str) -> SolverConfig:
-    """config with the default solver and controller of `regime` at config's rtol / atol. Memoized: building
+    """The solver policy, in one place: config with the default solver and controller of `regime` at config's rtol /
+    atol (default_solver, default_controller; choose_solver, choose_config and element_table.node_solver take
+    theirs from here). Memoized: building
     the equinox modules costs ~0.3 ms, a third of a single solve (an unhashable config is built each time)."""
     try:
         return _REGIME_CONFIGS[(config, regime)]
