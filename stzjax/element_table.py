@@ -96,9 +96,9 @@ def solve_logratios(log10_aw, x_hat, r0, solver, controller, max_steps: int = DE
     m_ph = 1j * x_hat * a / (a - 1j * TWO_PI)  # linear m phasor at drive sin(2 pi tau) (element.linear_phasors)
     args = ElementArgs(a=a, x_hat=x_hat, K=jnp.ones_like(a), r0=r0, m_scale=saturated_scale(jnp.abs(m_ph)))
     m0 = compress_amplitude(m_ph)  # Newton start: the linear orbit's m(0), amplitude compressed to tanh
-    config = SolverConfig(solver=solver, controller=controller, max_steps=max_steps)
-    out = shoot(deviation_vector_field(), args, jnp.stack([-m0 / args.m_scale]), 2, deviation_m, config,
-                dfx.RecursiveCheckpointAdjoint())
+    config = SolverConfig(solver=solver, controller=controller, max_steps=max_steps,
+                          adjoint=dfx.RecursiveCheckpointAdjoint())
+    out = shoot(deviation_vector_field(), args, jnp.stack([-m0 / args.m_scale]), 2, deviation_m, config)
     ic, is_ = 2.0 * out.y_half[1], 2.0 * out.y_half[2]
     den = a**2 + TWO_PI**2
     vals = jnp.stack([ic / (a * x_hat * math.pi * a / den), is_ / (a * x_hat * 2 * math.pi**2 / den), out.ext])

@@ -9,8 +9,8 @@ state is [dynamic states..., auxiliary quadratures...] and which is odd under (t
     SolverConfig                    how orbits are solved: diffrax solver and controller, tolerances,
                                     max steps, shooting or transient, Newton settings (one frozen object)
     solve_segment(vf, args, y0, t0, t1, ts, config, adjoint, step_ts=None) -> (ys, stats, code)
-    shoot(vf, args, dyn_guess, n_aux, ext, config, adjoint) -> Orbit
-    transient(vf, args, y_init, n_periods, n_aux, ext, config, adjoint) -> Transient
+    shoot(vf, args, dyn_guess, n_aux, ext, config) -> Orbit
+    transient(vf, args, y_init, n_periods, n_aux, ext, config) -> Transient
 
 Shooting: the steady state is the root of the half-period residual r(y0) = Phi_{1/2}(y0) + y0 over the
 dynamic states only. Newton on r, each iteration ONE plain diffrax solve of the state with its
@@ -198,7 +198,7 @@ def newton_config(config: SolverConfig) -> SolverConfig:
     return dataclasses.replace(config, controller=inner)
 
 
-def shoot(vf, args, dyn_guess, n_aux: int, ext, config: SolverConfig, adjoint=None) -> Orbit:
+def shoot(vf, args, dyn_guess, n_aux: int, ext, config: SolverConfig) -> Orbit:
     """Half-period shooting for the antisymmetric periodic orbit (see module docstring).
 
     Newton iterations (gradient-stopped, inexact: solves at newton_rtol) integrate the state with its
@@ -215,8 +215,8 @@ def shoot(vf, args, dyn_guess, n_aux: int, ext, config: SolverConfig, adjoint=No
     start with zero auxiliary states), ext (max over the period of the observable `ext`, or None),
     stats [steps, rejected], code.
 
-    config: a SolverConfig with solver and controller set (not None); adjoint defaults to config's."""
-    adjoint = config.resolved_adjoint if adjoint is None else adjoint
+    config: a SolverConfig with solver and controller set (not None), passed whole (its adjoint is the solves')."""
+    adjoint = config.resolved_adjoint
     newton_tol, newton_max_steps, n_grid = config.newton_tol, config.newton_max_steps, config.n_grid
     n_dyn = dyn_guess.shape[0]
     n_state = n_dyn + n_aux
@@ -290,7 +290,7 @@ def shoot(vf, args, dyn_guess, n_aux: int, ext, config: SolverConfig, adjoint=No
                  code=first_failure(code_n, code_o, code_p))
 
 
-def transient(vf, args, y_init, n_periods, n_aux: int, ext, config: SolverConfig, adjoint=None) -> Transient:
+def transient(vf, args, y_init, n_periods, n_aux: int, ext, config: SolverConfig) -> Transient:
     """Plain long transient: integrate n_periods periods from y_init, then the last period with the
     projections (auxiliary states reset to 0). The extremum times of component `ext` are located on
     the second-to-last period (periodic to the transient residual) and stepped to exactly in the last.
@@ -298,7 +298,7 @@ def transient(vf, args, y_init, n_periods, n_aux: int, ext, config: SolverConfig
     The long part runs with config.max_steps_transient, the last period with config.max_steps.
     Returns a Transient: y_end (full state at the end of the last period), ext (half of max - min of
     component ext over the last period, or None), stats, code."""
-    adjoint = config.resolved_adjoint if adjoint is None else adjoint
+    adjoint = config.resolved_adjoint
     n_grid = config.n_grid
     n_dyn = y_init.shape[0] - n_aux
     N = jnp.asarray(n_periods, dtype=float)

@@ -472,7 +472,7 @@ def _loop_impl(params, cond, f, model, drive, n, config: SolverConfig):
     vf = vector_field(model, drive)
     n_dyn, ext = N_DYN[drive], M_INDEX[drive]
     guess = initial_guess(params, cond, f, model, drive, args)
-    out = shoot(vf, args, guess, N_AUX, ext, config, dfx.RecursiveCheckpointAdjoint())
+    out = shoot(vf, args, guess, N_AUX, ext, config.replace(adjoint=dfx.RecursiveCheckpointAdjoint()))
     g_half = out.y_half[n_dyn]
     # centre gpl so that gpl(t + T/2) = -gpl(t) (the plastic strain's constant is arbitrary)
     y0 = jnp.concatenate([out.y0, jnp.stack([-0.5 * g_half, 0.0, 0.0])])
