@@ -428,6 +428,7 @@ def run(a) -> dict:
     print(f"SBC {a.model} ({a.prior} prior, {a.alpha_law} alpha law): {a.reps} replications, {len(done)} already in "
           f"{reps_path}, {n_rejected} prior draws redrawn (rejected by the model)", flush=True)
     compile_s, n_dev, t_run = 0.0, jax.device_count(), 0.0
+    run_commit = _commit()  # the code this process runs (read at its start; recorded in each replication)
     if todo:
         one_rep = replication(spec, a, stack)
         obs = list(spec.observed)
@@ -463,7 +464,8 @@ def run(a) -> dict:
                        "map_restarts_at_mode": int(res["map_restarts_at_mode"][j]),
                        "laplace_repaired": int(res["laplace_repaired"][j]), "n_frozen": int(res["n_frozen"][j]),
                        "step_sizes": [float(x) for x in res["step_sizes"][j]], "target_accept_prob": target,
-                       "batch_s": dt / len(rs) + (first[j]["batch_s"] if first else 0.0)}
+                       "batch_s": dt / len(rs) + (first[j]["batch_s"] if first else 0.0),
+                       "commit": run_commit, "devices": n_dev}
                 if first:
                     rec["first_run"] = {k: first[j][k] for k in ("divergences", "max_rhat", "n_frozen", "batch_s")}
                     # as run_nuts: the rerun is kept unless it froze more chains or diverged more often
@@ -542,7 +544,10 @@ def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_
                                       "share_within_0.1": float(np.mean(gap[checked] < 0.1)) if checked.any() else None},
         "passes": bool(healthy.mean() >= 0.98 and bonf >= 0.05), "settings": {k: getattr(a, k) for k in SETTINGS}, "reps": n, "reps_planned": a.reps,
         "complete": n >= a.reps, "batch": a.batch,
-        "devices": n_dev, "columns": cols, "priors": (Priors() if a.prior == "default" else Priors(**SBC_NARROW)).__dict__,
+        "devices": n_dev, "columns": cols,
+        # the code and devices each replication was made with (None: a record from before they were recorded)
+        "replication_commits": sorted({str(r.get("commit")) for r in recs}),
+        "replication_devices": sorted({str(r.get("devices")) for r in recs}), "priors": (Priors() if a.prior == "default" else Priors(**SBC_NARROW)).__dict__,
         "prior_draws_redrawn": n_rejected, "ecdf_band_prob": 0.95, "ecdf_gamma": band["gamma"],
         "p_ecdf": p_ecdf, "p_chisquare": p_chi2, "min_p_ecdf": float(min(p_ecdf.values())),
         # the family of all parameters: is the smallest p small even for len(cols) tests? (Bonferroni)

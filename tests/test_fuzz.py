@@ -325,12 +325,23 @@ def _refuse(*args, **kwargs):
     raise _Reached()
 
 
-def test_report_case_counts():
-    """Runs last in this file: every property ran its full count (hypothesis found nothing to shrink)."""
+#: each property and the kind of case it counts
+PROPERTIES = {"test_a_hostile_cell_is_rejected_by_name_or_loaded_exactly": ("cell", N_CELL),
+              "test_row_and_column_damage_is_rejected_by_name_or_loaded_exactly": ("rows", N_ROWS),
+              "test_truncated_or_mis_encoded_files_are_rejected_by_name_or_loaded_exactly": ("bytes", N_BYTES),
+              "test_malformed_metadata_is_rejected_by_name": ("meta", N_META),
+              "test_malformed_command_lines_end_in_a_usage_error_never_a_traceback": ("cli", N_CLI)}
+
+
+def test_report_case_counts(request):
+    """Runs last in this file (its tests share one worker: xdist_group): every property of this session ran its full
+    count of cases. A property selected here that counted fewer (none at all included) fails this test."""
     total = sum(COUNTS.values())
     print(f"\nfuzzed cases: {total} ({json.dumps(COUNTS, sort_keys=True)})")
-    if not COUNTS:
+    selected = {item.originalname for item in request.session.items if item.path == request.path}
+    ran = {name: kind_n for name, kind_n in PROPERTIES.items() if name in selected}
+    if not ran:
         pytest.skip("run with the properties above (pytest -k) to count cases")
-    for kind, n in (("cell", N_CELL), ("rows", N_ROWS), ("bytes", N_BYTES), ("meta", N_META), ("cli", N_CLI)):
+    for name, (kind, n) in ran.items():
         got = sum(v for k, v in COUNTS.items() if k.startswith(kind + ":"))
-        assert got == 0 or got >= n, (kind, got, n)
+        assert got >= n, (name, kind, got, n)

@@ -103,6 +103,9 @@ def test_sbc_sharded_over_two_devices_resumes_after_a_kill(tmp_path):
     assert sorted(_reps_done(reps)) == list(range(8))  # nothing done twice, nothing lost
     doc = json.loads((tmp_path / "sbc_closed.json").read_text())
     assert doc["reps"] == 8 and doc["devices"] == 2 and len(doc["ranks"]) == 8
+    # every replication records its code and devices (both processes, killed and resumed, ran this checkout)
+    assert doc["replication_devices"] == ["2"] and len(doc["replication_commits"]) == 1, doc["replication_commits"]
+    assert "None" not in doc["replication_commits"]
     assert all(0 <= k <= doc["settings"]["L"] for row in doc["ranks"] for k in row)
     assert set(doc["p_ecdf"]) == set(doc["columns"]) and len(doc["divergences_per_rep"]) == 8
     assert (tmp_path / "sbc_closed_ecdf.png").stat().st_size > 10_000
