@@ -86,8 +86,11 @@ def node_solver(regime: str, rtol: float = NODE_RTOL):
     return c.solver, c.controller
 
 
-def solve_logratios(log10_aw, x_hat, r0, solver, controller, max_steps: int = DEFAULT_MAX_STEPS_PERIOD):
+def solve_logratios(log10_aw, x_hat, r0, config: SolverConfig):
     """Direct steady state of the nondimensional element: (L_c, L_s, L_m, result code, steps).
+
+    config: the SolverConfig of the solves (node_config: the node solver of the regime), passed whole; its adjoint
+    is reverse mode (diffrax.RecursiveCheckpointAdjoint) whatever it says.
 
     L_c = log(I_c / I_c_lin), L_s = log(I_s / I_s_lin), L_m = log(m_hat / m_scale) (module docstring),
     scalar inputs (vmap for batches), x_hat > 0. I_lin: the linear element's projections,
@@ -96,8 +99,7 @@ def solve_logratios(log10_aw, x_hat, r0, solver, controller, max_steps: int = DE
     m_ph = 1j * x_hat * a / (a - 1j * TWO_PI)  # linear m phasor at drive sin(2 pi tau) (element.linear_phasors)
     args = ElementArgs(a=a, x_hat=x_hat, K=jnp.ones_like(a), r0=r0, m_scale=saturated_scale(jnp.abs(m_ph)))
     m0 = compress_amplitude(m_ph)  # Newton start: the linear orbit's m(0), amplitude compressed to tanh
-    config = SolverConfig(solver=solver, controller=controller, max_steps=max_steps,
-                          adjoint=dfx.RecursiveCheckpointAdjoint())
+    config = config.replace(adjoint=dfx.RecursiveCheckpointAdjoint())
     out = shoot(deviation_vector_field(), args, jnp.stack([-m0 / args.m_scale]), 2, deviation_m, config)
     ic, is_ = 2.0 * out.y_half[1], 2.0 * out.y_half[2]
     den = a**2 + TWO_PI**2
@@ -110,8 +112,14 @@ def solve_logratios(log10_aw, x_hat, r0, solver, controller, max_steps: int = DE
 
 @functools.partial(jax.jit, static_argnames="regime")
 def _solve_batch(la, xh, rh, regime):
-    s, c = node_solver(regime)
-    return jax.vmap(lambda *z: solve_logratios(*z, s, c))(la, xh, rh)
+    config = node_config(regime)
+    return jax.vmap(lambda *z: solve_logratios(*z, config))(la, xh, rh)
+
+
+def node_config(regime: str, rtol: float = NODE_RTOL) -> SolverConfig:
+    """The SolverConfig of the table's node solves: node_solver's solver and controller, DEFAULT_MAX_STEPS_PERIOD."""
+    solver, controller = node_solver(regime, rtol)
+    return SolverConfig(solver=solver, controller=controller, max_steps=DEFAULT_MAX_STEPS_PERIOD)
 
 
 def node_stiffness(log10_aw, x_hat):
@@ -428,7 +436,7 @@ if __name__ == "__main__":
 __all__ = [
     "DEGREES", "ElementTable", "FINGERPRINT_DIGITS", "FINGERPRINT_POINTS", "LOG10_AW", "NODE_RTOL",
     "NODE_STIFF_THRESHOLD", "OUTPUTS", "R0_MAX", "ELEMENT_TABLE_PATH", "TableSteadyState", "TABLE_X_HAT_MAX", "build",
-    "build_settings", "chebyshev_coefficients", "chebyshev_nodes", "default_table", "element_fingerprint", "load_element_table",
+    "build_settings", "chebyshev_coefficients", "node_config", "chebyshev_nodes", "default_table", "element_fingerprint", "load_element_table",
     "logratios", "node_grid", "node_solver", "node_stiffness", "random_points", "solve_logratios", "solve_points",
     "steady_state", "table_coordinates", "table_info"
 ]
