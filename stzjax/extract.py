@@ -2,14 +2,14 @@
 
     stzjax extract SWEEPS --out DATASET        (extract_dataset)
 
-Per sweep (one (wave, p, drive_level); stzjax.data.sweeps) two peak models are fitted by weighted least squares
+Per sweep (one (wave, p, drive_level); stzjax.data.sweeps) two line shapes (LINE_SHAPES) are fitted by weighted least squares
 (Levenberg-Marquardt in log parameters, all sweeps at once, jit + vmap):
 
     resonator   stzjax.resonator.constant_modulus_amplitude: the single-mode resonator whose modulus is constant
                 along the sweep; its peak frequency f_r gives mu' ~ f_r^2, its Q^-1 the loss tangent -Im/Re mu*
     lorentzian  stzjax.resonator.lorentzian_amplitude, the usual baseline: f_r and the half-power width f_r Q^-1
 
-The resonator model is the one written out; the Lorentzian's values sit beside it in extraction.csv so that the
+The resonator line shape is the one written out; the Lorentzian's values sit beside it in extraction.csv so that the
 difference (the Lorentzian's bias, growing with Q^-1) is visible. Uncertainties: the covariance (J^T W J)^-1 at the
 optimum, scaled by the reduced chi-square where the file gives no sigma.
 
@@ -44,6 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .choices import check_choice
 from .data.containers import Dataset
 from .data.read import (COMPACTION_FILE, CONDITION_COLUMNS, CONDITION_OPTIONAL, CONDITIONS_FILE, DISSIPATION_FILE,
                         FAMILIES, METADATA_FILE, SERIES_FILE, SOFTENING_FILE, Table, assemble)
@@ -53,9 +54,9 @@ from .data.write import write_dataset
 from .files import staged_folder, write_text_atomic
 from .resonator import constant_modulus_amplitude, lorentzian_amplitude
 
-__all__ = ["PEAK_MODELS", "SweepFits", "extract_dataset", "fit_sweeps", "plot_sweep", "sweeps_to_dataset"]
+__all__ = ["LINE_SHAPES", "SweepFits", "extract_dataset", "fit_sweeps", "plot_sweep", "sweeps_to_dataset"]
 
-PEAK_MODELS = {"resonator": constant_modulus_amplitude, "lorentzian": lorentzian_amplitude}
+LINE_SHAPES = {"resonator": constant_modulus_amplitude, "lorentzian": lorentzian_amplitude}
 LM_ITERATIONS = 60
 #: The amplitude sd assumed where the file gives no sigma (the fit's covariance is then rescaled by its chi-square).
 DEFAULT_REL_SD = 0.01
@@ -63,14 +64,14 @@ DEFAULT_REL_SD = 0.01
 
 @dataclasses.dataclass(frozen=True)
 class SweepFits:
-    """Fits of n_sweeps sweeps with one peak model; arrays (n_sweeps,).
+    """Fits of n_sweeps sweeps with one line shape (LINE_SHAPES); arrays (n_sweeps,).
 
     f_r (Hz), q_inverse, peak (the amplitude unit) with one-sd errors sd_f_r, sd_q_inverse, sd_peak; chi2_red: the
     reduced chi-square (with the file's sigma; ~1 for a model that fits); n: points per sweep; converged: the
     Levenberg-Marquardt step ended below 1e-8 in every log parameter. cov_log: (n_sweeps, 3, 3) the covariance of
     (log f_r, log Q^-1, log peak)."""
 
-    model: str
+    line_shape: str
     f_r: np.ndarray
     q_inverse: np.ndarray
     peak: np.ndarray
@@ -137,12 +138,14 @@ def _lm_fit(x0, f, a, s, w, model_index):
     return jax.vmap(one)(x0, f, a, s, w)
 
 
-def fit_sweeps(sw: Sweeps, model: str = "resonator") -> SweepFits:
-    """Fit every sweep of `sw` with one of PEAK_MODELS (module docstring)."""
+def fit_sweeps(sw: Sweeps, line_shape: str = "resonator") -> SweepFits:
+    """Fit every sweep of `sw` with one of LINE_SHAPES, the peak's line shape (module docstring; a word apart from
+    the STZ forward models of stzjax.choices: the two-step route does not depend on them)."""
+    check_choice("line shape", line_shape, tuple(LINE_SHAPES))
     f, a, s, w = _padded(sw)
     x0 = np.stack([_start(f[j], a[j], w[j]) for j in range(sw.n_sweeps)])
     x, cov, chi2, last = (np.asarray(v) for v in _lm_fit(jnp.asarray(x0), jnp.asarray(f), jnp.asarray(a),
-                                                        jnp.asarray(s), jnp.asarray(w), list(PEAK_MODELS).index(model)))
+                                                        jnp.asarray(s), jnp.asarray(w), list(LINE_SHAPES).index(line_shape)))
     n = w.sum(1).astype(int)
     chi2_red = chi2 / (n - 3)
     have_sigma = np.array([np.all(np.isfinite(sw.sigma[sw.sweep_rows(j)])) for j in range(sw.n_sweeps)])
@@ -150,7 +153,7 @@ def fit_sweeps(sw: Sweeps, model: str = "resonator") -> SweepFits:
     cov = cov * scale[:, None, None]
     sd = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))  # of the log parameters
     vals = np.exp(x)
-    return SweepFits(model, vals[:, 0], vals[:, 1], vals[:, 2], vals[:, 0] * sd[:, 0], vals[:, 1] * sd[:, 1],
+    return SweepFits(line_shape, vals[:, 0], vals[:, 1], vals[:, 2], vals[:, 0] * sd[:, 0], vals[:, 1] * sd[:, 1],
                      vals[:, 2] * sd[:, 2], np.where(have_sigma, chi2_red, np.nan), n, last < 1e-8, cov)
 
 
@@ -207,7 +210,7 @@ def sweeps_to_dataset(sw: Sweeps, fits: SweepFits) -> tuple[Dataset, list[dict]]
             table.append({"wave": wave, "p_MPa": p / 1e6, "drive_level": keys[j][2], "f_hat": f_hat[j],
                           "sd_f_hat": sd_f_hat[j], "reference": j == ref, "sweep": j})
     meta = json.loads(json.dumps(sw.metadata))
-    meta["extracted_from"] = {"sweeps": str(sw.path), "peak_model": fits.model, "reference": "lowest drive level of "
+    meta["extracted_from"] = {"sweeps": str(sw.path), "line_shape": fits.line_shape, "reference": "lowest drive level of "
                               "each condition", "sweeps_generator": meta.pop("generator", None)}
     meta["generator"] = None
     # what these numbers are: storage-modulus ratios (resonance frequencies) and the reference state's speed
@@ -215,7 +218,7 @@ def sweeps_to_dataset(sw: Sweeps, fits: SweepFits) -> tuple[Dataset, list[dict]]
     meta["v0_state"] = "reference"
     if sw.drive_mapping["kind"] == "constant" and sw.drive_mapping.get("sd_dex", 0.0) > 0:
         meta["f_hat_scale_sd_dex"] = float(sw.drive_mapping["sd_dex"])  # the constant is then a parameter
-    meta["provenance"] = (f"Extracted by stzjax.extract from the resonance sweeps in {sw.path} ({fits.model} peak "
+    meta["provenance"] = (f"Extracted by stzjax.extract from the resonance sweeps in {sw.path} ({fits.line_shape} peak "
                           f"model). The sweeps' provenance: {sw.metadata['provenance']}")
     tables = {"conditions": Table(CONDITIONS_FILE, list(CONDITION_COLUMNS + CONDITION_OPTIONAL), cond_rows),
               "softening": Table(SOFTENING_FILE, ["wave", "p_MPa", "f_hat", "dmod_rel", "sigma"], soft_rows),
@@ -242,10 +245,10 @@ def plot_sweep(sw: Sweeps, j: int, fits: dict, path: Path) -> Path:
     fine = np.linspace(f.min(), f.max(), 400)
     for (name, fit), col in zip(fits.items(), ("C0", "C3")):
         args = (fit.f_r[j], fit.q_inverse[j], fit.peak[j])
-        ax.plot(fine, np.asarray(PEAK_MODELS[name](fine, *args)), color=col, lw=1.3,
+        ax.plot(fine, np.asarray(LINE_SHAPES[name](fine, *args)), color=col, lw=1.3,
                 label=f"{name}: f_r = {fit.f_r[j]:.2f} Hz, Q^-1 = {fit.q_inverse[j]:.4g}")
         sd = np.where(np.isfinite(s), s, DEFAULT_REL_SD * a)
-        axr.plot(f, (a - np.asarray(PEAK_MODELS[name](f, *args))) / sd, "o-", ms=2.5, lw=0.7, color=col)
+        axr.plot(f, (a - np.asarray(LINE_SHAPES[name](f, *args))) / sd, "o-", ms=2.5, lw=0.7, color=col)
     ax.set_ylabel(f"amplitude ({sw.amplitude_unit})")
     ax.set_title(f"resonance sweep: {wave} waves, {p / 1e6:.4g} MPa, drive level {level:.4g}", fontsize=10)
     ax.legend(fontsize=7)
@@ -266,10 +269,10 @@ def extract_dataset(sweeps, out, figures: bool = True) -> dict:
     and, with figures, figures/sweep_NNN.png. Written into a staging folder and moved in whole (an interrupted run
     leaves no half dataset). Returns {"dataset": Dataset, "fits": {model: SweepFits}, "rows": [...]}."""
     sw = sweeps if isinstance(sweeps, Sweeps) else load_sweeps(sweeps)
-    fits = {name: fit_sweeps(sw, name) for name in PEAK_MODELS}
+    fits = {name: fit_sweeps(sw, name) for name in LINE_SHAPES}
     ds, rows = sweeps_to_dataset(sw, fits["resonator"])
     header = ["sweep", "wave", "p_MPa", "drive_level", "f_hat", "reference"] + [
-        f"{m}_{k}" for m in PEAK_MODELS for k in ("f_r_Hz", "sd_f_r_Hz", "Qinv", "sd_Qinv", "peak", "chi2_red",
+        f"{m}_{k}" for m in LINE_SHAPES for k in ("f_r_Hz", "sd_f_r_Hz", "Qinv", "sd_Qinv", "peak", "chi2_red",
                                                   "converged")]
     lines = [",".join(header)]
     for row in rows:
