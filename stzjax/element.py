@@ -43,7 +43,9 @@ from . import closed_form as cf
 from .choices import check_choice
 from .params import Condition, STZParams
 
-MODELS = ("nonlinear", "linear")
+#: The element's kinds: its full vector field or the linearized one (a word apart from stzjax.choices.MODELS, the
+#: forward models; the solvers' `model=` keyword takes one of these).
+KINDS = ("nonlinear", "linear")
 DRIVES = ("stress", "strain")
 TWO_PI = 2.0 * math.pi
 
@@ -61,7 +63,7 @@ N_AUX = 3  # g, Qc, Qs
 
 
 def check_model_drive(model: str, drive: str) -> None:
-    check_choice("element model", model, MODELS)
+    check_choice("element kind", model, KINDS)
     check_choice("drive", drive, DRIVES)
 
 
@@ -247,7 +249,7 @@ def stiffness_ratio(params: STZParams, cond: Condition, f) -> Array:
 
 
 __all__ = [
-    "DRIVES", "ElementArgs", "F_FLOOR", "MODELS", "M_INDEX", "N_AUX", "N_DYN", "TWO_PI", "X_CLIP", "amplitude",
+    "DRIVES", "ElementArgs", "F_FLOOR", "KINDS", "M_INDEX", "N_AUX", "N_DYN", "TWO_PI", "X_CLIP", "amplitude",
     "check_model_drive", "compress_amplitude", "deviation_m", "deviation_vector_field", "element_args",
     "initial_guess", "linear_phasors", "saturated_scale", "stiffness_ratio", "stz_rates", "vector_field"
 ]

@@ -83,7 +83,7 @@ class Forward:
 
     @property
     def model_of_element(self) -> str:
-        """The element model solved: "linear" for the linear model, else "nonlinear"."""
+        """The element kind solved (element.KINDS): "linear" for the linear model, else "nonlinear"."""
         return "linear" if self.model == "linear" else "nonlinear"
 
     def __call__(self, params: STZParams, cond: Condition, f, group=None) -> Observables:
