@@ -28,9 +28,9 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
   log10_alpha is recorded as a deterministic site). Why this parameterization: the closed form sees alpha only
   through r = alpha^2 / (alpha^2 + w^2) = 1 / (1 + (w/alpha)^2) (mu/mu0 = 1/(1 + kappa r)), the compaction
   through sqrt(r). Where alpha >> w the data only bound alpha from below, and in log alpha that bound is a
-  super-exponential wall (1 - r ~ exp(-2 ln(alpha/w))) next to a flat, prior-dominated tail: with log10 alpha ~
-  Normal(4.5, 1.5) NUTS gave 503 divergences and R-hat 1.38 on the shipped data. In z the likelihood is smooth
-  through z = 0 (alpha -> infinity, r -> 1) and the geometry is near-Gaussian: 0 divergences. The prior itself:
+  super-exponential wall (1 - r ~ exp(-2 ln(alpha/w))) next to a flat, prior-dominated tail that NUTS diverges
+  on (docs/calibration.md, "The sampled coordinates"). In z the likelihood is smooth through z = 0 (alpha ->
+  infinity, r -> 1) and the geometry is near-Gaussian. The prior itself:
   |z| = w tau_STZ-like phase lag is half-normal with scale 5, i.e. alpha/w > 0.1 with 95 % probability (alpha ~
   0.1 w would already suppress the softening a hundredfold; 1/tau ~ 1e4 1/s for 0.7 mm glass beads at 0.1 MPa
   against w ~ 3e4 .. 1e5 rad/s) and an e^-ln(alpha/w) tail towards alpha >> w, where the data bound alpha
@@ -42,14 +42,12 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
   alpha_ref ~ Normal(0, 5) (Priors.alpha_lag_ref_loc, alpha_lag_ref_scale; w_ref: the geometric mean of the
   pressures' drive frequencies, CalibrationData.omega_law_ref), for the same reason: where alpha >> w the data
   bound alpha from below only, and in log10 alpha_ref (the earlier parameterization, with log10 alpha_ref ~
-  Normal(4.5, 1)) that bound is a super-exponential wall, and on a material with alpha/w ~ 100-1000 the chains
-  diverged and did not mix. In z_ref every lag w_i / alpha_i is linear in z_ref and the likelihood
-  is smooth through z_ref = 0 (alpha -> infinity). tau is not sampled: with six pressures and alpha_i known to 0.01-0.04 dex
-  the data only say tau < ~0.03 dex (a sampled HalfNormal(0.1) tau had posterior 0.014 +- 0.012), and a
-  sampled tau -> 0 makes a funnel (centred or non-centred alike) that cost divergences. With tau = 0.05 the
-  bounded-below-only alpha at the lowest pressure (alpha/w ~ 5.5) still had a sharp lower data wall and gave
-  1-4 divergences per 4000 draws; tau = 0.02 ties it to the law and gave none. Set alpha_scatter larger for a
-  looser law (expect some divergences), or use "free".
+  Normal(4.5, 1)) that bound is a super-exponential wall. In z_ref every lag w_i / alpha_i is linear in z_ref
+  and the likelihood is smooth through z_ref = 0 (alpha -> infinity). tau is not sampled: with six pressures
+  and alpha_i known to 0.01-0.04 dex the data only say tau < ~0.03 dex, and a sampled tau -> 0 makes a funnel
+  (centred or non-centred alike); a larger fixed tau leaves the bounded-below-only alphas a sharp lower data
+  wall of their own (the measurements behind both: docs/calibration.md, "The sampled coordinates"). Set
+  alpha_scatter larger for a looser law (expect some divergences), or use "free".
 * log10(tau_chi / s) ~ Normal(3, 1.5), only with a compaction time series (compaction_time.csv): chi's linear
   relaxation time at the reference drive f_ref = 1e-5 (stzjax.chi_dynamics.ChiLaw, MODEL.md section 8), one
   for every condition; sampled in log space (it spans decades). The paper gives no number; Fig. 1(d)'s
