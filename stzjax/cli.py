@@ -506,7 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
         c.add_argument("--alpha-law", dest="alpha_law", choices=("power", "free"), default=None,
                        help="alpha(p): hierarchical power law (default) or free per pressure")
         c.add_argument("--seed", type=int, default=None)
-        c.add_argument("--restarts", dest="n_restarts", type=int, default=None,
+        c.add_argument("--n-restarts", "--restarts", dest="n_restarts", type=int, default=None,
                        help="MAP restarts from prior draws (default 16)")
         _progress_args(c)
         c.set_defaults(func=func)
@@ -522,10 +522,12 @@ def build_parser() -> argparse.ArgumentParser:
                 c.add_argument("--sweeps", default=None, metavar="SWEEPS",
                                help="raw resonance sweeps instead of a DATASET: extract them (as `stzjax extract`) "
                                     "into OUT/dataset, then calibrate that")
-            c.add_argument("--warmup", dest="num_warmup", type=int, default=None, help="NUTS warmup (default 1000)")
-            c.add_argument("--samples", dest="num_samples", type=int, default=None,
+            c.add_argument("--num-warmup", "--warmup", dest="num_warmup", type=int, default=None,
+                           help="NUTS warmup (default 1000)")
+            c.add_argument("--num-samples", "--samples", dest="num_samples", type=int, default=None,
                            help="NUTS draws per chain (default 1000)")
-            c.add_argument("--chains", dest="num_chains", type=int, default=None, help="NUTS chains (default 4)")
+            c.add_argument("--num-chains", "--chains", dest="num_chains", type=int, default=None,
+                           help="NUTS chains (default 4)")
             c.add_argument("--strict", action="store_true",
                            help="exit 5 when the model does not fit the data, 4 when R-hat/ESS/divergence checks fail")
 
@@ -555,7 +557,7 @@ def build_parser() -> argparse.ArgumentParser:
     _model_args(de, default=None)
     de.add_argument("--alpha-law", dest="alpha_law", choices=("power", "free"), default=None)
     de.add_argument("--seed", type=int, default=None)
-    de.add_argument("--restarts", dest="n_restarts", type=int, default=None)
+    de.add_argument("--n-restarts", "--restarts", dest="n_restarts", type=int, default=None)
     de.add_argument("--top", type=int, default=10, help="candidates to print (default 10)")
     de.add_argument("--out", default="results/design", help="folder for design.csv and design.png")
     _progress_args(de)

@@ -200,3 +200,14 @@ def test_build_spec_runs_no_optimizer_for_auto():
     mask[:3] = True
     spec = build_spec(ds, "auto", use_nonlinear=mask)
     np.testing.assert_array_equal(spec.forward.use_nonlinear, mask)
+
+
+def test_calibration_flags_are_named_after_the_fields():
+    """--num-warmup / --num-samples / --num-chains / --n-restarts set the fields they name; the short old flags stay
+    aliases of the same fields."""
+    new = cli.calibration_config(cli.build_parser().parse_args(
+        ["calibrate", "--num-warmup", "7", "--num-samples", "8", "--num-chains", "2", "--n-restarts", "3"]))
+    old = cli.calibration_config(cli.build_parser().parse_args(
+        ["calibrate", "--warmup", "7", "--samples", "8", "--chains", "2", "--restarts", "3"]))
+    assert new == old
+    assert (new.nuts.num_warmup, new.nuts.num_samples, new.nuts.num_chains, new.map.n_restarts) == (7, 8, 2, 3)
