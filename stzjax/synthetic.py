@@ -23,6 +23,7 @@ import numpy as np
 
 from . import chi_dynamics as cd
 from . import closed_form
+from .forward import Forward, make_forward
 from .version import __version__
 from .params import (
     DEFAULT_GRAIN_DIAMETER,
@@ -135,6 +136,7 @@ def generate_synthetic(
     *,
     softening_fn: Callable = closed_form.softening,
     compaction_fn: Callable = closed_form.compaction,
+    forward: Forward | None = None,
     grain_diameter: float = DEFAULT_GRAIN_DIAMETER,
     provenance: str | None = None,
     extra_generator: Mapping | None = None,
@@ -156,6 +158,9 @@ def generate_synthetic(
     L, rho: pack height (m) and density (kg/m^3); modulus0 = rho v0^2.
     v0_of: callable (wave, p [Pa]) -> v0 [m/s].
     softening_fn, compaction_fn: forward models (params, Condition, f) -> observable.
+    forward: a stzjax.forward.Forward (e.g. make_forward("nonlinear", "ode"), direct element solves) whose softening
+        and compaction make the data, instead of softening_fn / compaction_fn (give one or the other); 'auto' with
+        its rule's tolerances (a fixed mask belongs to other points). Recorded as the generator's "forward".
 
     The metadata's `generator` records every number needed to rebuild the data (`regenerate`).
     """
@@ -190,11 +195,20 @@ def generate_synthetic(
     v0 = {w: [float(v0_of(w, p)) for p in p_sorted] for w in waves}
 
     is_default_model = softening_fn is closed_form.softening and compaction_fn is closed_form.compaction
+    if forward is not None:
+        if not is_default_model:
+            raise ValueError("give forward= or softening_fn= / compaction_fn=, not both")
+        if forward.use_nonlinear is not None:
+            raise ValueError("forward: an 'auto' Forward with a fixed mask belongs to other points; pass "
+                             "make_forward('auto', tol=...) (its rule decides at these points)")
+        softening_fn = lambda p, c, f: forward(p, c, f).softening  # noqa: E731
+        compaction_fn = lambda p, c, f: forward(p, c, f).compaction  # noqa: E731
     generator = {
         "function": "stzjax.synthetic.generate_synthetic",
-        "model": "closed form" if is_default_model else "custom",
-        "softening_fn": _qualname(softening_fn),
-        "compaction_fn": _qualname(compaction_fn),
+        "model": "closed form" if is_default_model and forward is None else (
+            forward.label if forward is not None else "custom"),
+        **({"forward": {"model": forward.model, "element": forward.element, "tol": forward.tol}} if forward is not None
+           else {"softening_fn": _qualname(softening_fn), "compaction_fn": _qualname(compaction_fn)}),
         "stzjax_version": __version__,
         "jax_version": jax.__version__,
         "numpy_version": np.__version__,
@@ -454,7 +468,7 @@ def regenerate(metadata: Mapping) -> Dataset:
     def v0_of(wave, p):
         return v0[wave][next(j for j, q in enumerate(pressures) if same_pressure(p, q))]
 
-    known = {"function", "model", "softening_fn", "compaction_fn", "stzjax_version", "jax_version",
+    known = {"function", "model", "softening_fn", "compaction_fn", "forward", "stzjax_version", "jax_version",
              "numpy_version", "seed", "params", "waves", "pressures_MPa", "alpha_per_s",
              "v0_m_per_s", "omega", "softening", "compaction", "noise", "compaction_time", "dissipation"}
     ds = generate_synthetic(
@@ -471,8 +485,9 @@ def regenerate(metadata: Mapping) -> Dataset:
         L=m_from_mm(metadata["L_mm"]),
         rho=metadata["rho_kg_per_m3"],
         v0_of=v0_of,
-        softening_fn=_resolve(g["softening_fn"]),
-        compaction_fn=_resolve(g["compaction_fn"]),
+        **({"forward": make_forward(g["forward"]["model"], g["forward"]["element"], tol=g["forward"].get("tol"))}
+           if "forward" in g else {"softening_fn": _resolve(g["softening_fn"]),
+                                   "compaction_fn": _resolve(g["compaction_fn"])}),
         grain_diameter=m_from_mm(metadata["grain_diameter_mm"]),
         provenance=metadata["provenance"],
         extra_generator={k: v for k, v in g.items() if k not in known or k == "function"},

@@ -513,3 +513,24 @@ def test_make_conditions_under_jit_and_grad():
     assert abs(resid.mean()) < 0.5 and 0.7 < resid.std() < 1.3
     g = jax.grad(lambda a: jnp.sum(predict(a) ** 2))(jnp.asarray(alpha0))
     assert g.shape == (6,) and bool(jnp.all(jnp.isfinite(g))) and bool(jnp.any(g != 0))
+
+
+def test_generate_synthetic_from_a_forward_model_regenerates(tmp_path):
+    """generate_synthetic(forward=...) makes the data with that Forward (here the nonlinear element's table), records
+    it in the metadata, and regenerate rebuilds the same data from there; a fixed auto mask is refused."""
+    from stzjax.forward import make_forward
+
+    fwd = make_forward("nonlinear")
+    kw = dict(pressures_Pa=[0.141e6, 0.566e6], f_soft=[1e-6, 3e-5, 1e-4], f_comp=[1e-5], comp_pressures_Pa=[0.141e6],
+              seed=3)
+    ds = generate_synthetic(forward=fwd, **kw)
+    g = ds.metadata["generator"]
+    assert g["forward"] == {"model": "nonlinear", "element": "table", "tol": None} and "softening_fn" not in g
+    closed = generate_synthetic(**kw)
+    # the element's softening departs from the closed form's at the largest drive (the data are the Forward's)
+    assert not np.allclose(ds.softening.value, closed.softening.value, rtol=1e-3)
+    write_dataset(tmp_path / "d", ds)
+    back = load_dataset(tmp_path / "d")
+    _same_data(regenerate(back.metadata), ds)
+    with pytest.raises(ValueError, match="fixed mask"):
+        generate_synthetic(forward=make_forward("auto", use_nonlinear=np.ones(3, bool)), **kw)
