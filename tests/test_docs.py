@@ -13,7 +13,12 @@ PAGES = sorted((ROOT / "docs").rglob("*.md"))
 BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
 
 
-@pytest.mark.parametrize("page", [p for p in PAGES if BLOCK.search(p.read_text())], ids=lambda p: p.name)
+#: pages whose examples compile solves of their own (~40 s on a cold cache): `make examples` (marker long) runs them
+SLOW_PAGES = {"models.md"}
+
+
+@pytest.mark.parametrize("page", [pytest.param(p, marks=pytest.mark.long) if p.name in SLOW_PAGES else p
+                                  for p in PAGES if BLOCK.search(p.read_text())], ids=lambda p: p.name)
 def test_code_on_the_page_runs(page):
     ns: dict = {}
     for i, code in enumerate(BLOCK.findall(page.read_text())):
