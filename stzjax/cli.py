@@ -214,17 +214,10 @@ def _config_of(args):
     a flat name of calibration.config.FLAT_FIELDS, or map.FIELD / nuts.FIELD), then the flags given. ValueError
     names the file, the setting or the flag."""
     from .calibration import CalibrationConfig
-    from .calibration.config import FLAT_FIELDS
+    from .calibration.config import FLAT_FIELDS, read_toml
 
     where = args.config if getattr(args, "config", None) else "flags"
-    doc = {}
-    if getattr(args, "config", None):
-        import tomllib
-
-        try:
-            doc = tomllib.loads(Path(args.config).read_text())
-        except (OSError, tomllib.TOMLDecodeError) as e:
-            raise ValueError(f"{args.config}: cannot read the config: {e}") from None
+    doc = read_toml(args.config) if getattr(args, "config", None) else {}
     sets = getattr(args, "set", None) or []
     for text in sets:
         key, value = parse_setting(text)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..data import load_dataset
+from ..data import as_dataset
 from ..forward import make_forward
 from .adapter import auto_mask, auto_tolerances, stz_params_from
 from .config import CalibrationConfig
@@ -22,10 +22,6 @@ def _config(config, options) -> CalibrationConfig:
     return cfg.replace(**options)
 
 
-def _dataset(dataset):
-    return load_dataset(dataset) if isinstance(dataset, (str, bytes)) or hasattr(dataset, "__fspath__") else dataset
-
-
 def build_spec(dataset, config: CalibrationConfig | str | None = None, *, reference: dict | None = None,
                use_nonlinear=None, **options) -> ModelSpec:
     """ModelSpec from a Dataset (or a path to one) and a CalibrationConfig, passed whole (its model, element,
@@ -36,7 +32,7 @@ def build_spec(dataset, config: CalibrationConfig | str | None = None, *, refere
     the constrained values of a closed-form MAP of these data, at which `adapter.auto_mask` computes it
     (auto_reference(dataset, config) fits one). Building a spec never runs an optimizer."""
     cfg = _config(config, options)
-    data = CalibrationData.from_dataset(_dataset(dataset))
+    data = CalibrationData.from_dataset(as_dataset(dataset))
     if cfg.model == "auto" and use_nonlinear is None:
         if reference is None:
             raise ValueError("model 'auto' needs its mask: pass reference= (the values of a closed-form MAP of these "

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import load_dataset, reconstructed_path
+from ..data import as_dataset, reconstructed_path
 from .checks import pointwise_inference_data
 from .config import CalibrationConfig
 from .run import CalibrationResult, run_calibration
@@ -108,9 +108,7 @@ def compare_models(dataset=None, models=("closed", "nonlinear", "auto"), config:
     for m in models:
         cfg.replace(model=m)  # names checked before any work
     t_all = time.perf_counter()
-    ds = dataset if dataset is not None else (cfg.dataset or reconstructed_path())
-    if isinstance(ds, (str, bytes)) or hasattr(ds, "__fspath__"):
-        ds = load_dataset(ds)
+    ds = as_dataset(dataset if dataset is not None else (cfg.dataset or reconstructed_path()))
     out = None if out_dir is None else Path(out_dir)
     order = sorted(models, key=lambda m: m != "closed")  # the closed form first: auto reuses its MAP
     results: dict[str, CalibrationResult] = {}

@@ -39,9 +39,8 @@ def _replace_checked(obj, what: str, changes: dict):
 def _check_counts(obj, names, minimum=1):
     for name in names:
         v = getattr(obj, name)
-        lo = minimum(name) if callable(minimum) else minimum
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+            raise ValueError(f"{name} must be an integer >= {minimum}, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -229,12 +228,16 @@ class CalibrationConfig:
 
     @classmethod
     def from_toml(cls, path) -> "CalibrationConfig":
-        path = Path(path)
-        try:
-            doc = tomllib.loads(path.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as e:
-            raise ValueError(f"{path}: cannot read the config: {e}") from None
-        return cls.from_dict(doc, where=str(path))
+        return cls.from_dict(read_toml(path), where=str(path))
 
 
-__all__ = ["CHAIN_METHODS", "FLAT_FIELDS", "CalibrationConfig", "MapConfig", "NutsConfig"]
+def read_toml(path) -> dict:
+    """A config file's parsed TOML (before validation: CalibrationConfig.from_dict); ValueError names the file."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise ValueError(f"{path}: cannot read the config: {e}") from None
+
+
+__all__ = ["CHAIN_METHODS", "FLAT_FIELDS", "CalibrationConfig", "MapConfig", "NutsConfig", "read_toml"]

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import load_dataset, reconstructed_path
+from ..data import as_dataset, reconstructed_path
 from . import diagnostics as dg
 from .checks import FitCheck, fit_checks
 from .build import auto_reference, build_spec
@@ -92,8 +92,7 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
     t_all = time.perf_counter()
     if dataset is None:
         dataset = cfg.dataset if cfg.dataset is not None else reconstructed_path()
-    if isinstance(dataset, (str, bytes)) or hasattr(dataset, "__fspath__"):
-        dataset = load_dataset(dataset)
+    dataset = as_dataset(dataset)
     t = time.perf_counter()
     reference = None
     if cfg.model == "auto" and use_nonlinear is None:

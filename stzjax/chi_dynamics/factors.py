@@ -119,10 +119,10 @@ def _factors_impl(params, cond, drive, chi_init, model, n_nodes, config, tol):
     on = drive.levels > 0
     # levels without drive are solved at f_ref (any positive drive: their factors are replaced by 1 below)
     f_eval = jnp.where(on, drive.levels, DEFAULT_F_REF)
-    el_model = make_forward(model).model_of_element
+    fwd = make_forward(model)
 
     def one(chi, f):
-        ss = steady_state(with_chi(params, chi), cond, f, model=el_model, drive="stress", config=config)
+        ss = steady_state(with_chi(params, chi), cond, f, model=fwd.model_of_element, drive="stress", config=config)
         p_el = ss.dissipation * cond.omega / TWO_PI
         vals = jnp.stack([p_el / plastic_power(params, cond, chi, f),
                           ss.modulus_ratio / modulus_ratio_at(params, cond, chi),
@@ -131,7 +131,7 @@ def _factors_impl(params, cond, drive, chi_init, model, n_nodes, config, tol):
 
     chi_g, f_g = jnp.meshgrid(chi_nodes, f_eval)  # (n_levels, n_nodes)
     vals, codes = jax.vmap(jax.vmap(one))(chi_g, f_g)  # (n_levels, n_nodes, 3), (n_levels, n_nodes)
-    use = on & make_forward(model).element_mask(params, cond, drive.levels, tol=tol)
+    use = on & fwd.element_mask(params, cond, drive.levels, tol=tol)
     # Chebyshev coefficients from the values at the first-kind nodes (a discrete cosine transform)
     dct = jnp.cos(jnp.pi * jnp.outer(j, j + 0.5) / n_nodes) * (2.0 / n_nodes)
     coef = jnp.einsum("kj,ljf->lkf", dct, vals).at[:, 0].multiply(0.5)

@@ -34,12 +34,13 @@ Modules (import order, no cycles):
 from __future__ import annotations
 
 from .containers import ConditionTable, Curves, DataError, Dataset, Series
-from .read import f_hat_problem, load_dataset
+from .read import as_dataset, f_hat_problem, load_dataset
 from .shipped import reconstructed_path, sweeps_path
 from .sweeps import Sweeps, load_sweeps, write_sweeps
 from .write import write_dataset
 
 __all__ = [
+    "as_dataset",
     "ConditionTable",
     "Curves",
     "DataError",

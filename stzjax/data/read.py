@@ -35,6 +35,7 @@ from .containers import ConditionTable, Curves, DataError, Dataset, Problems, Se
 from .text import m_from_mm, mpa_text, pa_from_mpa_text
 
 __all__ = [
+    "as_dataset",
     "COMPACTION_FILE",
     "CONDITIONS_FILE",
     "CONDITION_COLUMNS",
@@ -515,3 +516,10 @@ def load_dataset(path) -> Dataset:
     if files["compaction_time"].is_file():
         tables["compaction_time"] = read_table(files["compaction_time"], SERIES_COLUMNS, CURVE_OPTIONAL)
     return assemble(folder, metadata, tables, {k: str(v) for k, v in files.items()})
+
+
+def as_dataset(dataset) -> Dataset:
+    """A Dataset as it is, or `load_dataset` of a folder path (str, bytes or os.PathLike)."""
+    if isinstance(dataset, (str, bytes)) or hasattr(dataset, "__fspath__"):
+        return load_dataset(dataset)
+    return dataset
