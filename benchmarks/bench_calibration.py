@@ -42,12 +42,11 @@ def sampling_throughput(r, pairs: int = 2) -> dict:
     The pair is run twice and the second pair is timed: each continuation length is its own program, and the
     first pair compiles them (with parallel chains a 2N continuation of the closed form samples in well under a
     second, less than the spread of two first-time compiles). pairs=1 (--tiny): the first pair is the timed one."""
-    import arviz as az
     import jax
     import numpy as np
 
-    from stzjax.calibration.nuts import EXTRA_FIELDS, constrained_samples, whitened_potential
-    from stzjax.calibration.posterior import sampled_names
+    from stzjax.calibration.nuts import EXTRA_FIELDS, constrained_samples, min_ess, whitened_potential
+    from stzjax.calibration.spec import sampled_names
 
     mcmc, spec = r.nuts.mcmc, r.spec
     n = int(mcmc.num_samples)
@@ -67,11 +66,7 @@ def sampling_throughput(r, pairs: int = 2) -> dict:
     _, to_flat, unravel = whitened_potential(spec, r.map)
     samples = constrained_samples(spec, np.asarray(mcmc.get_samples(group_by_chain=True)), to_flat, unravel,
                                   np.asarray(mcmc.get_extra_fields(group_by_chain=True)["potential_energy"]))
-    names = [v for v in sampled_names(spec) if v in samples]
-    ds = az.convert_to_dataset({v: samples[v] for v in names})
-    bulk, tail = az.ess(ds, method="bulk"), az.ess(ds, method="tail")
-    min_bulk = min(float(np.min(bulk[v].values)) for v in names)
-    min_tail = min(float(np.min(tail[v].values)) for v in names)
+    min_bulk, min_tail = min_ess(samples, sampled_names(spec))
     n_div = int(np.sum(np.asarray(mcmc.get_extra_fields()["diverging"])))
     draws = 2 * n * int(mcmc.num_chains)
     return {"continuation_s": {"N": times[0], "2N": times[1]},

@@ -665,7 +665,8 @@ def production_check(a) -> dict:
         row = {"rep": r, "short_run": {k: done[r][k] for k in ("max_rhat", "divergences", "n_frozen")},
                "max_rhat": float(summ["r_hat"].max()), "min_ess_bulk": float(summ["ess_bulk"].min()),
                "min_ess_tail": float(summ["ess_tail"].min()), "divergences": res.n_divergent,
-               "dropped_chains": len(res.dropped), "n_retries": res.n_retries, "notes": res.notes,
+               "dropped_chains": len(res.dropped), "n_retries": res.n_retries, "n_extensions": res.n_extensions,
+               "notes": res.notes,
                "map_at_mode": bool(m.best_at_mode), "wall_s": time.perf_counter() - t0}
         n_pooled = int(np.prod(np.shape(res.extra["diverging"])))
         row["healthy"] = bool(row["max_rhat"] <= HEALTHY_RHAT and row["divergences"] <= DIVERGENT_SHARE * n_pooled

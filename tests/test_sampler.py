@@ -145,3 +145,35 @@ def test_separate_modes_groups_chains_by_log_density():
     one = separate_modes(
         {"potential_energy": -rng.normal(100.0, 1.0, (4, 500))})
     assert len(one) == 1
+
+
+def test_extended_chains_continue_without_new_warmup():
+    """calibration.nuts._extend (the low-ESS remedy): chains continued from their last states keep the adapted step
+    size and mass matrix (no adaptation restarts, even though the first kernel's warm-up was longer than the
+    continuation's), and their draws sample the same posterior (a correlated 2-d Gaussian, sds 1 and 0.01)."""
+    from numpyro.infer import MCMC, NUTS
+
+    from stzjax.calibration.nuts import EXTRA_FIELDS, _draws, _extend
+
+    cov = np.array([[1.0, 0.0099], [0.0099, 1e-4]])
+    prec = jnp.asarray(np.linalg.inv(cov))
+    potential = lambda x: 0.5 * x @ prec @ x  # noqa: E731
+    make_kernel = lambda: NUTS(potential_fn=potential, dense_mass=True)  # noqa: E731
+    mcmc = MCMC(make_kernel(), num_warmup=400, num_samples=200, num_chains=2, chain_method="vectorized",
+                progress_bar=False)
+    mcmc.run(jax.random.PRNGKey(1), init_params=jnp.array([[0.5, 0.0], [-0.5, 0.0]]), extra_fields=EXTRA_FIELDS)
+    z, extra, state = _draws(mcmc, 2)
+    z2, extra2, state2 = _extend(make_kernel, state, z[:, -1], 600, jax.random.PRNGKey(2), "vectorized")
+    assert z2.shape == (2, 600, 2)
+    # the step size of every continued draw is the one warm-up adapted (dual averaging would move it at once)
+    adapted = extra["adapt_state.step_size"][:, -1]
+    np.testing.assert_array_equal(extra2["adapt_state.step_size"], np.repeat(adapted[:, None], 600, axis=1))
+    np.testing.assert_array_equal(np.asarray(state2.adapt_state.inverse_mass_matrix),
+                                  np.asarray(state.adapt_state.inverse_mass_matrix))
+    # the continuation samples the Gaussian: per coordinate, |mean| within 4 Monte Carlo sd, sd within 15 % (1200
+    # draws of a well-mixed NUTS chain: ESS ~ 1000, sd's relative sampling sd ~ 2 %)
+    flat = z2.reshape(-1, 2)
+    sd = np.sqrt(np.diag(cov))
+    assert np.all(np.abs(flat.mean(0)) < 4 * sd / np.sqrt(600)), flat.mean(0)
+    np.testing.assert_allclose(flat.std(0), sd, rtol=0.15)
+    assert not np.any(extra2["diverging"])

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from ..choices import MODELS, check_choice, resolve_element
 from ..orbit import SolverConfig
+from .diagnostics import ESS_MIN
 from .priors import ALPHA_LAWS, Priors
 
 
@@ -88,7 +89,9 @@ class NutsConfig:
     start_scale: chains start at draws from N(MAP, start_scale^2 Sigma) (Sigma: the Laplace covariance);
     max_retries, retry_warmup_factor: a frozen chain is rerun at most max_retries times with the warm-up times
     retry_warmup_factor; divergence_remedy: rerun every chain at REMEDY_TARGET_ACCEPT where more than
-    DIVERGENT_SHARE of the draws diverged. init_jitter, laplace_mass, regularize_mass_matrix: the unwhitened route
+    DIVERGENT_SHARE of the draws diverged; ess_target, max_extensions: where the bulk or tail ESS of a summary
+    parameter is below ess_target (the report's check, diagnostics.ESS_MIN), every chain is continued without a new
+    warm-up, at most max_extensions times (0: never). init_jitter, laplace_mass, regularize_mass_matrix: the unwhitened route
     only (run_nuts with a dict or None as init; kept for comparison).
     """
 
@@ -104,13 +107,15 @@ class NutsConfig:
     max_retries: int = 2
     retry_warmup_factor: int = 2
     divergence_remedy: bool = True
+    ess_target: int = ESS_MIN
+    max_extensions: int = 2
     init_jitter: float = 1e-3
     laplace_mass: bool = True
     regularize_mass_matrix: bool = False
 
     def __post_init__(self):
         _check_counts(self, ("num_samples", "num_chains", "max_tree_depth", "retry_warmup_factor"))
-        _check_counts(self, ("num_warmup", "max_retries"), minimum=0)
+        _check_counts(self, ("num_warmup", "max_retries", "max_extensions", "ess_target"), minimum=0)
         if self.chain_method is not None:
             check_choice("chain method", self.chain_method, CHAIN_METHODS)
         if not 0.0 < float(self.target_accept_prob) < 1.0:

@@ -20,7 +20,11 @@ warm-up, at most max_retries times; a chain still frozen then is dropped (never 
 Where more than DIVERGENT_SHARE of the pooled draws diverged (typically at a sharp feature of the posterior, such as
 the data's lower wall on alpha where alpha >> w and the data bound alpha from below only), every chain is rerun once
 with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps), and the rerun replaces the first run unless it is
-worse (more chains dropped, or more divergent draws).
+worse (more chains dropped, or more divergent draws). Where the pooled chains then mix but their bulk or tail ESS
+(over the summary's parameters) is below NutsConfig.ess_target, every chain is continued from its last state with its
+adapted step size and mass matrix (no new warm-up) for as many more draws as the shortfall suggests, at most
+num_samples at a time and max_extensions times; the notes say so. Not where the chains sit in separate modes (more
+draws would not join them) or every chain is frozen.
 
 Chains are vectorized on one device; pmap ("parallel") when there are >= num_chains devices
 (not with direct element solves: pmap is known to fail with implicit diffrax solvers). On a CPU, XLA makes one
@@ -45,7 +49,7 @@ from numpyro.infer.util import constrain_fn
 
 from .config import NutsConfig
 from .fit import energies
-from .spec import ModelSpec
+from .spec import ModelSpec, sampled_names
 
 EXTRA_FIELDS = ("diverging", "energy", "num_steps", "accept_prob", "potential_energy", "adapt_state.step_size")
 
@@ -65,6 +69,8 @@ class NutsResult:
     health: list = field(default_factory=list)
     dropped: list = field(default_factory=list)
     n_retries: int = 0
+    #: how many times every chain was continued for more draws because the ESS was below NutsConfig.ess_target
+    n_extensions: int = 0
 
     @property
     def n_divergent(self) -> int:
@@ -208,11 +214,9 @@ def _sample_with_retries(kernel, potential, key, num_chains, num_warmup, num_sam
                  chain_method=chain_method or choose_chain_method(n_chains, spec.forward.vectorizable),
                  progress_bar=progress_bar)
         m.run(k_run, init_params=z0 if n_chains > 1 else z0[0], extra_fields=EXTRA_FIELDS)
-        z = np.array(m.get_samples(group_by_chain=True))
-        ex = {k: np.array(v) for k, v in m.get_extra_fields(group_by_chain=True).items()}
-        return m, z, ex
+        return (m, *_draws(m, n_chains))
 
-    mcmc, z, extra = sample(key, num_chains, num_warmup, start_scale)
+    mcmc, z, extra, state = sample(key, num_chains, num_warmup, start_scale)
     health = chain_health(extra)
     origin = list(range(num_chains))
     n_retries = 0
@@ -224,11 +228,13 @@ def _sample_with_retries(kernel, potential, key, num_chains, num_warmup, num_sam
         warm = num_warmup * retry_warmup_factor**attempt
         notes.append(f"{label}retry {attempt}: chain(s) {[origin[c] for c in frozen]} frozen ("
                      + "; ".join(health[c]["reason"] for c in frozen) + f"), rerun from new starts with warm-up {warm}")
-        _, z2, ex2 = sample(jax.random.fold_in(key, attempt), len(frozen), warm, start_scale * 0.5**attempt)
+        _, z2, ex2, st2 = sample(jax.random.fold_in(key, attempt), len(frozen), warm, start_scale * 0.5**attempt)
         for j, c in enumerate(frozen):
             z[c] = z2[j]
             for k in extra:
                 extra[k][c] = ex2[k][j]
+        idx = np.asarray(frozen)
+        state = jax.tree_util.tree_map(lambda a, b: a.at[idx].set(b), state, st2)
         health = chain_health(extra)
     keep = [c for c, h in enumerate(health) if not h["frozen"]]
     dropped = [origin[c] for c, h in enumerate(health) if h["frozen"]]
@@ -238,11 +244,45 @@ def _sample_with_retries(kernel, potential, key, num_chains, num_warmup, num_sam
         z = z[keep]
         extra = {k: v[keep] for k, v in extra.items()}
         health = [health[c] for c in keep]
+        state = jax.tree_util.tree_map(lambda a: a[np.asarray(keep)], state)
     elif dropped:
         notes.append(f"{label}every chain is frozen after {n_retries} retry(ies) ("
                      + "; ".join(h["reason"] for h in health) + "): the posterior was not explored")
         dropped = []
-    return mcmc, z, extra, health, dropped, n_retries
+    return mcmc, z, extra, state, health, dropped, n_retries
+
+
+def _draws(m: MCMC, n_chains: int):
+    """(z (chains, draws, d), extra fields -> (chains, draws), last state with a leading chain axis) of a run."""
+    z = np.array(m.get_samples(group_by_chain=True))
+    ex = {k: np.array(v) for k, v in m.get_extra_fields(group_by_chain=True).items()}
+    state = m.last_state if n_chains > 1 else jax.tree_util.tree_map(lambda a: a[None], m.last_state)
+    return z, ex, state
+
+
+def _extend(make_kernel, state, z_last, n_draws: int, key, chain_method):
+    """Continue chains from their last states (step size and mass matrix as adapted, no new warm-up) for n_draws
+    more draws: (z (chains, n_draws, d), extra, last state). A new kernel initialized with zero warm-up steps, because
+    a kernel's warm-up length is fixed at its initialization (numpyro adapts while the state's counter is below it),
+    and a retried chain's kernel had a longer warm-up than the chains that were not retried."""
+    n_chains = z_last.shape[0]
+    m = MCMC(make_kernel(), num_warmup=0, num_samples=n_draws, num_chains=n_chains, chain_method=chain_method,
+             progress_bar=False)
+    m.post_warmup_state = state if n_chains > 1 else jax.tree_util.tree_map(lambda a: a[0], state)
+    # init_params only initializes the new kernel (numpyro then continues from post_warmup_state, not from them)
+    m.run(key, init_params=jnp.asarray(z_last) if n_chains > 1 else jnp.asarray(z_last[0]), extra_fields=EXTRA_FIELDS)
+    return _draws(m, n_chains)
+
+
+def min_ess(samples: dict, names) -> tuple[float, float]:
+    """(smallest bulk ESS, smallest tail ESS) over the sites `names` of samples (site -> (chains, draws, ...)),
+    arviz's rank-normalized estimators, the ones the report checks."""
+    import arviz as az
+
+    ds = az.convert_to_dataset({k: samples[k] for k in names if k in samples})
+    bulk = az.ess(ds, method="bulk").to_array().values
+    tail = az.ess(ds, method="tail").to_array().values
+    return float(np.nanmin(bulk)), float(np.nanmin(tail))
 
 
 def run_nuts(
@@ -263,7 +303,8 @@ def run_nuts(
     kept for comparison (the frozen chains of that route are what the whitened one fixes).
     divergence_remedy (whitened route): where more than DIVERGENT_SHARE of the draws diverged, every chain is rerun
     once with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps); the rerun replaces the first run unless it
-    dropped more chains or diverged more often (then the first run is kept); the notes say which.
+    dropped more chains or diverged more often (then the first run is kept); the notes say which. Then, where the
+    ESS is below ess_target, the chains are continued (at most max_extensions times; module docstring).
     config: a NutsConfig (default NutsConfig()), passed whole; options: its fields applied on top (e.g.
     num_samples=300). seed: the chains' starts and draws.
     samples: site -> (chains, draws, ...), numpy."""
@@ -291,28 +332,32 @@ def run_nuts(
     d = lap.whitening.shape[0]
     key = jax.random.PRNGKey(seed)
 
-    def run(target, key, label):
-        kernel = NUTS(potential_fn=potential, dense_mass=dense_mass, target_accept_prob=target,
-                      max_tree_depth=max_tree_depth, forward_mode_differentiation=forward_mode_differentiation)
-        return _sample_with_retries(kernel, potential, key, num_chains, num_warmup, num_samples, d, start_scale,
-                                    lap.floored, max_retries, retry_warmup_factor, chain_method, spec, progress_bar,
-                                    notes, label)
+    def make_kernel(target):
+        return NUTS(potential_fn=potential, dense_mass=dense_mass, target_accept_prob=target,
+                    max_tree_depth=max_tree_depth, forward_mode_differentiation=forward_mode_differentiation)
 
-    mcmc, z, extra, health, dropped, n_retries = run(target_accept_prob, key, "")
+    def run(target, key, label):
+        return _sample_with_retries(make_kernel(target), potential, key, num_chains, num_warmup, num_samples, d,
+                                    start_scale, lap.floored, max_retries, retry_warmup_factor, chain_method, spec,
+                                    progress_bar, notes, label)
+
+    mcmc, z, extra, state, health, dropped, n_retries = run(target_accept_prob, key, "")
+    target = target_accept_prob
     share = float(np.mean(extra["diverging"]))
     if divergence_remedy and share > DIVERGENT_SHARE and target_accept_prob < REMEDY_TARGET_ACCEPT:
         # Stan's remedy for divergences at a sharp feature (e.g. the data's lower wall on alpha where alpha >> w):
         # smaller steps. The rerun replaces the first run (it is not pooled with it) unless it is worse.
         notes.append(f"{int(np.sum(extra['diverging']))} divergent draws ({share:.2%} > {DIVERGENT_SHARE:.1%}): "
                      f"every chain rerun with target_accept_prob {REMEDY_TARGET_ACCEPT} (was {target_accept_prob})")
-        mcmc2, z2, extra2, health2, dropped2, r2 = run(REMEDY_TARGET_ACCEPT, jax.random.fold_in(key, 1000),
-                                                       f"(target_accept_prob {REMEDY_TARGET_ACCEPT}) ")
+        mcmc2, z2, extra2, state2, health2, dropped2, r2 = run(
+            REMEDY_TARGET_ACCEPT, jax.random.fold_in(key, 1000), f"(target_accept_prob {REMEDY_TARGET_ACCEPT}) ")
         n1, n2 = int(np.sum(extra["diverging"])), int(np.sum(extra2["diverging"]))
         # smaller steps do not always help (a wall the chains reach more often with them): keep the better run
         if (len(dropped2), n2) <= (len(dropped), n1):
             notes.append(f"after the rerun: {n2} divergent draws ({np.mean(extra2['diverging']):.2%}); the rerun is "
                          "kept")
-            mcmc, z, extra, health, dropped = mcmc2, z2, extra2, health2, dropped2
+            mcmc, z, extra, state, health, dropped = mcmc2, z2, extra2, state2, health2, dropped2
+            target = REMEDY_TARGET_ACCEPT
         else:
             notes.append(f"the rerun did not help ({n2} divergent draws, {len(dropped2)} chain(s) dropped, against "
                          f"{n1} and {len(dropped)}): the first run is kept")
@@ -324,7 +369,29 @@ def run_nuts(
                                  f"{m['weight']:.2f}" for m in modes)
                      + " (weights: the share of chains, a rough estimate; more chains refine it)")
     samples = constrained_samples(spec, z, to_flat, unravel, extra["potential_energy"])
-    return NutsResult(mcmc, samples, extra, time.perf_counter() - t0, method, notes, health, dropped, n_retries)
+    names = sampled_names(spec)
+    n_extensions = 0
+    # Low ESS in chains that mix (one mode, more than one chain, not all frozen) is a matter of chain length: more
+    # draws from where the chains are, with the adapted kernel, rather than a new run.
+    while (n_extensions < c.max_extensions and len(modes) <= 1 and len(health) > 1
+           and not all(h["frozen"] for h in health)):
+        bulk, tail = min_ess(samples, names)
+        if min(bulk, tail) >= c.ess_target:
+            break
+        n_now = z.shape[1]
+        # ESS grows about linearly with the draws; 10 % more than that asks for, at most num_samples at a time
+        more = int(min(num_samples, max(100, np.ceil(n_now * (1.1 * c.ess_target / max(min(bulk, tail), 1.0) - 1)))))
+        n_extensions += 1
+        z_more, ex_more, state = _extend(lambda: make_kernel(target), state, z[:, -1], more,
+                                         jax.random.fold_in(key, 2000 + n_extensions), method)
+        notes.append(f"ESS bulk / tail {bulk:.0f} / {tail:.0f} < {c.ess_target}: every chain continued by {more} "
+                     f"draws (extension {n_extensions} of at most {c.max_extensions}, no new warm-up)")
+        z = np.concatenate([z, z_more], axis=1)
+        extra = {k: np.concatenate([extra[k], ex_more[k]], axis=1) for k in extra}
+        samples = constrained_samples(spec, z, to_flat, unravel, extra["potential_energy"])
+        health = chain_health(extra)
+    return NutsResult(mcmc, samples, extra, time.perf_counter() - t0, method, notes, health, dropped, n_retries,
+                      n_extensions)
 
 
 def constrained_samples(spec: ModelSpec, z: np.ndarray, to_flat, unravel, potential: np.ndarray) -> dict:
@@ -377,6 +444,6 @@ def _run_plain(spec, init, num_warmup, num_samples, num_chains, seed, progress_b
 
 __all__ = [
     "DIVERGENT_SHARE", "EXTRA_FIELDS", "FROZEN_SHARE", "FROZEN_STEP_RATIO", "HOST_DEVICE_FLAG", "NutsResult", "REMEDY_TARGET_ACCEPT", "chain_health",
-    "choose_chain_method", "constrained_samples", "request_host_devices", "run_nuts", "separate_modes",
+    "choose_chain_method", "constrained_samples", "min_ess", "request_host_devices", "run_nuts", "separate_modes",
     "whitened_potential"
 ]

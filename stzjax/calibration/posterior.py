@@ -17,31 +17,8 @@ from .adapter import AUTO_TOL_FRACTION, auto_mask, stz_params_from
 from .fit import MAPResult
 from .nuts import NutsResult
 from .points import FAMILY_ATTR
-from .priors import GLOBAL_SITES
-from .spec import ModelSpec, latent_sites, narrowed_prior_mask, parameter_sites, predict_points, predict_series
-
-
-def sampled_names(spec: ModelSpec) -> list[str]:
-    """Posterior variables of the summary: the globals, noise sds, alpha-law and per-pressure alpha."""
-    names = list(GLOBAL_SITES)
-    if spec.alpha_law == "power":
-        names += ["log10_alpha_ref", "alpha_n"]
-    names.append("log10_alpha")
-    if spec.fit_sigma_soft:
-        names.append("sigma_soft")
-    if spec.fit_sigma_comp:
-        names.append("sigma_comp")
-    if spec.data.n_series:
-        names.append("log10_tau_chi")
-    if spec.fit_sigma_series:
-        names.append("sigma_series")
-    if spec.data.n_diss:
-        names.append("log10_Qinv0")
-    if spec.data.f_hat_scale_sd > 0:
-        names.append("log10_f_hat_scale")
-    if spec.fit_sigma_diss:
-        names.append("sigma_diss")
-    return names
+from .spec import (ModelSpec, latent_sites, narrowed_prior_mask, parameter_sites, predict_points, predict_series,
+                   sampled_names)
 
 
 def prior_draws(spec: ModelSpec, num_samples: int = 4000, seed: int = 0) -> dict:

@@ -17,7 +17,7 @@ from ..chi_dynamics import ChiLaw
 from .adapter import data_conditions, f_scale_of, point_predictions, qinv_baseline, series_predictions, stz_params_from
 from .model import stz_model
 from .points import CalibrationData
-from .priors import ALPHA_LAWS, Priors
+from .priors import ALPHA_LAWS, GLOBAL_SITES, Priors
 
 
 @dataclass(frozen=True, eq=False)
@@ -159,4 +159,28 @@ def predict_series(spec: ModelSpec, values: dict, data: CalibrationData | None =
     return series_predictions(params, cond, law, data)
 
 
-__all__ = ["ModelSpec", "latent_sites", "model_trace", "narrowed_prior_mask", "packing_log_weights", "parameter_sites", "predict_points", "predict_series"]
+def sampled_names(spec: ModelSpec) -> list[str]:
+    """Posterior variables of the summary: the globals, noise sds, alpha-law and per-pressure alpha."""
+    names = list(GLOBAL_SITES)
+    if spec.alpha_law == "power":
+        names += ["log10_alpha_ref", "alpha_n"]
+    names.append("log10_alpha")
+    if spec.fit_sigma_soft:
+        names.append("sigma_soft")
+    if spec.fit_sigma_comp:
+        names.append("sigma_comp")
+    if spec.data.n_series:
+        names.append("log10_tau_chi")
+    if spec.fit_sigma_series:
+        names.append("sigma_series")
+    if spec.data.n_diss:
+        names.append("log10_Qinv0")
+    if spec.data.f_hat_scale_sd > 0:
+        names.append("log10_f_hat_scale")
+    if spec.fit_sigma_diss:
+        names.append("sigma_diss")
+    return names
+
+
+__all__ = ["ModelSpec", "latent_sites", "model_trace", "narrowed_prior_mask", "packing_log_weights", "parameter_sites",
+           "predict_points", "predict_series", "sampled_names"]
