@@ -236,22 +236,63 @@ def logratios(table: ElementTable, log10_aw, x_hat, r0, group=None):
 
     group=None: the inputs broadcast together. group: (n,) int array giving the group (experimental
     condition) of each point; then log10_aw has one value per group, shape (k,), and x_hat, r0 have shape
-    (n,). The contraction runs per point: contracting the alpha/w series once per group first has ~10x fewer
-    operations, but neither a gather of the per-group partial sums nor a padded batched matmul over the groups
-    was faster on CPU XLA (the gather made a log-density gradient over the 176 shipped points 6x slower)."""
-    la = jnp.asarray(log10_aw, dtype=float)
-    if group is not None:
-        la = la[jnp.asarray(group)]
+    (n,). With a group vector known at trace time (numpy: the calibration's), the alpha/w series is contracted
+    once per group and each group's points, static slices, contract the rest (_grouped_series: Na = 48 times
+    fewer multiplications; a gather of per-group partial sums instead of static slices had made the gradient
+    slower, by its scatter). benchmarks/wall_time.py times the calibration this serves. A group vector traced
+    inside jit takes the per-point series (the same values to rounding: tests/test_element_table.py)."""
+    la_groups = jnp.asarray(log10_aw, dtype=float)
+    segments = _segments(group, la_groups)
+    la = la_groups if group is None else la_groups[jnp.asarray(group)]
     la, x_hat, r0 = jnp.broadcast_arrays(la, jnp.asarray(x_hat, dtype=float), jnp.asarray(r0, dtype=float))
     inside = (la >= LOG10_AW[0]) & (x_hat <= TABLE_X_HAT_MAX) & (r0 >= 0.0) & (r0 <= R0_MAX)
     s = jnp.clip(x_hat, 0.0, TABLE_X_HAT_MAX) / TABLE_X_HAT_MAX
     na, nx, nr = table.coeffs.shape[1:]
-    Ba = _cheb_basis(jnp.clip(_to_t(la, *LOG10_AW), -1.0, 1.0), na)
     Bx = _cheb_basis(2.0 * s - 1.0, nx)
     Br = _cheb_basis(jnp.clip(_to_t(r0, 0.0, R0_MAX), -1.0, 1.0), nr)
-    T = jnp.einsum("kijl,...i,...j,...l->...k", table.coeffs, Ba, Bx, Br)
+    if segments is None:
+        Ba = _cheb_basis(jnp.clip(_to_t(la, *LOG10_AW), -1.0, 1.0), na)
+        T = jnp.einsum("kijl,...i,...j,...l->...k", table.coeffs, Ba, Bx, Br)
+    else:
+        T = _grouped_series(table.coeffs, la_groups, Bx, Br, *segments)
     L = s[..., None] * T
     return L[..., 0], L[..., 1], L[..., 2], inside
+
+
+def _segments(group, la_groups):
+    """(order, starts, inverse order) of a group vector known at trace time (numpy, not a tracer) with one alpha/w
+    per group (la_groups of shape (k,)); None otherwise (then the per-point series is used)."""
+    if group is None or jnp.ndim(la_groups) != 1:
+        return None
+    try:
+        g = np.asarray(group)
+    except jax.errors.TracerArrayConversionError:  # a group vector computed inside jit
+        return None
+    if g.ndim != 1 or g.size == 0:
+        return None
+    counts = np.bincount(g, minlength=int(np.shape(la_groups)[0]))
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    if np.all(np.diff(g) >= 0):
+        return None, starts, None  # already sorted by group (the calibration's points): no permutation
+    order = np.argsort(g, kind="stable")
+    return order, starts, np.argsort(order)
+
+
+def _grouped_series(coeffs, la_groups, Bx, Br, order, starts, inverse):
+    """T (n, 3) of points grouped by condition: the alpha/w series is contracted once per group (the points of a
+    group share alpha/w), then each group's points contract the (3, Nx, Nr) remainder. ~Na = 48 times fewer
+    multiplications than the per-point series, and no gather of per-group partial sums inside the gradient (the
+    groups are static slices of the points sorted by group, at trace time). The leading axes of Bx, Br must be the
+    points' (one batch axis: vmap adds its own outside)."""
+    na = coeffs.shape[1]
+    Ba = _cheb_basis(jnp.clip(_to_t(la_groups, *LOG10_AW), -1.0, 1.0), na)  # (k, Na)
+    per_group = jnp.einsum("kijl,gi->gkjl", coeffs, Ba)  # (k, 3, Nx, Nr)
+    if order is not None:
+        Bx, Br = Bx[order], Br[order]
+    parts = [jnp.einsum("kjl,nj,nl->nk", per_group[g], Bx[a:b], Br[a:b])
+             for g, (a, b) in enumerate(zip(starts[:-1], starts[1:])) if b > a]
+    T = jnp.concatenate(parts, axis=0)
+    return T if inverse is None else T[inverse]
 
 
 def table_coordinates(params: STZParams, cond: Condition, f):
