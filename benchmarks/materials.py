@@ -212,6 +212,26 @@ def score(res, truth: dict) -> list[dict]:
     return rows
 
 
+def joint(res, truth: dict) -> dict:
+    """The truth's joint position in the posterior: its squared Mahalanobis distance d2 from the posterior mean (the
+    draws' covariance, over every scalar of `truth`) and the share of posterior draws farther out than it (d2 of each
+    draw by the same metric). A calibrated posterior makes the truth one more draw, so that share is uniform on
+    (0, 1) over materials; unlike the per-parameter HDI hits, which move together along the posterior's correlations
+    (one 2-sd deviation along a shared direction is a miss for every parameter on it), it counts each material once."""
+    cols = [np.asarray(res.nuts.samples[k], float).reshape(-1, int(np.size(v))) for k, v in truth.items()]
+    x = np.concatenate(cols, axis=1)
+    t = np.concatenate([np.atleast_1d(np.asarray(v, float)) for v in truth.values()])
+    mean, sd = x.mean(0), x.std(0)
+    zx, zt = (x - mean) / sd, (t - mean) / sd
+    corr = np.cov(zx, rowvar=False)
+    ev, evec = np.linalg.eigh(corr)
+    keep = ev > 1e-10 * ev.max()  # near-collinear parameters (alphas on a tight law): the metric's null space dropped
+    proj = lambda z: (z @ evec[:, keep]) / np.sqrt(ev[keep])  # noqa: E731
+    d2_draws = np.sum(proj(zx) ** 2, axis=1)
+    d2 = float(np.sum(proj(zt) ** 2))
+    return {"dof": int(keep.sum()), "mahalanobis2": d2, "share_of_draws_farther": float(np.mean(d2_draws > d2))}
+
+
 def calibrate(m: dict, model: str, data_dir: Path, seed: int) -> dict:
     from stzjax.calibration import run_calibration
 
@@ -225,11 +245,12 @@ def calibrate(m: dict, model: str, data_dir: Path, seed: int) -> dict:
         "max_rhat": float(d.max_rhat), "min_ess_bulk": float(summ["ess_bulk"].min()),
         "min_ess_tail": float(summ["ess_tail"].min()), "n_divergent": int(d.n_divergent),
         "n_chains_pooled": int(res.nuts.extra["diverging"].shape[0]), "chains_dropped": res.nuts.dropped,
-        "n_retries": res.nuts.n_retries, "nuts_notes": res.nuts.notes,
+        "n_retries": res.nuts.n_retries, "n_extensions": res.nuts.n_extensions, "nuts_notes": res.nuts.notes,
         "step_sizes": [h["step_size"] for h in res.nuts.health],
         "map_log_density": res.map.log_density, "map_at_mode": res.map.best_at_mode,
         "map_restarts_at_mode": res.map.n_converged, "fit_passes": bool(res.fit.ok),
         "fit_verdict": res.fit.verdict(), "parameters": score(res, truths(m, res.spec)),
+        "joint": joint(res, truths(m, res.spec)),
     }
 
 
@@ -248,6 +269,7 @@ def summarize(recs: list[dict]) -> dict:
         out[model] = {
             "materials": len(rs), "healthy_materials": int(sum(healthy)),
             "materials_with_retries": int(sum(r["n_retries"] > 0 for r in rs)),
+            "materials_with_extensions": int(sum(r.get("n_extensions", 0) > 0 for r in rs)),
             "materials_with_dropped_chains": int(sum(bool(r["chains_dropped"]) for r in rs)),
             "max_rhat": max(r["max_rhat"] for r in rs), "min_ess_bulk": min(r["min_ess_bulk"] for r in rs),
             "min_ess_tail": min(r["min_ess_tail"] for r in rs),
@@ -257,6 +279,13 @@ def summarize(recs: list[dict]) -> dict:
             "max_abs_z": float(max(abs(p["z"]) for p in pars)),
             "wall_s": [r["wall_s"] for r in rs],
         }
+        shares = [r["joint"]["share_of_draws_farther"] for r in rs if "joint" in r]
+        if shares:
+            # one number per material, uniform under calibration: Fisher's combination of the shares as p-values
+            from scipy.stats import combine_pvalues
+
+            out[model]["joint_shares"] = shares
+            out[model]["joint_fisher_p"] = float(combine_pvalues(np.maximum(shares, 1e-300), method="fisher").pvalue)
     both = [p for r in recs if r["model"] in ("nonlinear", "auto") for p in r["parameters"]]
     if both:
         k = sum(p["inside"] for p in both)

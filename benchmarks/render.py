@@ -55,7 +55,7 @@ def _met(flag) -> str:
 
 def _source(name: str, doc: dict) -> str:
     m = doc.get("machine", {})
-    commit = str(m.get("commit", "unknown"))[:12]
+    commit = str(m.get("commit", doc.get("commit", "unknown")))[:12]
     cores = m.get("cpu_count")
     where = f"{m.get('machine', '?')} CPU" + (f", {cores} cores" if cores else "")
     return f"_Source: `benchmarks/results/{name}` ({doc.get('mode', '?')} run, commit `{commit}`, {where})._"
@@ -256,14 +256,45 @@ def materials_block(results: Path) -> str:
     d = _load(results, name)
     rows = ["| model | materials | healthy (no dropped chain or retry, R-hat <= 1.01, ESS bulk and tail >= 400) | "
             "max R-hat | min ESS bulk / tail | fit verdict passes | truths inside their 94 % HDI | binomial p "
-            "(against 94 %) | max abs(z) |", "|---|---|---|---|---|---|---|---|---|"]
+            "(against 94 %) | max abs(z) | joint: share of draws farther than the truth, per material (Fisher p) |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
     for model, s_ in d["summary"].items():
         if model == "nonlinear_and_auto":
             continue
         rows.append(f"| {model} | {s_['materials']} | {s_['healthy_materials']} | {s_['max_rhat']:.4f} | "
                     f"{s_['min_ess_bulk']:.0f} / {s_['min_ess_tail']:.0f} | {s_['fit_passes']} | "
                     f"{s_['n_inside_hdi94']}/{s_['n_truths']} ({s_['coverage']:.1%}) | {s_['binomial_p']:.3f} | "
-                    f"{s_['max_abs_z']:.2f} |")
+                    f"{s_['max_abs_z']:.2f} | {_joint(s_)} |")
+    return "\n".join(rows + ["", _source(name, d)])
+
+
+def _joint(summary: dict) -> str:
+    if "joint_shares" not in summary:
+        return "- (not recorded)"
+    shares = ", ".join(f"{x:.3f}" for x in summary["joint_shares"])
+    return f"{shares} ({summary['joint_fisher_p']:.3f})"
+
+
+def wall_time_block(results: Path) -> str:
+    """Wall time of `stzjax calibrate` at its defaults, warm compilation cache (benchmarks/wall_time.py): the timed
+    run of each model."""
+    name = "wall_time.json"
+    if not (results / name).is_file():
+        return f"_No wall-time results in {results.name}/ (benchmarks/wall_time.py writes them)._"
+    d = _load(results, name)
+    rows = ["| model | points | wall time (s) | target (s) | target | MAP (s) | NUTS (s) | max R-hat | min ESS bulk / "
+            "tail | divergences | retries / continuations / remedy rerun |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in d["runs"]:
+        if r["run"] != "timed":
+            continue
+        target = d["targets_s"].get(r["model"])
+        t = r["timings"]
+        rerun = any("rerun with target_accept_prob" in n for n in r.get("nuts_notes", []))
+        rows.append(f"| {r['model']} | {r['points']} | {r['wall_s']:.1f} | {_g(target)} | "
+                    f"{_met(target is None or r['wall_s'] <= target)} | {t.get('map_s', 0):.1f} | "
+                    f"{t.get('nuts_s', 0):.1f} | {r['max_rhat']:.4f} | {r['min_ess_bulk']:.0f} / "
+                    f"{r.get('min_ess_tail', float('nan')):.0f} | {r.get('n_divergent', '-')} | {r['n_retries']} / "
+                    f"{r.get('n_extensions', 0)} / {'yes' if rerun else 'no'} |")
     return "\n".join(rows + ["", _source(name, d)])
 
 
@@ -316,7 +347,8 @@ PAGES = ("README.md", "docs/cli.md", "docs/calibration.md", "docs/models.md", "d
 
 BLOCKS = {"speed": speed_block, "calibration": calibration_block, "main-job": main_job_block,
           "work-precision": work_precision_block, "chi-dynamics": chi_dynamics_block, "sbc": sbc_block, "materials": materials_block,
-          "identifiability": identifiability_block, "sweep-workflow": sweep_workflow_block}
+          "identifiability": identifiability_block, "sweep-workflow": sweep_workflow_block,
+          "wall-time": wall_time_block}
 
 
 def render(results: Path) -> dict[str, str]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -63,13 +64,17 @@ def main(argv=None) -> int:
             d = res.spec.data
             runs.append({"model": model, "run": attempt, "wall_s": wall, "timings": res.timings,
                          "points": int(d.n_soft + d.n_comp + d.n_diss), "max_rhat": float(res.diagnostics.max_rhat),
-                         "min_ess_bulk": float(res.summary["ess_bulk"].min()), "n_retries": res.nuts.n_retries})
+                         "min_ess_bulk": float(res.summary["ess_bulk"].min()),
+                         "min_ess_tail": float(res.summary["ess_tail"].min()), "n_divergent": res.nuts.n_divergent,
+                         "n_retries": res.nuts.n_retries, "n_extensions": res.nuts.n_extensions,
+                         "nuts_notes": res.nuts.notes, "fit_passes": bool(res.fit.ok)})
             print(f"{model} {attempt}: {wall:.1f} s ({', '.join(f'{k} {v:.1f}' for k, v in res.timings.items())})",
                   flush=True)
     doc = {"study": "wall_time", "mode": "tiny" if a.tiny else "full", "material": m, "dataset": str(data_dir),
            "runs": runs, "commit": materials._commit(),
            "targets_s": {"closed": 20.0, "nonlinear": 90.0},
-           "machine": {"machine": platform.machine(), "platform": platform.platform(), "python": sys.version.split()[0]}}
+           "machine": {"machine": platform.machine(), "platform": platform.platform(), "python": sys.version.split()[0],
+                       "cpu_count": os.cpu_count()}}
     write_atomic(out / ("wall_time_tiny.json" if a.tiny else "wall_time.json"),
                  lambda t: t.write_text(json.dumps(doc, indent=1)))
     return 0

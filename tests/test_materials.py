@@ -1,0 +1,45 @@
+"""The materials study's joint calibration statistic (benchmarks/materials.py `joint`) on posteriors whose answer is
+known: correlated Gaussian "posteriors" with the truth drawn from them (calibrated) or displaced (not)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+import materials
+
+
+def _posterior(rng, mean, cov, n_draws=4000):
+    x = rng.multivariate_normal(mean, cov, size=n_draws)
+    samples = {"a": x[:, 0].reshape(4, -1), "b": x[:, 1:].reshape(4, -1, x.shape[1] - 1)}
+    return SimpleNamespace(nuts=SimpleNamespace(samples=samples))
+
+
+def test_joint_share_is_uniform_when_the_truth_is_a_draw_and_small_when_it_is_not():
+    rng = np.random.default_rng(0)
+    d = 6
+    a = rng.standard_normal((d, d))
+    cov = a @ a.T + 0.05 * np.eye(d)  # strongly correlated, as the STZ posteriors are
+    mean = rng.standard_normal(d)
+    shares = []
+    for _ in range(200):
+        res = _posterior(rng, mean, cov, 2000)
+        t = rng.multivariate_normal(mean, cov)
+        j = materials.joint(res, {"a": float(t[0]), "b": list(t[1:])})
+        assert j["dof"] == d
+        shares.append(j["share_of_draws_farther"])
+    # uniform on (0, 1): 200 shares, Kolmogorov-Smirnov distance below its 1 % critical value (0.115); measured over
+    # 15 seeds 0.045 .. 0.075
+    s = np.sort(shares)
+    ks = np.max(np.maximum(np.arange(1, 201) / 200 - s, s - np.arange(200) / 200))
+    assert ks < 0.115, ks
+    # a truth displaced by 5 sd along the posterior's tightest direction is far out jointly (d2 = 25: a chi2_6 tail
+    # of 3.4e-4), though no parameter's own z shows it
+    ev, evec = np.linalg.eigh(cov)
+    t = mean + 5 * np.sqrt(ev[0]) * evec[:, 0]
+    res = _posterior(rng, mean, cov)
+    j = materials.joint(res, {"a": float(t[0]), "b": list(t[1:])})
+    # measured over 15 seeds: share <= 7.5e-4, d2 24.1 .. 26.5 (the draws' mean and covariance are estimates)
+    assert j["share_of_draws_farther"] < 0.005 and abs(j["mahalanobis2"] - 25.0) < 4.0, j
+    assert np.all(np.abs(t - mean) / np.sqrt(np.diag(cov)) < 2.0)  # no single parameter shows it (measured <= 1.19)
