@@ -51,13 +51,21 @@ def test_invalid_dataset_raises_data_error(tmp_path):
     assert "softening.csv" in str(e.value)
 
 
-def test_single_pressure(synthetic):
-    ds1 = generate_synthetic(TRUTH_PARAMS, pressures_Pa=[0.141e6], alpha_of_p=truth_alpha,
-                             comp_pressures_Pa=[0.141e6], seed=3)
+def _one_pressure():
+    return generate_synthetic(TRUTH_PARAMS, pressures_Pa=[0.141e6], alpha_of_p=truth_alpha,
+                              comp_pressures_Pa=[0.141e6], seed=3)
+
+
+def test_single_pressure_needs_the_free_law():
     with pytest.raises(ValueError, match="alpha_law='power' needs softening at >= 2 pressures"):
-        build_spec(ds1, alpha_law="power")
+        build_spec(_one_pressure(), alpha_law="power")
+
+
+@pytest.mark.long  # compiles a MAP for its own shapes (~25 s cold): `make examples` (CI)
+def test_single_pressure_fits_with_the_free_law():
     from stzjax.calibration import fit_map
 
+    ds1 = _one_pressure()
     m = fit_map(build_spec(ds1, alpha_law="free"), n_restarts=4, num_steps=1500)
     assert np.isfinite(m.log_density) and np.shape(m.values["log10_alpha"]) == (1,)
 
@@ -195,6 +203,8 @@ def test_recovery_diagnostics(recovery):
     # the default route: the MAP at a Newton-converged mode, no chain frozen, retried or repaired
     assert res.map.best_at_mode and res.map.n_converged >= 2, res.map.table()
     assert not any(h["frozen"] for h in res.nuts.health) and res.nuts.n_retries == 0 and not res.nuts.notes
+    # no false alarm: the closed form's own curves (with their noise) pass its verdict
+    assert res.fit.ok, res.fit.verdict()
 
 
 def test_report_files(recovery):
@@ -311,6 +321,7 @@ def test_small_drives_neither_model_preferred():
     assert all(r.fit.ok for r in results.values())
 
 
+@pytest.mark.long  # its own calibration (~45 s cold); make test checks the verdict on the recovery's data
 def test_shipped_data_closed_verdict_passes():
     """No false alarm on the shipped data: the closed form's own curves (with their noise) pass its verdict."""
     from stzjax.calibration import run_calibration

@@ -84,8 +84,8 @@ def test_new_pressures_rank_by_their_leverage_on_the_power_law():
     np.testing.assert_allclose([r["target_sd_after"] for r in flat.rows], flat.rows[0]["target_sd_now"], rtol=1e-9)
 
 
-def test_target_names_are_checked(setting):
-    _, spec, _, _ = setting
+def test_target_names_are_checked():
+    spec = build_spec(load_dataset(reconstructed_path()), model="closed", alpha_law="free")  # no MAP needed
     assert parse_target(spec, "alpha")[1] == [f"log10_alpha[{j}]" for j in range(6)]
     assert parse_target(spec, "chi1_S, alpha[2]")[1] == ["chi1_S", "log10_alpha[2]"]
     for bad, why in (("alpha[6]", "6 pressures"), ("beta", "unknown target"), ("", "empty"),

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-from scipy.optimize import minimize_scalar
+from scipy.optimize import brentq, minimize_scalar
 
 import stzjax
 import stzjax.solve
@@ -86,20 +86,30 @@ def rel(a, b):
     return np.abs(np.asarray(a) / np.asarray(b) - 1.0)
 
 
-@pytest.fixture(scope="module")
-def nonlinear_results():
+def _nonlinear_results(method):
     out = {}
     for drive in ("stress", "strain"):
-        for method in ("shooting", "transient"):
-            if (drive, method) == ("strain", "transient"):
-                n = stzjax.solve.default_transient_periods(B_COND).at[jnp.array(STRAIN_SLOW)].set(
-                    jnp.array([400.0, 400.0, 800.0]))
-                ss = STRAIN_TRANSIENT(B_COND, B_F, n)
-            else:
-                ss = SS[("nonlinear", drive, method)](B_COND, B_F)
-            check_result(ss)
-            out[(drive, method)] = ss
+        if (drive, method) == ("strain", "transient"):
+            n = stzjax.solve.default_transient_periods(B_COND).at[jnp.array(STRAIN_SLOW)].set(
+                jnp.array([400.0, 400.0, 800.0]))
+            ss = STRAIN_TRANSIENT(B_COND, B_F, n)
+        else:
+            ss = SS[("nonlinear", drive, method)](B_COND, B_F)
+        check_result(ss)
+        out[drive] = ss
     return out
+
+
+@pytest.fixture(scope="module")
+def shooting_results():
+    """drive -> the nonlinear batch's steady states by shooting (the calibration's path)."""
+    return _nonlinear_results("shooting")
+
+
+@pytest.fixture(scope="module")
+def transient_results():
+    """drive -> the same by long transients (two more compiles: the tests using them are `make examples`)."""
+    return _nonlinear_results("transient")
 
 
 # ----------------------------------------------------------------------------- closed form
@@ -155,30 +165,31 @@ LOOPS = {d: jax.jit(jax.vmap(lambda c, f, d=d: loop(P, c, f, model="nonlinear", 
          for d in ("stress", "strain")}
 
 
-def test_m_bounded_and_loops_close():
+# strain: one more compile of the loop (~10 s cold), `make examples` (CI)
+@pytest.mark.parametrize("drive", ["stress", pytest.param("strain", marks=pytest.mark.long)])
+def test_m_bounded_and_loops_close(drive):
     # the batch ends with a strongly driven point whose *linear* m_hat is 2.7 > 1
     cond, fs = B_COND, B_F
     assert float(cf.m_hat_linear(P, cond, fs)[-1]) > 1.0
-    for drive in ("stress", "strain"):
-        t, s, gamma, m, code = LOOPS[drive](cond, fs)
-        assert np.all(np.asarray(code) == Result.OK)
-        assert np.all(np.isfinite(m)) and np.all(np.abs(m) <= 1.0)
-        # one steady period: the loop closes and is antisymmetric about its centre. Achieved, of the amplitude:
-        # closure of s 2.4e-16 (stress) / 2.3e-14 (strain), of gamma 2.8e-13 / 2.4e-16, antisymmetry 5.5e-11 / 1.2e-16;
-        # tols 2e-13 (9x), 2e-12 (7x), 5e-10 (9x); were 1e-8, 1e-7, 1e-7
-        assert np.allclose(s[:, 0], s[:, -1], rtol=0, atol=2e-13 * np.abs(s).max())
-        assert np.allclose(gamma[:, 0], gamma[:, -1], rtol=0, atol=2e-12 * np.abs(gamma).max())
-        assert np.allclose(gamma[:, 128], -gamma[:, 0], rtol=0, atol=5e-10 * np.abs(gamma).max())
-        # loop area (trapezoid of oint s dgamma) matches the first-harmonic dissipation. The trapezoid's bias on a first
-        # harmonic is h^2 / 6 = 1.004e-4 at h = 2 pi / 256 (theory); achieved 1.004e-4 at every point; tol 5e-4 (5x;
-        # was 2e-3)
-        ss = SS[("nonlinear", drive, "shooting")](cond, fs)
-        area = np.sum(0.5 * (s[:, 1:] + s[:, :-1]) * np.diff(gamma, axis=1), axis=1)
-        assert np.all(rel(area, ss.dissipation) < 5e-4)
+    t, s, gamma, m, code = LOOPS[drive](cond, fs)
+    assert np.all(np.asarray(code) == Result.OK)
+    assert np.all(np.isfinite(m)) and np.all(np.abs(m) <= 1.0)
+    # one steady period: the loop closes and is antisymmetric about its centre. Achieved, of the amplitude:
+    # closure of s 2.4e-16 (stress) / 2.3e-14 (strain), of gamma 2.8e-13 / 2.4e-16, antisymmetry 5.5e-11 / 1.2e-16;
+    # tols 2e-13 (9x), 2e-12 (7x), 5e-10 (9x); were 1e-8, 1e-7, 1e-7
+    assert np.allclose(s[:, 0], s[:, -1], rtol=0, atol=2e-13 * np.abs(s).max())
+    assert np.allclose(gamma[:, 0], gamma[:, -1], rtol=0, atol=2e-12 * np.abs(gamma).max())
+    assert np.allclose(gamma[:, 128], -gamma[:, 0], rtol=0, atol=5e-10 * np.abs(gamma).max())
+    # loop area (trapezoid of oint s dgamma) matches the first-harmonic dissipation. The trapezoid's bias on a first
+    # harmonic is h^2 / 6 = 1.004e-4 at h = 2 pi / 256 (theory); achieved 1.004e-4 at every point; tol 5e-4 (5x;
+    # was 2e-3)
+    ss = SS[("nonlinear", drive, "shooting")](cond, fs)
+    area = np.sum(0.5 * (s[:, 1:] + s[:, :-1]) * np.diff(gamma, axis=1), axis=1)
+    assert np.all(rel(area, ss.dissipation) < 5e-4)
 
 
-def test_dissipation_nonnegative(nonlinear_results):
-    for ss in nonlinear_results.values():
+def test_dissipation_nonnegative(shooting_results):
+    for ss in shooting_results.values():
         assert np.all(np.asarray(ss.dissipation) >= 0.0)
     for key in (("linear", "stress", "shooting"), ("linear", "strain", "shooting")):
         assert np.all(np.asarray(SS[key](LIN_COND, LIN_F).dissipation) >= 0.0)
@@ -186,8 +197,8 @@ def test_dissipation_nonnegative(nonlinear_results):
 
 # ----------------------------------------------------------------------------- scipy reference
 def _radau_reference(wave, p, f, ratio):
-    """Independent numpy/scipy implementation of the stress-driven nonlinear element (Eqs. 4-5),
-    physical time, long transient from m = 0, then one period with the Fourier projections."""
+    """Independent numpy/scipy implementation of the stress-driven nonlinear element (Eqs. 4-5), physical time:
+    the periodic orbit by a root of scipy's period map, then one period with the Fourier projections."""
     cond = make_cond(wave, p, ratio)
     w, alpha, mod0 = float(cond.omega), float(cond.alpha), float(cond.modulus0)
     eps0, epsZ, chi0 = 1.5, 0.5, 0.065
@@ -216,25 +227,19 @@ def _radau_reference(wave, p, f, ratio):
         return [alpha * h * (1.0 - y[0] * s / s0), dg, dg * np.cos(w * t), dg * np.sin(w * t)]
 
     T = 2 * math.pi / w
-    # The transient from m = 0, in blocks of 8 periods, until the period map has converged: with the last two
-    # changes of m(kT) d1, d2 and their ratio rho, what is left of the transient is ~ d2 rho / (1 - rho); stop
-    # below 1e-13. At most the linear decay's bound exp(-30) (m relaxes at least at rate alpha).
-    n_max = max(4, math.ceil(30.0 / (2 * math.pi * ratio)))
-    m_k, n = 0.0, 0
-    while n < n_max:
-        ts = T * np.arange(n + 1, min(n + 8, n_max) + 1)
-        tr = solve_ivp(lambda t, y: [dm(t, y)], (n * T, ts[-1]), [m_k], method="Radau", rtol=1e-10, atol=1e-14,
-                       jac=jac, t_eval=ts)
-        ms = np.concatenate([[m_k], tr.y[0]])
-        m_k, n = float(ms[-1]), n + ts.size
-        d = np.abs(np.diff(ms))
-        rho = d[-1] / d[-2] if ms.size > 2 and d[-2] > 0 else 1.0
-        if rho < 1.0 and d[-1] * rho / (1.0 - rho) < 1e-13:
-            break
-    last = solve_ivp(full, (n * T, (n + 1) * T), [m_k, 0.0, 0.0, 0.0], method="Radau", rtol=1e-10,
+    # The periodic orbit as the fixed point of scipy's period map P(m0) = m(T; m0), by Brent's method on P(m0) - m0
+    # over [-1, 1] (the map is a contraction there: m relaxes towards tanh x), then one period from it with the
+    # Fourier projections. (A long transient from m = 0 reaches the same orbit but needs ~100 periods where
+    # alpha / w = 0.05.)
+    def period_gap(m0):
+        r = solve_ivp(lambda t, y: [dm(t, y)], (0.0, T), [m0], method="Radau", rtol=1e-11, atol=1e-15, jac=jac)
+        return float(r.y[0, -1]) - m0
+
+    m_k = brentq(period_gap, -1.0, 1.0, xtol=1e-15, rtol=1e-15)
+    last = solve_ivp(full, (0.0, T), [m_k, 0.0, 0.0, 0.0], method="Radau", rtol=1e-10,
                      atol=1e-14, dense_output=True)
     qc = last.y[2, -1]
-    ts = np.linspace(n * T, (n + 1) * T, 2001)
+    ts = np.linspace(0.0, T, 2001)
     ms = last.sol(ts)[0]
 
     def extremum(sign):
@@ -252,22 +257,23 @@ def radau():
     return np.array([_radau_reference(*g) for g in GRID])
 
 
-def test_scipy_radau_agrees(nonlinear_results, radau):
-    for method in ("shooting", "transient"):
-        ss = jax.tree.map(lambda x: x[: len(GRID)], nonlinear_results[("stress", method)])
-        # achieved (both methods): modulus ratio 1.7e-13, m_hat 1.8e-11 relative; tolerances ~6x those
-        assert np.all(rel(ss.modulus_ratio, radau[:, 0]) < 1e-12), (method, rel(ss.modulus_ratio, radau[:, 0]))
-        assert np.all(rel(ss.m_hat, radau[:, 1]) < 1e-10), (method, rel(ss.m_hat, radau[:, 1]))
+def test_scipy_radau_agrees(shooting_results, radau):
+    ss = jax.tree.map(lambda x: x[: len(GRID)], shooting_results["stress"])
+    # achieved: modulus ratio 1.7e-13, m_hat 1.8e-11 relative; tolerances ~6x those (the long transient agrees with
+    # shooting to 2e-11: test_shooting_agrees_with_long_transient)
+    assert np.all(rel(ss.modulus_ratio, radau[:, 0]) < 1e-12), rel(ss.modulus_ratio, radau[:, 0])
+    assert np.all(rel(ss.m_hat, radau[:, 1]) < 1e-10), rel(ss.m_hat, radau[:, 1])
 
 
 # ----------------------------------------------------------------------------- steady state vs transient
-def test_shooting_agrees_with_long_transient(nonlinear_results):
+@pytest.mark.long  # compiles the long transients of both drives (~20 s cold): `make examples` (CI)
+def test_shooting_agrees_with_long_transient(shooting_results, transient_results):
     # achieved, stress: <= 4.3e-12 (m_hat; modulus ratio 1.1e-13); tol 2e-11 (5x; was 1e-8). Strain: <= 6.7e-9 (loss
     # and dissipation; modulus ratio 2.8e-10): the transient's slow mode not yet decayed after its 400 / 800 periods,
     # a deterministic residual (not rounding); tol 1e-8 kept (1.5x: more periods would make the test slower)
     tol = {"stress": 2e-11, "strain": 1e-8}
     for drive in ("stress", "strain"):
-        a, b = nonlinear_results[(drive, "shooting")], nonlinear_results[(drive, "transient")]
+        a, b = shooting_results[drive], transient_results[drive]
         for name in ("modulus_ratio", "storage", "loss", "m_hat", "dissipation"):
             err = rel(getattr(a, name), getattr(b, name))
             if drive == "strain":  # see STRAIN_TOO_SLOW; point 3's m_hat is at 1.4e-8 after 400 periods

@@ -28,6 +28,8 @@ PARAMS = STZParams()
 #: Table accuracy promised in L = log(nonlinear / linear) (README, element_table docstring): 5e-5 at random
 #: points of the whole domain (the build measures the max over 400 points and stores it in table_info()).
 L_TOL = 5e-5
+#: solve_points' batch in these tests: one compile per solver regime shared by them, and few padded solves
+SOLVE_BATCH = 16
 
 
 def test_table_info_records_its_accuracy():
@@ -48,7 +50,7 @@ def test_deviation_form_equals_standard_element():
         f = jnp.asarray(f)
         ss = steady_state(PARAMS, cond, f)
         la, xh, r0 = (float(v) for v in et.table_coordinates(PARAMS, cond, f))
-        L = et.solve_points([la], [xh], [r0])[0]
+        L = et.solve_points([la], [xh], [r0], batch=SOLVE_BATCH)[0]
         a, w = float(cond.alpha), float(cond.omega)
         kf = float(cf.kappa(PARAMS, cond, f))
         jp = 1.0 + kf * a**2 / (a**2 + w**2) * np.exp(L[0])
@@ -62,13 +64,15 @@ def test_deviation_form_equals_standard_element():
 
 
 def test_table_matches_direct_solves_at_random_points():
-    pts = et.random_points(24, seed=2026)
-    ref = et.solve_points(*pts)
+    pts = et.random_points(12, seed=2026)  # 12 direct solves; the build checks 400 (table_info)
+    ref = et.solve_points(*pts, batch=SOLVE_BATCH)
     got = np.stack([np.asarray(v) for v in et.logratios(et.default_table(), *(jnp.asarray(p) for p in pts))[:3]], 1)
     # the table's promise is the tolerance: achieved 3.2e-6 / 6.7e-6 / 4.2e-6 (L_c, L_s, L_m; 7.5x inside L_TOL)
     assert np.max(np.abs(got - ref)) <= L_TOL, np.max(np.abs(got - ref), axis=0)
 
 
+@pytest.mark.long  # compiles the stiff direct solves (~40 s cold): `make examples` (CI); the table against direct
+# solves in its own coordinates stays in make test (test_table_matches_direct_solves_at_random_points)
 @pytest.mark.parametrize("wave", ["S", "P"])
 def test_physical_observables_match_element_solves(wave):
     """Softening and m_hat on the shipped grid of drives at the lowest pressure (the most nonlinear
@@ -153,13 +157,30 @@ def test_gradients_match_finite_differences():
 
 
 def test_grouped_evaluation_equals_per_point():
-    conds = [reconstructed_condition(w, p) for w in "SP" for p in (0.071e6, 0.566e6)]
+    """The grouped series (alpha/w contracted once per condition, points as static slices: the calibration's path)
+    equals the per-point series, in values and in gradients, for unsorted and sorted groups, a group with no points,
+    and a group vector only known inside jit (which takes the per-point path)."""
+    conds = [reconstructed_condition(w, p) for w in "SP" for p in (0.071e6, 0.566e6)] + [
+        reconstructed_condition("S", 0.283e6)]
     cond = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *conds)
-    group = np.array([0, 0, 1, 2, 3, 3, 1])
     f = jnp.asarray([1e-6, 5e-5, 2e-5, 1e-4, 3e-6, 9e-5, 1e-4])
-    pts = jax.tree_util.tree_map(lambda x: x[group], cond)
-    a = et.steady_state(PARAMS, cond, f, group=group)
-    b = et.steady_state(PARAMS, pts, f)
-    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
-        # achieved 0 (the same evaluation); tol 1e-13 (floor)
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-13, atol=1e-16)
+
+    def softening_sum(log_alpha, group):  # a scalar of every output, differentiable in each condition's alpha
+        c = eqx.tree_at(lambda q: q.alpha, cond, jnp.exp(log_alpha))
+        ss = et.steady_state(PARAMS, c, f, group=group)
+        return jnp.sum(ss.softening) + jnp.sum(ss.tan_delta) + jnp.sum(ss.m_hat)
+
+    log_alpha = jnp.log(cond.alpha)
+    for group in (np.array([0, 0, 1, 2, 3, 3, 1]), np.array([0, 0, 1, 1, 1, 3, 3])):  # group 4 (and 2) empty
+        pts = jax.tree_util.tree_map(lambda x: x[group], cond)
+        a = et.steady_state(PARAMS, cond, f, group=group)
+        b = et.steady_state(PARAMS, pts, f)
+        traced = jax.jit(lambda g: et.steady_state(PARAMS, cond, f, group=g))(jnp.asarray(group))
+        for x, y, z in zip(*(jax.tree_util.tree_leaves(v) for v in (a, b, traced))):
+            # achieved <= 1 ulp-level differences (summation order); tol 1e-13 (floor)
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-13, atol=1e-16)
+            np.testing.assert_allclose(np.asarray(z), np.asarray(y), rtol=1e-13, atol=1e-16)
+        g_grouped = jax.jit(jax.grad(lambda la, group=group: softening_sum(la, group)))(log_alpha)  # static group
+        g_points = jax.jit(jax.grad(softening_sum))(log_alpha, jnp.asarray(group))  # group traced: per point
+        assert np.any(np.asarray(g_points) != 0.0)
+        np.testing.assert_allclose(np.asarray(g_grouped), np.asarray(g_points), rtol=1e-12, atol=1e-18)

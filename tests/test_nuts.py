@@ -30,15 +30,22 @@ def _probe(xla_flags=None):
     return made, int(count), " ".join(flags).strip()
 
 
-def test_request_host_devices_before_jax_starts_and_never_overrides():
+def test_request_host_devices_before_jax_starts_and_never_overrides(monkeypatch):
+    # in a fresh process jax then makes the devices asked for
     made, count, flags = _probe()
     assert (made, count) == ("True", 3) and flags == f"{HOST_DEVICE_FLAG}=3"
+    # the flag's composition, here as if jax had not started yet (the probe above shows jax reads it):
+    from jax._src import xla_bridge
+
+    monkeypatch.setattr(xla_bridge, "backends_are_initialized", lambda: False)
     # a device count the user already set wins
-    made, count, flags = _probe(f"{HOST_DEVICE_FLAG}=2")
-    assert (made, count) == ("False", 2) and flags == f"{HOST_DEVICE_FLAG}=2"
+    monkeypatch.setenv("XLA_FLAGS", f"{HOST_DEVICE_FLAG}=2")
+    assert request_host_devices(3) is False and os.environ["XLA_FLAGS"] == f"{HOST_DEVICE_FLAG}=2"
     # other flags are kept
-    made, count, flags = _probe("--xla_cpu_enable_fast_math=false")
-    assert (made, count) == ("True", 3) and flags == f"--xla_cpu_enable_fast_math=false {HOST_DEVICE_FLAG}=3"
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    assert request_host_devices(3) is True
+    assert os.environ["XLA_FLAGS"] == f"--xla_cpu_enable_fast_math=false {HOST_DEVICE_FLAG}=3"
+    monkeypatch.undo()
     # in this process jax has started: no request, XLA_FLAGS untouched
     jax.numpy.ones(1).block_until_ready()
     before = os.environ.get("XLA_FLAGS")
@@ -68,3 +75,21 @@ def test_parallel_and_vectorized_chains_sample_the_same_posterior():
         mcse = [np.std(x) / np.sqrt(float(effective_sample_size(x))) for x in (a, b)]
         assert abs(a.mean() - b.mean()) <= 4.0 * np.hypot(*mcse), (k, a.mean(), b.mean(), mcse)
         assert np.std(a) == pytest.approx(np.std(b), rel=0.15), k
+
+
+@pytest.mark.long  # a 2-chain NUTS run on the shipped closed form (~15 s): `make examples` (CI)
+def test_low_ess_continues_the_chains():
+    """run_nuts's low-ESS remedy on the shipped closed-form calibration with 60 draws per chain (ESS far below 400):
+    every chain is continued, at most num_samples draws at a time and max_extensions times, the result holds the
+    pooled draws and says so; with max_extensions=0 nothing is continued."""
+    spec = build_spec(load_dataset(reconstructed_path()), "closed", alpha_law="power")
+    m = fit_map(spec, n_restarts=4, seed=0)
+    short = dict(num_warmup=200, num_samples=60, num_chains=2, seed=1, chain_method="vectorized")
+    r = run_nuts(spec, init=m, max_extensions=1, **short)
+    assert r.n_extensions == 1
+    assert r.samples["chi0"].shape == (2, 120) and r.extra["diverging"].shape == (2, 120)
+    assert any("continued by 60 draws" in n for n in r.notes), r.notes
+    r0 = run_nuts(spec, init=m, max_extensions=0, **short)
+    assert r0.n_extensions == 0 and r0.samples["chi0"].shape == (2, 60)
+    # the first 60 draws are the same run either way (same seed): the extension only appends
+    np.testing.assert_array_equal(r.samples["chi0"][:, :60], r0.samples["chi0"])

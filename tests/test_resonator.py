@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import stzjax
 from stzjax import resonator as R
@@ -56,6 +57,7 @@ def test_nonlinear_resonance_sweep_rising_drive():
     assert np.all((np.asarray(res.phase) > 0) & (np.asarray(res.phase) < np.pi))
 
 
+@pytest.mark.long  # compiles the resonator's long transient (~15 s cold): `make examples` (CI)
 def test_resonator_shooting_agrees_with_transient():
     w = R.resonance_omega(P, COND, 1e-5)
     sh = R.resonator_steady_state(P, COND, jnp.asarray(1e-5), w)
