@@ -77,19 +77,29 @@ def test_parallel_and_vectorized_chains_sample_the_same_posterior():
         assert np.std(a) == pytest.approx(np.std(b), rel=0.15), k
 
 
-@pytest.mark.long  # a 2-chain NUTS run on the shipped closed form (~15 s): `make examples` (CI)
+@pytest.mark.long  # three 2-chain NUTS runs on the shipped closed form (~30 s): `make examples` (CI)
 def test_low_ess_continues_the_chains():
-    """run_nuts's low-ESS remedy on the shipped closed-form calibration with 60 draws per chain (ESS far below 400):
-    every chain is continued, at most num_samples draws at a time and max_extensions times, the result holds the
-    pooled draws and says so; with max_extensions=0 nothing is continued."""
+    """run_nuts's low-ESS remedy on the shipped closed-form calibration with 60 draws per chain: with a target the
+    budget can reach, every chain is continued (at most num_samples draws at a time, max_extensions times), the
+    result holds the pooled draws and says so; with a target it cannot reach, nothing is continued and the notes say
+    why; with max_extensions=0 nothing is continued."""
+    from stzjax.calibration.nuts import min_ess
+    from stzjax.calibration.spec import sampled_names
+
     spec = build_spec(load_dataset(reconstructed_path()), "closed", alpha_law="power")
     m = fit_map(spec, n_restarts=4, seed=0)
     short = dict(num_warmup=200, num_samples=60, num_chains=2, seed=1, chain_method="vectorized")
-    r = run_nuts(spec, init=m, max_extensions=1, **short)
+    r0 = run_nuts(spec, init=m, max_extensions=0, **short)
+    assert r0.n_extensions == 0 and r0.samples["chi0"].shape == (2, 60)
+    low = min(min_ess(r0.samples, sampled_names(spec)))
+    # one continuation of 60 draws doubles the draws: a target of 1.5x today's ESS is within reach
+    r = run_nuts(spec, init=m, max_extensions=1, ess_target=int(1.5 * low), **short)
     assert r.n_extensions == 1
     assert r.samples["chi0"].shape == (2, 120) and r.extra["diverging"].shape == (2, 120)
     assert any("continued by 60 draws" in n for n in r.notes), r.notes
-    r0 = run_nuts(spec, init=m, max_extensions=0, **short)
-    assert r0.n_extensions == 0 and r0.samples["chi0"].shape == (2, 60)
-    # the first 60 draws are the same run either way (same seed): the extension only appends
+    # the same seed: the first 60 draws are the same run, the continuation only appends
     np.testing.assert_array_equal(r.samples["chi0"][:, :60], r0.samples["chi0"])
+    # out of reach: 3x today's ESS from one doubling
+    far = run_nuts(spec, init=m, max_extensions=1, ess_target=int(3 * low) + 1, **short)
+    assert far.n_extensions == 0 and far.samples["chi0"].shape == (2, 60)
+    assert any("not continued" in n for n in far.notes), far.notes

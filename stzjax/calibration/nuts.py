@@ -24,7 +24,8 @@ worse (more chains dropped, or more divergent draws). Where the pooled chains th
 (over the summary's parameters) is below NutsConfig.ess_target, every chain is continued from its last state with its
 adapted step size and mass matrix (no new warm-up) for as many more draws as the shortfall suggests, at most
 num_samples at a time and max_extensions times; the notes say so. Not where the chains sit in separate modes (more
-draws would not join them) or every chain is frozen.
+draws would not join them), every chain is frozen, or the whole budget could not reach the target at the chains'
+present rate (short chains asked for on purpose).
 
 Chains are vectorized on one device; pmap ("parallel") when there are >= num_chains devices
 (not with direct element solves: pmap is known to fail with implicit diffrax solvers). On a CPU, XLA makes one
@@ -378,9 +379,17 @@ def run_nuts(
         bulk, tail = min_ess(samples, names)
         if min(bulk, tail) >= c.ess_target:
             break
-        n_now = z.shape[1]
-        # ESS grows about linearly with the draws; 10 % more than that asks for, at most num_samples at a time
-        more = int(min(num_samples, max(100, np.ceil(n_now * (1.1 * c.ess_target / max(min(bulk, tail), 1.0) - 1)))))
+        n_now, low = z.shape[1], max(min(bulk, tail), 1.0)
+        # ESS grows about linearly with the draws: where even the whole budget left cannot reach the target (chains
+        # asked short on purpose, or mixing far too slowly), continuing would only cost time
+        budget = (c.max_extensions - n_extensions) * num_samples
+        if low * (n_now + budget) / n_now < c.ess_target:
+            notes.append(f"ESS bulk / tail {bulk:.0f} / {tail:.0f} < {c.ess_target}, and {budget} more draws per "
+                         f"chain (max_extensions x num_samples) would reach about {low * (n_now + budget) / n_now:.0f}: "
+                         "not continued (longer chains: num_samples)")
+            break
+        # 10 % more than the shortfall asks for, at least 100 and at most num_samples at a time
+        more = int(min(num_samples, max(100, np.ceil(n_now * (1.1 * c.ess_target / low - 1)))))
         n_extensions += 1
         z_more, ex_more, state = _extend(lambda: make_kernel(target), state, z[:, -1], more,
                                          jax.random.fold_in(key, 2000 + n_extensions), method)
