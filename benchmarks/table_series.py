@@ -63,7 +63,7 @@ def main(argv=None) -> int:
         return e[0] - e[1]
 
     grouped_segments = et._segments
-    per_point = {"per_point": lambda group, la: None, "grouped": grouped_segments}
+    per_point = {"per_point": lambda *args: None, "grouped": grouped_segments}
     fns, first, out = {}, {}, {}
     for name, seg in per_point.items():
         et._segments = seg  # read at trace time: each jitted function keeps the path it was traced with

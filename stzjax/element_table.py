@@ -242,9 +242,9 @@ def logratios(table: ElementTable, log10_aw, x_hat, r0, group=None):
     slower, by its scatter). benchmarks/wall_time.py times the calibration this serves. A group vector traced
     inside jit takes the per-point series (the same values to rounding: tests/test_element_table.py)."""
     la_groups = jnp.asarray(log10_aw, dtype=float)
-    segments = _segments(group, la_groups)
     la = la_groups if group is None else la_groups[jnp.asarray(group)]
     la, x_hat, r0 = jnp.broadcast_arrays(la, jnp.asarray(x_hat, dtype=float), jnp.asarray(r0, dtype=float))
+    segments = _segments(group, la_groups, x_hat.shape)
     inside = (la >= LOG10_AW[0]) & (x_hat <= TABLE_X_HAT_MAX) & (r0 >= 0.0) & (r0 <= R0_MAX)
     s = jnp.clip(x_hat, 0.0, TABLE_X_HAT_MAX) / TABLE_X_HAT_MAX
     na, nx, nr = table.coeffs.shape[1:]
@@ -259,21 +259,22 @@ def logratios(table: ElementTable, log10_aw, x_hat, r0, group=None):
     return L[..., 0], L[..., 1], L[..., 2], inside
 
 
-def _segments(group, la_groups):
+def _segments(group, la_groups, point_shape):
     """(order, starts, inverse order) of a group vector known at trace time (numpy, not a tracer) with one alpha/w
-    per group (la_groups of shape (k,)); None otherwise (then the per-point series is used)."""
+    per group (la_groups of shape (k,)) and one point per entry (point_shape == (n,)); None otherwise (then the
+    per-point series is used)."""
     if group is None or jnp.ndim(la_groups) != 1:
         return None
     try:
         g = np.asarray(group)
     except jax.errors.TracerArrayConversionError:  # a group vector computed inside jit
         return None
-    if g.ndim != 1 or g.size == 0:
+    if g.ndim != 1 or g.size == 0 or tuple(point_shape) != g.shape:
         return None
     counts = np.bincount(g, minlength=int(np.shape(la_groups)[0]))
     starts = np.concatenate([[0], np.cumsum(counts)])
     if np.all(np.diff(g) >= 0):
-        return None, starts, None  # already sorted by group (the calibration's points): no permutation
+        return None, starts, None  # already sorted by group: no permutation
     order = np.argsort(g, kind="stable")
     return order, starts, np.argsort(order)
 
