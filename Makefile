@@ -18,8 +18,8 @@ $(STAMP): pyproject.toml constraints.txt
 run: $(STAMP)
 	$(BIN)/stzjax calibrate --out results/calibration
 
-# Three workers on the 2-core target machine: compiling is part Python tracing, part XLA, and a third worker fills
-# the gaps (faster than two on a cold cache; the closing note of the change has the timings). --dist loadgroup: a file whose tests share module-scoped fixtures
+# Three workers on the 2-core target machine: faster than two on a cold compilation cache (measured; the closing
+# note of the change has the timings). --dist loadgroup: a file whose tests share module-scoped fixtures
 # (the calibrations) is marked xdist_group and runs whole on one worker, so they are computed once; the other
 # tests (the notebooks among them) are spread one by one. JOBS=0 runs in one process.
 # The end-to-end runs (notebooks, inference/ and benchmarks/ scripts in tiny mode, the installed CLI) and the
