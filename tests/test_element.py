@@ -259,8 +259,9 @@ def radau():
 
 def test_scipy_radau_agrees(shooting_results, radau):
     ss = jax.tree.map(lambda x: x[: len(GRID)], shooting_results["stress"])
-    # achieved: modulus ratio 1.7e-13, m_hat 1.8e-11 relative; tolerances ~6x those (the long transient agrees with
-    # shooting to 2e-11: test_shooting_agrees_with_long_transient)
+    # achieved against the period-map reference: modulus ratio 1.7e-13, m_hat 1.6e-11 relative (1.8e-11 against the
+    # long-transient reference it replaced); tolerances ~6x those (the long transient agrees with shooting to 2e-11:
+    # test_shooting_agrees_with_long_transient)
     assert np.all(rel(ss.modulus_ratio, radau[:, 0]) < 1e-12), rel(ss.modulus_ratio, radau[:, 0])
     assert np.all(rel(ss.m_hat, radau[:, 1]) < 1e-10), rel(ss.m_hat, radau[:, 1])
 
