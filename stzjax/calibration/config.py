@@ -90,8 +90,8 @@ class NutsConfig:
     max_retries, retry_warmup_factor: a frozen chain is rerun at most max_retries times with the warm-up times
     retry_warmup_factor; divergence_remedy: rerun every chain at REMEDY_TARGET_ACCEPT where more than
     DIVERGENT_SHARE of the draws diverged; ess_target, max_extensions: where the bulk or tail ESS of a summary
-    parameter is below ess_target (the report's check, diagnostics.ESS_MIN), every chain is continued without a new
-    warm-up, at most max_extensions times (0: never). init_jitter, laplace_mass, regularize_mass_matrix: the unwhitened route
+    parameter is below ess_target (the report's check, diagnostics.ESS_MIN), or an R-hat above diagnostics.RHAT_MAX,
+    every chain is continued without a new warm-up, at most max_extensions times (0: never). init_jitter, laplace_mass, regularize_mass_matrix: the unwhitened route
     only (run_nuts with a dict or None as init; kept for comparison).
     """
 

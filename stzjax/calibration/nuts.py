@@ -23,7 +23,8 @@ with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps), and the rerun repl
 worse (more chains dropped, or more divergent draws). Where the pooled chains then mix but their bulk or tail ESS
 (over the summary's parameters) is below NutsConfig.ess_target, every chain is continued from its last state with its
 adapted step size and mass matrix (no new warm-up) for as many more draws as the shortfall suggests, at most
-num_samples at a time and max_extensions times; the notes say so. Not where the chains sit in separate modes (more
+num_samples at a time and max_extensions times; likewise (num_samples more draws) where the ESS passes but the largest
+R-hat exceeds RHAT_MAX (chains that agree slowly); the notes say so. Not where the chains sit in separate modes (more
 draws would not join them), every chain is frozen, or the whole budget could not reach the target at the chains'
 present rate (short chains asked for on purpose).
 
@@ -49,6 +50,7 @@ from numpyro.infer import MCMC, NUTS, init_to_median, init_to_value
 from numpyro.infer.util import constrain_fn
 
 from .config import NutsConfig
+from .diagnostics import RHAT_MAX
 from .fit import energies
 from .spec import ModelSpec, sampled_names
 
@@ -286,6 +288,14 @@ def min_ess(samples: dict, names) -> tuple[float, float]:
     return float(np.nanmin(bulk)), float(np.nanmin(tail))
 
 
+def max_rhat(samples: dict, names) -> float:
+    """Largest rank-normalized split R-hat (arviz, the report's) over the sites `names` of samples."""
+    import arviz as az
+
+    ds = az.convert_to_dataset({k: samples[k] for k in names if k in samples})
+    return float(np.nanmax(az.rhat(ds).to_array().values))
+
+
 def run_nuts(
     spec: ModelSpec,
     config: NutsConfig | None = None,
@@ -377,7 +387,8 @@ def run_nuts(
     while (n_extensions < c.max_extensions and len(modes) <= 1 and len(health) > 1
            and not all(h["frozen"] for h in health)):
         bulk, tail = min_ess(samples, names)
-        if min(bulk, tail) >= c.ess_target:
+        rhat = max_rhat(samples, names)
+        if min(bulk, tail) >= c.ess_target and rhat <= RHAT_MAX:
             break
         n_now, low = z.shape[1], max(min(bulk, tail), 1.0)
         # ESS grows about linearly with the draws: where even the whole budget left cannot reach the target (chains
@@ -388,13 +399,16 @@ def run_nuts(
                          f"chain (max_extensions x num_samples) would reach about {low * (n_now + budget) / n_now:.0f}: "
                          "not continued (longer chains: num_samples)")
             break
-        # 10 % more than the shortfall asks for, at least 100 and at most num_samples at a time
-        more = int(min(num_samples, max(100, np.ceil(n_now * (1.1 * c.ess_target / low - 1)))))
+        # 10 % more than the ESS shortfall asks for, at least 100 and at most num_samples at a time; an R-hat over
+        # RHAT_MAX alone (chains that agree slowly) gets num_samples more
+        short = min(bulk, tail) < c.ess_target
+        more = int(min(num_samples, max(100, np.ceil(n_now * (1.1 * c.ess_target / low - 1))))) if short else num_samples
         n_extensions += 1
         z_more, ex_more, state = _extend(lambda: make_kernel(target), state, z[:, -1], more,
                                          jax.random.fold_in(key, 2000 + n_extensions), method)
-        notes.append(f"ESS bulk / tail {bulk:.0f} / {tail:.0f} < {c.ess_target}: every chain continued by {more} "
-                     f"draws (extension {n_extensions} of at most {c.max_extensions}, no new warm-up)")
+        why = f"ESS bulk / tail {bulk:.0f} / {tail:.0f} < {c.ess_target}" if short else f"R-hat {rhat:.4f} > {RHAT_MAX}"
+        notes.append(f"{why}: every chain continued by {more} draws (extension {n_extensions} of at most "
+                     f"{c.max_extensions}, no new warm-up)")
         z = np.concatenate([z, z_more], axis=1)
         extra = {k: np.concatenate([extra[k], ex_more[k]], axis=1) for k in extra}
         samples = constrained_samples(spec, z, to_flat, unravel, extra["potential_energy"])
@@ -453,6 +467,6 @@ def _run_plain(spec, init, num_warmup, num_samples, num_chains, seed, progress_b
 
 __all__ = [
     "DIVERGENT_SHARE", "EXTRA_FIELDS", "FROZEN_SHARE", "FROZEN_STEP_RATIO", "HOST_DEVICE_FLAG", "NutsResult", "REMEDY_TARGET_ACCEPT", "chain_health",
-    "choose_chain_method", "constrained_samples", "min_ess", "request_host_devices", "run_nuts", "separate_modes",
+    "choose_chain_method", "constrained_samples", "max_rhat", "min_ess", "request_host_devices", "run_nuts", "separate_modes",
     "whitened_potential"
 ]
