@@ -149,6 +149,7 @@ def draw_materials(n: int, seed: int, max_draws: int = 2000) -> list[dict]:
 def make_dataset(m: dict, seed: int):
     """The material's dataset from direct element solves (softening at every pressure, compaction at two,
     dissipation where m says)."""
+    from stzjax.data import DataError
     from stzjax.synthetic import add_dissipation, generate_synthetic
     from stzjax.forward import element_observables
 
@@ -159,10 +160,14 @@ def make_dataset(m: dict, seed: int):
     f_soft = np.geomspace(1e-6, m["f_max"], 12)
     f_comp = np.geomspace(1e-6, m["f_max"] / 3, 8)
     comp_p = [press[1], press[-2]]
-    # compaction noise: 3 % of the material's largest |dV/V|, its scale taken from the closed form (cheap)
-    probe = generate_synthetic(params, pressures_Pa=press, alpha_of_p=list(alpha), f_soft=f_soft[-1:], f_comp=f_comp,
-                               comp_pressures_Pa=comp_p, noise_soft=0.0, noise_comp=0.0, L=m["L_m"], rho=m["rho"],
-                               v0_of=v0_of)
+    # compaction noise: 3 % of the material's largest |dV/V|, its scale taken from the closed form (cheap), or from
+    # the element where the closed form's compaction leaves (-1, 1) (far outside its validity: the dataset refuses it)
+    probe_kw = dict(pressures_Pa=press, alpha_of_p=list(alpha), f_soft=f_soft[-1:], f_comp=f_comp,
+                    comp_pressures_Pa=comp_p, noise_soft=0.0, noise_comp=0.0, L=m["L_m"], rho=m["rho"], v0_of=v0_of)
+    try:
+        probe = generate_synthetic(params, **probe_kw)
+    except DataError:
+        probe = generate_synthetic(params, softening_fn=fam["softening"], compaction_fn=fam["compaction"], **probe_kw)
     m["noise_comp"] = 0.03 * float(np.max(np.abs(probe.compaction.value)))
     ds = generate_synthetic(params, pressures_Pa=press, alpha_of_p=list(alpha), f_soft=f_soft, f_comp=f_comp,
                             comp_pressures_Pa=comp_p, noise_soft=m["noise_soft"], noise_comp=m["noise_comp"],
