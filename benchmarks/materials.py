@@ -8,7 +8,8 @@ density rho, wave speeds and their pressure law, 4-6 pressures over a range of 1
 loss Q0^-1 per condition. A draw is kept when it is a material the tool is for, by physical criteria stated in
 `acceptable` (never by closeness to the paper): kappa(0) <= 1 at every condition (the STZs take at most half the
 modulus at rest: a jammed pack), a softening at the strongest drive of the lowest pressure of at least 1 % (the data
-say something) and every point inside the element table's domain (the calibration's forward model must reach it).
+say something), a compaction of at most 50 % at the dataset's drives (the format refuses |dV/V| >= 1) and every point inside the element
+table's domain (the calibration's forward model must reach it).
 
 The data are made by DIRECT solves of the nonlinear element (stzjax.forward.element_observables: diffrax, not the
 table the calibration uses), plus Gaussian noise. Each material is then calibrated as a user would, `stzjax
@@ -43,6 +44,9 @@ HDI_PROB = 0.94
 #: a draw is a material the tool is for (see the module docstring)
 KAPPA0_MAX = 1.0
 MIN_SOFTENING = 0.01
+#: the dataset's compaction (the element table's, at make_dataset's drives and pressures) stays within this share of
+#: the volume: the dataset format refuses |dV/V| >= 1 (a draw reached 3.7 by direct solves and stopped the run)
+MAX_COMPACTION = 0.5
 
 
 #: alpha_ref of the materials: log10 alpha_ref ~ Normal(4.5, 1) (1/s), not the production prior's lag
@@ -114,6 +118,8 @@ def acceptable(m: dict) -> tuple[bool, str]:
 
     params, alpha, v0_of, _ = conditions_of(m)
     f = jnp.geomspace(1e-6, m["f_max"], 12)
+    f_comp = jnp.geomspace(1e-6, m["f_max"] / 3, 8)
+    comp_p = [m["pressures_Pa"][1], m["pressures_Pa"][-2]]
     table = make_forward("nonlinear")
     for i, p in enumerate(m["pressures_Pa"]):
         for w in ("S", "P"):
@@ -124,6 +130,10 @@ def acceptable(m: dict) -> tuple[bool, str]:
             obs = table(params, c, f)
             if not bool(np.all(np.asarray(obs.ok))):
                 return False, f"outside the element table's domain ({w}, {p / 1e6:.3g} MPa)"
+            if p in comp_p:  # the compaction the dataset will hold (make_dataset's drives and pressures)
+                dv = float(np.max(np.abs(np.asarray(table(params, c, f_comp).compaction))))
+                if not dv <= MAX_COMPACTION:
+                    return False, f"compaction {dv:.2g} (> {MAX_COMPACTION:.0%}; {w}, {p / 1e6:.3g} MPa)"
             if i == 0 and w == "S" and abs(float(obs.softening[-1])) < MIN_SOFTENING:
                 return False, f"softening {float(obs.softening[-1]):.2g} at the strongest drive (< {MIN_SOFTENING:.0%})"
     return True, "ok"
