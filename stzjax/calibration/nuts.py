@@ -409,9 +409,10 @@ def run_nuts(
         why = f"ESS bulk / tail {bulk:.0f} / {tail:.0f} < {c.ess_target}" if short else f"R-hat {rhat:.4f} > {RHAT_MAX}"
         notes.append(f"{why}: every chain continued by {more} draws (extension {n_extensions} of at most "
                      f"{c.max_extensions}, no new warm-up)")
+        more_samples = constrained_samples(spec, z_more, to_flat, unravel, ex_more["potential_energy"])
         z = np.concatenate([z, z_more], axis=1)
         extra = {k: np.concatenate([extra[k], ex_more[k]], axis=1) for k in extra}
-        samples = constrained_samples(spec, z, to_flat, unravel, extra["potential_energy"])
+        samples = {k: np.concatenate([samples[k], more_samples[k]], axis=1) for k in samples}
         health = chain_health(extra)
     return NutsResult(mcmc, samples, extra, time.perf_counter() - t0, method, notes, health, dropped, n_retries,
                       n_extensions)
