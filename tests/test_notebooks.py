@@ -25,7 +25,9 @@ NOTEBOOKS = sorted(NB_DIR.glob("[0-9][0-9]_*.ipynb"))
 SOURCES = sorted((NB_DIR / "src").glob("[0-9][0-9]_*.py"))
 EXPECTED = ("01_softening", "02_compaction", "03_hysteresis_resonance", "04_calibration",
             "05_speed_accuracy", "06_gradients", "07_compaction_time")
-CELL_TIMEOUT_S = 240
+#: a hang guard: under CI's contention (three workers, two cores) notebook 07's calibration cell took > 240 s
+#: against 109 s for the whole notebook alone on a cold cache.
+CELL_TIMEOUT_S = 900
 #: tokens of the STZ physics (Eqs. 4-11): a notebook calls stzjax for these, it never writes them.
 PHYSICS_TOKENS = ("tanh(", "cosh(", "sinh(", "exp(-", "exp(1/", "arctanh(")
 

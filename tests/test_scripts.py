@@ -27,6 +27,11 @@ TINY = ["--set", "nuts.num_warmup=20", "--set", "num_samples=20", "--set", "num_
         "--set", "n_curve_draws=20"]
 
 
+#: a hang guard, not a speed target: CI runs these with two other workers on two cores, where a run takes ~3x its
+#: time alone (the shipped-sweeps run took 347 s there against a 400 s limit).
+HANG_S = 1800
+
+
 def _env() -> dict:
     """The suite's environment minus its XLA device count (conftest asks for one device per NUTS chain): each
     script makes its own request, as it does when a user runs it."""
@@ -35,7 +40,8 @@ def _env() -> dict:
     return env
 
 
-def _run(args, timeout=400, **kw):
+def _run(args, timeout=None, **kw):
+    timeout = HANG_S if timeout is None else timeout
     env = _env()
     return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout,
                           env=env, **kw)
@@ -137,7 +143,7 @@ def test_main_job_stopped_with_ctrl_c_keeps_the_previous_results(tmp_path):
     out = tmp_path / "cal"
     cli = [str(Path(sys.executable).parent / "stzjax"), "calibrate", "--warmup", "20", "--samples", "20",
            "--chains", "1", "--out", str(out)]
-    first = subprocess.run(cli, cwd=ROOT, capture_output=True, text=True, timeout=400, env=_env())
+    first = subprocess.run(cli, cwd=ROOT, capture_output=True, text=True, timeout=HANG_S, env=_env())
     assert first.returncode in (0, 2), first.stderr[-2000:]
     before = {f.name: _digest(f) for f in out.iterdir()}
     assert "posterior.nc" in before and "report.md" in before
@@ -169,7 +175,7 @@ def test_stzjax_bench_tiny_runs_every_study_and_renders_their_tables(tmp_path):
     before = {f: _digest(f) for f in committed}
     cli = str(Path(sys.executable).parent / "stzjax")
     r = subprocess.run([cli, "bench", "--tiny", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
-                       timeout=600, env=_env())
+                       timeout=HANG_S, env=_env())
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     for name in BENCH_FILES:
         doc = json.loads((tmp_path / name).read_text())
@@ -204,7 +210,7 @@ def test_materials_tiny_closed_form_misfits_element_data_and_still_mixes(tmp_pat
     """The cheapest member of the materials set (benchmarks/materials.py --tiny: material 0, far from the paper's values,
     made by direct element solves), calibrated with the closed form at the defaults: its verdict says the model misfits
     (the element is needed at these drives), and its chains still move (no frozen chain, R-hat <= 1.01)."""
-    r = _run([str(ROOT / "benchmarks" / "materials.py"), "--tiny", "--out", str(tmp_path)], timeout=900)
+    r = _run([str(ROOT / "benchmarks" / "materials.py"), "--tiny", "--out", str(tmp_path)])
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     doc = json.loads((tmp_path / "materials_tiny.json").read_text())
     (run,) = doc["runs"]
@@ -224,13 +230,13 @@ def test_shipped_sweeps_extract_then_calibrate(tmp_path):
     cli = str(Path(sys.executable).parent / "stzjax")
     ds = tmp_path / "extracted"
     r = subprocess.run([cli, "extract", str(sweeps_path()), "--out", str(ds)], cwd=ROOT, capture_output=True, text=True,
-                       timeout=400, env=_env())
+                       timeout=HANG_S, env=_env())
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert len(list((ds / "figures").glob("sweep_*.png"))) == 54
     out = tmp_path / "cal"
     r = subprocess.run([cli, "calibrate", "--sweeps", str(sweeps_path()), "--alpha-law", "free", "--warmup", "20",
                         "--samples", "20", "--chains", "1", "--restarts", "2", "--no-progress", "--out", str(out)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=400, env=_env())
+                       cwd=ROOT, capture_output=True, text=True, timeout=HANG_S, env=_env())
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     for name in ("softening.csv", "dissipation.csv", "conditions.csv"):
         assert (out / "dataset" / name).read_text() == (ds / name).read_text()
