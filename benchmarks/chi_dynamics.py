@@ -57,7 +57,7 @@ def averaging_error(ratio, model, resolved_model, f_ref):
     n_periods = round(4 / ratio)
     t = PERIOD * np.round(np.linspace(0, n_periods, N_STROBE))
     t0 = time.perf_counter()
-    res = jax.block_until_ready(cd.resolved_history(PARAMS, COND, drive, t, law, model=resolved_model, rtol=1e-9,
+    res = jax.block_until_ready(cd.resolved_history(PARAMS, COND, drive, t, law, kind=resolved_model, rtol=1e-9,
                                                     atol=1e-11))
     t_res = time.perf_counter() - t0
     avg = cd.averaged_history(PARAMS, COND, drive, t, law, model=model, rtol=1e-11, atol=1e-15)

@@ -55,7 +55,7 @@ def observables(theta, c, f, method, regime, adjoint=None):
     params = eqx.tree_at(lambda q: (q.chi0, q.chi1_S, q.chi1_P, q.log10_p0, q.epsM), PARAMS_ARR,
                          (theta[0], theta[1], theta[2], theta[3], theta[5]))
     c = eqx.tree_at(lambda cc: cc.alpha, c, jnp.exp(jnp.log(c.alpha) + theta[4]))
-    ss = solve.steady_state(params, c, f, model="nonlinear", method=method, solver=solve.default_solver(regime),
+    ss = solve.steady_state(params, c, f, kind="nonlinear", method=method, solver=solve.default_solver(regime),
                             adjoint=adjoint)
     return jnp.stack([ss.modulus_ratio, ss.m_hat, ss.result.astype(float)])
 

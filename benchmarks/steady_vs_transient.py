@@ -46,7 +46,7 @@ def path_functions(regime):
 
     def ss(c, f, rtol, method):
         ctrl = solve.default_controller(regime, rtol, ATOL_FACTOR * rtol)
-        out = solve.steady_state(PARAMS_ARR, c, f, model="nonlinear", method=method, solver=solver,
+        out = solve.steady_state(PARAMS_ARR, c, f, kind="nonlinear", method=method, solver=solver,
                                  controller=ctrl)
         return out.modulus_ratio, out.m_hat, out.n_rhs, out.result
 

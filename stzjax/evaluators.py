@@ -86,11 +86,11 @@ def table_observables(params: STZParams, cond: Condition, f, group=None) -> Obse
                              ss.tan_delta, ss.result)
 
 
-def element_observables(params: STZParams, cond: Condition, f, model: str = "nonlinear",
+def element_observables(params: STZParams, cond: Condition, f, kind: str = "nonlinear",
                         config: SolverConfig | None = None, **options) -> Observables:
     """Observables from the driven element's periodic steady state (stress drive, stzjax.solve).
 
-    model: "nonlinear" or "linear". config / options: a stzjax.orbit.SolverConfig and field overrides.
+    kind: the element's kind (element.KINDS), "nonlinear" or "linear". config / options: a stzjax.orbit.SolverConfig and field overrides.
     The reference state f -> 0 is the closed form at f = 0, which every element model reaches in that
     limit (tested), so softening = ratio(f) / ratio_closed(0) - 1.
     """
@@ -98,9 +98,9 @@ def element_observables(params: STZParams, cond: Condition, f, model: str = "non
     f = jnp.asarray(f, dtype=float)
     shape = jnp.broadcast_shapes(f.shape, *(jnp.shape(x) for x in jax.tree_util.tree_leaves(cond)))
     if shape == ():
-        ss = steady_state(params, cond, f, model=model, drive="stress", config=config)
+        ss = steady_state(params, cond, f, kind=kind, drive="stress", config=config)
     else:
-        ss = steady_state_batch(params, cond, f, model=model, drive="stress", config=config)
+        ss = steady_state_batch(params, cond, f, kind=kind, drive="stress", config=config)
     softening = ss.modulus_ratio / cf.modulus_ratio(params, cond, 0.0) - 1.0
     return from_steady_state(params, cond, f, ss.modulus_ratio, softening, ss.m_hat, ss.tan_delta, ss.result)
 

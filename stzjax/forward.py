@@ -77,12 +77,12 @@ class Forward:
 
     def _element(self, params, cond, f, group):
         if self.model == "linear" or self.element == "ode":
-            return element_observables(params, take_rows(cond, group), f, model=self.model_of_element,
+            return element_observables(params, take_rows(cond, group), f, kind=self.element_kind,
                                        config=self.config)
         return table_observables(params, cond, f, group)
 
     @property
-    def model_of_element(self) -> str:
+    def element_kind(self) -> str:
         """The element kind solved (element.KINDS): "linear" for the linear model, else "nonlinear"."""
         return "linear" if self.model == "linear" else "nonlinear"
 

@@ -90,7 +90,8 @@ class SolverConfig(eqx.Module):
         names = {f.name for f in dataclasses.fields(self)}
         bad = sorted(set(changes) - names)
         if bad:
-            raise TypeError(f"unknown solver option(s) {bad}: choose from {sorted(names)}")
+            hint = " (the element's kind is the keyword `kind`, not `model`)" if "model" in bad else ""
+            raise TypeError(f"unknown solver option(s) {bad}: choose from {sorted(names)}{hint}")
         defaults = {"max_steps": DEFAULT_MAX_STEPS_PERIOD, "max_steps_transient": DEFAULT_MAX_STEPS_TRANSIENT}
         changes = {k: (defaults[k] if v is None and k in defaults else v) for k, v in changes.items()}
         for k in ("max_steps", "max_steps_transient", "newton_max_steps", "n_grid"):

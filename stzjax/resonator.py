@@ -200,33 +200,33 @@ def _resonator_impl(params, cond, f, omega, F, model, config: SolverConfig):
     )
 
 
-def resonator_steady_state(params: STZParams, cond: Condition, f, omega, *, F=None, model: str = "nonlinear",
+def resonator_steady_state(params: STZParams, cond: Condition, f, omega, *, F=None, kind: str = "nonlinear",
                            config: SolverConfig | None = None, **options) -> ResonatorState:
     """Steady state of the resonator at drive level f (chi(f), F = drive_force(f) unless given) and
     drive angular frequency omega (rad/s). cond gives the pack (p, modulus0, alpha, rho, L);
-    its omega is ignored. config / options: a stzjax.orbit.SolverConfig and field overrides (method
+    its omega is ignored. kind: the element's kind (element.KINDS). config / options: a stzjax.orbit.SolverConfig and field overrides (method
     "shooting" or "transient", solver, tolerances, ...). Scalar inputs; see resonance_curve for a sweep."""
     config = SolverConfig.from_options(config, **options)
-    return _resonator_jit(params, cond, f, omega, F, model=model, config=config)
+    return _resonator_jit(params, cond, f, omega, F, kind=kind, config=config)
 
 
 @eqx.filter_jit
-def _resonator_jit(params, cond, f, omega, F, *, model, config):
-    return _resonator_impl(params, cond, f, omega, F, model, config)
+def _resonator_jit(params, cond, f, omega, F, *, kind, config):
+    return _resonator_impl(params, cond, f, omega, F, kind, config)
 
 
-def resonance_curve(params: STZParams, cond: Condition, f, omegas, *, model: str = "nonlinear",
+def resonance_curve(params: STZParams, cond: Condition, f, omegas, *, kind: str = "nonlinear",
                     config: SolverConfig | None = None, **options) -> ResonatorState:
     """Frequency sweep at fixed drive f (Fig. 1(b)): ResonatorState with a leading axis over omegas
     (rad/s), vmapped. F = drive_force(params, cond, f) is held fixed along the sweep."""
     config = SolverConfig.from_options(config, **options)
-    return _curve_jit(params, cond, f, omegas, model=model, config=config)
+    return _curve_jit(params, cond, f, omegas, kind=kind, config=config)
 
 
 @eqx.filter_jit
-def _curve_jit(params, cond, f, omegas, *, model, config):
+def _curve_jit(params, cond, f, omegas, *, kind, config):
     F = drive_force(params, cond, f)
-    one = lambda w: _resonator_impl(params, cond, f, w, F, model, config)  # noqa: E731
+    one = lambda w: _resonator_impl(params, cond, f, w, F, kind, config)  # noqa: E731
     return jax.vmap(one)(jnp.asarray(omegas, dtype=float))
 
 

@@ -3,13 +3,13 @@ long transient as the reference; result flags (never a silent NaN); the hysteres
 
 Public API
 ----------
-steady_state(params, cond, f, *, model, drive, config=SolverConfig(), **options) -> SteadyState
+steady_state(params, cond, f, *, kind, drive, config=SolverConfig(), **options) -> SteadyState
     (jit-compiled, vmappable, differentiable w.r.t. params and cond leaves; options are SolverConfig
     fields, e.g. rtol=1e-8, method="transient")
-steady_state_batch(params, cond, f, *, model, drive, config, batch_size=16) -> SteadyState
+steady_state_batch(params, cond, f, *, kind, drive, config, batch_size=16) -> SteadyState
     (many points: sorted by stiffness, each regime on its own solver, chunks of neighbours)
 check_result(ss) -> None     raises SolveError naming each failed (wave, p, f, alpha/w) and why
-loop(params, cond, f, *, model, drive, n=256) -> (t, s, gamma, m) over one steady period
+loop(params, cond, f, *, kind, drive, n=256) -> (t, s, gamma, m) over one steady period
 default_solver(regime), default_controller(regime, rtol, atol), resolve_config(config): the solver
     defaults, in one place. The orbit engine itself (shooting, transient) is stzjax.orbit; the result
     codes are stzjax.results.
@@ -330,11 +330,11 @@ def _steady_state_impl(params, cond, f, model: str, drive: str, config: SolverCo
     )
 
 
-def steady_state(params: STZParams, cond: Condition, f, *, model: str = "nonlinear", drive: str = "stress",
+def steady_state(params: STZParams, cond: Condition, f, *, kind: str = "nonlinear", drive: str = "stress",
                  config: SolverConfig | None = None, form: str = "auto", **options) -> SteadyState:
     """Periodic steady state of one element (scalar cond and f; jax.vmap for batches).
 
-    model: "nonlinear" (Eqs. 4-5) or "linear" (linearized). drive: "stress" (s = modulus0 f sin wt;
+    kind: the element's kind (element.KINDS), "nonlinear" (Eqs. 4-5) or "linear" (linearized). drive: "stress" (s = modulus0 f sin wt;
     states m, gpl) or "strain" (gamma = f sin wt; states s, m, gpl).
     config: a stzjax.orbit.SolverConfig (method "shooting": periodic steady state, Newton on the
     half-period antisymmetry residual, implicit-function gradients; "transient": plain integration from
@@ -351,7 +351,7 @@ def steady_state(params: STZParams, cond: Condition, f, *, model: str = "nonline
     beyond, it reports max_steps): call choose_config outside and pass it. float32 inputs (or
     jax_enable_x64 off) raise TypeError. chi = closed_form.chi(params, cond, f) is fixed during the solve.
 
-    Compiled once per (model, drive, config, form) with jax.jit; params, cond and f are traced (a new
+    Compiled once per (kind, drive, config, form) with jax.jit; params, cond and f are traced (a new
     value, Python float or array, does not recompile; a new shape does). Batches: jax.vmap(lambda c, f: steady_state(params, c, f)).
     Under vmap every element runs as many Newton iterations / steps as the slowest one: group
     conditions of similar stiffness (alpha cosh(x_hat) / w, element.stiffness_ratio) in one batch.
@@ -360,14 +360,14 @@ def steady_state(params: STZParams, cond: Condition, f, *, model: str = "nonline
     config = _config_of(config, options)
     if is_concrete((params, cond, f)):
         config = choose_config(params, cond, f, config)
-    return _compiled(_steady_state_impl, model, drive, config, form)(params, cond, f)
+    return _compiled(_steady_state_impl, kind, drive, config, form)(params, cond, f)
 
 
 _COMPILED: dict = {}
 
 
 def _compiled(impl, *static):
-    """impl(params, cond, f, *static) as one jax.jit per distinct static tuple (model, drive, config, form,
+    """impl(params, cond, f, *static) as one jax.jit per distinct static tuple (kind, drive, config, form,
     ...), kept in a dict: a call then costs jax.jit's C++ dispatch (~tens of us) instead of
     eqx.filter_jit's partition and hashing of the config per call (~1 ms, measured on the single-solve
     benchmark, benchmarks/speed.py). Python floats in params / cond are traced, not static (no recompile per
@@ -389,7 +389,7 @@ def _filter_compiled(impl, n_static: int):
     return eqx.filter_jit(lambda params, cond, f, static: impl(params, cond, f, *static))
 
 
-def steady_state_batch(params: STZParams, cond: Condition, f, *, model: str = "nonlinear", drive: str = "stress",
+def steady_state_batch(params: STZParams, cond: Condition, f, *, kind: str = "nonlinear", drive: str = "stress",
                        config: SolverConfig | None = None, form: str = "auto", batch_size: int = 16,
                        **options) -> SteadyState:
     """steady_state at many points: cond's leaves and f broadcast together (any shape; the SteadyState's
@@ -400,7 +400,7 @@ def steady_state_batch(params: STZParams, cond: Condition, f, *, model: str = "n
     solver left to the defaults: the points are sorted by stiffness, split by regime (each on its own
     solver and form, as steady_state would choose for it alone), and solved in vmapped chunks of up to
     batch_size neighbours, one compiled call per chunk: a chunk costs what its stiffest member costs. Traced inputs (inside jax.jit) cannot be inspected: then all points are one
-    vmapped batch on config's solver (nonstiff default). config / options / form: as steady_state.
+    vmapped batch on config's solver (nonstiff default). kind / config / options / form: as steady_state.
     batch_size: the widest chunk (a power of two); chunks are compiled once per (regime, width)."""
     require_float64("stzjax.solve.steady_state_batch", params, cond, f)
     config = SolverConfig.from_options(config, **options)
@@ -410,7 +410,7 @@ def steady_state_batch(params: STZParams, cond: Condition, f, *, model: str = "n
     cond_flat, f_flat = jax.tree.map(flat, cond), flat(f)
     n = f_flat.shape[0]
     if not is_concrete((params, cond, f)):
-        ss = _compiled(_batch_impl, model, drive, config, form, n)(params, cond_flat, f_flat)
+        ss = _compiled(_batch_impl, kind, drive, config, form, n)(params, cond_flat, f_flat)
         return jax.tree.map(lambda x: x.reshape(shape), ss)
     if config.solver is None and config.controller is None:
         ratio = np.asarray(_stiffness(params, cond_flat, f_flat))
@@ -428,7 +428,7 @@ def steady_state_batch(params: STZParams, cond: Condition, f, *, model: str = "n
         # its own last point): every data set, of any size, reuses the same few programs, and each chunk
         # costs what its stiffest member costs. Widths are powers of two up to batch_size.
         width = min(batch_size, 1 << int(np.ceil(np.log2(idx.size))))
-        solve_chunk = _compiled(_batch_impl, model, drive, cfg, form, width)
+        solve_chunk = _compiled(_batch_impl, kind, drive, cfg, form, width)
         for start in range(0, idx.size, width):
             sel = idx[start:start + width]
             padded = jnp.asarray(np.concatenate([sel, np.full(width - sel.size, sel[-1])]))
@@ -491,21 +491,21 @@ def _loop_impl(params, cond, f, model, drive, n, config: SolverConfig):
     return t, s, gamma, m, first_failure(out.code, code).astype(jnp.int32)
 
 
-def loop(params: STZParams, cond: Condition, f, *, model: str = "nonlinear", drive: str = "stress", n: int = 256,
+def loop(params: STZParams, cond: Condition, f, *, kind: str = "nonlinear", drive: str = "stress", n: int = 256,
          config: SolverConfig | None = None, with_result: bool = False, **options):
     """One steady period of the element: (t [s], s [Pa], gamma [-], m [-]), n points from t = 0 to
-    t = 2 pi / w inclusive (a closed loop). gpl is centred (gpl(t + T/2) = -gpl(t)). config / options:
+    t = 2 pi / w inclusive (a closed loop). gpl is centred (gpl(t + T/2) = -gpl(t)). kind / config / options:
     as steady_state (method is always shooting). with_result=True appends the result code (0 ok)."""
     config = SolverConfig.from_options(config, **options)
-    t, s, gamma, m, code = _loop_jit(params, cond, f, model=model, drive=drive, n=n, config=config)
+    t, s, gamma, m, code = _loop_jit(params, cond, f, kind=kind, drive=drive, n=n, config=config)
     if with_result:
         return t, s, gamma, m, code
     return t, s, gamma, m
 
 
 @eqx.filter_jit
-def _loop_jit(params, cond, f, *, model, drive, n, config):
-    return _loop_impl(params, cond, f, model, drive, n, config)
+def _loop_jit(params, cond, f, *, kind, drive, n, config):
+    return _loop_impl(params, cond, f, kind, drive, n, config)
 
 
 __all__ = [

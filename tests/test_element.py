@@ -67,16 +67,16 @@ def batched(**kw):
 
 
 SS = {
-    ("linear", "stress", "shooting"): batched(model="linear", drive="stress"),
-    ("linear", "strain", "shooting"): batched(model="linear", drive="strain"),
-    ("nonlinear", "stress", "shooting"): batched(model="nonlinear", drive="stress"),
-    ("nonlinear", "stress", "transient"): batched(model="nonlinear", drive="stress", method="transient"),
-    ("nonlinear", "strain", "shooting"): batched(model="nonlinear", drive="strain"),
+    ("linear", "stress", "shooting"): batched(kind="linear", drive="stress"),
+    ("linear", "strain", "shooting"): batched(kind="linear", drive="strain"),
+    ("nonlinear", "stress", "shooting"): batched(kind="nonlinear", drive="stress"),
+    ("nonlinear", "stress", "transient"): batched(kind="nonlinear", drive="stress", method="transient"),
+    ("nonlinear", "strain", "shooting"): batched(kind="nonlinear", drive="strain"),
 }
 # strain drive, nonlinear: the mean-stress offset is conserved by the linearized element and relaxes only
 # through the factor (1 - m s / s0), a slow mode (~1e-2 per period at the P-wave point below). The plain
 # transient then needs hundreds of periods; the shooting solve is unaffected. Periods given explicitly:
-STRAIN_TRANSIENT = jax.jit(jax.vmap(lambda c, f, n: steady_state(P, c, f, model="nonlinear", drive="strain",
+STRAIN_TRANSIENT = jax.jit(jax.vmap(lambda c, f, n: steady_state(P, c, f, kind="nonlinear", drive="strain",
                                                                   method="transient", n_transient_periods=n)))
 STRAIN_SLOW = [0, 3, 4]  # given 400, 400, 800 periods (("P", 0.566 MPa, 1e-4, 0.3): 400 reach only 1.5e-9)
 STRAIN_TOO_SLOW = 6  # STRONG point: ~4e-3 per period, still 6e-10 after 1600 periods; not compared
@@ -161,7 +161,7 @@ def test_nonlinear_tends_to_linear_as_f_to_zero():
 
 
 # ----------------------------------------------------------------------------- bounds
-LOOPS = {d: jax.jit(jax.vmap(lambda c, f, d=d: loop(P, c, f, model="nonlinear", drive=d, n=257, with_result=True)))
+LOOPS = {d: jax.jit(jax.vmap(lambda c, f, d=d: loop(P, c, f, kind="nonlinear", drive=d, n=257, with_result=True)))
          for d in ("stress", "strain")}
 
 
@@ -297,7 +297,7 @@ def _observables(theta, cond, f, method):
     # Tsit5 (the default) its outputs are smooth only to ~1e-10 relative, which central differences
     # of step 1e-4 turn into 1e-6 noise. The reference path is therefore integrated with Dopri8 here.
     kw = {"solver": dfx.Dopri8()} if method == "transient" else {}
-    ss = steady_state(params, cond, f, model="nonlinear", drive="stress", method=method, **kw)
+    ss = steady_state(params, cond, f, kind="nonlinear", drive="stress", method=method, **kw)
     return jnp.stack([ss.modulus_ratio, ss.m_hat, cf.compaction_from_m_hat(params, cond, f, ss.m_hat)])
 
 

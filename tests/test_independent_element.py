@@ -151,7 +151,7 @@ def direct():
     """stzjax.solve.steady_state at every point (its own solver choice per point, as a user gets it)."""
     out = {}
     for name in NAMES:
-        ss = steady_state(*as_jax(*POINTS[name]), model="nonlinear", drive="stress")
+        ss = steady_state(*as_jax(*POINTS[name]), kind="nonlinear", drive="stress")
         out[name] = {k: float(np.asarray(getattr(ss, k))) for k in ("modulus_ratio", "tan_delta", "m_hat", "result")}
     return out
 

@@ -19,7 +19,7 @@ N_W = 24
 
 def _curves(model):
     ws = R.sweep_omegas(P, COND, N_W, 0.85, 1.05)
-    return jax.jit(jax.vmap(lambda f: R.resonance_curve(P, COND, f, ws, model=model)))(FS), ws
+    return jax.jit(jax.vmap(lambda f: R.resonance_curve(P, COND, f, ws, kind=model)))(FS), ws
 
 
 def test_linear_resonator_matches_analytic_amplitude():

@@ -185,6 +185,15 @@ def test_float32_is_refused():
             observables(P, c32, 1e-4, model=model)
 
 
+def test_unknown_solver_option_names_the_options():
+    """A misspelt option, or the forward-model word `model` where the element's `kind` is meant, is refused
+    before anything is compiled, naming the option and the valid ones."""
+    with pytest.raises(TypeError, match=r"\['rtl'\].*'rtol'"):
+        steady_state(P, cond(3.0), 1e-4, rtl=1e-8)
+    with pytest.raises(TypeError, match="keyword `kind`, not `model`"):
+        steady_state(P, cond(3.0), 1e-4, model="linear")
+
+
 # ----------------------------------------------------------------------------- extreme parameters
 EXTREME = [  # (name, params, alpha/w, f)
     ("chi1 = 0", eqx.tree_at(lambda q: q.chi1_S, P, 0.0), 3.0, 1e-4),

@@ -307,7 +307,7 @@ def refs():
 def direct():
     @functools.cache
     def solve(name):
-        ss = steady_state(*as_jax(*POINTS[name][0]), model="nonlinear", drive="stress")
+        ss = steady_state(*as_jax(*POINTS[name][0]), kind="nonlinear", drive="stress")
         return {k: float(np.asarray(getattr(ss, k))) for k in ("modulus_ratio", "loss", "tan_delta", "m_hat",
                                                                  "result", "n_steps")}
     return solve
@@ -442,7 +442,7 @@ def _check_direct(name, refs, direct):
 
 @pytest.mark.parametrize("name", DIRECT)
 def test_direct_matches_reference(name, refs, direct):
-    """steady_state(model="nonlinear", drive="stress") vs the reference: result 0 and relative DIRECT_RTOL
+    """steady_state(kind="nonlinear", drive="stress") vs the reference: result 0 and relative DIRECT_RTOL
     (1e-6) on 1 - modulus_ratio, loss and m_hat (achieved: the table above DIRECT_RTOL)."""
     _check_direct(name, refs, direct)
 

@@ -78,7 +78,7 @@ display(fmt(pd.DataFrame(rows), {"f_hat": "{:.0e}", "dissipation per cycle (J/m^
 # %%
 res = resonance.compute(params=params, p=0.141e6,
                         f=(1e-6, 4e-5) if FAST else (1e-6, 3e-6, 1e-5, 2e-5, 4e-5),
-                        n=11 if FAST else 61, models=("nonlinear",) if FAST else ("nonlinear", "linear"))
+                        n=11 if FAST else 61, kinds=("nonlinear",) if FAST else ("nonlinear", "linear"))
 show(resonance.plot(res))
 
 

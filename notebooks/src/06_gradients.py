@@ -140,7 +140,7 @@ th_ss = theta0(wave_ss, p_ss)
 
 def ss_obs(theta, adjoint=None):
     prm, cond = unpack(theta, wave_ss, p_ss)
-    ss = steady_state(prm, cond, f_ss, model="nonlinear", drive="stress", adjoint=adjoint)
+    ss = steady_state(prm, cond, f_ss, kind="nonlinear", drive="stress", adjoint=adjoint)
     return jnp.stack([ss.modulus_ratio, ss.m_hat])
 
 

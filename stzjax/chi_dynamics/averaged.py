@@ -12,6 +12,7 @@ import numpy as np
 from jax import Array
 
 from .. import closed_form as cf
+from ..forward import Forward
 from ..orbit import result_from_diffrax
 from ..params import Condition, STZParams
 from ..results import Result, check_result_codes, first_failure
@@ -124,12 +125,12 @@ def check_times(drive: Drive, t_save) -> None:
 
 
 def averaged_history(params: STZParams, cond: Condition, drive: Drive, t_save, law: ChiLaw | None = None, *,
-                     chi_init=None, model: str = "closed", factors: ElementFactors | None = None,
+                     chi_init=None, model: str | Forward = "closed", factors: ElementFactors | None = None,
                      rtol: float = 1e-9, atol: float = 1e-13, solver=None, max_steps: int = 16_384) -> History:
     """chi(t) from the cycle-averaged law and the observables at t_save (s, (n,), >= drive.times[0]).
 
     cond: scalar Condition (stress drive s_hat = modulus0 f). law: ChiLaw (default ChiLaw()). chi_init: chi at
-    drive.times[0] (default chi0 = chi(f -> 0): the pack at rest). model: "closed" (the closed form; traced
+    drive.times[0] (default chi0 = chi(f -> 0): the pack at rest). model: a stzjax.forward.Forward or its name, "closed" (the closed form; traced
     inputs fine), "linear", "nonlinear" or "auto" (element factors, see element_factors; or pass `factors`).
     rtol / atol: the slow solve's PID tolerances on chi (~0.07). solver: a diffrax solver (default Kvaerno5).
     Compiled once per (solver, max_steps) and shape (n_levels and len(t_save) rounded up to powers of two by

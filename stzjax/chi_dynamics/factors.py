@@ -122,7 +122,7 @@ def _factors_impl(params, cond, drive, chi_init, model, n_nodes, config, tol):
     fwd = make_forward(model)
 
     def one(chi, f):
-        ss = steady_state(with_chi(params, chi), cond, f, model=fwd.model_of_element, drive="stress", config=config)
+        ss = steady_state(with_chi(params, chi), cond, f, kind=fwd.element_kind, drive="stress", config=config)
         p_el = ss.dissipation * cond.omega / TWO_PI
         vals = jnp.stack([p_el / plastic_power(params, cond, chi, f),
                           ss.modulus_ratio / modulus_ratio_at(params, cond, chi),

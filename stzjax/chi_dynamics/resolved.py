@@ -75,19 +75,19 @@ def _resolved_jit(model: str, max_steps: int):
 
 
 def resolved_history(params: STZParams, cond: Condition, drive: Drive, t_save, law: ChiLaw | None = None, *,
-                     chi_init=None, model: str = "linear", rtol: float = 1e-10, atol: float = 1e-12,
+                     chi_init=None, kind: str = "linear", rtol: float = 1e-10, atol: float = 1e-12,
                      max_steps: int = 1 << 21) -> ResolvedRun:
     """The reference for the averaging: the stress-driven element (s = s_hat(f(t)) sin(w t)) coupled to chi,
     every drive period integrated (Tsit5; time in periods, state [m / m_scale, chi]), chi driven by the
-    instantaneous s dgpl/dt. model: "linear" (compare with averaged model "closed") or "nonlinear" (with
+    instantaneous s dgpl/dt. kind: the element's kind, "linear" (compare with averaged model "closed") or "nonlinear" (with
     averaged "nonlinear"). Costs ~30 steps per period: meant for tau_chi of ~1e1 .. 1e3 periods, not lab time."""
-    check_choice("resolved model", model, ("linear", "nonlinear"))
+    check_choice("element kind", kind, ("linear", "nonlinear"))
     law = ChiLaw() if law is None else law
     check_times(drive, t_save)
     chi_init = cf.chi(params, cond, 0.0) if chi_init is None else chi_init
     t_save = jnp.asarray(t_save, dtype=float)
     drive_b, t_b = bucketed(drive, t_save)
-    run = _resolved_jit(model, int(max_steps))(params, cond, law, drive_b, t_b, jnp.asarray(chi_init, dtype=float),
+    run = _resolved_jit(kind, int(max_steps))(params, cond, law, drive_b, t_b, jnp.asarray(chi_init, dtype=float),
                                                jnp.asarray(rtol, dtype=float), jnp.asarray(atol, dtype=float))
     return jax.tree.map(lambda x: x[:t_save.shape[0]] if jnp.ndim(x) else x, run)
 

@@ -22,14 +22,14 @@ P_DEFAULT = 0.071e6  # Pa
 
 @dataclasses.dataclass(frozen=True)
 class HysteresisScene:
-    """Loops (n_f, n) per model, normalized; plus first-harmonic modulus ratio and tan delta."""
+    """Loops (n_f, n) per kind, normalized; plus first-harmonic modulus ratio and tan delta."""
 
     f: np.ndarray
     p: float
-    loops: dict  # model -> (gamma_norm (n_f, n), s_norm (n_f, n))
-    ratio: dict  # model -> (n_f,)
+    loops: dict  # kind -> (gamma_norm (n_f, n), s_norm (n_f, n))
+    ratio: dict  # kind -> (n_f,)
     tan_delta: dict
-    dissipation: dict  # model -> (n_f,) J/m^3 per cycle
+    dissipation: dict  # kind -> (n_f,) J/m^3 per cycle
 
 
 def compute(params: STZParams | None = None, p: float = P_DEFAULT, f=F_VALUES, n: int = 201) -> HysteresisScene:
@@ -37,19 +37,19 @@ def compute(params: STZParams | None = None, p: float = P_DEFAULT, f=F_VALUES, n
     cond = reconstructed_condition("S", p)
     f = jnp.asarray(f, dtype=float)
     loops, ratio, tan_delta, diss = {}, {}, {}, {}
-    for model in ("linear", "nonlinear"):
+    for kind in ("linear", "nonlinear"):
         _, s, gamma, _, code = jax.vmap(
-            lambda fi, model=model: loop(params, cond, fi, model=model, drive="strain", n=n, with_result=True))(f)
-        ss = jax.vmap(lambda fi, model=model: steady_state(params, cond, fi, model=model, drive="strain"))(f)
+            lambda fi, kind=kind: loop(params, cond, fi, kind=kind, drive="strain", n=n, with_result=True))(f)
+        ss = jax.vmap(lambda fi, kind=kind: steady_state(params, cond, fi, kind=kind, drive="strain"))(f)
         if np.any(np.asarray(code) != 0) or np.any(np.asarray(ss.result) != 0):
             from ..solve import check_result
 
             check_result(ss)
-            raise RuntimeError(f"hysteresis loop solve failed for the {model} element (codes {np.asarray(code)})")
+            raise RuntimeError(f"hysteresis loop solve failed for the {kind} element (codes {np.asarray(code)})")
         fa = np.asarray(f)[:, None]
-        loops[model] = (np.asarray(gamma) / fa, np.asarray(s) / (float(cond.modulus0) * fa))
-        ratio[model], tan_delta[model] = np.asarray(ss.modulus_ratio), np.asarray(ss.tan_delta)
-        diss[model] = np.asarray(ss.dissipation)
+        loops[kind] = (np.asarray(gamma) / fa, np.asarray(s) / (float(cond.modulus0) * fa))
+        ratio[kind], tan_delta[kind] = np.asarray(ss.modulus_ratio), np.asarray(ss.tan_delta)
+        diss[kind] = np.asarray(ss.dissipation)
     return HysteresisScene(np.asarray(f), float(p), loops, ratio, tan_delta, diss)
 
 
@@ -59,9 +59,9 @@ def plot(scene: HysteresisScene):
     fig, axes = plt.subplots(1, len(scene.f), figsize=(4.2 * len(scene.f), 4.2), squeeze=False)
     styles = {"linear": dict(color="C0", lw=1.8, ls="-"), "nonlinear": dict(color="C3", lw=1.4, ls="--")}
     for j, ax in enumerate(axes[0]):
-        for model, (g, s) in scene.loops.items():
-            ax.plot(g[j], s[j], label=f"{model} (mu/mu0={scene.ratio[model][j]:.3f}, "
-                                      f"tan d={scene.tan_delta[model][j]:.3f})", **styles[model])
+        for kind, (g, s) in scene.loops.items():
+            ax.plot(g[j], s[j], label=f"{kind} (mu/mu0={scene.ratio[kind][j]:.3f}, "
+                                      f"tan d={scene.tan_delta[kind][j]:.3f})", **styles[kind])
         ax.plot([-1, 1], [-1, 1], color="0.6", lw=0.8, ls=":", label="unperturbed slope mu0")
         ax.set_xlabel(r"$\gamma(t)/\hat\gamma$ (normalized strain)")
         ax.set_ylabel(r"$s(t)/(\mu_0\hat\gamma)$ (normalized stress)")

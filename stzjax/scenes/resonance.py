@@ -25,13 +25,13 @@ P_DEFAULT = 0.141e6  # Pa
 class ResonanceScene:
     f: np.ndarray  # (n_f,) drive levels
     omega: np.ndarray  # (n_f, n_w) rad/s, sorted per drive level
-    strain: dict  # model -> (n_f, n_w) strain amplitude k q_hat
+    strain: dict  # element kind -> (n_f, n_w) strain amplitude k q_hat
     p: float
     omega0: float  # unperturbed fundamental k v0, rad/s
 
 
 def compute(params: STZParams | None = None, p: float = P_DEFAULT, f=F_VALUES, n: int = 61,
-            models=("nonlinear", "linear")) -> ResonanceScene:
+            kinds=("nonlinear", "linear")) -> ResonanceScene:
     params = params if params is not None else STZParams()
     cond = reconstructed_condition("S", p)
     coarse = np.asarray(sweep_omegas(params, cond, n=n, lo=0.80, hi=1.04))
@@ -42,13 +42,13 @@ def compute(params: STZParams | None = None, p: float = P_DEFAULT, f=F_VALUES, n
         w_r = float(resonance_omega(params, cond, jnp.asarray(fi)))
         grids.append(np.sort(np.concatenate([coarse, w_r * np.linspace(0.985, 1.015, n)])))
     strain = {}
-    for model in models:
+    for kind in kinds:
         rows = []
         for fi, omegas in zip(f, grids):
-            st = resonance_curve(params, cond, jnp.asarray(fi), jnp.asarray(omegas), model=model)
-            check_result_codes(st.result, f"resonance scene (resonator, {model}, f={fi:g})")
+            st = resonance_curve(params, cond, jnp.asarray(fi), jnp.asarray(omegas), kind=kind)
+            check_result_codes(st.result, f"resonance scene (resonator, {kind}, f={fi:g})")
             rows.append(np.asarray(st.strain_amplitude))
-        strain[model] = np.stack(rows)
+        strain[kind] = np.stack(rows)
     omega0 = float(cond.omega)  # reconstructed_condition drives at the fundamental pi v0 / L
     return ResonanceScene(np.asarray(f, dtype=float), np.stack(grids), strain, float(p), omega0)
 
