@@ -150,13 +150,10 @@ def test_architecture_doc_import_graph_is_current():
     assert not stale, stale
 
 
-def _xdist_groups(decorators, aliases=None) -> set:
-    """Group names of pytest.mark.xdist_group(...) among decorator or pytestmark expressions; aliases: module names
-    bound to such a mark (`SHARED = pytest.mark.xdist_group("g")`, used as `@SHARED`) -> their groups."""
+def _xdist_groups(decorators) -> set:
+    """Group names of pytest.mark.xdist_group(...) among decorator or pytestmark expressions."""
     out = set()
     for node in decorators:
-        if isinstance(node, ast.Name) and aliases and node.id in aliases:
-            out |= aliases[node.id]
         for call in ast.walk(node):
             if (isinstance(call, ast.Call) and isinstance(call.func, ast.Attribute) and call.func.attr == "xdist_group"
                     and call.args and isinstance(call.args[0], ast.Constant)):
@@ -171,8 +168,6 @@ def _shared_fixture_violations(source: str) -> list[str]:
     module_marks = [n.value for n in tree.body if isinstance(n, ast.Assign)
                     and any(isinstance(t, ast.Name) and t.id == "pytestmark" for t in n.targets)]
     file_groups = _xdist_groups(module_marks)
-    aliases = {t.id: _xdist_groups([n.value]) for n in tree.body if isinstance(n, ast.Assign) for t in n.targets
-               if isinstance(t, ast.Name) and t.id != "pytestmark" and _xdist_groups([n.value])}
     fixtures = set()
     for fn in tree.body:
         if isinstance(fn, ast.FunctionDef):
@@ -183,7 +178,7 @@ def _shared_fixture_violations(source: str) -> list[str]:
     users = {f: [] for f in fixtures}
     for fn in tree.body:
         if isinstance(fn, ast.FunctionDef) and fn.name.startswith("test"):
-            groups = file_groups or _xdist_groups(fn.decorator_list, aliases)
+            groups = file_groups or _xdist_groups(fn.decorator_list)
             for a in fn.args.args:
                 if a.arg in users:
                     users[a.arg].append((fn.name, frozenset(groups)))
@@ -202,11 +197,6 @@ def test_shared_module_fixtures_carry_their_xdist_group():
                "def data(): pass\ndef test_a(data): pass\ndef test_b(data): pass\n")
     loose = grouped.replace("pytestmark = pytest.mark.xdist_group('g')\n", "")
     assert _shared_fixture_violations(grouped) == [] and len(_shared_fixture_violations(loose)) == 1
-    # the mark bound to a name and put on each user (the others are free to run anywhere)
-    aliased = loose.replace("@pytest.fixture", "SHARED = pytest.mark.xdist_group('g')\n@pytest.fixture").replace(
-        "def test_", "@SHARED\ndef test_")
-    assert _shared_fixture_violations(aliased) == []
-    assert len(_shared_fixture_violations(aliased.replace("@SHARED\ndef test_b", "def test_b"))) == 1
     bad = {p.name: v for p in sorted((ROOT / "tests").glob("test_*.py"))
            if (v := _shared_fixture_violations(p.read_text()))}
     assert not bad, bad

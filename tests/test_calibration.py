@@ -16,9 +16,8 @@ from stzjax.synthetic import generate_synthetic
 
 from helpers import TRUTH_PARAMS, truth_alpha
 
-#: the tests that share this file's module fixtures run on one worker (make test: --dist loadgroup), so the
-#: fixtures are computed once; the others are spread over the workers
-SHARED = pytest.mark.xdist_group("test_calibration")
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_calibration")
 
 
 
@@ -103,7 +102,6 @@ def _grad_check(spec, seed, n_draws=2, rel=1e-6):
                 assert abs(an - fd) <= tol, (k, j, an, fd, tol)
 
 
-@SHARED
 @pytest.mark.parametrize("alpha_law", ["free", "power"])
 def test_grad_closed_matches_finite_differences(synthetic, alpha_law):
     _grad_check(build_spec(synthetic, "closed", alpha_law=alpha_law), seed=1)
@@ -171,7 +169,6 @@ def recovery(synthetic, tmp_path_factory):
     return res, truth
 
 
-@SHARED
 def test_recovery_covers_every_parameter(recovery):
     res, truth = recovery
     verdicts = assert_recovers_every_parameter(res, truth)
@@ -179,7 +176,6 @@ def test_recovery_covers_every_parameter(recovery):
     assert all(v == "identified" for v in verdicts.values()), verdicts
 
 
-@SHARED
 @pytest.mark.long  # compiles its own calibration or solves (20-100 s on a cold JAX cache): `make examples` (CI)
 def test_free_alpha_recovery_two_sided_and_bounded_below(synthetic, tmp_path_factory):
     """One alpha per pressure (no law between them), default sampler settings: where alpha >> w the report says
@@ -199,7 +195,6 @@ def test_free_alpha_recovery_two_sided_and_bounded_below(synthetic, tmp_path_fac
     # report flags (its diagnostics warning), and the intervals above still hold.
 
 
-@SHARED
 def test_recovery_diagnostics(recovery):
     res, _ = recovery
     assert res.diagnostics.n_divergent == 0
@@ -212,7 +207,6 @@ def test_recovery_diagnostics(recovery):
     assert res.fit.ok, res.fit.verdict()
 
 
-@SHARED
 def test_report_files(recovery):
     import arviz as az
 
@@ -239,7 +233,7 @@ def auto_spec():
     return build_spec(ds, "auto", alpha_law="power", reference=ref), ref
 
 
-def test_auto_mask_nontrivial_and_forward_matches_parts(auto_spec):  # its fixture's only user: any worker
+def test_auto_mask_nontrivial_and_forward_matches_parts(auto_spec):
     """On the shipped data the auto mask selects some (not most) points, and the auto forward at the MAP equals
     the closed form on the closed points and the nonlinear element on the others (one evaluation, no sampling)."""
     from stzjax.calibration.spec import predict_points
@@ -287,7 +281,6 @@ def nonlinear_on_closed_data(recovery):
     return run_calibration(res.spec.data.dataset, model="nonlinear", **SHORT)
 
 
-@SHARED
 @pytest.mark.long  # a second (nonlinear) calibration for the comparison: `make examples` (CI), not `make test`
 def test_closed_data_closed_verdict_passes_and_is_preferred(recovery, nonlinear_on_closed_data):
     from stzjax.calibration.compare import ComparisonResult, compare_table

@@ -12,6 +12,8 @@ import stzjax
 from stzjax import closed_form as cf
 from stzjax.params import RECON_PRESSURES_MPA, STZParams, reconstructed_condition
 
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_closed_form")
 
 PARAMS = STZParams()
 RNG = np.random.default_rng(7)

@@ -18,6 +18,8 @@ from stzjax.data import load_dataset, reconstructed_path, write_dataset
 from stzjax.design import candidate_grid, design, laplace_draws, parse_target
 from stzjax.params import STZParams, reconstructed_alpha, take_rows
 
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_design")
 
 F_NEW = [1.5e-6, 4e-6, 1.2e-5, 3.5e-5, 8e-5]  # between the data's drive grid
 

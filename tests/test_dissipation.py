@@ -24,9 +24,8 @@ from stzjax.forward import observables
 from stzjax.params import STZParams, reconstructed_alpha, reconstructed_condition
 from stzjax.solve import loop
 
-#: the tests that share this file's module fixtures run on one worker (make test: --dist loadgroup), so the
-#: fixtures are computed once; the others are spread over the workers
-SHARED = pytest.mark.xdist_group("test_dissipation")
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_dissipation")
 
 PARAMS = STZParams()
 
@@ -106,7 +105,6 @@ def with_dissipation():
     return add_dissipation(ds, PARAMS, reconstructed_alpha(ds.pressures))
 
 
-@SHARED
 def test_dissipation_file_round_trips_and_regenerates(tmp_path, with_dissipation):
     ds = with_dissipation
     assert len(ds.dissipation) == len(ds.softening)
@@ -124,7 +122,6 @@ def test_dissipation_file_round_trips_and_regenerates(tmp_path, with_dissipation
     assert np.max(np.abs(ds.dissipation.value - truth) / ds.dissipation.sigma) < 5
 
 
-@SHARED
 @pytest.mark.parametrize("cell,why", [("150", "not Q"), ("-0.01", "(0, 1)"), ("0", "(0, 1)"), ("nan", "")])
 def test_bad_qinv_is_named_by_file_column_and_row(tmp_path, with_dissipation, cell, why):
     write_dataset(tmp_path, with_dissipation)
@@ -140,7 +137,6 @@ def test_bad_qinv_is_named_by_file_column_and_row(tmp_path, with_dissipation, ce
     assert why in str(e.value)
 
 
-@SHARED
 def test_dissipation_missing_column_and_unknown_condition(tmp_path, with_dissipation):
     write_dataset(tmp_path, with_dissipation)
     path = tmp_path / "dissipation.csv"
@@ -154,7 +150,6 @@ def test_dissipation_missing_column_and_unknown_condition(tmp_path, with_dissipa
     assert e.value.column == "p_MPa" and e.value.row == 1
 
 
-@SHARED
 def test_model_likelihood_uses_dissipation_with_a_baseline(with_dissipation):
     from numpyro.infer.util import log_density
 

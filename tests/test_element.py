@@ -23,9 +23,8 @@ from stzjax import closed_form as cf
 from stzjax.results import Result, SolveError, describe_result
 from stzjax.solve import check_result, loop, steady_state
 
-#: the tests that share this file's module fixtures run on one worker (make test: --dist loadgroup), so the
-#: fixtures are computed once; the others are spread over the workers
-SHARED = pytest.mark.xdist_group("test_element")
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_element")
 
 P = stzjax.STZParams()
 
@@ -189,7 +188,6 @@ def test_m_bounded_and_loops_close(drive):
     assert np.all(rel(area, ss.dissipation) < 5e-4)
 
 
-@SHARED
 def test_dissipation_nonnegative(shooting_results):
     for ss in shooting_results.values():
         assert np.all(np.asarray(ss.dissipation) >= 0.0)
@@ -259,7 +257,6 @@ def radau():
     return np.array([_radau_reference(*g) for g in GRID])
 
 
-@SHARED
 def test_scipy_radau_agrees(shooting_results, radau):
     ss = jax.tree.map(lambda x: x[: len(GRID)], shooting_results["stress"])
     # achieved against the period-map reference: modulus ratio 1.7e-13, m_hat 1.6e-11 relative (1.8e-11 against the
@@ -270,7 +267,6 @@ def test_scipy_radau_agrees(shooting_results, radau):
 
 
 # ----------------------------------------------------------------------------- steady state vs transient
-@SHARED
 @pytest.mark.long  # compiles the long transients of both drives (~20 s cold): `make examples` (CI)
 def test_shooting_agrees_with_long_transient(shooting_results, transient_results):
     # achieved, stress: <= 4.3e-12 (m_hat; modulus ratio 1.1e-13); tol 2e-11 (5x; was 1e-8). Strain: <= 6.7e-9 (loss

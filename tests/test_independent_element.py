@@ -41,9 +41,8 @@ from stzjax.solve import steady_state
 
 import independent_element as ie  # tests/ is on pytest's pythonpath (pyproject.toml)
 
-#: the tests that share this file's module fixtures run on one worker (make test: --dist loadgroup), so the
-#: fixtures are computed once; the others are spread over the workers
-SHARED = pytest.mark.xdist_group("test_independent_element")
+#: one worker runs the whole file (make test: --dist loadgroup), so the module fixtures are computed once
+pytestmark = pytest.mark.xdist_group("test_independent_element")
 
 
 # ----------------------------------------------------------------------------- test points
@@ -247,7 +246,6 @@ def test_build_records_the_fingerprint(tmp_path, monkeypatch):
 
 
 # ----------------------------------------------------------------------------- steady_state, solved
-@SHARED
 def test_steady_state_solves_every_point(direct):
     """steady_state returns result 0 at every point, stiffness 80 to 5.9e9 (placed before the tests that need the
     reference, so that the reference's worker finishes while this process compiles and runs these solves)."""
@@ -256,7 +254,6 @@ def test_steady_state_solves_every_point(direct):
 
 
 # ----------------------------------------------------------------------------- the points and the reference
-@SHARED
 def test_points_are_placed(table, refs):
     """Own coefficients hit the requested table coordinates, and stzjax's table_coordinates agree with them
     (relative 1e-12; achieved <= 4.4e-16); every point lies inside the table's domain; the named points have their
@@ -274,7 +271,6 @@ def test_points_are_placed(table, refs):
         assert rel(refs[name]["co"].stiffness, target) < 1e-9, (name, refs[name]["co"].stiffness)
 
 
-@SHARED
 def test_reference_linear_limit(orbits):
     """x_hat -> 0, r0 = 0: the reference gives the closed-form linear element (MODEL.md section 3, per unit K:
     modulus0 J' - 1 = x_hat r, modulus0 J'' = x_hat alpha w / (alpha^2 + w^2), m_hat = x_hat alpha / sqrt(alpha^2
@@ -288,7 +284,6 @@ def test_reference_linear_limit(orbits):
         assert rel(orb["m_hat"], xh * aw / math.sqrt(1 + aw**2)) < 1e-9, (aw, orb)
 
 
-@SHARED
 def test_reference_is_periodic_and_its_two_losses_agree(refs):
     """The reference orbit closes: |m(2 pi) - m(0)| <= 1e-10 (achieved <= 2.3e-11, at the end of the final
     integration, which steps onto the extrema); and its loss, direct (int G cos) and by parts
@@ -322,7 +317,6 @@ def test_reference_is_periodic_and_its_two_losses_agree(refs):
 DIRECT_RTOL = {"one_minus_ratio": 5e-10, "m_hat": 3e-11, "tan_delta": 1e-5, "loss_vs_compliance": 6e-10}
 
 
-@SHARED
 @pytest.mark.parametrize("name", NAMES)
 def test_steady_state_matches_reference(name, direct, refs):
     """stzjax.solve.steady_state (defaults: its own solver and form per point) returns result 0 and agrees with the
@@ -354,7 +348,6 @@ TABLE_ATOL_STIFF = {"L_c": 4e-6, "L_s": 8e-6, "L_m": 2e-7}
 SOFTENING_ATOL = 1e-6
 
 
-@SHARED
 def test_table_matches_reference(table, refs):
     """element_table.steady_state returns result 0 at every point; its L_c, L_s, L_m (element_table.logratios at
     stzjax's coordinates) are within the table's claimed accuracy of the reference (within TABLE_ATOL_STIFF at the
