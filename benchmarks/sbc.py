@@ -10,7 +10,9 @@ Each replication does what a user of `stzjax calibrate` does, on a dataset simul
   3. NUTS as `calibration.run_nuts` runs it: in the Laplace-whitened coordinates, every chain started at a draw of
      the Laplace approximation, dense metric, target_accept_prob 0.9, max tree depth 10, and the chains' health
      (calibration.nuts.chain_health); the retry of a frozen chain is the one production step a traced replication
-     cannot take, so frozen chains are counted instead;
+     cannot take, so frozen chains are counted instead; the divergence remedy reruns the whole replication at
+     REMEDY_TARGET_ACCEPT, where run_nuts continues each chain from its last draw with a step-size-only warm-up
+     (the same target, another warm-up: a traced continuation would need a second compiled function);
   4. the rank of the true value among L draws thinned evenly from the pooled post-warmup draws.
 Uniform ranks <=> calibrated inference. Per parameter: the ECDF-difference plot with a simultaneous 95 % band
 (Saeilynoja, Buerkner and Vehtari 2022, the simulation method), its Monte Carlo p-value (the share of uniform
@@ -485,8 +487,8 @@ def run(a) -> dict:
                 done[rec["rep"]] = rec
 
         # run_nuts's divergence remedy, batched: a replication with more than DIVERGENT_SHARE of its draws divergent
-        # is rerun at REMEDY_TARGET_ACCEPT (the rerun replaces it unless it is worse, as in production); queued until a
-        # batch is full
+        # is rerun at REMEDY_TARGET_ACCEPT (the rerun replaces it unless it is worse, as in production; production
+        # continues the chains instead of rerunning them, module docstring); queued until a batch is full
         queue = []
         for b0 in range(0, len(todo), a.batch):
             recs = run_batch(todo[b0:b0 + a.batch], TARGET_ACCEPT)

@@ -88,11 +88,12 @@ class NutsConfig:
     target_accept_prob, max_tree_depth, dense_mass, forward_mode_differentiation: numpyro.infer.NUTS's.
     start_scale: chains start at draws from N(MAP, start_scale^2 Sigma) (Sigma: the Laplace covariance);
     max_retries, retry_warmup_factor: a frozen chain is rerun at most max_retries times with the warm-up times
-    retry_warmup_factor; divergence_remedy: rerun every chain at REMEDY_TARGET_ACCEPT where more than
-    DIVERGENT_SHARE of the draws diverged; ess_target, max_extensions: where the bulk or tail ESS of a summary
-    parameter is below ess_target (the report's check, diagnostics.ESS_MIN), or an R-hat above diagnostics.RHAT_MAX,
-    every chain is continued without a new warm-up, at most max_extensions times (0: never). init_jitter, laplace_mass, regularize_mass_matrix: the unwhitened route
-    only (run_nuts with a dict or None as init; kept for comparison).
+    retry_warmup_factor; divergence_remedy: run every chain again (continued, step size re-adapted) at
+    REMEDY_TARGET_ACCEPT where more than DIVERGENT_SHARE of the draws diverged; ess_target, max_extensions: where
+    the bulk or tail ESS of a summary parameter is below ess_target (the report's check, diagnostics.ESS_MIN), or an
+    R-hat above diagnostics.RHAT_MAX, every chain is continued without a new warm-up, at most max_extensions times
+    (0: never). init_jitter, laplace_mass, regularize_mass_matrix: the unwhitened route only (run_nuts with a dict
+    or None as init; kept for comparison).
     """
 
     num_warmup: int = 1000

@@ -18,15 +18,19 @@ Health and retries. After the run each chain's step size, divergent share and sh
 or more than half its draws are divergent or of tree depth 1. Frozen chains are rerun from new starts with a longer
 warm-up, at most max_retries times; a chain still frozen then is dropped (never pooled) and the result says so.
 Where more than DIVERGENT_SHARE of the pooled draws diverged (typically at a sharp feature of the posterior, such as
-the data's lower wall on alpha where alpha >> w and the data bound alpha from below only), every chain is rerun once
-with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps), and the rerun replaces the first run unless it is
-worse (more chains dropped, or more divergent draws). Where the pooled chains then mix but their bulk or tail ESS
-(over the summary's parameters) is below NutsConfig.ess_target, every chain is continued from its last state with its
-adapted step size and mass matrix (no new warm-up) for as many more draws as the shortfall suggests, at most
-num_samples at a time and max_extensions times; likewise (num_samples more draws) where the ESS passes but the largest
-R-hat exceeds RHAT_MAX (chains that agree slowly); the notes say so. Not where the chains sit in separate modes (more
-draws would not join them), every chain is frozen, or the whole budget could not reach the target at the chains'
-present rate (short chains asked for on purpose).
+the data's lower wall on alpha where alpha >> w and the data bound alpha from below only), every chain is run once
+more with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps): continued from its last draw, with the first
+run's pooled draw covariance as a fixed mass matrix and only the step size adapted again (a warm-up of
+REMEDY_WARMUP_SHARE of num_warmup, at least REMEDY_MIN_WARMUP), then num_samples new draws. The chains are already
+in the typical set and the metric is known, so the full warm-up of a fresh run is not needed; the new draws replace
+the first run's (they are not pooled with them; where every chain of the first run froze, a fresh run) unless they
+are worse (more chains dropped, or more divergent draws). Where the pooled chains then mix but their bulk or tail
+ESS (over the summary's parameters) is below NutsConfig.ess_target, every chain is continued from its last state
+with its adapted step size and mass matrix (no new warm-up) for as many more draws as the shortfall suggests, at
+most num_samples at a time and max_extensions times; likewise (num_samples more draws) where the ESS passes but the
+largest R-hat exceeds RHAT_MAX (chains that agree slowly); the notes say so. Not where the chains sit in separate
+modes (more draws would not join them), every chain is frozen, or the whole budget could not reach the target at the
+chains' present rate (short chains asked for on purpose).
 
 Chains are vectorized on one device; pmap ("parallel") when there are >= num_chains devices
 (not with direct element solves: pmap is known to fail with implicit diffrax solvers). On a CPU, XLA makes one
@@ -112,8 +116,11 @@ def choose_chain_method(num_chains: int, vectorizable: bool) -> str:
 
 #: More divergent draws than this share (the SBC's healthy rule) trigger the divergence remedy of run_nuts ...
 DIVERGENT_SHARE = 1e-3
-#: ... a rerun of every chain with this target acceptance probability.
+#: ... a rerun of every chain with this target acceptance probability, continued from its last draw with the first
+#: run's covariance as its mass matrix after a step-size warm-up of this share of num_warmup (at least the minimum).
 REMEDY_TARGET_ACCEPT = 0.99
+REMEDY_WARMUP_SHARE = 0.25
+REMEDY_MIN_WARMUP = 100
 
 #: A chain is frozen when its step size is below this times the median of the other chains' step sizes ...
 FROZEN_STEP_RATIO = 1e-6
@@ -205,21 +212,35 @@ def _starts(potential, key, num_chains: int, d: int, scale: float, notes: list, 
     return z
 
 
-def _sample_with_retries(kernel, potential, key, num_chains, num_warmup, num_samples, d, start_scale, floored,
-                         max_retries, retry_warmup_factor, chain_method, spec, progress_bar, notes, label):
-    """One NUTS run in whitened coordinates, its frozen chains rerun (new starts, longer warm-up) or dropped:
-    (mcmc, z (chains, draws, d), extra, health, dropped chain indices, number of retries)."""
+def pooled_inverse_mass(z: np.ndarray, dense: bool) -> np.ndarray:
+    """The inverse mass matrix (d, d), or its diagonal (d,), estimated from draws z (chains, draws, d) pooled over
+    chains, shrunk towards 1e-3 I as numpyro's warm-up does (regularize_mass_matrix): never singular."""
+    x = np.asarray(z, float).reshape(-1, z.shape[-1])
+    n = x.shape[0]
+    cov = np.atleast_2d(np.cov(x, rowvar=False))
+    shrunk = (n / (n + 5.0)) * cov + 1e-3 * (5.0 / (n + 5.0)) * np.eye(cov.shape[0])
+    return shrunk if dense else np.diag(shrunk).copy()
 
-    def sample(key, n_chains, warmup, scale):
+
+def _sample_with_retries(kernel, potential, key, num_chains, num_warmup, num_samples, d, start_scale, floored,
+                         max_retries, retry_warmup_factor, chain_method, spec, progress_bar, notes, label,
+                         z_first=None):
+    """One NUTS run in whitened coordinates, its frozen chains rerun (new starts, longer warm-up) or dropped:
+    (mcmc, z (chains, draws, d), extra, health, dropped chain indices, number of retries). z_first (num_chains, d):
+    the chains' starts (default: draws around the MAP, _starts); retries always start from new draws."""
+
+    def sample(key, n_chains, warmup, scale, z0=None):
         k_start, k_run = jax.random.split(key)
-        z0 = _starts(potential, k_start, n_chains, d, scale, notes, floored)
+        if z0 is None:
+            z0 = _starts(potential, k_start, n_chains, d, scale, notes, floored)
         m = MCMC(kernel, num_warmup=warmup, num_samples=num_samples, num_chains=n_chains,
                  chain_method=chain_method or choose_chain_method(n_chains, spec.forward.vectorizable),
                  progress_bar=progress_bar)
         m.run(k_run, init_params=z0 if n_chains > 1 else z0[0], extra_fields=EXTRA_FIELDS)
         return (m, *_draws(m, n_chains))
 
-    mcmc, z, extra, state = sample(key, num_chains, num_warmup, start_scale)
+    mcmc, z, extra, state = sample(key, num_chains, num_warmup, start_scale,
+                                   None if z_first is None else jnp.asarray(z_first))
     health = chain_health(extra)
     origin = list(range(num_chains))
     n_retries = 0
@@ -312,10 +333,12 @@ def run_nuts(
     docstring). A dict of unconstrained values or None: the plain model, every chain at init plus N(0, init_jitter^2)
     (numpyro's init_to_uniform for None), a dense metric from the MAPResult's Laplace covariance when laplace_mass;
     kept for comparison (the frozen chains of that route are what the whitened one fixes).
-    divergence_remedy (whitened route): where more than DIVERGENT_SHARE of the draws diverged, every chain is rerun
-    once with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps); the rerun replaces the first run unless it
-    dropped more chains or diverged more often (then the first run is kept); the notes say which. Then, where the
-    ESS is below ess_target, the chains are continued (at most max_extensions times; module docstring).
+    divergence_remedy (whitened route): where more than DIVERGENT_SHARE of the draws diverged, every chain is run
+    once more with target_accept_prob REMEDY_TARGET_ACCEPT (smaller steps), continued from its last draw with the
+    first run's covariance as a fixed mass matrix after a step-size-only warm-up (module docstring); its draws
+    replace the first run's unless it dropped more chains or diverged more often (then the first run is kept); the
+    notes say which. Then, where the ESS is below ess_target, the chains are continued (at most max_extensions
+    times; module docstring).
     config: a NutsConfig (default NutsConfig()), passed whole; options: its fields applied on top (e.g.
     num_samples=300). seed: the chains' starts and draws.
     samples: site -> (chains, draws, ...), numpy."""
@@ -343,32 +366,53 @@ def run_nuts(
     d = lap.whitening.shape[0]
     key = jax.random.PRNGKey(seed)
 
-    def make_kernel(target):
+    def make_kernel(target, inverse_mass_matrix=None):
+        # a given mass matrix is kept (only the step size adapts): the divergence remedy's continued chains
         return NUTS(potential_fn=potential, dense_mass=dense_mass, target_accept_prob=target,
-                    max_tree_depth=max_tree_depth, forward_mode_differentiation=forward_mode_differentiation)
+                    max_tree_depth=max_tree_depth, forward_mode_differentiation=forward_mode_differentiation,
+                    inverse_mass_matrix=None if inverse_mass_matrix is None else jnp.asarray(inverse_mass_matrix),
+                    adapt_mass_matrix=inverse_mass_matrix is None)
 
-    def run(target, key, label):
-        return _sample_with_retries(make_kernel(target), potential, key, num_chains, num_warmup, num_samples, d,
-                                    start_scale, lap.floored, max_retries, retry_warmup_factor, chain_method, spec,
-                                    progress_bar, notes, label)
+    def run(kernel, key, label, warmup=num_warmup, z_first=None):
+        return _sample_with_retries(kernel, potential, key, num_chains, warmup, num_samples, d, start_scale,
+                                    lap.floored, max_retries, retry_warmup_factor, chain_method, spec, progress_bar,
+                                    notes, label, z_first)
 
-    mcmc, z, extra, state, health, dropped, n_retries = run(target_accept_prob, key, "")
-    target = target_accept_prob
+    mcmc, z, extra, state, health, dropped, n_retries = run(make_kernel(target_accept_prob), key, "")
+    kernel_now = lambda: make_kernel(target_accept_prob)  # noqa: E731  (the kernel the chains' states belong to)
     share = float(np.mean(extra["diverging"]))
     if divergence_remedy and share > DIVERGENT_SHARE and target_accept_prob < REMEDY_TARGET_ACCEPT:
         # Stan's remedy for divergences at a sharp feature (e.g. the data's lower wall on alpha where alpha >> w):
-        # smaller steps. The rerun replaces the first run (it is not pooled with it) unless it is worse.
-        notes.append(f"{int(np.sum(extra['diverging']))} divergent draws ({share:.2%} > {DIVERGENT_SHARE:.1%}): "
-                     f"every chain rerun with target_accept_prob {REMEDY_TARGET_ACCEPT} (was {target_accept_prob})")
-        mcmc2, z2, extra2, state2, health2, dropped2, r2 = run(
-            REMEDY_TARGET_ACCEPT, jax.random.fold_in(key, 1000), f"(target_accept_prob {REMEDY_TARGET_ACCEPT}) ")
+        # smaller steps. The chains are continued from where they are with the metric they found (a fresh run would
+        # spend a whole warm-up finding both again); the new draws replace the first run's unless they are worse.
+        said = (f"{int(np.sum(extra['diverging']))} divergent draws ({share:.2%} > {DIVERGENT_SHARE:.1%}): every "
+                f"chain run again with target_accept_prob {REMEDY_TARGET_ACCEPT} (was {target_accept_prob}),")
+        label = f"(target_accept_prob {REMEDY_TARGET_ACCEPT}) "
+        if all(h["frozen"] for h in health):
+            # nothing moved: no draws to take a metric from, so a fresh run (new starts, full warm-up)
+            inv_mass = None
+            notes.append(f"{said} from new starts with a full warm-up (every chain of the first run was frozen)")
+            rerun = run(make_kernel(REMEDY_TARGET_ACCEPT), jax.random.fold_in(key, 1000), label)
+        else:
+            warmup2 = max(REMEDY_MIN_WARMUP, int(round(REMEDY_WARMUP_SHARE * num_warmup)))
+            inv_mass = pooled_inverse_mass(z, dense_mass)
+            z_first = np.asarray(z[:, -1])
+            if z_first.shape[0] < num_chains:  # chains dropped as frozen: their places start afresh near the MAP
+                fresh = _starts(potential, jax.random.fold_in(key, 999), num_chains - z_first.shape[0], d,
+                                start_scale, notes, lap.floored)
+                z_first = np.concatenate([z_first, np.asarray(fresh)])
+            notes.append(f"{said} continued from its last draw with the first run's covariance as its mass matrix: "
+                         f"{warmup2} warm-up draws adapting the step size only, then {num_samples} new draws")
+            rerun = run(make_kernel(REMEDY_TARGET_ACCEPT, inv_mass), jax.random.fold_in(key, 1000), label, warmup2,
+                        z_first)
+        mcmc2, z2, extra2, state2, health2, dropped2, r2 = rerun
         n1, n2 = int(np.sum(extra["diverging"])), int(np.sum(extra2["diverging"]))
         # smaller steps do not always help (a wall the chains reach more often with them): keep the better run
         if (len(dropped2), n2) <= (len(dropped), n1):
             notes.append(f"after the rerun: {n2} divergent draws ({np.mean(extra2['diverging']):.2%}); the rerun is "
                          "kept")
             mcmc, z, extra, state, health, dropped = mcmc2, z2, extra2, state2, health2, dropped2
-            target = REMEDY_TARGET_ACCEPT
+            kernel_now = lambda: make_kernel(REMEDY_TARGET_ACCEPT, inv_mass)  # noqa: E731
         else:
             notes.append(f"the rerun did not help ({n2} divergent draws, {len(dropped2)} chain(s) dropped, against "
                          f"{n1} and {len(dropped)}): the first run is kept")
@@ -404,7 +448,7 @@ def run_nuts(
         short = min(bulk, tail) < c.ess_target
         more = int(min(num_samples, max(100, np.ceil(n_now * (1.1 * c.ess_target / low - 1))))) if short else num_samples
         n_extensions += 1
-        z_more, ex_more, state = _extend(lambda: make_kernel(target), state, z[:, -1], more,
+        z_more, ex_more, state = _extend(kernel_now, state, z[:, -1], more,
                                          jax.random.fold_in(key, 2000 + n_extensions), method)
         why = f"ESS bulk / tail {bulk:.0f} / {tail:.0f} < {c.ess_target}" if short else f"R-hat {rhat:.4f} > {RHAT_MAX}"
         notes.append(f"{why}: every chain continued by {more} draws (extension {n_extensions} of at most "
