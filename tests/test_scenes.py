@@ -55,3 +55,34 @@ def test_softening_scene_follows_given_parameters(dataset):
         one = type(conds)(**{n: getattr(conds, n)[k] for n in ("is_p", "p", "modulus0", "omega", "alpha", "rho", "L")})
         # achieved 7.4e-15 (batched vs single evaluation); tol 1e-13 (13x; was 1e-12)
         np.testing.assert_allclose(scene.closed[k], cf.softening(params, one, f), rtol=1e-13)
+
+
+def test_compaction_scene_draws_the_element_kinds_asked_for(dataset):
+    """compaction.compute(kinds=...): each element kind's curves are that element's steady state at the dataset's
+    conditions (a single solve agrees; the linear element's is the closed form), the nonlinear element's m_hat
+    stays below 1 where the closed form's linear m_hat passes it, the old spelling nonlinear=False is the closed form
+    alone, and an unknown kind is refused."""
+    from stzjax.scenes import compaction
+
+    f = np.array([1e-6, 1e-4])
+    scene = compaction.compute(dataset, f_grid=f, kinds=("nonlinear", "linear"))
+    assert set(scene.elements) == {"nonlinear", "linear"} and scene.nonlinear is scene.elements["nonlinear"]
+    conds = dataset.make_conditions(reconstructed_alpha(dataset.pressures))
+    k = int(scene.rows[-1])
+    cond = jax.tree_util.tree_map(lambda x: x[k], conds)
+    for kind in ("nonlinear", "linear"):
+        ref = forward.element_observables(STZParams(), cond, jnp.asarray(f[-1]), kind=kind)
+        # the same solve, batched: achieved 2.2e-16; tol 1e-11 (test_element's batch test: up to 8e-12 relative)
+        assert scene.elements[kind]["compaction"][-1, -1] == pytest.approx(float(ref.compaction), rel=1e-11)
+    # the linear element's steady state is the closed form (MODEL.md's identity): achieved 6.8e-12 relative (m_hat
+    # 5.3e-12); tol 1e-9, 10x the element solver's rtol (orbit.DEFAULT_RTOL)
+    np.testing.assert_allclose(scene.elements["linear"]["compaction"], scene.closed["compaction"], rtol=1e-9)
+    np.testing.assert_allclose(scene.elements["linear"]["m_hat"], scene.closed["m_hat"], rtol=1e-9)
+    assert np.all(scene.nonlinear["m_hat"] < 1.0)
+    assert np.any(scene.closed["m_hat"] > 1.0)
+    assert compaction.compute(dataset, f_grid=f, nonlinear=False).elements == {}
+    with pytest.raises(ValueError, match="element kind 'closed'.*nonlinear, linear"):
+        compaction.compute(dataset, f_grid=f, kinds=("closed",))
+    fig = compaction.plot(scene)
+    labels = [t.get_text() for t in fig.axes[len(scene.rows)].get_legend().get_texts()]  # first m_hat panel
+    assert "nonlinear element" in labels and "linear element" in labels

@@ -47,12 +47,12 @@ params = stzjax.STZParams()
 # %% [markdown]
 # ## Fig. 3 and S-Fig. 2
 #
-# `stzjax.scenes.compaction.compute(nonlinear=True)` evaluates the closed form and the nonlinear element on the
+# `stzjax.scenes.compaction.compute(kinds=("nonlinear",))` evaluates the closed form and the nonlinear element on the
 # same grid (top: $\Delta V/V$ on a symmetric-log axis; bottom: $\hat m$).
 
 
 # %%
-scene = compaction.compute(params=params, f_grid=np.logspace(-6, -4, 8 if FAST else 41), nonlinear=True)
+scene = compaction.compute(params=params, f_grid=np.logspace(-6, -4, 8 if FAST else 41), kinds=("nonlinear",))
 show(compaction.plot(scene))
 
 

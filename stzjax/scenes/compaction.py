@@ -1,7 +1,8 @@
 """Compaction scene (Fig. 3 for S waves, S-Fig. 2 for P waves): dV/V against f-hat at 0.141 MPa.
 
 The closed form uses the linear m_hat, which exceeds 1 at large drive (the linearization
-failing); the nonlinear element's m_hat stays below 1. Both are drawn, with the data points; the drive
+failing); the nonlinear element's m_hat stays below 1. Both are drawn (the element kinds asked for, `kinds=`), with
+the data points; the drive
 range where the closed form is outside its validity (its compaction error bound, stzjax.fidelity, above
 VALIDITY_TOL, or m_hat > 1) is shaded.
 """
@@ -9,28 +10,37 @@ VALIDITY_TOL, or m_hat > 1) is shaded.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import fidelity, forward
+from ..choices import check_choice
 from ..data import Dataset, load_dataset, reconstructed_path
+from ..element import KINDS
 from ..params import STZParams, reconstructed_alpha, take_rows
 from ..results import check_result_codes
 
 
 @dataclasses.dataclass(frozen=True)
 class CompactionScene:
-    """rows: condition rows of the dataset that carry compaction data; arrays (n_rows, n_f)."""
+    """rows: condition rows of the dataset that carry compaction data; arrays (n_rows, n_f). closed: the closed
+    form's observables; elements: element kind -> that element's observables (the kinds asked for)."""
 
     dataset: Dataset
     rows: np.ndarray
     f_grid: np.ndarray
     closed: dict
-    nonlinear: dict | None
+    elements: dict
     #: (n_rows, n_f) True where the closed form is within its validity (bound <= VALIDITY_TOL and m_hat <= 1)
     closed_valid: np.ndarray | None = None
+
+    @property
+    def nonlinear(self) -> dict | None:
+        """The nonlinear element's observables, None where that kind was not asked for."""
+        return self.elements.get("nonlinear")
 
 
 #: Absolute tolerance on dV/V for the closed form's validity mark (a tenth of the smallest drawn change).
@@ -51,10 +61,10 @@ def _closed(params, conds, f):
     return jax.vmap(jax.vmap(forward.closed_observables, (None, None, 0)), (None, 0, None))(params, conds, f)
 
 
-@jax.jit
-def _nonlinear(params, conds, f):
-    obs = jax.vmap(jax.vmap(forward.element_observables, (None, None, 0)), (None, 0, None))
-    return obs(params, conds, f)
+@functools.partial(jax.jit, static_argnames="kind")
+def _element(params, conds, f, kind):
+    obs = jax.vmap(jax.vmap(lambda c, fi: forward.element_observables(params, c, fi, kind=kind), (None, 0)), (0, None))
+    return obs(conds, f)
 
 
 def _pick(obs):
@@ -62,7 +72,17 @@ def _pick(obs):
 
 
 def compute(dataset: Dataset | None = None, params: STZParams | None = None, alpha_of_p=reconstructed_alpha,
-            f_grid=None, nonlinear: bool = True) -> CompactionScene:
+            f_grid=None, kinds=("nonlinear",), nonlinear: bool | None = None) -> CompactionScene:
+    """The scene on the rows of `dataset` (default: the shipped reconstruction) that carry compaction data.
+
+    kinds: element kinds (element.KINDS) drawn beside the closed form: ("nonlinear",) (default), ("nonlinear",
+    "linear"), or () for the closed form alone. nonlinear: the earlier spelling, an alias (True: ("nonlinear",),
+    False: ()). f_grid: f-hat values (default 41 from 1e-6 to 1e-4)."""
+    if nonlinear is not None:
+        kinds = ("nonlinear",) if nonlinear else ()
+    kinds = tuple(kinds)
+    for kind in kinds:
+        check_choice("element kind", kind, KINDS)
     ds = dataset if dataset is not None else load_dataset(reconstructed_path())
     params = params if params is not None else STZParams()
     f_grid = np.logspace(-6, -4, 41) if f_grid is None else np.asarray(f_grid, dtype=float)
@@ -70,12 +90,12 @@ def compute(dataset: Dataset | None = None, params: STZParams | None = None, alp
     conds = ds.make_conditions(jnp.asarray(alpha_of_p(ds.pressures), dtype=float))
     conds = take_rows(conds, rows)
     closed = _pick(_closed(params, conds, jnp.asarray(f_grid)))
-    nl = None
-    if nonlinear:
-        nl = _pick(_nonlinear(params, conds, jnp.asarray(f_grid)))
-        check_result_codes(nl["result"], "compaction scene (nonlinear element)")
+    elements = {}
+    for kind in kinds:
+        elements[kind] = _pick(_element(params, conds, jnp.asarray(f_grid), kind))
+        check_result_codes(elements[kind]["result"], f"compaction scene ({kind} element)")
     valid = np.asarray(_closed_valid(params, conds, jnp.asarray(f_grid)))
-    return CompactionScene(ds, rows, f_grid, closed, nl, valid)
+    return CompactionScene(ds, rows, f_grid, closed, elements, valid)
 
 
 def plot(scene: CompactionScene):
@@ -90,11 +110,12 @@ def plot(scene: CompactionScene):
         ax, axm = axes[0, j], axes[1, j]
         ax.plot(scene.f_grid, 1e6 * scene.closed["compaction"][j], color="C0", lw=1.8,
                 label=r"closed form (linear $\hat m$)")
-        axm.plot(scene.f_grid, scene.closed["m_hat"][j], color="C0", lw=1.8, label="linear")
-        if scene.nonlinear is not None:
-            ax.plot(scene.f_grid, 1e6 * scene.nonlinear["compaction"][j], color="C3", lw=1.6, ls="--",
-                    label=r"nonlinear element $\hat m$")
-            axm.plot(scene.f_grid, scene.nonlinear["m_hat"][j], color="C3", lw=1.6, ls="--", label="nonlinear")
+        axm.plot(scene.f_grid, scene.closed["m_hat"][j], color="C0", lw=1.8, label="closed form (linear)")
+        for kind, obs in scene.elements.items():
+            color, ls = ("C3", "--") if kind == "nonlinear" else ("C2", ":")
+            ax.plot(scene.f_grid, 1e6 * obs["compaction"][j], color=color, lw=1.6, ls=ls,
+                    label=rf"{kind} element $\hat m$")
+            axm.plot(scene.f_grid, obs["m_hat"][j], color=color, lw=1.6, ls=ls, label=f"{kind} element")
         sel = ds.compaction.cond_idx == k
         if np.any(sel):
             sig = ds.compaction.sigma[sel]
