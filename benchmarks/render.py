@@ -242,7 +242,7 @@ def sbc_block(results: Path) -> str:
                          f"{min(x['min_ess_bulk'] for x in c['replications']):.0f} / "
                          f"{min(x['min_ess_tail'] for x in c['replications']):.0f}, divergences "
                          f"{sum(x['divergences'] for x in c['replications'])}, divergence remedy taken in "
-                         f"{sum(any('rerun with target_accept_prob' in n for n in x['notes']) for x in c['replications'])}"
+                         f"{sum(remedy_taken(x['notes']) for x in c['replications'])}"
                          f", {min(walls):.0f}-{max(walls):.0f} s each. Source: `benchmarks/results/{check}` (commit "
                          f"`{(c['machine'].get('commit') or 'unknown')[:12]}`)._")
     return "\n".join(rows + [""] + sources + ([""] + notes if notes else []))
@@ -275,6 +275,12 @@ def _joint(summary: dict) -> str:
     return f"{shares} ({summary['joint_fisher_p']:.3f})"
 
 
+def remedy_taken(notes) -> bool:
+    """Whether run_nuts's notes say its divergence remedy ran: "every chain rerun with target_accept_prob" before
+    a00f3ad (a fresh rerun), "every chain run again with target_accept_prob" since (the chains continued)."""
+    return any(("rerun with target_accept_prob" in n or "run again with target_accept_prob" in n) for n in notes)
+
+
 def wall_time_block(results: Path) -> str:
     """Wall time of `stzjax calibrate` at its defaults, warm compilation cache (benchmarks/wall_time.py): the timed
     run of each model."""
@@ -289,7 +295,7 @@ def wall_time_block(results: Path) -> str:
             continue
         target = d["targets_s"].get(r["model"])
         t = r["timings"]
-        rerun = any("rerun with target_accept_prob" in n for n in r.get("nuts_notes", []))
+        rerun = remedy_taken(r.get("nuts_notes", []))
         rows.append(f"| {r['model']} | {r['points']} | {r['wall_s']:.1f} | {_g(target)} | "
                     f"{_met(target is None or r['wall_s'] <= target)} | {t.get('map_s', 0):.1f} | "
                     f"{t.get('nuts_s', 0):.1f} | {r['max_rhat']:.4f} | {r['min_ess_bulk']:.0f} / "
