@@ -11,6 +11,16 @@ modulus at rest: a jammed pack), a softening at the strongest drive of the lowes
 say something), a compaction of at most 50 % at the dataset's drives (the format refuses |dV/V| >= 1) and every point inside the element
 table's domain (the calibration's forward model must reach it).
 
+The production prior also holds a physical narrowing, calibration.model.packing_bound (|dV/V| <= 0.14 predicted at
+every point of the design, a Gaussian wall in ln |dV/V| beyond it whose weight exp(w) <= 1 is a rejection
+probability). A material is a draw of that prior only where it passes this rejection: u < exp(w), w the calibration's
+own packing log weight at the truth over the material's dataset (every softening, compaction and dissipation point;
+the element table's compaction, which equals the direct solves' there), u uniform from the set's seed and the
+material's index (`in_prior`). A material whose truth lies behind the wall (w of -50 or so: the prior gives it a
+density e^-50 times its neighbours', so the posterior is pushed off it, whatever the data say) is reported apart and
+left out of the pass criteria, and the set is extended by further draws until `--n` materials are inside (indices
+stay those of the stream of acceptable draws, so runs already made keep their material).
+
 The data are made by DIRECT solves of the nonlinear element (stzjax.forward.element_observables: diffrax, not the
 table the calibration uses), plus Gaussian noise. Each material is then calibrated as a user would, `stzjax
 calibrate DATA --model M` at the defaults (run_calibration), for M in nonlinear, auto and closed, and the study
@@ -156,6 +166,34 @@ def draw_materials(n: int, seed: int, max_draws: int = 2000) -> list[dict]:
     return out
 
 
+def packing_log_weight(m: dict, ds) -> float:
+    """The calibration prior's packing log weight (calibration.model.packing_bound, <= 0) at the material's truth
+    over every point of its dataset ds (softening, compaction and dissipation drives), the compaction from the
+    element table (what the calibration's nonlinear model evaluates there)."""
+    import jax
+    import jax.numpy as jnp
+
+    from stzjax.calibration.model import packing_bound
+    from stzjax.calibration.priors import Priors
+    from stzjax.forward import make_forward
+
+    params, alpha, _, _ = conditions_of(m)
+    conds = ds.make_conditions(jnp.asarray(alpha))
+    table = make_forward("nonlinear")
+    comp = []
+    for fam in (ds.softening, ds.compaction, ds.dissipation):
+        if len(fam):
+            pts = jax.tree_util.tree_map(lambda x: x[np.asarray(fam.cond_idx)], conds)
+            comp.append(np.asarray(table(params, pts, jnp.asarray(fam.f_hat)).compaction))
+    return float(packing_bound(Priors(), jnp.asarray(np.concatenate(comp))))
+
+
+def in_prior(m: dict, log_weight: float, seed: int) -> bool:
+    """The packing bound's rejection (module docstring): u < exp(log_weight), u uniform from (seed, index)."""
+    u = np.random.default_rng([seed, m["index"], 7]).uniform()
+    return bool(u < math.exp(log_weight))
+
+
 def make_dataset(m: dict, seed: int):
     """The material's dataset from direct element solves (softening at every pressure, compaction at two,
     dissipation where m says)."""
@@ -269,7 +307,19 @@ def calibrate(m: dict, model: str, data_dir: Path, seed: int) -> dict:
     }
 
 
-def summarize(recs: list[dict]) -> dict:
+def summarize(recs: list[dict], outside: set | None = None) -> dict:
+    """The pass criteria's numbers per model over the materials inside the production prior; the runs of materials
+    outside it (`outside`: their indices, truths behind the packing wall) under "outside_prior", apart."""
+    outside = outside or set()
+    out = _summarize([r for r in recs if r["material"] not in outside])
+    away = [r for r in recs if r["material"] in outside]
+    if away:
+        out["outside_prior"] = {"materials": sorted(outside & {r["material"] for r in away}),
+                                "by_model": _summarize(away)}
+    return out
+
+
+def _summarize(recs: list[dict]) -> dict:
     from scipy.stats import binomtest
 
     out = {}
@@ -323,7 +373,8 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default=",".join(MODELS))
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
     ap.add_argument("--out", default=str(RESULTS))
-    ap.add_argument("--tiny", action="store_true", help="the first material, closed form only (a smoke run)")
+    ap.add_argument("--tiny", action="store_true", help="the first material, closed form only (a smoke run; its "
+                    "packing weight is recorded, not applied)")
     ap.add_argument("--summarize", action="store_true", help="run nothing: write the summary of the runs already in "
                     "the out folder (a stopped run's partial result, marked mode 'partial')")
     a = ap.parse_args(argv)
@@ -350,12 +401,9 @@ def main(argv=None) -> int:
             done[(r["material"], r["model"])] = r
     t_all = time.perf_counter()
     commit = _commit()  # the code this process runs (read at its start, not when it ends)
-    mats = draw_materials(n, a.seed)
-    print(f"{len(mats)} materials (seed {a.seed}), models {models}; {len(done)} runs already in {reps_path}", flush=True)
-    for m in [] if a.summarize else mats:
-        data_dir = out / f"{stem}_data" / f"material_{m['index']}"
-        ds = make_dataset(m, a.seed + 100 * m["index"])
-        write_dataset(data_dir, ds)
+    print(f"materials (seed {a.seed}), models {models}; {len(done)} runs already in {reps_path}", flush=True)
+
+    def calibrate_all(m, data_dir):
         for model in models:
             if (m["index"], model) in done:
                 continue
@@ -369,15 +417,43 @@ def main(argv=None) -> int:
                   f"{r['chains_dropped']}, fit {'passes' if r['fit_passes'] else 'FAILS'}, "
                   f"{sum(p['inside'] for p in r['parameters'])}/{len(r['parameters'])} truths in their 94 % HDI, "
                   f"{r['wall_s']:.0f} s", flush=True)
+
+    from stzjax.data import load_dataset
+
+    mats, n_draw, made_all = [], n, True
+    # n materials inside the production prior (module docstring): draw on past those outside it; --summarize runs
+    # nothing and reads the datasets the runs were made on, as far as they were made
+    # (--tiny: the first material whatever its packing weight, a smoke run of the pipeline)
+    while made_all and (len(mats) if a.tiny else sum(m["in_prior"] for m in mats)) < n:
+        for m in draw_materials(n_draw, a.seed)[len(mats):]:
+            data_dir = out / f"{stem}_data" / f"material_{m['index']}"
+            if a.summarize and not (data_dir / "metadata.json").is_file():
+                made_all = False
+                break
+            ds = load_dataset(data_dir) if a.summarize else make_dataset(m, a.seed + 100 * m["index"])
+            m["packing_log_weight"] = packing_log_weight(m, ds)
+            m["in_prior"] = in_prior(m, m["packing_log_weight"], a.seed)
+            mats.append(m)
+            if a.summarize:
+                continue
+            write_dataset(data_dir, ds)
+            if m["in_prior"] or a.tiny:
+                calibrate_all(m, data_dir)
+            else:
+                print(f"material {m['index']}: its truth lies behind the prior's packing wall (log weight "
+                      f"{m['packing_log_weight']:.1f}): not a draw of the production prior, not calibrated", flush=True)
+        n_draw += 1
     recs = [done[(m["index"], model)] for m in mats for model in models if (m["index"], model) in done]
-    complete = len(recs) == len(mats) * len(models)
+    outside = set() if a.tiny else {m["index"] for m in mats if not m["in_prior"]}
+    complete = sum((m["index"], model) in done for m in mats if m["in_prior"] for model in models) == n * len(models)
     if not recs:
         raise SystemExit(f"error: no runs in {reps_path} to summarize")
     run_commits = sorted({str(r.get("commit")) for r in recs})
     commit = run_commits[0] if len(run_commits) == 1 else "mixed: " + ", ".join(run_commits)  # the runs' code
     doc = {"study": "materials", "mode": "tiny" if a.tiny else ("full" if complete else "partial"), "seed": a.seed,
            "models": models, "materials_done": sorted({r["material"] for r in recs}),
-           "materials": mats, "summary": summarize(recs), "runs": recs,
+           "materials_outside_prior": sorted(outside), "materials": mats, "summary": summarize(recs, outside),
+           "runs": recs,
            "machine": {"machine": platform.machine(), "platform": platform.platform(),
                        "python": sys.version.split()[0], "commit": commit},
            "wall_s_this_run": time.perf_counter() - t_all}

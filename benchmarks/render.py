@@ -55,7 +55,10 @@ def _met(flag) -> str:
 
 def _source(name: str, doc: dict) -> str:
     m = doc.get("machine", {})
-    commit = str(m.get("commit", doc.get("commit", "unknown")))[:12]
+    commit = str(m.get("commit", doc.get("commit", "unknown")))
+    # runs made at several commits (a resumed study) name each
+    commit = (", ".join(c.strip()[:12] for c in commit[len("mixed:"):].split(",")) if commit.startswith("mixed:")
+              else commit[:12])
     cores = m.get("cpu_count")
     where = f"{m.get('machine', '?')} CPU" + (f", {cores} cores" if cores else "")
     return f"_Source: `benchmarks/results/{name}` ({doc.get('mode', '?')} run, commit `{commit}`, {where})._"
@@ -258,14 +261,24 @@ def materials_block(results: Path) -> str:
             "max R-hat | min ESS bulk / tail | fit verdict passes | truths inside their 94 % HDI | binomial p "
             "(against 94 %) | max abs(z) | joint: share of draws farther than the truth, per material (Fisher p) |",
             "|---|---|---|---|---|---|---|---|---|---|"]
-    for model, s_ in d["summary"].items():
-        if model == "nonlinear_and_auto":
-            continue
-        rows.append(f"| {model} | {s_['materials']} | {s_['healthy_materials']} | {s_['max_rhat']:.4f} | "
-                    f"{s_['min_ess_bulk']:.0f} / {s_['min_ess_tail']:.0f} | {s_['fit_passes']} | "
-                    f"{s_['n_inside_hdi94']}/{s_['n_truths']} ({s_['coverage']:.1%}) | {s_['binomial_p']:.3f} | "
-                    f"{s_['max_abs_z']:.2f} | {_joint(s_)} |")
-    return "\n".join(rows + ["", _source(name, d)])
+    away = d["summary"].get("outside_prior")
+    groups = [("", d["summary"])] + ([(" (outside the prior)", away["by_model"])] if away else [])
+    for label, by_model in groups:
+        for model, s_ in by_model.items():
+            if model in ("nonlinear_and_auto", "outside_prior"):
+                continue
+            rows.append(f"| {model}{label} | {s_['materials']} | {s_['healthy_materials']} | {s_['max_rhat']:.4f} | "
+                        f"{s_['min_ess_bulk']:.0f} / {s_['min_ess_tail']:.0f} | {s_['fit_passes']} | "
+                        f"{s_['n_inside_hdi94']}/{s_['n_truths']} ({s_['coverage']:.1%}) | {s_['binomial_p']:.3f} | "
+                        f"{s_['max_abs_z']:.2f} | {_joint(s_)} |")
+    note = []
+    if away:
+        weights = {m["index"]: m.get("packing_log_weight") for m in d["materials"]}
+        note = ["", "_Outside the prior: material(s) " + ", ".join(
+            f"{i} (packing log weight {weights[i]:.1f})" for i in away["materials"])
+            + ": their truths lie behind the production prior's packing wall (not draws of that prior), so they are "
+            "left out of the rows above and shown apart._"]
+    return "\n".join(rows + note + ["", _source(name, d)])
 
 
 def _joint(summary: dict) -> str:
