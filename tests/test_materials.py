@@ -43,3 +43,25 @@ def test_joint_share_is_uniform_when_the_truth_is_a_draw_and_small_when_it_is_no
     # measured over 15 seeds: share <= 7.5e-4, d2 24.1 .. 26.5 (the draws' mean and covariance are estimates)
     assert j["share_of_draws_farther"] < 0.005 and abs(j["mahalanobis2"] - 25.0) < 4.0, j
     assert np.all(np.abs(t - mean) / np.sqrt(np.diag(cov)) < 2.0)  # no single parameter shows it (measured <= 1.19)
+
+
+def test_packing_rule_keeps_the_materials_of_the_prior_and_rejects_those_behind_its_wall():
+    """materials.in_prior is the production prior's packing rejection (calibration.model.packing_bound's weight as
+    an acceptance probability, as the SBC draws its truths): a weight of 0 always passes, one of -60 never does, and
+    the draw is a seeded function of the material. On the committed datasets: material 1's truth predicts |dV/V|
+    within the bound everywhere (weight 0), material 4's does not (13 points beyond; weight -65.8)."""
+    from pathlib import Path
+
+    import materials as mt
+    from stzjax.data import load_dataset
+
+    assert all(mt.in_prior({"index": i}, 0.0, 2312) for i in range(50))
+    assert not any(mt.in_prior({"index": i}, -60.0, 2312) for i in range(50))
+    half = [mt.in_prior({"index": i}, np.log(0.5), 2312) for i in range(400)]
+    assert 0.4 < np.mean(half) < 0.6  # binomial(400, 0.5): sd 0.025, so +- 4 sd
+    assert half == [mt.in_prior({"index": i}, np.log(0.5), 2312) for i in range(400)]
+    data = Path(mt.__file__).parent / "results" / "materials_data"
+    mats = mt.draw_materials(5, mt.DEFAULT_SEED)
+    w1 = mt.packing_log_weight(mats[1], load_dataset(data / "material_1"))
+    w4 = mt.packing_log_weight(mats[4], load_dataset(data / "material_4"))
+    assert w1 == 0.0 and w4 < -60.0, (w1, w4)
