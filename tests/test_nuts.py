@@ -107,31 +107,39 @@ def test_low_ess_continues_the_chains():
 
 @pytest.mark.long  # two 2-chain NUTS runs on the shipped closed form (~20 s): `make examples` (CI)
 def test_divergence_remedy_continues_the_chains_with_the_first_runs_metric(monkeypatch):
-    """run_nuts's divergence remedy, forced (DIVERGENT_SHARE below every share): the chains run again at
-    REMEDY_TARGET_ACCEPT with the first run's pooled draw covariance as their mass matrix, kept fixed (the final
-    states carry it to rounding), the step size adapted again over the remedy's short warm-up (smaller steps than the
-    first run's at 0.9), the first run's draws replaced, not pooled, and the notes say all of it."""
+    """run_nuts's divergence remedy. Never taken (DIVERGENT_SHARE above every share): the first run draws its probe
+    (PROBE_SHARE of num_samples) and is continued to num_samples draws. Forced (DIVERGENT_SHARE below every share):
+    the first run stops after its probe, since the remedy would run whatever the rest gave; the chains run again at
+    REMEDY_TARGET_ACCEPT with the probe's pooled draw covariance as their mass matrix, kept fixed (the final states
+    carry it to rounding), the step size adapted again over the remedy's short warm-up (smaller steps than at 0.9),
+    num_samples new draws replacing the first run's, and the notes say all of it."""
     import stzjax.calibration.nuts as nuts
 
     spec = build_spec(load_dataset(reconstructed_path()), "closed", alpha_law="power")
     m = fit_map(spec, n_restarts=4, seed=0)
-    short = dict(num_warmup=200, num_samples=100, num_chains=2, seed=1, chain_method="vectorized", max_extensions=0)
-    first = run_nuts(spec, init=m, divergence_remedy=False, **short)
+    short = dict(num_warmup=200, num_samples=400, num_chains=2, seed=1, chain_method="vectorized", max_extensions=0)
+    probe = max(nuts.PROBE_MIN, round(nuts.PROBE_SHARE * 400))
+    assert probe < 400
+    monkeypatch.setattr(nuts, "DIVERGENT_SHARE", 1.0)
+    first = run_nuts(spec, init=m, **short)
+    assert first.samples["chi0"].shape == (2, 400) and not any("run again" in n for n in first.notes), first.notes
     monkeypatch.setattr(nuts, "DIVERGENT_SHARE", -1.0)
     r = run_nuts(spec, init=m, **short)
-    # the same seed: the first run is `first`; the remedy's metric is its pooled covariance
-    z_first = np.asarray(first.mcmc.get_samples(group_by_chain=True))
-    expected = nuts.pooled_inverse_mass(z_first, dense=True)
+    # the same seed: both first runs draw the same probe (first.mcmc holds it); the remedy's metric is its covariance
+    z_probe = np.asarray(first.mcmc.get_samples(group_by_chain=True))
+    assert z_probe.shape[1] == probe
+    expected = nuts.pooled_inverse_mass(z_probe, dense=True)
     final = np.asarray(r.mcmc.last_state.adapt_state.inverse_mass_matrix)
     assert final.shape == (2, *expected.shape)
     for c in range(2):
         np.testing.assert_allclose(final[c], expected, rtol=1e-10, atol=1e-14)
     warm = max(nuts.REMEDY_MIN_WARMUP, round(nuts.REMEDY_WARMUP_SHARE * 200))
-    assert any("continued from its last draw" in n and f"{warm} warm-up draws" in n for n in r.notes), r.notes
+    assert any(f"in the first {probe} draws per chain" in n and "continued from its last draw" in n
+               and f"{warm} warm-up draws" in n for n in r.notes), r.notes
     assert any("the rerun is kept" in n or "the first run is kept" in n for n in r.notes), r.notes
-    assert r.samples["chi0"].shape == (2, 100)
+    assert r.samples["chi0"].shape == (2, 400) and r.extra["diverging"].shape == (2, 400)
     if any("the rerun is kept" in n for n in r.notes):
         steps, steps_first = ([h["step_size"] for h in x.health] for x in (r, first))
-        # dual averaging at 0.99 against 0.9 (measured at seeds 1-3: 0.13 .. 0.16 against 0.44 .. 0.60)
+        # dual averaging at 0.99 against 0.9 (measured at seeds 1-3 with 100 draws: 0.13 .. 0.16 against 0.44 .. 0.60)
         assert max(steps) < min(steps_first), (steps, steps_first)
         assert not np.array_equal(r.samples["chi0"], first.samples["chi0"])

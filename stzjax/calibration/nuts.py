@@ -24,7 +24,11 @@ run's pooled draw covariance as a fixed mass matrix and only the step size adapt
 REMEDY_WARMUP_SHARE of num_warmup, at least REMEDY_MIN_WARMUP), then num_samples new draws. The chains are already
 in the typical set and the metric is known, so the full warm-up of a fresh run is not needed; the new draws replace
 the first run's (they are not pooled with them; where every chain of the first run froze, a fresh run) unless they
-are worse (more chains dropped, or more divergent draws). Where the pooled chains then mix but their bulk or tail
+are worse (more chains dropped, or a larger share of divergent draws). Where the remedy may run, the first run draws
+PROBE_SHARE of num_samples first and stops there when its divergent draws already exceed DIVERGENT_SHARE of the
+whole run's (and no chain is frozen): the remedy would run whatever the rest of the run gave, so the rest is not
+drawn; otherwise its chains are continued to num_samples draws (a continuation from their states, as below), and a
+first run kept against the remedy's is continued likewise. Where the pooled chains then mix but their bulk or tail
 ESS (over the summary's parameters) is below NutsConfig.ess_target, every chain is continued from its last state
 with its adapted step size and mass matrix (no new warm-up) for as many more draws as the shortfall suggests, at
 most num_samples at a time and max_extensions times; likewise (num_samples more draws) where the ESS passes but the
@@ -121,6 +125,11 @@ DIVERGENT_SHARE = 1e-3
 REMEDY_TARGET_ACCEPT = 0.99
 REMEDY_WARMUP_SHARE = 0.25
 REMEDY_MIN_WARMUP = 100
+#: Where the remedy may run, the first run draws this share of num_samples (at least PROBE_MIN) and stops there when
+#: its divergent draws already exceed DIVERGENT_SHARE of the whole run's (the remedy would run whatever the rest
+#: gave); otherwise its chains are continued to num_samples draws.
+PROBE_SHARE = 0.25
+PROBE_MIN = 100
 
 #: A chain is frozen when its step size is below this times the median of the other chains' step sizes ...
 FROZEN_STEP_RATIO = 1e-6
@@ -222,25 +231,39 @@ def pooled_inverse_mass(z: np.ndarray, dense: bool) -> np.ndarray:
     return shrunk if dense else np.diag(shrunk).copy()
 
 
-def _sample_with_retries(kernel, potential, key, num_chains, num_warmup, num_samples, d, start_scale, floored,
+def _sample_with_retries(make_kernel, potential, key, num_chains, num_warmup, num_samples, d, start_scale, floored,
                          max_retries, retry_warmup_factor, chain_method, spec, progress_bar, notes, label,
-                         z_first=None):
-    """One NUTS run in whitened coordinates, its frozen chains rerun (new starts, longer warm-up) or dropped:
-    (mcmc, z (chains, draws, d), extra, health, dropped chain indices, number of retries). z_first (num_chains, d):
-    the chains' starts (default: draws around the MAP, _starts); retries always start from new draws."""
+                         z_first=None, stop_above=None):
+    """One NUTS run in whitened coordinates (kernels from make_kernel()), its frozen chains rerun (new starts, longer
+    warm-up) or dropped: (mcmc, z (chains, draws, d), extra, state, health, dropped chain indices, number of
+    retries). z_first (num_chains, d): the chains' starts (default: draws around the MAP, _starts); retries always
+    start from new draws. stop_above: a divergent-draw count; the run then draws PROBE_SHARE of num_samples first
+    and stops there (z holds fewer than num_samples draws) where no chain is frozen and more draws than that diverged,
+    and otherwise continues its chains to num_samples draws."""
+    kernel = make_kernel()
 
-    def sample(key, n_chains, warmup, scale, z0=None):
+    def sample(key, n_chains, warmup, scale, z0=None, stop_above=None):
         k_start, k_run = jax.random.split(key)
         if z0 is None:
             z0 = _starts(potential, k_start, n_chains, d, scale, notes, floored)
-        m = MCMC(kernel, num_warmup=warmup, num_samples=num_samples, num_chains=n_chains,
-                 chain_method=chain_method or choose_chain_method(n_chains, spec.forward.vectorizable),
+        method = chain_method or choose_chain_method(n_chains, spec.forward.vectorizable)
+        probe = max(PROBE_MIN, round(PROBE_SHARE * num_samples))
+        n_first = num_samples if stop_above is None else min(num_samples, probe)
+        m = MCMC(kernel, num_warmup=warmup, num_samples=n_first, num_chains=n_chains, chain_method=method,
                  progress_bar=progress_bar)
         m.run(k_run, init_params=z0 if n_chains > 1 else z0[0], extra_fields=EXTRA_FIELDS)
-        return (m, *_draws(m, n_chains))
+        z, ex, st = _draws(m, n_chains)
+        if n_first < num_samples:
+            if int(np.sum(ex["diverging"])) > stop_above and not any(h["frozen"] for h in chain_health(ex)):
+                return m, z, ex, st
+            z_more, ex_more, st = _extend(make_kernel, st, z[:, -1], num_samples - n_first,
+                                          jax.random.fold_in(k_run, 1), method)
+            z = np.concatenate([z, z_more], axis=1)
+            ex = {k: np.concatenate([ex[k], ex_more[k]], axis=1) for k in ex}
+        return m, z, ex, st
 
     mcmc, z, extra, state = sample(key, num_chains, num_warmup, start_scale,
-                                   None if z_first is None else jnp.asarray(z_first))
+                                   None if z_first is None else jnp.asarray(z_first), stop_above)
     health = chain_health(extra)
     origin = list(range(num_chains))
     n_retries = 0
@@ -373,26 +396,32 @@ def run_nuts(
                     inverse_mass_matrix=None if inverse_mass_matrix is None else jnp.asarray(inverse_mass_matrix),
                     adapt_mass_matrix=inverse_mass_matrix is None)
 
-    def run(kernel, key, label, warmup=num_warmup, z_first=None):
-        return _sample_with_retries(kernel, potential, key, num_chains, warmup, num_samples, d, start_scale,
-                                    lap.floored, max_retries, retry_warmup_factor, chain_method, spec, progress_bar,
-                                    notes, label, z_first)
+    def run(target, key, label, inverse_mass_matrix=None, warmup=num_warmup, z_first=None, stop_above=None):
+        return _sample_with_retries(lambda: make_kernel(target, inverse_mass_matrix), potential, key, num_chains,
+                                    warmup, num_samples, d, start_scale, lap.floored, max_retries,
+                                    retry_warmup_factor, chain_method, spec, progress_bar, notes, label, z_first,
+                                    stop_above)
 
-    mcmc, z, extra, state, health, dropped, n_retries = run(make_kernel(target_accept_prob), key, "")
+    remedy = divergence_remedy and target_accept_prob < REMEDY_TARGET_ACCEPT
+    mcmc, z, extra, state, health, dropped, n_retries = run(
+        target_accept_prob, key, "", stop_above=DIVERGENT_SHARE * num_chains * num_samples if remedy else None)
     kernel_now = lambda: make_kernel(target_accept_prob)  # noqa: E731  (the kernel the chains' states belong to)
     share = float(np.mean(extra["diverging"]))
-    if divergence_remedy and share > DIVERGENT_SHARE and target_accept_prob < REMEDY_TARGET_ACCEPT:
+    first_draws = z.shape[1]
+    if remedy and share > DIVERGENT_SHARE:
         # Stan's remedy for divergences at a sharp feature (e.g. the data's lower wall on alpha where alpha >> w):
         # smaller steps. The chains are continued from where they are with the metric they found (a fresh run would
         # spend a whole warm-up finding both again); the new draws replace the first run's unless they are worse.
-        said = (f"{int(np.sum(extra['diverging']))} divergent draws ({share:.2%} > {DIVERGENT_SHARE:.1%}): every "
-                f"chain run again with target_accept_prob {REMEDY_TARGET_ACCEPT} (was {target_accept_prob}),")
+        said = (f"{int(np.sum(extra['diverging']))} divergent draws ({share:.2%} > {DIVERGENT_SHARE:.1%})"
+                + (f" in the first {first_draws} draws per chain, more than {DIVERGENT_SHARE:.1%} of the whole "
+                   f"run's: the first run stopped there;" if first_draws < num_samples else ":")
+                + f" every chain run again with target_accept_prob {REMEDY_TARGET_ACCEPT} (was {target_accept_prob}),")
         label = f"(target_accept_prob {REMEDY_TARGET_ACCEPT}) "
         if all(h["frozen"] for h in health):
             # nothing moved: no draws to take a metric from, so a fresh run (new starts, full warm-up)
             inv_mass = None
             notes.append(f"{said} from new starts with a full warm-up (every chain of the first run was frozen)")
-            rerun = run(make_kernel(REMEDY_TARGET_ACCEPT), jax.random.fold_in(key, 1000), label)
+            rerun = run(REMEDY_TARGET_ACCEPT, jax.random.fold_in(key, 1000), label)
         else:
             warmup2 = max(REMEDY_MIN_WARMUP, int(round(REMEDY_WARMUP_SHARE * num_warmup)))
             inv_mass = pooled_inverse_mass(z, dense_mass)
@@ -403,19 +432,26 @@ def run_nuts(
                 z_first = np.concatenate([z_first, np.asarray(fresh)])
             notes.append(f"{said} continued from its last draw with the first run's covariance as its mass matrix: "
                          f"{warmup2} warm-up draws adapting the step size only, then {num_samples} new draws")
-            rerun = run(make_kernel(REMEDY_TARGET_ACCEPT, inv_mass), jax.random.fold_in(key, 1000), label, warmup2,
-                        z_first)
+            rerun = run(REMEDY_TARGET_ACCEPT, jax.random.fold_in(key, 1000), label, inv_mass, warmup2, z_first)
         mcmc2, z2, extra2, state2, health2, dropped2, r2 = rerun
         n1, n2 = int(np.sum(extra["diverging"])), int(np.sum(extra2["diverging"]))
-        # smaller steps do not always help (a wall the chains reach more often with them): keep the better run
-        if (len(dropped2), n2) <= (len(dropped), n1):
+        # smaller steps do not always help (a wall the chains reach more often with them): keep the better run, by
+        # the share of divergent draws (the first run may have stopped early)
+        if (len(dropped2), np.mean(extra2["diverging"])) <= (len(dropped), np.mean(extra["diverging"])):
             notes.append(f"after the rerun: {n2} divergent draws ({np.mean(extra2['diverging']):.2%}); the rerun is "
                          "kept")
             mcmc, z, extra, state, health, dropped = mcmc2, z2, extra2, state2, health2, dropped2
             kernel_now = lambda: make_kernel(REMEDY_TARGET_ACCEPT, inv_mass)  # noqa: E731
         else:
             notes.append(f"the rerun did not help ({n2} divergent draws, {len(dropped2)} chain(s) dropped, against "
-                         f"{n1} and {len(dropped)}): the first run is kept")
+                         f"{n1} and {len(dropped)}): the first run is kept"
+                         + (f", continued to {num_samples} draws per chain" if first_draws < num_samples else ""))
+            if first_draws < num_samples:
+                z_more, ex_more, state = _extend(kernel_now, state, z[:, -1], num_samples - first_draws,
+                                                 jax.random.fold_in(key, 1500), method)
+                z = np.concatenate([z, z_more], axis=1)
+                extra = {k: np.concatenate([extra[k], ex_more[k]], axis=1) for k in extra}
+                health = chain_health(extra)
         n_retries += r2
     modes = separate_modes(extra) if len(health) > 1 else []
     if len(modes) > 1:
