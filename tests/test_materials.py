@@ -3,6 +3,7 @@ known: correlated Gaussian "posteriors" with the truth drawn from them (calibrat
 
 from __future__ import annotations
 
+import json
 from types import SimpleNamespace
 
 import numpy as np
@@ -60,8 +61,9 @@ def test_packing_rule_keeps_the_materials_of_the_prior_and_rejects_those_behind_
     half = [mt.in_prior({"index": i}, np.log(0.5), 2312) for i in range(400)]
     assert 0.4 < np.mean(half) < 0.6  # binomial(400, 0.5): sd 0.025, so +- 4 sd
     assert half == [mt.in_prior({"index": i}, np.log(0.5), 2312) for i in range(400)]
-    data = Path(mt.__file__).parent / "results" / "materials_data"
-    mats = mt.draw_materials(5, mt.DEFAULT_SEED)
-    w1 = mt.packing_log_weight(mats[1], load_dataset(data / "material_1"))
-    w4 = mt.packing_log_weight(mats[4], load_dataset(data / "material_4"))
+    results = Path(mt.__file__).parent / "results"
+    # the committed study's material dicts (drawing them again costs a table evaluation per draw tried)
+    mats = {m["index"]: m for m in json.loads((results / "materials.json").read_text())["materials"]}
+    w1 = mt.packing_log_weight(mats[1], load_dataset(results / "materials_data" / "material_1"))
+    w4 = mt.packing_log_weight(mats[4], load_dataset(results / "materials_data" / "material_4"))
     assert w1 == 0.0 and w4 < -60.0, (w1, w4)

@@ -57,6 +57,7 @@ def test_softening_scene_follows_given_parameters(dataset):
         np.testing.assert_allclose(scene.closed[k], cf.softening(params, one, f), rtol=1e-13)
 
 
+@pytest.mark.long  # two element kinds' solves of its own (~30 s cold): `make examples` (CI), not `make test`
 def test_compaction_scene_draws_the_element_kinds_asked_for(dataset):
     """compaction.compute(kinds=...): each element kind's curves are that element's steady state at the dataset's
     conditions (a single solve agrees; the linear element's is the closed form), the nonlinear element's m_hat
