@@ -37,6 +37,9 @@ markdown_extensions:
       check_paths: true
 hooks:
   - docs/hooks.py
+# the hook is code, not a page or an asset of the site
+exclude_docs: |
+  hooks.py
 plugins:
   - search
   - mkdocstrings:
