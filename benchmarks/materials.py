@@ -149,21 +149,27 @@ def acceptable(m: dict) -> tuple[bool, str]:
     return True, "ok"
 
 
-def draw_materials(n: int, seed: int, max_draws: int = 2000) -> list[dict]:
-    """The first n acceptable draws of a seeded stream; dissipation on every other one."""
+def iter_materials(seed: int, max_draws: int = 2000):
+    """The acceptable draws of a seeded stream, in order (index 0, 1, ...); dissipation on every other one."""
     rng = np.random.default_rng(seed)
-    out, tried = [], 0
-    while len(out) < n:
+    n, tried = 0, 0
+    while True:
         tried += 1
         if tried > max_draws:
-            raise SystemExit(f"error: only {len(out)} acceptable materials in {max_draws} draws")
+            raise SystemExit(f"error: only {n} acceptable materials in {max_draws} draws")
         m = draw_material(rng)
-        m["dissipation"] = len(out) % 2 == 1
+        m["dissipation"] = n % 2 == 1
         ok, why = acceptable(m)
         if ok:
-            m["index"], m["draws_tried"] = len(out), tried
-            out.append(m)
-    return out
+            m["index"], m["draws_tried"] = n, tried
+            n += 1
+            yield m
+
+
+def draw_materials(n: int, seed: int, max_draws: int = 2000) -> list[dict]:
+    """The first n acceptable draws of the seeded stream (iter_materials)."""
+    stream = iter_materials(seed, max_draws)
+    return [next(stream) for _ in range(n)]
 
 
 def packing_log_weight(m: dict, ds) -> float:
@@ -420,29 +426,27 @@ def main(argv=None) -> int:
 
     from stzjax.data import load_dataset
 
-    mats, n_draw, made_all = [], n, True
+    mats, stream = [], iter_materials(a.seed)
     # n materials inside the production prior (module docstring): draw on past those outside it; --summarize runs
     # nothing and reads the datasets the runs were made on, as far as they were made
     # (--tiny: the first material whatever its packing weight, a smoke run of the pipeline)
-    while made_all and (len(mats) if a.tiny else sum(m["in_prior"] for m in mats)) < n:
-        for m in draw_materials(n_draw, a.seed)[len(mats):]:
-            data_dir = out / f"{stem}_data" / f"material_{m['index']}"
-            if a.summarize and not (data_dir / "metadata.json").is_file():
-                made_all = False
-                break
-            ds = load_dataset(data_dir) if a.summarize else make_dataset(m, a.seed + 100 * m["index"])
-            m["packing_log_weight"] = packing_log_weight(m, ds)
-            m["in_prior"] = in_prior(m, m["packing_log_weight"], a.seed)
-            mats.append(m)
-            if a.summarize:
-                continue
-            write_dataset(data_dir, ds)
-            if m["in_prior"] or a.tiny:
-                calibrate_all(m, data_dir)
-            else:
-                print(f"material {m['index']}: its truth lies behind the prior's packing wall (log weight "
-                      f"{m['packing_log_weight']:.1f}): not a draw of the production prior, not calibrated", flush=True)
-        n_draw += 1
+    while (len(mats) if a.tiny else sum(m["in_prior"] for m in mats)) < n:
+        m = next(stream)
+        data_dir = out / f"{stem}_data" / f"material_{m['index']}"
+        if a.summarize and not (data_dir / "metadata.json").is_file():
+            break
+        ds = load_dataset(data_dir) if a.summarize else make_dataset(m, a.seed + 100 * m["index"])
+        m["packing_log_weight"] = packing_log_weight(m, ds)
+        m["in_prior"] = in_prior(m, m["packing_log_weight"], a.seed)
+        mats.append(m)
+        if a.summarize:
+            continue
+        write_dataset(data_dir, ds)
+        if m["in_prior"] or a.tiny:
+            calibrate_all(m, data_dir)
+        else:
+            print(f"material {m['index']}: its truth lies behind the prior's packing wall (log weight "
+                  f"{m['packing_log_weight']:.1f}): not a draw of the production prior, not calibrated", flush=True)
     recs = [done[(m["index"], model)] for m in mats for model in models if (m["index"], model) in done]
     outside = set() if a.tiny else {m["index"] for m in mats if not m["in_prior"]}
     complete = sum((m["index"], model) in done for m in mats if m["in_prior"] for model in models) == n * len(models)
