@@ -155,13 +155,16 @@ def test_model_likelihood_uses_dissipation_with_a_baseline(with_dissipation):
 
     from stzjax.calibration.build import build_spec
     from stzjax.calibration.fit import paper_start
+    from stzjax.calibration.model import qinv0_coordinate, qinv0_scale
     from stzjax.calibration.spec import latent_sites, predict_points
 
     spec = build_spec(with_dissipation, model="closed", alpha_law="free")
     assert spec.data.n_diss == len(with_dissipation.dissipation)
-    assert "log10_Qinv0" in latent_sites(spec)
+    assert "qinv0_coordinate" in latent_sites(spec)
+    scale = qinv0_scale(spec.priors, spec.data)
     values = {k: jnp.asarray(v) for k, v in paper_start(spec).items()}
     values["log10_Qinv0"] = jnp.full(len(spec.data.diss_rows), np.log10(5e-3))
+    values["qinv0_coordinate"] = qinv0_coordinate(values["log10_Qinv0"], scale)
     obs = spec.observed
     ld = lambda kw: float(log_density(spec.model, (), kw, values)[0])  # noqa: E731
     base = ld(obs)
@@ -180,3 +183,50 @@ def test_model_likelihood_uses_dissipation_with_a_baseline(with_dissipation):
     moved = np.nonzero(np.abs(np.asarray(pred2 - pred)) > 0)[0]
     np.testing.assert_array_equal(moved, np.nonzero(spec.data.cond_idx == spec.data.diss_rows[0])[0])
     np.testing.assert_allclose(np.asarray(pred2 - pred)[moved], 1e-3, rtol=1e-9)  # achieved 1e-13
+
+
+def test_baseline_coordinate_keeps_the_log_normal_prior_and_is_linear_in_the_loss_where_the_data_bound_it(
+        with_dissipation):
+    """The baselines are sampled as t = softplus^-1(Q0^-1 / c) (calibration.model, "Sampled coordinate"): a change
+    of coordinate only, so log10 Q0^-1 must still be Normal(loc, scale) a priori, the model's map and
+    qinv0_coordinate must be inverses over the prior's range, and near the data's upper bound (Q0^-1 ~ c) the
+    coordinate must be linear in Q0^-1 (not the log's super-exponential wall)."""
+    import jax
+    from numpyro import handlers
+    from scipy.stats import kstest, norm
+
+    from stzjax.calibration.build import build_spec
+    from stzjax.calibration.model import qinv0_coordinate, qinv0_scale, qinv_baselines
+
+    spec = build_spec(with_dissipation, model="closed", alpha_law="free")
+    pr, data = spec.priors, spec.data
+    c = qinv0_scale(pr, data)
+    # c is the file's sigma per condition (every row of this dataset states it)
+    cidx = data.family_cond_idx("diss")
+    np.testing.assert_allclose(c, [np.median(data.sigma_diss[cidx == r]) for r in data.diss_rows], rtol=0)
+
+    def one_draw(key):
+        tr = handlers.trace(handlers.seed(lambda: qinv_baselines(pr, data), key)).get_trace()
+        return tr["log10_Qinv0"]["value"][0], tr["qinv0_coordinate"]["value"][0], tr["qinv0_coordinate"]["fn"]
+
+    keys = jax.random.split(jax.random.PRNGKey(3), 4000)
+    y = np.asarray(jax.vmap(lambda k: one_draw(k)[0])(keys))
+    # KS p over 20 seeds of these draws: 0.06 .. 0.99; a wrong Jacobian moves the whole law (p ~ 0)
+    assert kstest(y, norm(pr.log10_qinv0_loc, pr.log10_qinv0_scale).cdf).pvalue > 1e-3
+    # the log density of t is the log-normal's at Q0^-1 = c softplus(t) times dQ/dt = c sigmoid(t)
+    _, _, fn = one_draw(keys[0])
+    t = jnp.linspace(-25.0, 400.0, 41)[:, None]
+    q = c[0] * jax.nn.softplus(t)
+    expected = (norm.logpdf(np.log10(np.asarray(q)), pr.log10_qinv0_loc, pr.log10_qinv0_scale)
+                - np.log(np.asarray(q) * np.log(10.0)) + np.log(c[0] * np.asarray(jax.nn.sigmoid(t))))
+    np.testing.assert_allclose(np.asarray(fn.log_prob(jnp.broadcast_to(t, (41, len(c)))))[:, 0], expected[:, 0],
+                               rtol=1e-10, atol=1e-10)
+    # inverse over 12 decades of Q0^-1 (prior +- 6 sd), achieved ~1e-15 relative; tol 1e-10
+    logq = np.linspace(-8.5, 3.5, 25)
+    tt = qinv0_coordinate(logq, c[0])
+    back = np.log10(c[0] * np.asarray(jax.nn.softplus(tt)))
+    np.testing.assert_allclose(back, logq, rtol=1e-10)
+    # linear in Q0^-1 at and above c (slope -> 1/c), log-like far below it (slope -> 1 / Q0^-1)
+    dq = np.diff(10.0 ** logq) / c[0]
+    slope = np.diff(np.asarray(tt)) / dq
+    assert abs(slope[-1] - 1.0) < 1e-6 and np.all(slope > 0)

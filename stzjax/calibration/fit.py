@@ -26,6 +26,7 @@ from numpyro.infer.util import constrain_fn, log_density, unconstrain_fn
 from ..params import RECON_ALPHA_EXPONENT, reconstructed_alpha
 from .adapter import stz_params_from
 from .config import MapConfig
+from .model import qinv0_coordinate, qinv0_scale
 from .priors import GLOBAL_SITES, PAPER_VALUES
 from .spec import ModelSpec, latent_sites
 
@@ -151,6 +152,7 @@ def paper_start(spec: ModelSpec) -> dict:
         # the baseline from the data: half the smallest measured Q^-1 of each condition (a user's first guess)
         cidx, y = data.family_cond_idx("diss"), data.y_diss
         d["log10_Qinv0"] = np.log10(np.array([0.5 * y[cidx == r].min() for r in data.diss_rows]))
+        d["qinv0_coordinate"] = np.asarray(qinv0_coordinate(d["log10_Qinv0"], qinv0_scale(spec.priors, data)))
     if spec.fit_sigma_diss:
         d["sigma_diss"] = 0.5 * spec.priors.sigma_diss_scale
     if data.f_hat_scale_sd > 0:

@@ -61,6 +61,15 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
   decades). The data pin it at the lowest drives. It is what makes the STZ loss identifiable from its rise
   with drive, not from its absolute level: Q_STZ^-1 rises with kappa(f) as w alpha / (alpha^2 + w^2) while
   the softening rises as alpha^2 / (alpha^2 + w^2), so their ratio pins alpha / w also where alpha >> w.
+  Sampled coordinate (the prior on Q0^-1 is the log-normal above, unchanged; only the coordinate NUTS moves in
+  differs): t with Q0^-1 = c softplus(t), c the condition's dissipation noise sd (the file's sigma, median over its
+  points; Priors.sigma_diss_scale where the file gives none), `qinv0_scale`; log10_Qinv0 is a deterministic site.
+  Why: where the STZ loss explains the measured loss at the lowest drives, the data bound Q0^-1 from above only,
+  at about c, and in log10 Q0^-1 that bound is a super-exponential wall (the likelihood falls as exp(-(10^y/c)^2))
+  beside the prior's Gaussian tail towards Q0 -> infinity: the posterior there was 2-3 times wider than the
+  Laplace approximation at the MAP and skewed, NUTS needed ~45 leapfrog steps a draw and diverged at the wall. In t
+  the bound is Gaussian (t ~ Q0^-1 / c near it), a well-pinned baseline (Q0^-1 >> c) is linear in t as the data
+  are, and the tail towards Q0^-1 -> 0 is the prior's (t ~ ln(Q0^-1 / c)).
 * log10_f_hat_scale ~ Normal(0, sd), only with metadata f_hat_scale_sd_dex = sd > 0: the files' f_hat are known up
   to a common factor (a per-setup drive calibration, e.g. sweeps with drive_mapping "constant" and its sd_dex); the
   model's drive is f_hat * 10**log10_f_hat_scale. The user states sd (the calibration's own uncertainty).
@@ -177,10 +186,38 @@ def dissipation_likelihood(mu, sigma, y):
         numpyro.sample("y_diss", dist.Normal(mu, sigma), obs=y)
 
 
+def qinv0_scale(priors: Priors, data: CalibrationData) -> np.ndarray:
+    """c (m,): the scale of the baselines' sampled coordinate (module docstring), per condition row with dissipation
+    points (data.diss_rows): the median of the file's sigma over the condition's points, Priors.sigma_diss_scale
+    where the file gives none."""
+    cidx, sigma = data.family_cond_idx("diss"), np.asarray(data.sigma_diss, float)
+    scale = []
+    for r in data.diss_rows:
+        s = sigma[cidx == r]
+        s = s[np.isfinite(s) & (s > 0)]
+        scale.append(float(np.median(s)) if s.size else float(priors.sigma_diss_scale))
+    return np.asarray(scale)
+
+
+def qinv0_coordinate(log10_qinv0, scale):
+    """t with Q0^-1 = scale softplus(t), from log10 Q0^-1 (the inverse of the model's map; starts and truths)."""
+    q = 10.0 ** jnp.asarray(log10_qinv0) / jnp.asarray(scale)
+    return q + jnp.log(-jnp.expm1(-q))  # softplus^-1, exact for small and large q
+
+
 def qinv_baselines(priors: Priors, data: CalibrationData):
-    """log10 Q0^-1 of every condition row with dissipation points (data.diss_rows), shape (m,)."""
+    """log10 Q0^-1 of every condition row with dissipation points (data.diss_rows), shape (m,): the log-normal prior,
+    sampled as t = softplus^-1(Q0^-1 / c) (site "qinv0_coordinate"; module docstring)."""
+    c = jnp.asarray(qinv0_scale(priors, data))
+    ln10 = float(np.log(10.0))
+    q0 = dist.LogNormal(priors.log10_qinv0_loc * ln10, priors.log10_qinv0_scale * ln10)
+    coordinate = dist.TransformedDistribution(q0, [dist.transforms.AffineTransform(0.0, 1.0 / c),
+                                                   dist.transforms.SoftplusTransform().inv])
     with numpyro.plate("diss_condition", len(data.diss_rows)):
-        return numpyro.sample("log10_Qinv0", dist.Normal(priors.log10_qinv0_loc, priors.log10_qinv0_scale))
+        t = numpyro.sample("qinv0_coordinate", coordinate)
+    # log softplus(t) -> t below t = -30 (relative error < 1e-13); softplus itself would underflow to 0 at t ~ -745
+    log_softplus = jnp.where(t < -30.0, t, jnp.log(jnp.logaddexp(jnp.maximum(t, -30.0), 0.0)))
+    return numpyro.deterministic("log10_Qinv0", (jnp.log(c) + log_softplus) / ln10)
 
 
 def series_likelihood(mu, sigma, y):
@@ -237,4 +274,5 @@ def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
 
 
 __all__ = ["ALPHA_LAG_FLOOR", "alpha_per_pressure", "chi_law", "compaction_likelihood", "dissipation_likelihood",
-           "drive_scale", "global_parameters", "noise_sd", "packing_bound", "PACKING_WALL_WIDTH", "qinv_baselines", "series_likelihood", "softening_likelihood", "stz_model"]
+           "drive_scale", "global_parameters", "noise_sd", "packing_bound", "PACKING_WALL_WIDTH", "qinv0_coordinate",
+           "qinv0_scale", "qinv_baselines", "series_likelihood", "softening_likelihood", "stz_model"]
