@@ -281,7 +281,8 @@ def _sample_with_retries(make_kernel, potential, key, num_chains, num_warmup, nu
             for k in extra:
                 extra[k][c] = ex2[k][j]
         idx = np.asarray(frozen)
-        state = jax.tree_util.tree_map(lambda a, b: a.at[idx].set(b), state, st2)
+        # on host: with chain_method "parallel" the two states live on different device sets (4 and len(frozen))
+        state = jax.tree_util.tree_map(lambda a, b: _with_rows(a, idx, b), state, st2)
         health = chain_health(extra)
     keep = [c for c, h in enumerate(health) if not h["frozen"]]
     dropped = [origin[c] for c, h in enumerate(health) if h["frozen"]]
@@ -297,6 +298,13 @@ def _sample_with_retries(make_kernel, potential, key, num_chains, num_warmup, nu
                      + "; ".join(h["reason"] for h in health) + "): the posterior was not explored")
         dropped = []
     return mcmc, z, extra, state, health, dropped, n_retries
+
+
+def _with_rows(a, rows, b) -> np.ndarray:
+    """A copy of a (chains, ...) on host with the chains `rows` replaced by b (len(rows), ...)."""
+    out = np.array(a)
+    out[rows] = np.asarray(b)
+    return out
 
 
 def _draws(m: MCMC, n_chains: int):
