@@ -1,0 +1,115 @@
+"""Is the calibration of a dissipation material biased? Repeated noise at one truth, the MAP and its Laplace sd.
+
+The materials set (benchmarks/materials.py) finds the truths of its materials with dissipation (1, 7, 11) outside
+their 94 % HDIs more often than 6 %, and along one direction (chi0 above the truth, log10 epsM and the baselines
+below). A posterior can be off by a fluctuation of the noise or by a bias of the model or likelihood. This study
+tells the two apart at one material: its data are remade many times at the same truth (the element table's
+predictions there, which equal the direct solves that made the material's data to < 1e-3 noise sd, plus fresh
+Gaussian noise of the file's sigma), and each copy gets the MAP as `stzjax calibrate` runs it (fit_map at its
+defaults) and the Laplace sd there. Over the copies, z = (MAP - truth) / Laplace sd has mean 0 per parameter where
+there is no bias (the MAP of a regular model is unbiased to O(1/n)); a bias shows as a mean of z away from 0 by
+more than its standard error, the same sign as the materials' offsets.
+
+    python benchmarks/map_coverage.py                 # material 11, 20 copies -> results/map_coverage.json
+    python benchmarks/map_coverage.py --material 1 --copies 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--material", type=int, default=11)
+    ap.add_argument("--copies", type=int, default=20)
+    ap.add_argument("--model", default="nonlinear")
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--out", default=str(RESULTS))
+    a = ap.parse_args(argv)
+    import stzjax
+
+    stzjax.configure()
+    import jax
+    import jax.numpy as jnp
+    from jax.flatten_util import ravel_pytree
+    from numpyro.infer.util import constrain_fn
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import materials
+
+    from stzjax.cache import enable_compilation_cache
+    from stzjax.calibration import fit_map
+    from stzjax.calibration.build import build_spec
+    from stzjax.calibration.spec import predict_points
+    from stzjax.data import as_dataset
+    from stzjax.files import write_atomic
+
+    enable_compilation_cache()
+    m = materials.draw_materials(a.material + 1, materials.DEFAULT_SEED)[a.material]
+    ds = as_dataset(RESULTS / "materials_data" / f"material_{a.material}")
+    if m["dissipation"]:  # the baselines make_dataset drew (materials.make_dataset, seed set + 100 x index)
+        rng = np.random.default_rng(materials.DEFAULT_SEED + 100 * a.material + 2)
+        m["qinv0"] = [float(x) for x in 10 ** rng.uniform(-3.0, -2.0, size=len(ds.conditions))]
+    spec = build_spec(ds, model=a.model)
+    truth = materials.truths(m, spec)
+    d = spec.data
+    at_truth = predict_points(spec, {k: jnp.asarray(v) for k, v in truth.items()}, d.cond_idx, d.f)
+    families = [("soft", "softening")] + ([("comp", "compaction")] if d.n_comp else []) + (
+        [("diss", "q_inverse")] if d.n_diss else [])
+    mean = {fam: np.asarray(getattr(at_truth, key))[d.family_slice(fam)] for fam, key in families}
+    sigma = {fam: np.asarray(getattr(d, f"sigma_{fam}"), float) for fam, _ in families}
+    # how far the material's own data lie from the predictions at the truth (noise sd units): ~N(0, 1) if the
+    # predictions are the generator's
+    own = {fam: float(np.std((np.asarray(getattr(d, f"y_{fam}")) - mean[fam]) / sigma[fam])) for fam, _ in families}
+    names = list(truth)
+    rng = np.random.default_rng(a.seed)
+    rows = []
+    t0 = time.perf_counter()
+    for copy in range(a.copies):
+        y = {f"y_{fam}": mean[fam] + sigma[fam] * rng.standard_normal(mean[fam].shape) for fam, _ in families}
+        sp = dataclasses.replace(spec, data=dataclasses.replace(d, **y))
+        r = fit_map(sp, seed=copy)
+        cov = np.asarray(r.laplace().covariance)
+        x_map, unravel = ravel_pytree({k: jnp.asarray(v) for k, v in r.unconstrained.items()})
+        u = np.random.default_rng(copy).multivariate_normal(np.asarray(x_map), cov, size=2000)
+        con = jax.vmap(lambda x: constrain_fn(sp.model, (), sp.observed, unravel(x), return_deterministic=True))(
+            jnp.asarray(u))
+        row = {"copy": copy, "map_log_density": float(r.log_density), "z": {}}
+        for k in names:
+            sd = np.asarray(con[k]).reshape(2000, -1).std(0)
+            est = np.atleast_1d(np.asarray(r.values[k], float)).reshape(-1)
+            row["z"][k] = list((est - np.atleast_1d(np.asarray(truth[k], float))) / sd)
+        rows.append(row)
+        print(f"copy {copy}: " + " ".join(f"{k}:{np.mean(v):+.2f}" for k, v in row["z"].items()), flush=True)
+    summary = {}
+    for k in names:
+        z = np.array([r["z"][k] for r in rows])  # (copies, size)
+        summary[k] = {"mean_z": list(z.mean(0)), "se_mean_z": list(z.std(0, ddof=1) / np.sqrt(len(z))),
+                      "sd_z": list(z.std(0, ddof=1))}
+    doc = {"study": "map_coverage", "material": a.material, "model": a.model, "copies": a.copies, "seed": a.seed,
+           "own_data_residual_sd": own, "summary": summary, "copies_z": rows, "wall_s": time.perf_counter() - t0,
+           "commit": materials._commit(),
+           "machine": {"machine": platform.machine(), "platform": platform.platform(), "python": sys.version.split()[0],
+                       "cpu_count": os.cpu_count()}}
+    write_atomic(Path(a.out) / f"map_coverage_{a.material}.json", lambda t: t.write_text(json.dumps(doc, indent=1)))
+    for k in names:
+        s = summary[k]
+        print(f"{k:>16s}: mean z " + ", ".join(f"{mz:+.2f} +- {se:.2f}" for mz, se in zip(s["mean_z"], s["se_mean_z"]))
+              + "; sd z " + ", ".join(f"{v:.2f}" for v in s["sd_z"]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
