@@ -12,6 +12,7 @@ more than its standard error, the same sign as the materials' offsets.
 
     python benchmarks/map_coverage.py                 # material 11, 20 copies -> results/map_coverage.json
     python benchmarks/map_coverage.py --material 1 --copies 10
+    python benchmarks/map_coverage.py --noise-scale 0 --copies 1   # the data without noise: where is the mode?
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ def main(argv=None) -> int:
     ap.add_argument("--copies", type=int, default=20)
     ap.add_argument("--model", default="nonlinear")
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--noise-scale", type=float, default=1.0,
+                    help="noise of the copies in units of the file's sigma (0: the predictions at the truth themselves)")
     ap.add_argument("--out", default=str(RESULTS))
     a = ap.parse_args(argv)
     import stzjax
@@ -78,7 +81,8 @@ def main(argv=None) -> int:
     rows = []
     t0 = time.perf_counter()
     for copy in range(a.copies):
-        y = {f"y_{fam}": mean[fam] + sigma[fam] * rng.standard_normal(mean[fam].shape) for fam, _ in families}
+        y = {f"y_{fam}": mean[fam] + a.noise_scale * sigma[fam] * rng.standard_normal(mean[fam].shape)
+             for fam, _ in families}
         sp = dataclasses.replace(spec, data=dataclasses.replace(d, **y))
         r = fit_map(sp, seed=copy)
         cov = np.asarray(r.laplace().covariance)
@@ -99,11 +103,13 @@ def main(argv=None) -> int:
         summary[k] = {"mean_z": list(z.mean(0)), "se_mean_z": list(z.std(0, ddof=1) / np.sqrt(len(z))),
                       "sd_z": list(z.std(0, ddof=1))}
     doc = {"study": "map_coverage", "material": a.material, "model": a.model, "copies": a.copies, "seed": a.seed,
+           "noise_scale": a.noise_scale,
            "own_data_residual_sd": own, "summary": summary, "copies_z": rows, "wall_s": time.perf_counter() - t0,
            "commit": materials._commit(),
            "machine": {"machine": platform.machine(), "platform": platform.platform(), "python": sys.version.split()[0],
                        "cpu_count": os.cpu_count()}}
-    write_atomic(Path(a.out) / f"map_coverage_{a.material}.json", lambda t: t.write_text(json.dumps(doc, indent=1)))
+    tag = "" if a.noise_scale == 1.0 else f"_noise{a.noise_scale:g}"
+    write_atomic(Path(a.out) / f"map_coverage_{a.material}{tag}.json", lambda t: t.write_text(json.dumps(doc, indent=1)))
     for k in names:
         s = summary[k]
         print(f"{k:>16s}: mean z " + ", ".join(f"{mz:+.2f} +- {se:.2f}" for mz, se in zip(s["mean_z"], s["se_mean_z"]))
