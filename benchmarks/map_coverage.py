@@ -13,6 +13,7 @@ more than its standard error, the same sign as the materials' offsets.
     python benchmarks/map_coverage.py                 # material 11, 20 copies -> results/map_coverage.json
     python benchmarks/map_coverage.py --material 1 --copies 10
     python benchmarks/map_coverage.py --noise-scale 0 --copies 1   # the data without noise: where is the mode?
+    python benchmarks/map_coverage.py --noise-scale 0 --copies 1 --nuts   # ... and the posterior mean
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--noise-scale", type=float, default=1.0,
                     help="noise of the copies in units of the file's sigma (0: the predictions at the truth themselves)")
+    ap.add_argument("--nuts", action="store_true", help="also run_nuts at its defaults per copy: posterior mean z")
     ap.add_argument("--out", default=str(RESULTS))
     a = ap.parse_args(argv)
     import stzjax
@@ -53,7 +55,7 @@ def main(argv=None) -> int:
     import materials
 
     from stzjax.cache import enable_compilation_cache
-    from stzjax.calibration import fit_map
+    from stzjax.calibration import fit_map, run_nuts
     from stzjax.calibration.build import build_spec
     from stzjax.calibration.spec import predict_points
     from stzjax.data import as_dataset
@@ -95,6 +97,12 @@ def main(argv=None) -> int:
             sd = np.asarray(con[k]).reshape(2000, -1).std(0)
             est = np.atleast_1d(np.asarray(r.values[k], float)).reshape(-1)
             row["z"][k] = list((est - np.atleast_1d(np.asarray(truth[k], float))) / sd)
+        if a.nuts:  # the posterior's mean and sd instead of the MAP and the Laplace sd
+            post = run_nuts(sp, init=r, seed=copy)
+            row["nuts_notes"], row["posterior_mean_z"] = post.notes, {}
+            for k in names:
+                x = np.asarray(post.samples[k], float).reshape(-1, int(np.size(truth[k])))
+                row["posterior_mean_z"][k] = list((x.mean(0) - np.atleast_1d(np.asarray(truth[k], float))) / x.std(0))
         rows.append(row)
         print(f"copy {copy}: " + " ".join(f"{k}:{np.mean(v):+.2f}" for k, v in row["z"].items()), flush=True)
     summary = {}
@@ -102,13 +110,15 @@ def main(argv=None) -> int:
         z = np.array([r["z"][k] for r in rows])  # (copies, size)
         summary[k] = {"mean_z": list(z.mean(0)), "se_mean_z": list(z.std(0, ddof=1) / np.sqrt(len(z))),
                       "sd_z": list(z.std(0, ddof=1))}
+        if a.nuts:
+            summary[k]["mean_posterior_mean_z"] = list(np.mean([r["posterior_mean_z"][k] for r in rows], axis=0))
     doc = {"study": "map_coverage", "material": a.material, "model": a.model, "copies": a.copies, "seed": a.seed,
            "noise_scale": a.noise_scale,
            "own_data_residual_sd": own, "summary": summary, "copies_z": rows, "wall_s": time.perf_counter() - t0,
            "commit": materials._commit(),
            "machine": {"machine": platform.machine(), "platform": platform.platform(), "python": sys.version.split()[0],
                        "cpu_count": os.cpu_count()}}
-    tag = "" if a.noise_scale == 1.0 else f"_noise{a.noise_scale:g}"
+    tag = ("" if a.noise_scale == 1.0 else f"_noise{a.noise_scale:g}") + ("_nuts" if a.nuts else "")
     write_atomic(Path(a.out) / f"map_coverage_{a.material}{tag}.json", lambda t: t.write_text(json.dumps(doc, indent=1)))
     for k in names:
         s = summary[k]
