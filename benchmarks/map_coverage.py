@@ -14,6 +14,10 @@ more than its standard error, the same sign as the materials' offsets.
     python benchmarks/map_coverage.py --material 1 --copies 10
     python benchmarks/map_coverage.py --noise-scale 0 --copies 1   # the data without noise: where is the mode?
     python benchmarks/map_coverage.py --noise-scale 0 --copies 1 --nuts   # ... and the posterior mean
+    python benchmarks/map_coverage.py --noise-scale 0 --copies 1 --baseline-prior flat_in_Q   # which prior moves it
+
+--baseline-prior replaces the baselines' prior (for this study only) by one flat in Q0^-1 or flat in log Q0^-1 (a
+density 1/Q0^-1), in the same sampled coordinate t, to tell whether the baselines' prior is what moves the MAP.
 """
 
 from __future__ import annotations
@@ -30,6 +34,30 @@ from pathlib import Path
 import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
+BASELINE_PRIORS = ("production", "flat_in_Q", "flat_in_logQ")
+
+
+def replaced_baselines(kind: str):
+    """calibration.model.qinv_baselines with the prior on Q0^-1 flat in Q0^-1 or in log Q0^-1, sampled in the same
+    coordinate t (Q0^-1 = c softplus(t)); t's own site gets a Normal(0, 1e6) (flat where it matters, and drawable,
+    which fit_map's prior draws need)."""
+    import jax
+    import jax.numpy as jnp
+    import numpyro
+    import numpyro.distributions as dist
+
+    from stzjax.calibration.model import qinv0_scale
+
+    def qinv_baselines(priors, data):
+        c = jnp.asarray(qinv0_scale(priors, data))
+        with numpyro.plate("diss_condition", len(data.diss_rows)):
+            t = numpyro.sample("qinv0_coordinate", dist.Normal(0.0, 1e6))
+        q = c * jax.nn.softplus(t)
+        log_dq_dt = jnp.log(c) + jax.nn.log_sigmoid(t)  # density in t of a prior flat in Q0^-1
+        numpyro.factor("baseline_prior", jnp.sum(log_dq_dt if kind == "flat_in_Q" else log_dq_dt - jnp.log(q)))
+        return numpyro.deterministic("log10_Qinv0", jnp.log10(q))
+
+    return qinv_baselines
 
 
 def main(argv=None) -> int:
@@ -41,6 +69,7 @@ def main(argv=None) -> int:
     ap.add_argument("--noise-scale", type=float, default=1.0,
                     help="noise of the copies in units of the file's sigma (0: the predictions at the truth themselves)")
     ap.add_argument("--nuts", action="store_true", help="also run_nuts at its defaults per copy: posterior mean z")
+    ap.add_argument("--baseline-prior", choices=BASELINE_PRIORS, default="production")
     ap.add_argument("--out", default=str(RESULTS))
     a = ap.parse_args(argv)
     import stzjax
@@ -62,6 +91,10 @@ def main(argv=None) -> int:
     from stzjax.files import write_atomic
 
     enable_compilation_cache()
+    if a.baseline_prior != "production":
+        import stzjax.calibration.model as model
+
+        model.qinv_baselines = replaced_baselines(a.baseline_prior)
     m = materials.draw_materials(a.material + 1, materials.DEFAULT_SEED)[a.material]
     ds = as_dataset(RESULTS / "materials_data" / f"material_{a.material}")
     if m["dissipation"]:  # the baselines make_dataset drew (materials.make_dataset, seed set + 100 x index)
@@ -113,12 +146,13 @@ def main(argv=None) -> int:
         if a.nuts:
             summary[k]["mean_posterior_mean_z"] = list(np.mean([r["posterior_mean_z"][k] for r in rows], axis=0))
     doc = {"study": "map_coverage", "material": a.material, "model": a.model, "copies": a.copies, "seed": a.seed,
-           "noise_scale": a.noise_scale,
+           "noise_scale": a.noise_scale, "baseline_prior": a.baseline_prior,
            "own_data_residual_sd": own, "summary": summary, "copies_z": rows, "wall_s": time.perf_counter() - t0,
            "commit": materials._commit(),
            "machine": {"machine": platform.machine(), "platform": platform.platform(), "python": sys.version.split()[0],
                        "cpu_count": os.cpu_count()}}
-    tag = ("" if a.noise_scale == 1.0 else f"_noise{a.noise_scale:g}") + ("_nuts" if a.nuts else "")
+    tag = (("" if a.noise_scale == 1.0 else f"_noise{a.noise_scale:g}") + ("_nuts" if a.nuts else "")
+           + ("" if a.baseline_prior == "production" else f"_{a.baseline_prior}"))
     write_atomic(Path(a.out) / f"map_coverage_{a.material}{tag}.json", lambda t: t.write_text(json.dumps(doc, indent=1)))
     for k in names:
         s = summary[k]
