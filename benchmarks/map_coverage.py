@@ -17,7 +17,9 @@ more than its standard error, the same sign as the materials' offsets.
     python benchmarks/map_coverage.py --noise-scale 0 --copies 1 --baseline-prior flat_in_Q   # which prior moves it
 
 --baseline-prior replaces the baselines' prior (for this study only) by one flat in Q0^-1 or flat in log Q0^-1 (a
-density 1/Q0^-1), in the same sampled coordinate t, to tell whether the baselines' prior is what moves the MAP.
+density 1/Q0^-1), in the same sampled coordinate t, to tell whether the baselines' prior is what moves the MAP. Those
+priors cannot be drawn from, so there the MAP starts at the truth (a single start, no global stage); with the
+production prior a start at the truth reaches the same mode as the default search (checked on material 11's data).
 """
 
 from __future__ import annotations
@@ -58,6 +60,20 @@ def replaced_baselines(kind: str):
         return numpyro.deterministic("log10_Qinv0", jnp.log10(q))
 
     return qinv_baselines
+
+
+def truth_start(truth: dict, spec) -> dict:
+    """The truth as values of the model's latent sites (power alpha law, every alpha on the law)."""
+    from stzjax.calibration.model import qinv0_coordinate, qinv0_scale
+
+    d = spec.data
+    start = {k: truth[k] for k in ("chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM", "alpha_n")}
+    start["alpha_lag_ref"] = d.omega_law_ref / 10.0 ** truth["log10_alpha_ref"]
+    start["alpha_scatter_z"] = np.zeros(len(d.pressures))
+    if "log10_Qinv0" in truth:
+        start["qinv0_coordinate"] = np.asarray(qinv0_coordinate(np.asarray(truth["log10_Qinv0"]),
+                                                                qinv0_scale(spec.priors, d)))
+    return start
 
 
 def main(argv=None) -> int:
@@ -119,7 +135,8 @@ def main(argv=None) -> int:
         y = {f"y_{fam}": mean[fam] + a.noise_scale * sigma[fam] * rng.standard_normal(mean[fam].shape)
              for fam, _ in families}
         sp = dataclasses.replace(spec, data=dataclasses.replace(d, **y))
-        r = fit_map(sp, seed=copy)
+        r = (fit_map(sp, seed=copy) if a.baseline_prior == "production"
+             else fit_map(sp, seed=copy, start=truth_start(truth, sp), n_restarts=1, n_global=0))
         cov = np.asarray(r.laplace().covariance)
         x_map, unravel = ravel_pytree({k: jnp.asarray(v) for k, v in r.unconstrained.items()})
         u = np.random.default_rng(copy).multivariate_normal(np.asarray(x_map), cov, size=2000)
