@@ -113,9 +113,8 @@ def main(argv=None) -> int:
         model.qinv_baselines = replaced_baselines(a.baseline_prior)
     m = materials.draw_materials(a.material + 1, materials.DEFAULT_SEED)[a.material]
     ds = as_dataset(RESULTS / "materials_data" / f"material_{a.material}")
-    if m["dissipation"]:  # the baselines make_dataset drew (materials.make_dataset, seed set + 100 x index)
-        rng = np.random.default_rng(materials.DEFAULT_SEED + 100 * a.material + 2)
-        m["qinv0"] = [float(x) for x in 10 ** rng.uniform(-3.0, -2.0, size=len(ds.conditions))]
+    if m["dissipation"]:  # the baselines make_dataset drew (its seed: the set's + 100 x index)
+        m["qinv0"] = materials.baseline_losses(materials.DEFAULT_SEED + 100 * a.material, len(ds.conditions))
     spec = build_spec(ds, model=a.model)
     truth = materials.truths(m, spec)
     d = spec.data

@@ -230,12 +230,17 @@ def make_dataset(m: dict, seed: int):
                             provenance="Synthetic material of benchmarks/materials.py: direct nonlinear element solves "
                                        "plus Gaussian noise; not measured.")
     if m["dissipation"]:
-        rng = np.random.default_rng(seed + 2)
-        q0 = 10 ** rng.uniform(-3.0, -2.0, size=len(ds.conditions))
+        q0 = np.asarray(baseline_losses(seed, len(ds.conditions)))
         ds = add_dissipation(ds, params, list(alpha), qinv0=q0, noise_sd=2e-4, seed=seed + 3,
                              q_inverse_fn=fam["q_inverse"])
         m["qinv0"] = [float(x) for x in q0]
     return ds
+
+
+def baseline_losses(seed: int, n_conditions: int) -> list[float]:
+    """The baseline loss Q0^-1 of every condition of a material with dissipation, log-uniform on 1e-3..1e-2, drawn
+    from the seed of its dataset (make_dataset's)."""
+    return [float(x) for x in 10 ** np.random.default_rng(seed + 2).uniform(-3.0, -2.0, size=n_conditions)]
 
 
 def truths(m: dict, spec) -> dict:

@@ -201,8 +201,7 @@ def qinv0_scale(priors: Priors, data: CalibrationData) -> np.ndarray:
 
 def qinv0_coordinate(log10_qinv0, scale):
     """t with Q0^-1 = scale softplus(t), from log10 Q0^-1 (the inverse of the model's map; starts and truths)."""
-    q = 10.0 ** jnp.asarray(log10_qinv0) / jnp.asarray(scale)
-    return q + jnp.log(-jnp.expm1(-q))  # softplus^-1, exact for small and large q
+    return dist.transforms.SoftplusTransform().inv(10.0 ** jnp.asarray(log10_qinv0) / jnp.asarray(scale))
 
 
 def qinv_baselines(priors: Priors, data: CalibrationData):
