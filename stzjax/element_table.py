@@ -59,6 +59,7 @@ from .element import (TWO_PI, X_CLIP, ElementArgs, compress_amplitude, deviation
                       saturated_scale)
 from .params import Condition, STZParams, take_rows
 from .orbit import DEFAULT_MAX_STEPS_PERIOD, SolverConfig, shoot
+from .jit import compiled
 from .results import Result, SolveError, first_failure
 from .solve import regime_config
 
@@ -110,8 +111,7 @@ def solve_logratios(log10_aw, x_hat, r0, config: SolverConfig):
     return logs[0], logs[1], logs[2], code, out.stats[0]
 
 
-@functools.partial(jax.jit, static_argnames="regime")
-def _solve_batch(la, xh, rh, regime):
+def _solve_nodes(la, xh, rh, regime):
     config = node_config(regime)
     return jax.vmap(lambda *z: solve_logratios(*z, config))(la, xh, rh)
 
@@ -141,7 +141,8 @@ def solve_points(log10_aw, x_hat, r0, batch: int = 128, verbose: bool = False) -
         n = idx.size
         pad = np.concatenate([idx, np.full(batch - n, idx[-1])])  # static shapes: one compile per solver
         regime = "stiff" if stiff[idx].max() > NODE_STIFF_THRESHOLD else "nonstiff"
-        lc, ls, lm, code, _ = _solve_batch(jnp.asarray(la[pad]), jnp.asarray(xh[pad]), jnp.asarray(rh[pad]), regime)
+        lc, ls, lm, code, _ = compiled(_solve_nodes, regime=regime)(jnp.asarray(la[pad]), jnp.asarray(xh[pad]),
+                                                                    jnp.asarray(rh[pad]))
         out[idx] = np.stack([np.asarray(lc), np.asarray(ls), np.asarray(lm)], axis=1)[:n]
         codes[idx] = np.asarray(code)[:n]
         if verbose:

@@ -23,10 +23,10 @@ heat maps) and records fidelity_fingerprint() of the code that built it (stzjax.
 
 from __future__ import annotations
 
-import functools
 import json
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -34,6 +34,7 @@ from . import closed_form as cf
 from .choices import check_choice
 from .evaluators import closed_observables, element_observables
 from .artefacts import FINGERPRINT_DIGITS, fingerprint_of
+from .jit import compiled
 from .params import Condition, STZParams, take_rows
 
 FIDELITY_TABLE_PATH = Path(__file__).with_name("fidelity_table.json")
@@ -198,12 +199,13 @@ def reconstruction_conditions(waves, p, alpha_over_omega=None, alpha=None) -> Co
                      rho=jnp.full(n, 2400.0), L=jnp.full(n, 0.0185))
 
 
-@functools.cache
+def _errors_at_points(params, cond, f):
+    return jax.vmap(closed_form_errors, (None, 0, 0))(params, cond, f)
+
+
 def batched_errors():
     """closed_form_errors vmapped over (cond, f) and jitted (compiled once per batch shape)."""
-    import jax
-
-    return jax.jit(jax.vmap(closed_form_errors, (None, 0, 0)))
+    return compiled(_errors_at_points)
 
 
 def build_fidelity_table(size: str = "full", params: STZParams | None = None) -> tuple[dict, float]:

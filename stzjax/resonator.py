@@ -37,6 +37,7 @@ from . import closed_form as cf
 from .element import TWO_PI, amplitude, check_model_drive, compress_amplitude, element_args, stz_rates
 from .params import Condition, STZParams
 from .orbit import SolverConfig, shoot, transient
+from .jit import compiled
 from .results import Result
 from .solve import resolve_config, rhs_per_step
 
@@ -161,23 +162,23 @@ def _linear_guess(params, cond_w, f, model, el, Fn, r):
     return jnp.stack([jnp.real(Qp), TWO_PI * jnp.imag(Qp), m0 / el.m_scale, jnp.real(Gp)])
 
 
-def _resonator_impl(params, cond, f, omega, F, model, config: SolverConfig):
-    check_model_drive(model, "strain")
+def _resonator_impl(params, cond, f, omega, F, kind, config: SolverConfig):
+    check_model_drive(kind, "strain")
     f = jnp.asarray(f, dtype=float)
     omega = jnp.asarray(omega, dtype=float)
     fa = amplitude(f)
     F = drive_force(params, cond, f) if F is None else jnp.asarray(F, dtype=float)
     k = wavenumber(cond)
     cond_w = with_omega(cond, omega)
-    el = element_args(params, cond_w, f, model)
+    el = element_args(params, cond_w, f, kind)
     r = k * cond.v0 / omega
     Fn = F / (k * cond.modulus0 * fa)
     args = ResonatorArgs(el=el, r2=(TWO_PI * r) ** 2, Fn=Fn)
-    vf = resonator_vector_field(model)
+    vf = resonator_vector_field(kind)
     # The resonator's own solves always run in reverse mode (config.adjoint is not used here).
     config = resolve_config(config).replace(adjoint=dfx.RecursiveCheckpointAdjoint())
     if config.method == "shooting":
-        guess = _linear_guess(params, cond_w, f, model, el, Fn, r)
+        guess = _linear_guess(params, cond_w, f, kind, el, Fn, r)
         out = shoot(vf, args, guess, N_AUX_RES, None, config)
         ic, is_ = 2.0 * out.y_half[N_DYN_RES], 2.0 * out.y_half[N_DYN_RES + 1]
     else:
@@ -207,12 +208,7 @@ def resonator_steady_state(params: STZParams, cond: Condition, f, omega, *, F=No
     its omega is ignored. kind: the element's kind (element.KINDS). config / options: a stzjax.orbit.SolverConfig and field overrides (method
     "shooting" or "transient", solver, tolerances, ...). Scalar inputs; see resonance_curve for a sweep."""
     config = SolverConfig.from_options(config, **options)
-    return _resonator_jit(params, cond, f, omega, F, kind=kind, config=config)
-
-
-@eqx.filter_jit
-def _resonator_jit(params, cond, f, omega, F, *, kind, config):
-    return _resonator_impl(params, cond, f, omega, F, kind, config)
+    return compiled(_resonator_impl, kind=kind, config=config)(params, cond, f, omega, F)
 
 
 def resonance_curve(params: STZParams, cond: Condition, f, omegas, *, kind: str = "nonlinear",
@@ -220,11 +216,10 @@ def resonance_curve(params: STZParams, cond: Condition, f, omegas, *, kind: str 
     """Frequency sweep at fixed drive f (Fig. 1(b)): ResonatorState with a leading axis over omegas
     (rad/s), vmapped. F = drive_force(params, cond, f) is held fixed along the sweep."""
     config = SolverConfig.from_options(config, **options)
-    return _curve_jit(params, cond, f, omegas, kind=kind, config=config)
+    return compiled(_curve_impl, kind=kind, config=config)(params, cond, f, omegas)
 
 
-@eqx.filter_jit
-def _curve_jit(params, cond, f, omegas, *, kind, config):
+def _curve_impl(params, cond, f, omegas, kind, config):
     F = drive_force(params, cond, f)
     one = lambda w: _resonator_impl(params, cond, f, w, F, kind, config)  # noqa: E731
     return jax.vmap(one)(jnp.asarray(omegas, dtype=float))

@@ -63,8 +63,6 @@ check_result to raise.
 
 from __future__ import annotations
 
-import functools
-
 import diffrax as dfx
 import equinox as eqx
 import jax
@@ -89,6 +87,7 @@ from .element import (
     stiffness_ratio,
     vector_field,
 )
+from .jit import compiled
 from .harmonics import dissipation_per_cycle, moduli_from_projections
 from .orbit import SolverConfig, shoot, solve_segment, transient
 from .params import Condition, STZParams, take_rows
@@ -289,21 +288,21 @@ def resolve_form(form: str, model: str, drive: str, config: SolverConfig) -> str
     return form
 
 
-def _steady_state_impl(params, cond, f, model: str, drive: str, config: SolverConfig, form: str) -> SteadyState:
-    check_model_drive(model, drive)
+def _steady_state_impl(params, cond, f, kind: str, drive: str, config: SolverConfig, form: str) -> SteadyState:
+    check_model_drive(kind, drive)
     f = jnp.asarray(f, dtype=float)
     config = resolve_config(config)
-    form = resolve_form(form, model, drive, config)
-    args = element_args(params, cond, f, model)
-    vf = vector_field(model, drive)
+    form = resolve_form(form, kind, drive, config)
+    args = element_args(params, cond, f, kind)
+    vf = vector_field(kind, drive)
     n_dyn, ext = N_DYN[drive], M_INDEX[drive]
     if form == "deviation":
         # state [d, Pc, Ps], d = (tanh x - m) / m_scale = -u at tau = 0 (x = 0); Qc, Qs = K (Pc, Ps)
-        guess = -initial_guess(params, cond, f, model, drive, args)
+        guess = -initial_guess(params, cond, f, kind, drive, args)
         out = shoot(deviation_vector_field(), args, guess, 2, deviation_m, config)
         qc, qs = 2.0 * args.K * out.y_half[1], 2.0 * args.K * out.y_half[2]
     elif config.method == "shooting":
-        guess = initial_guess(params, cond, f, model, drive, args)
+        guess = initial_guess(params, cond, f, kind, drive, args)
         out = shoot(vf, args, guess, N_AUX, ext, config)
         qc, qs = 2.0 * out.y_half[n_dyn + 1], 2.0 * out.y_half[n_dyn + 2]
     else:
@@ -351,7 +350,7 @@ def steady_state(params: STZParams, cond: Condition, f, *, kind: str = "nonlinea
     beyond, it reports max_steps): call choose_config outside and pass it. float32 inputs (or
     jax_enable_x64 off) raise TypeError. chi = closed_form.chi(params, cond, f) is fixed during the solve.
 
-    Compiled once per (kind, drive, config, form) with jax.jit; params, cond and f are traced (a new
+    Compiled once per (kind, drive, config, form) (stzjax.jit.compiled); params, cond and f are traced (a new
     value, Python float or array, does not recompile; a new shape does). Batches: jax.vmap(lambda c, f: steady_state(params, c, f)).
     Under vmap every element runs as many Newton iterations / steps as the slowest one: group
     conditions of similar stiffness (alpha cosh(x_hat) / w, element.stiffness_ratio) in one batch.
@@ -360,33 +359,7 @@ def steady_state(params: STZParams, cond: Condition, f, *, kind: str = "nonlinea
     config = _config_of(config, options)
     if is_concrete((params, cond, f)):
         config = choose_config(params, cond, f, config)
-    return _compiled(_steady_state_impl, kind, drive, config, form)(params, cond, f)
-
-
-_COMPILED: dict = {}
-
-
-def _compiled(impl, *static):
-    """impl(params, cond, f, *static) as one jax.jit per distinct static tuple (kind, drive, config, form,
-    ...), kept in a dict: a call then costs jax.jit's C++ dispatch (~tens of us) instead of
-    eqx.filter_jit's partition and hashing of the config per call (~1 ms, measured on the single-solve
-    benchmark, benchmarks/speed.py). Python floats in params / cond are traced, not static (no recompile per
-    value). A config that cannot be hashed (an array field) goes through eqx.filter_jit instead."""
-    key = (impl, *static)
-    try:
-        fn = _COMPILED.get(key)
-    except TypeError:  # unhashable config (arrays inside): the config becomes an argument of one filter_jit
-        return functools.partial(_filter_compiled(impl, len(static)), static=static)
-    if fn is None:
-        fn = _COMPILED[key] = jax.jit(lambda params, cond, f: impl(params, cond, f, *static))
-    return fn
-
-
-@functools.cache
-def _filter_compiled(impl, n_static: int):
-    """One eqx.filter_jit of impl taking its static tuple as an argument (arrays in it traced, the rest
-    static), for configs that cannot key _COMPILED: a new array value then does not recompile."""
-    return eqx.filter_jit(lambda params, cond, f, static: impl(params, cond, f, *static))
+    return compiled(_steady_state_impl, kind=kind, drive=drive, config=config, form=form)(params, cond, f)
 
 
 def steady_state_batch(params: STZParams, cond: Condition, f, *, kind: str = "nonlinear", drive: str = "stress",
@@ -410,7 +383,7 @@ def steady_state_batch(params: STZParams, cond: Condition, f, *, kind: str = "no
     cond_flat, f_flat = jax.tree.map(flat, cond), flat(f)
     n = f_flat.shape[0]
     if not is_concrete((params, cond, f)):
-        ss = _compiled(_batch_impl, kind, drive, config, form, n)(params, cond_flat, f_flat)
+        ss = compiled(_batch_impl, kind=kind, drive=drive, config=config, form=form, width=n)(params, cond_flat, f_flat)
         return jax.tree.map(lambda x: x.reshape(shape), ss)
     if config.solver is None and config.controller is None:
         ratio = np.asarray(_stiffness(params, cond_flat, f_flat))
@@ -428,7 +401,7 @@ def steady_state_batch(params: STZParams, cond: Condition, f, *, kind: str = "no
         # its own last point): every data set, of any size, reuses the same few programs, and each chunk
         # costs what its stiffest member costs. Widths are powers of two up to batch_size.
         width = min(batch_size, 1 << int(np.ceil(np.log2(idx.size))))
-        solve_chunk = _compiled(_batch_impl, kind, drive, cfg, form, width)
+        solve_chunk = compiled(_batch_impl, kind=kind, drive=drive, config=cfg, form=form, width=width)
         for start in range(0, idx.size, width):
             sel = idx[start:start + width]
             padded = jnp.asarray(np.concatenate([sel, np.full(width - sel.size, sel[-1])]))
@@ -440,10 +413,10 @@ def steady_state_batch(params: STZParams, cond: Condition, f, *, kind: str = "no
     return ss
 
 
-def _batch_impl(params, cond, f, model, drive, config, form, width) -> SteadyState:
+def _batch_impl(params, cond, f, kind, drive, config, form, width) -> SteadyState:
     """jax.vmap of the steady state over `width` points (the width is part of the compile key)."""
     del width
-    return jax.vmap(lambda c, fi: _steady_state_impl(params, c, fi, model, drive, config, form))(cond, f)
+    return jax.vmap(lambda c, fi: _steady_state_impl(params, c, fi, kind, drive, config, form))(cond, f)
 
 
 def check_result(ss: SteadyState) -> None:
@@ -464,14 +437,14 @@ def check_result(ss: SteadyState) -> None:
     raise SolveError(f"{len(bad)} of {codes.size} steady-state solves failed:\n" + "\n".join(lines))
 
 
-def _loop_impl(params, cond, f, model, drive, n, config: SolverConfig):
-    check_model_drive(model, drive)
+def _loop_impl(params, cond, f, kind, drive, n, config: SolverConfig):
+    check_model_drive(kind, drive)
     f = jnp.asarray(f, dtype=float)
     config = resolve_config(config)
-    args = element_args(params, cond, f, model)
-    vf = vector_field(model, drive)
+    args = element_args(params, cond, f, kind)
+    vf = vector_field(kind, drive)
     n_dyn, ext = N_DYN[drive], M_INDEX[drive]
-    guess = initial_guess(params, cond, f, model, drive, args)
+    guess = initial_guess(params, cond, f, kind, drive, args)
     out = shoot(vf, args, guess, N_AUX, ext, config.replace(adjoint=dfx.RecursiveCheckpointAdjoint()))
     g_half = out.y_half[n_dyn]
     # centre gpl so that gpl(t + T/2) = -gpl(t) (the plastic strain's constant is arbitrary)
@@ -497,15 +470,10 @@ def loop(params: STZParams, cond: Condition, f, *, kind: str = "nonlinear", driv
     t = 2 pi / w inclusive (a closed loop). gpl is centred (gpl(t + T/2) = -gpl(t)). kind / config / options:
     as steady_state (method is always shooting). with_result=True appends the result code (0 ok)."""
     config = SolverConfig.from_options(config, **options)
-    t, s, gamma, m, code = _loop_jit(params, cond, f, kind=kind, drive=drive, n=n, config=config)
+    t, s, gamma, m, code = compiled(_loop_impl, kind=kind, drive=drive, n=n, config=config)(params, cond, f)
     if with_result:
         return t, s, gamma, m, code
     return t, s, gamma, m
-
-
-@eqx.filter_jit
-def _loop_jit(params, cond, f, *, kind, drive, n, config):
-    return _loop_impl(params, cond, f, kind, drive, n, config)
 
 
 __all__ = [

@@ -200,3 +200,37 @@ def test_shared_module_fixtures_carry_their_xdist_group():
     bad = {p.name: v for p in sorted((ROOT / "tests").glob("test_*.py"))
            if (v := _shared_fixture_violations(p.read_text()))}
     assert not bad, bad
+
+
+def _jit_strategy_violations(source: str) -> list[str]:
+    """Compilation done another way than stzjax.jit's: eqx.filter_jit, jax.jit's static_argnames, or a memoised
+    function that builds a jax.jit (functools.cache / lru_cache around it)."""
+    tree = ast.parse(source)
+    bad = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and node.attr == "filter_jit":
+            bad.append(f"line {node.lineno}: filter_jit")
+        if isinstance(node, ast.keyword) and node.arg in ("static_argnames", "static_argnums"):
+            bad.append(f"line {node.lineno}: {node.arg}")
+        if isinstance(node, ast.FunctionDef):
+            memo = any("cache" in ast.unparse(d) for d in node.decorator_list)
+            jits = any(isinstance(c, ast.Attribute) and c.attr == "jit" for c in ast.walk(node))
+            if memo and jits:
+                bad.append(f"line {node.lineno}: memoised jit builder {node.name}")
+    return bad
+
+
+def test_one_jit_strategy():
+    """Every compiled entry point with static values goes through stzjax.jit.compiled (docs/ARCHITECTURE.md,
+    "Compile once, one way"); the check is checked on three snippets. calibration.spec's bounded per-spec memo of
+    its packing weights is the one named exception (a spec is data, and a process may build hundreds)."""
+    snippets = ["import equinox as eqx\n@eqx.filter_jit\ndef f(x): return x\n",
+                "import functools, jax\n@functools.partial(jax.jit, static_argnames='k')\ndef f(x, k): return x\n",
+                "import functools, jax\n@functools.cache\ndef f(k):\n    return jax.jit(lambda x: x)\n"]
+    assert all(len(_jit_strategy_violations(s)) == 1 for s in snippets)
+    assert _jit_strategy_violations("import jax\n@jax.jit\ndef f(x): return x\n") == []
+    allowed = {("stzjax.jit", "filter_jit"), ("stzjax.calibration.spec", "_packing_weights_fn")}
+    bad = {mod: v for mod, path in MODULES.items()
+           if (v := [x for x in _jit_strategy_violations(path.read_text())
+                     if not any(mod == m and x.endswith(name) for m, name in allowed)])}
+    assert not bad, bad

@@ -74,7 +74,7 @@ def test_default_choice_on_stiff_regime(monkeypatch):
     solver, ctrl = choose_solver(P, STIFF, F_STIFF)
     assert isinstance(solver, dfx.AbstractImplicitSolver) and float(ctrl.dtmax) <= 1.0 / 64
     seen = {}
-    monkeypatch.setattr(stzjax.solve, "_compiled", lambda impl, model, drive, config, form: (
+    monkeypatch.setattr(stzjax.solve, "compiled", lambda impl, kind, drive, config, form: (
         lambda *a: seen.update(config=config)))
     steady_state(P, STIFF, F_STIFF)
     assert type(seen["config"].solver) is type(solver) and seen["config"].controller.dtmax == ctrl.dtmax

@@ -286,8 +286,8 @@ ALL_POINTS = {**POINTS, **random_points()}
 
 
 def as_jax(params, cond, f):
-    """Every leaf a float64 array (steady_state is filter_jit-compiled: Python floats would be static, one
-    compile per value)."""
+    """Every leaf a float64 array (one dtype and weak type for every point, so the points share one compiled
+    solve)."""
     to = lambda t: jax.tree.map(lambda v: jnp.asarray(v, dtype=float), t)
     return to(params), to(cond), jnp.asarray(f, dtype=float)
 

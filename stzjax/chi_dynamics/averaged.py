@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-
 import diffrax as dfx
 import equinox as eqx
 import jax
@@ -15,6 +13,7 @@ from .. import closed_form as cf
 from ..forward import Forward
 from ..orbit import result_from_diffrax
 from ..params import Condition, STZParams
+from ..jit import compiled
 from ..results import Result, check_result_codes, first_failure
 from ..solve import is_concrete
 
@@ -92,11 +91,6 @@ def _averaged_impl(params, cond, law, drive, t_save, chi_init, factors, rtol, at
                    L=jnp.asarray(cond.L, dtype=float), n_steps=steps, result=code.astype(jnp.int32))
 
 
-@functools.cache
-def _averaged_jit(solver, max_steps: int):
-    return jax.jit(functools.partial(_averaged_impl, solver=solver, max_steps=max_steps))
-
-
 def bucket(n: int, least: int) -> int:
     """The smallest power of two >= max(n, least)."""
     return 1 << int(np.ceil(np.log2(max(n, least))))
@@ -149,8 +143,9 @@ def averaged_history(params: STZParams, cond: Condition, drive: Drive, t_save, l
     extra = drive_b.levels.shape[0] - n_levels
     ones = jnp.zeros((extra,) + factors.coef.shape[1:]).at[:, 0].set(1.0)
     factors_b = eqx.tree_at(lambda fa: fa.coef, factors, jnp.concatenate([factors.coef, ones]))
-    hist = _averaged_jit(solver, int(max_steps))(params, cond, law, drive_b, t_b, chi_init, factors_b,
-                                                 jnp.asarray(rtol, dtype=float), jnp.asarray(atol, dtype=float))
+    hist = compiled(_averaged_impl, solver=solver, max_steps=int(max_steps))(
+        params, cond, law, drive_b, t_b, chi_init, factors_b, jnp.asarray(rtol, dtype=float),
+        jnp.asarray(atol, dtype=float))
     return jax.tree.map(lambda x: x[:n] if jnp.ndim(x) else x, hist)
 
 

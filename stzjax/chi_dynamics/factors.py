@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -16,6 +14,7 @@ from ..fidelity import DEFAULT_TOL
 from ..forward import Forward, make_forward
 from ..orbit import SolverConfig
 from ..params import Condition, STZParams
+from ..jit import compiled
 from ..results import Result
 from ..solve import choose_config, is_concrete, steady_state
 
@@ -103,16 +102,12 @@ def element_factors(params: STZParams, cond: Condition, drive: Drive, model: "st
             config = choose_config(with_chi(params, lo), cond, jnp.max(drive.levels), config)
     tol = AUTO_TOL if tol is None else tol
     tol_key = tuple(sorted(tol.items())) if isinstance(tol, dict) else float(tol)
-    return _factors_jit(model, int(n_nodes), config, tol_key)(params, cond, drive, chi_init)
+    return compiled(_factors_impl, model=model, n_nodes=int(n_nodes), config=config, tol_key=tol_key)(
+        params, cond, drive, chi_init)
 
 
-@functools.cache
-def _factors_jit(model, n_nodes, config, tol_key):
+def _factors_impl(params, cond, drive, chi_init, model, n_nodes, config, tol_key):
     tol = dict(tol_key) if isinstance(tol_key, tuple) else tol_key
-    return jax.jit(functools.partial(_factors_impl, model=model, n_nodes=n_nodes, config=config, tol=tol))
-
-
-def _factors_impl(params, cond, drive, chi_init, model, n_nodes, config, tol):
     lo, hi = chi_bounds(params, cond, drive, chi_init)
     j = jnp.arange(n_nodes)
     chi_nodes = 0.5 * (lo + hi) + 0.5 * (hi - lo) * jnp.cos(jnp.pi * (j + 0.5) / n_nodes)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-
 import diffrax as dfx
 import equinox as eqx
 import jax
@@ -15,6 +13,7 @@ from ..choices import check_choice
 from ..element import TWO_PI, stz_rates
 from ..orbit import result_from_diffrax
 from ..params import Condition, STZParams
+from ..jit import compiled
 from ..results import Result
 
 from .averaged import bucketed, check_times
@@ -31,7 +30,7 @@ class ResolvedRun(eqx.Module):
     result: Array
 
 
-def _resolved_impl(params, cond, law, drive, t_save, chi_init, rtol, atol, model, max_steps):
+def _resolved_impl(params, cond, law, drive, t_save, chi_init, rtol, atol, kind, max_steps):
     period = TWO_PI / cond.omega
     times_p = drive.times / period  # the fast solve's clock counts drive periods (states O(1) per unit time)
     drive_p = Drive(times=times_p, levels=drive.levels)
@@ -46,7 +45,7 @@ def _resolved_impl(params, cond, law, drive, t_save, chi_init, rtol, atol, model
         u, chi = y[0], y[1]
         f = drive_at(drive_p, tau)
         s = cf.stress_amplitude(cond, f) * jnp.sin(TWO_PI * tau)
-        dm, h = stz_rates(model, omega_stz * s / chi, m_scale * u, s / s0)
+        dm, h = stz_rates(kind, omega_stz * s / chi, m_scale * u, s / s0)
         power = s * c_k * a * params.eps0 * jnp.exp(-1.0 / chi) * h  # instantaneous s dgpl/dt, W/m^3
         return period * jnp.stack([a * dm / m_scale, chi_rate(params, cond, law, chi, f, power)])
 
@@ -69,11 +68,6 @@ def _resolved_impl(params, cond, law, drive, t_save, chi_init, rtol, atol, model
                        result=code.astype(jnp.int32))
 
 
-@functools.cache
-def _resolved_jit(model: str, max_steps: int):
-    return jax.jit(functools.partial(_resolved_impl, model=model, max_steps=max_steps))
-
-
 def resolved_history(params: STZParams, cond: Condition, drive: Drive, t_save, law: ChiLaw | None = None, *,
                      chi_init=None, kind: str = "linear", rtol: float = 1e-10, atol: float = 1e-12,
                      max_steps: int = 1 << 21) -> ResolvedRun:
@@ -87,8 +81,9 @@ def resolved_history(params: STZParams, cond: Condition, drive: Drive, t_save, l
     chi_init = cf.chi(params, cond, 0.0) if chi_init is None else chi_init
     t_save = jnp.asarray(t_save, dtype=float)
     drive_b, t_b = bucketed(drive, t_save)
-    run = _resolved_jit(kind, int(max_steps))(params, cond, law, drive_b, t_b, jnp.asarray(chi_init, dtype=float),
-                                               jnp.asarray(rtol, dtype=float), jnp.asarray(atol, dtype=float))
+    run = compiled(_resolved_impl, kind=kind, max_steps=int(max_steps))(
+        params, cond, law, drive_b, t_b, jnp.asarray(chi_init, dtype=float), jnp.asarray(rtol, dtype=float),
+        jnp.asarray(atol, dtype=float))
     return jax.tree.map(lambda x: x[:t_save.shape[0]] if jnp.ndim(x) else x, run)
 
 

@@ -10,7 +10,6 @@ VALIDITY_TOL, or m_hat > 1) is shaded.
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +20,7 @@ from ..choices import check_choice
 from ..data import Dataset, load_dataset, reconstructed_path
 from ..element import KINDS
 from ..params import STZParams, reconstructed_alpha, take_rows
+from ..jit import compiled
 from ..results import check_result_codes
 
 
@@ -61,7 +61,6 @@ def _closed(params, conds, f):
     return jax.vmap(jax.vmap(forward.closed_observables, (None, None, 0)), (None, 0, None))(params, conds, f)
 
 
-@functools.partial(jax.jit, static_argnames="kind")
 def _element(params, conds, f, kind):
     obs = jax.vmap(jax.vmap(lambda c, fi: forward.element_observables(params, c, fi, kind=kind), (None, 0)), (0, None))
     return obs(conds, f)
@@ -92,7 +91,7 @@ def compute(dataset: Dataset | None = None, params: STZParams | None = None, alp
     closed = _pick(_closed(params, conds, jnp.asarray(f_grid)))
     elements = {}
     for kind in kinds:
-        elements[kind] = _pick(_element(params, conds, jnp.asarray(f_grid), kind))
+        elements[kind] = _pick(compiled(_element, kind=kind)(params, conds, jnp.asarray(f_grid)))
         check_result_codes(elements[kind]["result"], f"compaction scene ({kind} element)")
     valid = np.asarray(_closed_valid(params, conds, jnp.asarray(f_grid)))
     return CompactionScene(ds, rows, f_grid, closed, elements, valid)
