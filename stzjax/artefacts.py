@@ -33,4 +33,6 @@ def write_json_table(path, doc: dict) -> None:
     write_atomic(path, lambda tmp: tmp.write_text(json.dumps(doc, indent=1) + "\n"))
 
 
-__all__ = ["FINGERPRINT_DIGITS", "fingerprint_of", "write_json_table"]
+__all__ = [
+    "fingerprint_of", "write_json_table",
+]

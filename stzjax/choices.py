@@ -49,4 +49,6 @@ def resolve_element(model: str, element: str | None) -> str:
     return DEFAULT_ELEMENT if element is None else element
 
 
-__all__ = ["DEFAULT_ELEMENT", "ELEMENTS", "ELEMENT_MODELS", "MODELS", "check_choice", "resolve_element"]
+__all__ = [
+    "DEFAULT_ELEMENT", "ELEMENTS", "MODELS", "check_choice", "resolve_element",
+]

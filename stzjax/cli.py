@@ -86,7 +86,7 @@ def cmd_predict(args) -> int:
     call = fwd if not fwd.vectorizable else jax.jit(fwd.__call__)
     obs = call(params, cond, jnp.asarray(f))
     bounds = {k: np.asarray(v) for k, v in fidelity.error_bounds(params, cond, jnp.asarray(f)).items()}
-    valid, why = prediction_validity(fwd, obs, bounds, tol, mask)
+    valid, why = forward.prediction_validity(fwd, obs, bounds, tol, mask)
     failed = np.asarray(obs.result) != 0
     columns = ("chi", "x_hat", "modulus_ratio", "softening", "m_hat", "compaction", "q_inverse")
     table = {c: np.asarray(getattr(obs, c)).tolist() for c in columns}
@@ -128,35 +128,6 @@ def cmd_predict(args) -> int:
               + "; ".join(describe_result(c) for c in codes), file=sys.stderr)
         return 3
     return 0
-
-
-def prediction_validity(fwd, obs, bounds: dict, tol: dict, mask=None):
-    """(valid, reason) per point: the closed form (closed, linear, and auto where it kept the closed form) is
-    valid where its error bounds are within tol and m_hat <= 1 (|m| <= 1 is physics; the linearization can exceed
-    it); an element evaluation is valid where it solved (result 0)."""
-    x_hat = np.asarray(obs.x_hat).reshape(-1)
-    n = x_hat.size
-    flat = lambda a: np.broadcast_to(np.asarray(a), np.shape(obs.x_hat)).reshape(-1)  # noqa: E731
-    soft_b, comp_b, m_hat, ok = flat(bounds["softening"]), flat(bounds["compaction"]), flat(obs.m_hat), \
-        flat(obs.result) == 0
-    closed_at = np.ones(n, bool) if fwd.model in ("closed", "linear") else np.zeros(n, bool)
-    if fwd.model == "auto":
-        closed_at = ~np.asarray(mask, bool).reshape(-1)
-    valid = ok.copy()
-    why = [""] * n
-    for i in np.nonzero(closed_at)[0]:
-        reasons = []
-        if not soft_b[i] <= tol["softening"]:
-            reasons.append(f"softening error bound {soft_b[i]:.2g} > tol {tol['softening']:g}" if np.isfinite(soft_b[i])
-                           else f"x_hat = {x_hat[i]:.3g} > 1, the closed form is not trusted")
-        elif not comp_b[i] <= tol["compaction"]:
-            reasons.append(f"compaction error bound {comp_b[i]:.2g} > tol {tol['compaction']:g}")
-        if m_hat[i] > 1.0:
-            reasons.append(f"m_hat = {m_hat[i]:.3g} > 1 is impossible (|m| <= 1)")
-        if reasons:
-            valid[i] = False
-            why[i] = "; ".join(reasons)
-    return valid.reshape(np.shape(obs.x_hat)), why
 
 
 def cmd_scene(args) -> int:

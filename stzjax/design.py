@@ -42,8 +42,9 @@ from .calibration.spec import ModelSpec
 from .data.read import same_pressure
 from .params import Condition, take_rows
 
-__all__ = ["Candidate", "DesignResult", "candidate_grid", "design", "laplace_draws", "parse_target", "plot_design",
-           "theta_layout"]
+__all__ = [
+    "Candidate", "DesignResult", "candidate_grid", "design", "laplace_draws", "parse_target", "plot_design",
+]
 
 FAMILY_LABEL = {"soft": "softening", "comp": "compaction", "diss": "dissipation"}
 

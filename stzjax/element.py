@@ -249,7 +249,6 @@ def stiffness_ratio(params: STZParams, cond: Condition, f) -> Array:
 
 
 __all__ = [
-    "DRIVES", "ElementArgs", "F_FLOOR", "KINDS", "M_INDEX", "N_AUX", "N_DYN", "TWO_PI", "X_CLIP", "amplitude",
-    "check_model_drive", "compress_amplitude", "deviation_m", "deviation_vector_field", "element_args",
-    "initial_guess", "linear_phasors", "saturated_scale", "stiffness_ratio", "stz_rates", "vector_field"
+    "DRIVES", "ElementArgs", "KINDS", "amplitude", "deviation_vector_field", "element_args", "initial_guess",
+    "linear_phasors", "stiffness_ratio", "stz_rates", "vector_field",
 ]

@@ -477,9 +477,7 @@ if __name__ == "__main__":
 
 
 __all__ = [
-    "DEGREES", "ElementTable", "FINGERPRINT_DIGITS", "FINGERPRINT_POINTS", "LOG10_AW", "NODE_RTOL",
-    "NODE_STIFF_THRESHOLD", "OUTPUTS", "R0_MAX", "ELEMENT_TABLE_PATH", "TableSteadyState", "TABLE_X_HAT_MAX", "build",
-    "build_settings", "chebyshev_coefficients", "node_config", "chebyshev_nodes", "default_table", "element_fingerprint", "load_element_table",
-    "logratios", "node_grid", "node_solver", "node_stiffness", "random_points", "solve_logratios", "solve_points",
-    "steady_state", "table_coordinates", "table_info"
+    "ElementTable", "LOG10_AW", "R0_MAX", "ELEMENT_TABLE_PATH", "TableSteadyState", "TABLE_X_HAT_MAX", "build",
+    "default_table", "element_fingerprint", "load_element_table", "logratios", "solve_points", "steady_state",
+    "table_info",
 ]

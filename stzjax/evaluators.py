@@ -105,4 +105,6 @@ def element_observables(params: STZParams, cond: Condition, f, kind: str = "nonl
     return from_steady_state(params, cond, f, ss.modulus_ratio, softening, ss.m_hat, ss.tan_delta, ss.result)
 
 
-__all__ = ["Observables", "closed_observables", "element_observables", "from_steady_state", "table_observables"]
+__all__ = [
+    "Observables", "closed_observables", "element_observables", "table_observables",
+]

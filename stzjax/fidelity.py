@@ -278,9 +278,9 @@ def main(argv=None) -> int:
 
 
 __all__ = [
-    "BUILD_GRIDS", "DEFAULT_TOL", "FIDELITY_TABLE_PATH", "FINGERPRINT_DIGITS", "OBSERVABLES", "SAFETY",
-    "TRUSTED_X_HAT_MAX", "batched_errors", "build_fidelity_table", "choose_model", "closed_form_errors",
-    "error_bounds", "fidelity_fingerprint", "load_fidelity_table", "needs_nonlinear", "reconstruction_conditions",
+    "DEFAULT_TOL", "FIDELITY_TABLE_PATH", "OBSERVABLES", "TRUSTED_X_HAT_MAX", "batched_errors",
+    "build_fidelity_table", "choose_model", "closed_form_errors", "error_bounds", "fidelity_fingerprint",
+    "load_fidelity_table", "needs_nonlinear", "reconstruction_conditions",
 ]
 
 

@@ -81,4 +81,6 @@ def moved(paths: dict, stage: Path, out: Path) -> dict:
     return {k: where(v) for k, v in paths.items()}
 
 
-__all__ = ["PARTIAL_PREFIX", "moved", "staged_folder", "write_atomic", "write_text_atomic"]
+__all__ = [
+    "staged_folder", "write_atomic", "write_text_atomic",
+]

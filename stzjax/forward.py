@@ -26,8 +26,7 @@ import numpy as np
 
 from . import fidelity
 from .choices import MODELS, check_choice, resolve_element
-from .evaluators import (Observables, closed_observables, element_observables, from_steady_state,
-                          table_observables)
+from .evaluators import Observables, closed_observables, element_observables, table_observables
 from .orbit import SolverConfig
 from .params import Condition, STZParams, take_rows
 from .precision import require_float64
@@ -161,5 +160,38 @@ def observables(params: STZParams, cond: Condition, f, model: str = "closed", el
     return make_forward(model, element, use_nonlinear, config, tol=tol)(params, cond, f, group)
 
 
-__all__ = ["Forward", "Observables", "broadcast_rows", "closed_observables", "element_observables", "from_steady_state",
-           "make_forward", "observables", "table_observables"]
+def prediction_validity(fwd, obs, bounds: dict, tol: dict, mask=None):
+    """Is each prediction of fwd valid? (valid, why): valid has obs.x_hat's shape, why is one reason per point ("" where
+    valid). obs: fwd's Observables; bounds: fidelity.error_bounds at the same points; tol: {"softening",
+    "compaction"}; mask: auto's element mask (True where the element was used). The closed form (closed, linear, and
+    auto where it kept the closed form) is valid where its error bounds are within tol and m_hat <= 1 (|m| <= 1 is
+    physics; the linearization can exceed it); an element evaluation is valid where it solved (result 0)."""
+    x_hat = np.asarray(obs.x_hat).reshape(-1)
+    n = x_hat.size
+    flat = lambda a: np.broadcast_to(np.asarray(a), np.shape(obs.x_hat)).reshape(-1)  # noqa: E731
+    soft_b, comp_b, m_hat, ok = flat(bounds["softening"]), flat(bounds["compaction"]), flat(obs.m_hat), \
+        flat(obs.result) == 0
+    closed_at = np.ones(n, bool) if fwd.model in ("closed", "linear") else np.zeros(n, bool)
+    if fwd.model == "auto":
+        closed_at = ~np.asarray(mask, bool).reshape(-1)
+    valid = ok.copy()
+    why = [""] * n
+    for i in np.nonzero(closed_at)[0]:
+        reasons = []
+        if not soft_b[i] <= tol["softening"]:
+            reasons.append(f"softening error bound {soft_b[i]:.2g} > tol {tol['softening']:g}" if np.isfinite(soft_b[i])
+                           else f"x_hat = {x_hat[i]:.3g} > 1, the closed form is not trusted")
+        elif not comp_b[i] <= tol["compaction"]:
+            reasons.append(f"compaction error bound {comp_b[i]:.2g} > tol {tol['compaction']:g}")
+        if m_hat[i] > 1.0:
+            reasons.append(f"m_hat = {m_hat[i]:.3g} > 1 is impossible (|m| <= 1)")
+        if reasons:
+            valid[i] = False
+            why[i] = "; ".join(reasons)
+    return valid.reshape(np.shape(obs.x_hat)), why
+
+
+__all__ = [
+    "Forward", "Observables", "closed_observables", "element_observables", "make_forward", "observables",
+    "prediction_validity",
+]

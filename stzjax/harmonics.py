@@ -101,6 +101,5 @@ def vertex_value(vf, t, y, args, index, max_shift: float):
 
 
 __all__ = [
-    "PI", "dissipation_per_cycle", "moduli_from_projections", "observable", "periodic_argmax",
-    "rate_along_flow", "vertex_value"
+    "dissipation_per_cycle", "moduli_from_projections",
 ]

@@ -332,6 +332,7 @@ def transient(vf, args, y_init, n_periods, n_aux: int, ext, config: SolverConfig
     return Transient(y_end=ys_b[-1], ext=ext_amp, stats=st_a + st_b, code=first_failure(code_a, code_b))
 
 
-__all__ = ["DEFAULT_ATOL", "DEFAULT_MAX_STEPS_PERIOD", "DEFAULT_MAX_STEPS_TRANSIENT", "DEFAULT_RTOL", "METHODS",
-           "N_GRID", "Orbit", "SolverConfig", "Transient", "augmented_vector_field", "newton_config",
-           "result_from_diffrax", "shoot", "solve_segment", "transient"]
+__all__ = [
+    "DEFAULT_ATOL", "DEFAULT_MAX_STEPS_PERIOD", "DEFAULT_MAX_STEPS_TRANSIENT", "DEFAULT_RTOL", "METHODS", "Orbit",
+    "SolverConfig", "Transient", "shoot", "solve_segment", "transient",
+]

@@ -183,7 +183,7 @@ def reconstructed_condition(wave: str, p, **kw) -> Condition:
 
 __all__ = [
     "Condition", "DEFAULT_GRAIN_DIAMETER", "DEFAULT_L", "DEFAULT_RHO", "PAPER_LOG10_P0", "RECON_ALPHA_EXPONENT",
-    "RECON_ALPHA_REF", "RECON_PRESSURES_MPA", "RECON_P_REF", "RECON_VP_OVER_VS", "RECON_VS_REF", "SQRT3",
-    "STZParams", "WAVES", "fundamental_omega", "make_condition", "reconstructed_alpha",
-    "reconstructed_condition", "reconstructed_v0", "take_rows", "wave_code"
+    "RECON_ALPHA_REF", "RECON_PRESSURES_MPA", "RECON_P_REF", "RECON_VP_OVER_VS", "RECON_VS_REF", "STZParams",
+    "WAVES", "fundamental_omega", "make_condition", "reconstructed_alpha", "reconstructed_condition",
+    "reconstructed_v0", "take_rows",
 ]

@@ -231,6 +231,6 @@ def sweep_omegas(params: STZParams, cond: Condition, n: int = 64, lo: float = 0.
 
 
 __all__ = [
-    "ResonatorState", "constant_modulus_amplitude", "drive_force", "linear_amplitude", "lorentzian_amplitude", "resonance_curve", "resonance_omega",
-    "resonator_steady_state", "sweep_omegas", "wavenumber", "with_omega",
+    "ResonatorState", "constant_modulus_amplitude", "drive_force", "linear_amplitude", "lorentzian_amplitude",
+    "resonance_curve", "resonance_omega", "resonator_steady_state", "sweep_omegas", "wavenumber",
 ]

@@ -478,7 +478,7 @@ def loop(params: STZParams, cond: Condition, f, *, kind: str = "nonlinear", driv
 
 __all__ = [
     "STIFF_THRESHOLD", "SolverConfig", "SteadyState", "check_result", "choose_config", "choose_regime",
-    "choose_solver", "default_controller", "regime_config", "default_solver", "default_transient_periods", "is_concrete", "loop", "regime_of",
-    "resolve_config", "resolve_form", "rhs_per_step", "steady_state", "steady_state_batch",
+    "choose_solver", "default_controller", "regime_config", "default_solver", "default_transient_periods", "loop",
+    "regime_of", "rhs_per_step", "steady_state", "steady_state_batch",
 ]
 

@@ -234,3 +234,14 @@ def test_one_jit_strategy():
            if (v := [x for x in _jit_strategy_violations(path.read_text())
                      if not any(mod == m and x.endswith(name) for m, name in allowed)])}
     assert not bad, bad
+
+
+@pytest.mark.parametrize("mod", sorted(m for m in MODULES if m not in ("stzjax.cli",)))
+def test_public_names_exist(mod):
+    """Every name a module's __all__ lists is defined there (a cut or a rename leaves no stale entry). __all__ lists
+    what a user calls; names the modules beside it import, and nobody else, are left out of it."""
+    import importlib
+
+    module = importlib.import_module(mod)
+    missing = [n for n in getattr(module, "__all__", []) if not hasattr(module, n) and f"{mod}.{n}" not in MODULES]
+    assert not missing, f"{mod}.__all__ names {missing}, which it does not define"

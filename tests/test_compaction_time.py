@@ -79,7 +79,7 @@ def test_iteration_flag_is_honest_and_the_quadrature_is_converged():
         ref, ok_ref = (np.asarray(x) for x in cd_series._relax(D, T, a))
     finally:
         cd_series.QUAD_NODES, cd_series.NEWTON_STEPS = nodes, steps
-    inside = np.abs(np.asarray(D)) <= cd.DELTA_MAX
+    inside = np.abs(np.asarray(D)) <= cd_series.DELTA_MAX
     assert ok_ref[inside].all()
     chi_err = np.abs(got - ref) * a**2  # d chi = chi^2 d delta
     # achieved max 1.5e-14 where converged (tol 1e-12); the share converged inside DELTA_MAX: 0.998 (tol 0.99)

@@ -172,6 +172,6 @@ def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure, tol=
     return np.where(family == "soft", m_soft, np.where(family == "comp", m_comp, True)).astype(bool)
 
 
-__all__ = ["AUTO_TOL_FRACTION", "PointPredictions", "auto_mask", "auto_tolerances", "point_predictions",
-           "data_conditions", "f_scale_of", "qinv_baseline", "reference_forward", "reference_modulus0", "series_predictions",
-           "stz_params_from"]
+__all__ = [
+    "PointPredictions", "point_predictions", "stz_params_from",
+]

@@ -55,4 +55,6 @@ def auto_reference(dataset, config: CalibrationConfig | str | None = None, **opt
     return {k: np.asarray(v) for k, v in m.values.items()}
 
 
-__all__ = ["AUTO_MAP_RESTARTS", "auto_mask_at", "auto_reference", "build_spec"]
+__all__ = [
+    "auto_mask_at", "auto_reference", "build_spec",
+]

@@ -276,6 +276,6 @@ def fit_checks(spec: ModelSpec, idata, samples: dict, predictions: dict) -> FitC
                     loo=loo_summary(idata, names), validity=validity, failures=failures, curve_alpha=curve_alpha)
 
 
-__all__ = ["FAMILIES", "FitCheck", "family_points", "OUTLIER_COUNT", "OUTLIER_SD", "OVERALL_ALPHA", "PARETO_K_BAD", "PPC_ALPHA",
-           "VALIDITY_DRAWS", "VALIDITY_SHARE", "VERDICT_RULE", "closed_form_validity", "fit_checks", "judge",
-           "loo_summary", "point_name", "pointwise_inference_data", "ppc_pvalue"]
+__all__ = [
+    "FitCheck", "VERDICT_RULE", "fit_checks", "judge",
+]

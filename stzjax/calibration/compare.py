@@ -186,5 +186,6 @@ def plot_comparison(res: ComparisonResult, path: Path) -> Path:
     return path
 
 
-__all__ = ["CLEAR_MARGIN_DSE", "SMALL_ELPD_DIFF", "ComparisonResult", "compare_models", "compare_table", "plot_comparison",
-           "write_comparison"]
+__all__ = [
+    "ComparisonResult", "compare_models", "compare_table", "plot_comparison", "write_comparison",
+]

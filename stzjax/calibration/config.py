@@ -246,4 +246,6 @@ def read_toml(path) -> dict:
         raise ValueError(f"{path}: cannot read the config: {e}") from None
 
 
-__all__ = ["CHAIN_METHODS", "FLAT_FIELDS", "CalibrationConfig", "MapConfig", "NutsConfig", "read_toml"]
+__all__ = [
+    "CHAIN_METHODS", "CalibrationConfig", "MapConfig", "NutsConfig", "read_toml",
+]

@@ -106,6 +106,5 @@ def hdi(x, prob: float = HDI_PROB) -> np.ndarray:
 
 
 __all__ = [
-    "ALPHA_OVER_W_BOUNDED", "Diagnostics", "ESS_MIN", "HDI_PROB", "RHAT_MAX", "WEAK_RATIO", "check", "hdi",
-    "identifiability", "summary_table"
+    "Diagnostics", "ESS_MIN", "RHAT_MAX", "check", "hdi", "identifiability", "summary_table",
 ]

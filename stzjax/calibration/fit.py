@@ -508,8 +508,5 @@ def newton_polish(energy_flat, max_iter: int, decrement_tol: float = DECREMENT_T
 
 
 __all__ = [
-    "CURVATURE_FLOOR", "DECREMENT_TOL", "EIG_FLOOR", "Laplace", "MAPResult", "NEWTON_LINE_SEARCH", "SAME_MODE_NATS",
-    "derivatives", "energies",
-    "fit_map", "laplace_of", "map_optimizer", "newton_polish", "paper_start",
-    "potential_hessian", "whitening_of"
+    "Laplace", "MAPResult", "energies", "fit_map", "laplace_of", "map_optimizer", "paper_start", "whitening_of",
 ]

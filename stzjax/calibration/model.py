@@ -272,6 +272,6 @@ def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
                           noise_sd("sigma_series", data.sigma_series, priors.sigma_series_scale), y_series)
 
 
-__all__ = ["ALPHA_LAG_FLOOR", "alpha_per_pressure", "chi_law", "compaction_likelihood", "dissipation_likelihood",
-           "drive_scale", "global_parameters", "noise_sd", "packing_bound", "PACKING_WALL_WIDTH", "qinv0_coordinate",
-           "qinv0_scale", "qinv_baselines", "series_likelihood", "softening_likelihood", "stz_model"]
+__all__ = [
+    "packing_bound", "qinv0_coordinate", "qinv0_scale", "qinv_baselines", "stz_model",
+]

@@ -555,7 +555,7 @@ def _run_plain(spec, init, num_warmup, num_samples, num_chains, seed, progress_b
 
 
 __all__ = [
-    "DIVERGENT_SHARE", "EXTRA_FIELDS", "FROZEN_SHARE", "FROZEN_STEP_RATIO", "HOST_DEVICE_FLAG", "NutsResult", "REMEDY_TARGET_ACCEPT", "chain_health",
-    "choose_chain_method", "constrained_samples", "max_rhat", "min_ess", "request_host_devices", "run_nuts", "separate_modes",
-    "whitened_potential"
+    "DIVERGENT_SHARE", "EXTRA_FIELDS", "FROZEN_SHARE", "FROZEN_STEP_RATIO", "NutsResult", "REMEDY_TARGET_ACCEPT",
+    "chain_health", "constrained_samples", "max_rhat", "min_ess", "request_host_devices", "run_nuts",
+    "whitened_potential",
 ]

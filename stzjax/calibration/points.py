@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..chi_dynamics import SeriesPlan, series_plan, stack_plans
+from ..chi_dynamics.series import SeriesPlan, series_plan, stack_plans
 from ..data.read import METADATA_CHOICES
 
 #: The point families, in the order their points are concatenated (short names: the model's site suffixes).
@@ -226,4 +226,6 @@ def _series_fields(ds) -> dict:
             "y_series": np.asarray(ts.value, float), "sigma_series": np.asarray(ts.sigma, float)}
 
 
-__all__ = ["CalibrationData", "FAMILY_ATTR", "POINT_FAMILIES", "series_arrays"]
+__all__ = [
+    "CalibrationData",
+]

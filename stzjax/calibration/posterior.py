@@ -248,5 +248,6 @@ def element_check(spec: ModelSpec, samples: dict) -> dict:
     return out
 
 
-__all__ = ["dense_series_times", "element_check", "point_sigma", "posterior_predictions", "predictive_curves", "prior_draws",
-           "sampled_names", "to_inference_data"]
+__all__ = [
+    "element_check", "posterior_predictions", "predictive_curves", "prior_draws", "to_inference_data",
+]

@@ -395,5 +395,6 @@ def write_report(res, out_dir, figures: bool = True, truth: dict | None = None) 
     return {**figs, "report": md}
 
 
-__all__ = ["fit_section", "plot_alpha", "plot_curves", "plot_loo_pit", "plot_pairs", "plot_residuals", "plot_series",
-           "write_markdown", "write_report"]
+__all__ = [
+    "plot_alpha", "plot_curves", "plot_loo_pit", "plot_pairs", "plot_residuals", "plot_series", "write_report",
+]

@@ -183,4 +183,6 @@ def progress_enabled(progress: bool | None) -> bool:
     return sys.stderr.isatty() and not os.environ.get("CI")
 
 
-__all__ = ["CalibrationResult", "progress_enabled", "run_calibration", "write_outputs"]
+__all__ = [
+    "CalibrationResult", "run_calibration", "write_outputs",
+]

@@ -188,14 +188,5 @@ def synthetic_series(params: STZParams, cond: Condition, drive: Drive, t_s, law:
 
 
 __all__ = [
-    "History",
-    "averaged_history",
-    "bucket",
-    "bucketed",
-    "check_history",
-    "check_times",
-    "default_slow_solver",
-    "log_slopes",
-    "observables_at",
-    "synthetic_series",
+    "History", "averaged_history", "check_history", "log_slopes", "observables_at", "synthetic_series",
 ]

@@ -138,13 +138,5 @@ def _factors_impl(params, cond, drive, chi_init, model, n_nodes, config, tol_key
 
 
 __all__ = [
-    "AUTO_TOL",
-    "ElementFactors",
-    "N_FACTORS",
-    "chebyshev_value",
-    "chi_bounds",
-    "closed_factors",
-    "element_factors",
-    "factors_at",
-    "with_chi",
+    "AUTO_TOL", "ElementFactors", "element_factors", "factors_at",
 ]

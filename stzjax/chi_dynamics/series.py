@@ -193,13 +193,5 @@ def series_dV_rel(params: STZParams, cond: Condition, law: ChiLaw, plan: SeriesP
 
 
 __all__ = [
-    "DELTA_MAX",
-    "NEWTON_STEPS",
-    "QUAD_NODES",
-    "SeriesPlan",
-    "relaxed_chi",
-    "series_dV_rel",
-    "series_drive",
-    "series_plan",
-    "stack_plans",
+    "SeriesPlan", "relaxed_chi", "series_dV_rel", "series_drive", "series_plan",
 ]

@@ -15,7 +15,9 @@ import numpy as np
 
 from ..params import Condition
 
-__all__ = ["ConditionTable", "Curves", "DataError", "Dataset", "MAX_LISTED_PROBLEMS", "Problems", "Series", "frozen"]
+__all__ = [
+    "ConditionTable", "Curves", "DataError", "Dataset", "Series",
+]
 
 MAX_LISTED_PROBLEMS = 20
 

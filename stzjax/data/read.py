@@ -35,34 +35,8 @@ from .containers import ConditionTable, Curves, DataError, Dataset, Problems, Se
 from .text import m_from_mm, mpa_text, pa_from_mpa_text
 
 __all__ = [
-    "as_dataset",
-    "COMPACTION_FILE",
-    "CONDITIONS_FILE",
-    "CONDITION_COLUMNS",
-    "CONDITION_OPTIONAL",
-    "CURVE_OPTIONAL",
-    "DISSIPATION_FILE",
-    "FAMILIES",
-    "METADATA_FILE",
-    "METADATA_CHOICES",
-    "METADATA_KEYS",
-    "SERIES_COLUMNS",
-    "SERIES_FILE",
-    "SOFTENING_FILE",
-    "Table",
-    "assemble",
-    "check_metadata",
-    "f_hat_problem",
-    "fundamental_omega",
-    "load_dataset",
-    "parse_conditions",
-    "parse_number",
-    "parse_pressure",
-    "parse_wave",
-    "read_table",
-    "read_utf8",
-    "same_pressure",
-    "value_problem",
+    "as_dataset", "COMPACTION_FILE", "CONDITIONS_FILE", "DISSIPATION_FILE", "FAMILIES", "METADATA_FILE",
+    "SERIES_FILE", "SOFTENING_FILE", "load_dataset",
 ]
 
 CONDITIONS_FILE = "conditions.csv"

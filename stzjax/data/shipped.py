@@ -13,7 +13,9 @@ import tempfile
 
 from .read import SOFTENING_FILE
 
-__all__ = ["RECONSTRUCTED_DIR", "SWEEPS_DIR", "reconstructed_path", "sweeps_path"]
+__all__ = [
+    "reconstructed_path", "sweeps_path",
+]
 
 #: Name of the shipped dataset's folder inside the stzjax.data package.
 RECONSTRUCTED_DIR = "reconstructed"

@@ -13,7 +13,7 @@ from decimal import Decimal
 
 import numpy as np
 
-__all__ = ["fmt_float", "hz_text", "m_from_mm", "mm_from_m", "mpa_text", "pa_from_mpa_text"]
+__all__: list[str] = []  # package-internal helpers: the modules beside it import them by name
 
 
 def fmt_float(x) -> str:

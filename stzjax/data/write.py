@@ -35,7 +35,9 @@ from .read import (
 )
 from .text import fmt_float, hz_text, m_from_mm, mpa_text
 
-__all__ = ["dataset_tables", "series_table", "write_dataset"]
+__all__ = [
+    "write_dataset",
+]
 
 
 def _write_table(path: pathlib.Path, table: Table) -> None:
