@@ -88,8 +88,11 @@ def cmd_predict(args) -> int:
     bounds = {k: np.asarray(v) for k, v in fidelity.error_bounds(params, cond, jnp.asarray(f)).items()}
     valid, why = forward.prediction_validity(fwd, obs, bounds, tol, mask)
     failed = np.asarray(obs.result) != 0
-    columns = ("chi", "x_hat", "modulus_ratio", "softening", "m_hat", "compaction", "q_inverse")
-    table = {c: np.asarray(getattr(obs, c)).tolist() for c in columns}
+    columns = ("chi", "x_hat", "modulus_ratio", "softening", "m_hat", "compaction", "q_inverse", "q_inverse_width")
+    table = {c: np.asarray(getattr(obs, c)).tolist() for c in columns[:-1]}
+    # Q^-1 as a resonance shows it: the half-power width of the model's own resonance (0 where it was not found)
+    width = forward.resonance_q_inverse(fwd, params, cond, jnp.asarray(f), obs=obs)[0]
+    table["q_inverse_width"] = np.asarray(width).tolist()
     finite_or_none = lambda a: [float(x) if np.isfinite(x) else None for x in np.asarray(a).tolist()]  # noqa: E731
     if args.json:
         doc = {

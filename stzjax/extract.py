@@ -28,7 +28,10 @@ What a resonance measures is written into the metadata, and the calibration mode
 (v0 is the reference state's speed, whose storage modulus lies below the model's unrelaxed modulus0 by a few per
 cent: modulus0 is solved from rho v0^2 = Re mu*(f_ref), calibration.adapter.reference_modulus0) and
 "softening_observable": "storage" (a resonance frequency gives the storage modulus Re mu*, where Eq. 8's softening is
-the travelling wave's 1 / Re(1/mu*) = |mu*|^2 / Re mu*: they differ by 1 + tan^2 delta, up to 1 % at Q^-1 = 0.1).
+the travelling wave's 1 / Re(1/mu*) = |mu*|^2 / Re mu*: they differ by 1 + tan^2 delta, up to 1 % at Q^-1 = 0.1), and
+"q_inverse_observable": "half_power_width" (a fitted peak's Q^-1 is its width over its frequency; the calibration
+then computes the width of the model's own resonance, stzjax.forward.resonance_q_inverse), unless the sweeps'
+metadata name it (stzjax.synthetic.generate_sweeps' says "tan_delta": its modulus is fixed across a sweep).
 Before the two were modelled, a calibration of extracted synthetic sweeps was off by ~0.01 dex in alpha and 2-4 % in
 chi1 (3-15 sd); tests/test_extract.py checks the recovery with them.
 """
@@ -216,6 +219,9 @@ def sweeps_to_dataset(sw: Sweeps, fits: SweepFits) -> tuple[Dataset, list[dict]]
     # what these numbers are: storage-modulus ratios (resonance frequencies) and the reference state's speed
     meta["softening_observable"] = "storage"
     meta["v0_state"] = "reference"
+    # a fitted peak's Q^-1 is its width over its frequency, unless the sweeps' metadata say otherwise (generate_sweeps'
+    # resonances hold the modulus fixed across a sweep: their width is tan delta)
+    meta.setdefault("q_inverse_observable", "half_power_width")
     if sw.drive_mapping["kind"] == "constant" and sw.drive_mapping.get("sd_dex", 0.0) > 0:
         meta["f_hat_scale_sd_dex"] = float(sw.drive_mapping["sd_dex"])  # the constant is then a parameter
     meta["provenance"] = (f"Extracted by stzjax.extract from the resonance sweeps in {sw.path} ({fits.line_shape} peak "

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import fidelity
+from . import fidelity, resonator
 from .choices import MODELS, check_choice, resolve_element
 from .evaluators import Observables, closed_observables, element_observables, table_observables
 from .orbit import SolverConfig
@@ -79,6 +79,14 @@ class Forward:
             return element_observables(params, take_rows(cond, group), f, kind=self.element_kind,
                                        config=self.config)
         return table_observables(params, cond, f, group)
+
+    def take(self, idx) -> "Forward":
+        """The same model on a subset of a call's points (idx: integer indices into them): auto's fixed mask is cut to
+        those points; any other model is itself."""
+        if self.model != "auto" or self.use_nonlinear is None:
+            return self
+        return Forward(self.model, self.element, np.asarray(self.use_nonlinear, bool)[np.asarray(idx, int)],
+                       self.config, self.tol)
 
     @property
     def element_kind(self) -> str:
@@ -160,6 +168,45 @@ def observables(params: STZParams, cond: Condition, f, model: str = "closed", el
     return make_forward(model, element, use_nonlinear, config, tol=tol)(params, cond, f, group)
 
 
+def resonance_q_inverse(fwd: Forward, params: STZParams, cond: Condition, f, group=None, qinv0=None,
+                        obs: Observables | None = None):
+    """Q^-1 as a resonance shows it, the half-power width over the peak frequency, at every point: (q_inverse,
+    omega_r, ok), each with the points' shape (omega_r in rad/s).
+
+    The single-mode resonator (stzjax.resonator) with the model's own modulus at each drive frequency: fwd's
+    first-harmonic modulus at the point's drive f, evaluated at resonator.WIDTH_NODES frequencies across the
+    resonance (resonator.width_nodes, from the modulus at cond.omega), and resonator.half_power_width on them.
+    qinv0: optional baseline Q0^-1, a loss tangent independent of frequency added to the model's (one per point, or
+    per condition row with group). obs: fwd's Observables at (cond, f, group), if already computed. cond, f, group:
+    as a call of fwd. Costs WIDTH_NODES more evaluations of fwd."""
+    f = jnp.asarray(f, dtype=float)
+    if fwd.model == "auto" and fwd.use_nonlinear is None:
+        fwd = fwd.at(params, cond, f, group)  # one mask for every sampled frequency (concrete inputs)
+    obs = fwd(params, cond, f, group) if obs is None else obs
+    shape = jnp.shape(obs.q_inverse)
+    rows = broadcast_rows(cond, f) if group is None else take_rows(cond, np.asarray(group, int))
+    f_pts = jnp.broadcast_to(f, shape).reshape(-1)
+    q0 = 0.0 if qinv0 is None else jnp.asarray(qinv0, dtype=float)
+    if qinv0 is not None and group is not None:
+        q0 = q0[np.asarray(group, int)]
+    q0 = jnp.broadcast_to(q0, shape).reshape(-1)
+
+    def modulus(o):  # complex M / modulus0 with the baseline: M' (1 - i (tan delta + Q0^-1))
+        storage = o.modulus_ratio / (1.0 + o.q_inverse**2)
+        return storage * (1.0 - 1j * (o.q_inverse + q0)), o.ok
+
+    m_c, ok = modulus(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, shape).reshape(-1), obs))
+    omegas, centre, h = resonator.width_nodes(rows, jnp.real(m_c), -jnp.imag(m_c) / jnp.real(m_c))
+    samples = []
+    for w in omegas:
+        m_j, ok_j = modulus(fwd(params, resonator.with_omega(rows, w), f_pts))
+        samples.append(m_j)
+        ok = ok & ok_j
+    q, w_r, ok_w = resonator.half_power_width(rows, centre, h, jnp.stack(samples))
+    ok = ok & ok_w
+    return (jnp.where(ok, q, 0.0).reshape(shape), jnp.where(ok, w_r, 0.0).reshape(shape), ok.reshape(shape))
+
+
 def prediction_validity(fwd, obs, bounds: dict, tol: dict, mask=None):
     """Is each prediction of fwd valid? (valid, why): valid has obs.x_hat's shape, why is one reason per point ("" where
     valid). obs: fwd's Observables; bounds: fidelity.error_bounds at the same points; tol: {"softening",
@@ -193,5 +240,5 @@ def prediction_validity(fwd, obs, bounds: dict, tol: dict, mask=None):
 
 __all__ = [
     "Forward", "Observables", "closed_observables", "element_observables", "make_forward", "observables",
-    "prediction_validity",
+    "prediction_validity", "resonance_q_inverse",
 ]

@@ -230,7 +230,94 @@ def sweep_omegas(params: STZParams, cond: Condition, n: int = 64, lo: float = 0.
     return wavenumber(cond) * cond.v0 * jnp.linspace(lo, hi, n)
 
 
+# ----------------------------------------------------------------------------- Q^-1 as the resonance width
+#: half_power_width samples the modulus at this many Chebyshev points across the resonance: the modulus is smooth
+#: there (it changes on the scale of alpha, the half-power band spans ~ Q^-1 w), so a polynomial of degree
+#: WIDTH_NODES - 1 through them is exact to ~ h^WIDTH_NODES (h: the band's relative half-width, ~ 2 Q^-1).
+WIDTH_NODES = 5
+#: The sampled band: w_c (1 + h [-1, 1]), h = WIDTH_WINDOW Q^-1 + |w_c / w - 1|; the half-power points lie ~ Q^-1 / 2
+#: from the peak, so they sit at a quarter of the band.
+WIDTH_WINDOW = 2.0
+#: Newton iterations for the peak and for each half-power point (quadratic convergence from a start within ~Q^2).
+WIDTH_NEWTON = 16
+
+
+def width_nodes(cond: Condition, storage_ratio, q_inverse, n: int = WIDTH_NODES):
+    """Where half_power_width needs the modulus: (omegas (n, ...), centre (...), h (...)), rad/s.
+
+    storage_ratio = Re M / modulus0 and q_inverse = tan delta of the modulus at cond.omega (any shape, with cond's
+    leaves). centre = k sqrt(modulus0 storage_ratio / rho), the resonance of that modulus; the nodes are
+    centre (1 + h x_j) at the Chebyshev points x_j of [-1, 1]."""
+    k = wavenumber(cond)
+    centre = k * jnp.sqrt(cond.modulus0 * storage_ratio / cond.rho)
+    h = WIDTH_WINDOW * jnp.abs(q_inverse) + jnp.abs(centre / cond.omega - 1.0)
+    x = jnp.cos(jnp.pi * (jnp.arange(n) + 0.5) / n)
+    return centre * (1.0 + h * x.reshape((n,) + (1,) * jnp.ndim(centre))), centre, h
+
+
+def _chebyshev_fit(values):
+    """Coefficients (n, ...) of the polynomial through values (n, ...) at width_nodes' Chebyshev points."""
+    n = values.shape[0]
+    theta = jnp.pi * (jnp.arange(n) + 0.5) / n
+    t = jnp.cos(jnp.arange(n)[:, None] * theta[None, :])  # T_k(x_j)
+    c = (2.0 / n) * jnp.tensordot(t, values, axes=(1, 0))
+    return c.at[0].multiply(0.5)
+
+
+def _chebyshev_value(c, x):
+    out, t_prev, t = c[0] * jnp.ones_like(x), jnp.ones_like(x), x
+    for k in range(1, c.shape[0]):
+        out = out + c[k] * t
+        t_prev, t = t, 2.0 * x * t - t_prev
+    return out
+
+
+@jax.jit
+def half_power_width(cond: Condition, centre, h, modulus) -> tuple[Array, Array, Array]:
+    """Q^-1 as a resonance shows it: (q_inverse, omega_r, ok), each of centre's shape.
+
+    modulus: (n, ...) complex M / modulus0 (Im < 0 for loss) at width_nodes(...)'s omegas. The single-mode
+    resonator's amplitude is F / |k^2 M(w) - rho w^2|; omega_r is its peak and q_inverse = (w_+ - w_-) / omega_r,
+    with w_-+ where the power falls to half the peak's. For a modulus independent of frequency this is
+    tan delta to O(tan^3); with the dispersive STZ modulus the two differ (MODEL.md). ok: the peak is a
+    maximum, both half-power points were found inside the sampled band, everything finite.
+    Newton steps (WIDTH_NEWTON) on the polynomial through the samples; differentiable."""
+    c = _chebyshev_fit(modulus)
+    a = wavenumber(cond) ** 2 * cond.modulus0 / (cond.rho * centre**2)
+
+    def g(x):  # |k^2 M - rho w^2|^2 / (rho centre^2)^2 at w = centre (1 + h x)
+        d = a * _chebyshev_value(c, x) - (1.0 + h * x) ** 2
+        return jnp.real(d) ** 2 + jnp.imag(d) ** 2
+
+    def d1(x):
+        return jax.jvp(g, (x,), (jnp.ones_like(x),))[1]
+
+    def d2(x):
+        return jax.jvp(d1, (x,), (jnp.ones_like(x),))[1]
+
+    def newton(fn, dfn, x0):
+        def body(_, x):
+            step = fn(x) / dfn(x)
+            return jnp.where(jnp.isfinite(step), x - jnp.clip(step, -0.25, 0.25), x)
+
+        return jax.lax.fori_loop(0, WIDTH_NEWTON, body, x0)
+
+    m0 = _chebyshev_value(c, jnp.zeros_like(centre))
+    x_r = newton(d1, d2, (jnp.sqrt(a * jnp.real(m0)) - 1.0) / h)
+    g_r = g(x_r)
+    m_r = _chebyshev_value(c, x_r)
+    half = -jnp.imag(m_r) / jnp.real(m_r) / (2.0 * h)  # tan delta / 2 at the peak, in units of the band
+    x_lo = newton(lambda x: g(x) - 2.0 * g_r, d1, x_r - half)
+    x_hi = newton(lambda x: g(x) - 2.0 * g_r, d1, x_r + half)
+    q = h * (x_hi - x_lo) / (1.0 + h * x_r)
+    residual = jnp.maximum(jnp.abs(g(x_lo) - 2.0 * g_r), jnp.abs(g(x_hi) - 2.0 * g_r))
+    ok = (jnp.isfinite(q) & (d2(x_r) > 0) & (x_lo < x_r) & (x_r < x_hi) & (x_lo >= -1.5) & (x_hi <= 1.5)
+          & (residual <= 1e-8 * g_r))
+    return jnp.where(ok, q, 0.0), centre * (1.0 + h * x_r), ok
+
+
 __all__ = [
-    "ResonatorState", "constant_modulus_amplitude", "drive_force", "linear_amplitude", "lorentzian_amplitude",
-    "resonance_curve", "resonance_omega", "resonator_steady_state", "sweep_omegas", "wavenumber",
+    "WIDTH_NODES", "ResonatorState", "constant_modulus_amplitude", "drive_force", "half_power_width", "linear_amplitude",
+    "lorentzian_amplitude", "resonance_curve", "resonance_omega", "resonator_steady_state", "sweep_omegas",
+    "wavenumber", "width_nodes",
 ]

@@ -19,7 +19,7 @@ import numpy as np
 
 from .. import closed_form as cf
 from ..chi_dynamics import ChiLaw, series_dV_rel
-from ..forward import Forward, make_forward
+from ..forward import Forward, make_forward, resonance_q_inverse
 from ..params import STZParams, take_rows
 from .points import CalibrationData
 
@@ -100,13 +100,15 @@ def f_scale_of(values: dict):
 
 
 def point_predictions(forward: Forward, params: STZParams, cond, f, group=None, qinv0=None,
-                      f_ref=None, storage: bool = False) -> PointPredictions:
+                      f_ref=None, storage: bool = False, width_at=None) -> PointPredictions:
     """PointPredictions of `forward` at the points (group: the condition row of each point, None: cond
     broadcasts against f); qinv0: optional (k,) baseline Q0^-1 per condition row (qinv_baseline), added to
     the STZ Q^-1; f_ref: optional (k,) drive of each condition's softening reference (0: f -> 0), the softening then
     mu(f)/mu(f_ref) - 1; storage: the softening of the storage modulus Re mu* (what a resonance frequency measures),
     not of Eq. 8's 1/Re(1/mu*), i.e. (1 + s)/(1 + s_ref) (1 + q_ref^2)/(1 + q^2) - 1 with q the STZ Q^-1 (qinv0,
-    f_ref and storage need group)."""
+    f_ref and storage need group). width_at: the points (a slice or indices; needs group) whose Q^-1 is the
+    resonance's half-power width (stzjax.forward.resonance_q_inverse, the baseline inside the modulus) instead of
+    tan delta plus the baseline."""
     obs = forward(params, cond, jnp.asarray(f), group=group)
     ok = obs.ok
     softening = obs.softening
@@ -123,6 +125,14 @@ def point_predictions(forward: Forward, params: STZParams, cond, f, group=None, 
             b = (q_ref - obs.q_inverse) * (q_ref + obs.q_inverse) / (1.0 + obs.q_inverse**2)
             softening = softening + b + softening * b
     qinv = obs.q_inverse if qinv0 is None else obs.q_inverse + jnp.asarray(qinv0)[jnp.asarray(group)]
+    if width_at is not None:
+        idx = np.arange(len(np.asarray(group)))[width_at]
+        if idx.size:
+            q_w, _, ok_w = resonance_q_inverse(forward.take(idx), params, cond, jnp.asarray(f)[idx],
+                                               group=np.asarray(group)[idx], qinv0=qinv0,
+                                               obs=jax.tree.map(lambda x: x[idx], obs))
+            qinv = qinv.at[idx].set(q_w)
+            ok = ok.at[idx].set(ok[idx] & ok_w)
     return PointPredictions(jnp.where(ok, softening, 0.0), jnp.where(ok, obs.compaction, 0.0),
                             jnp.where(ok, qinv, 0.0), ok)
 

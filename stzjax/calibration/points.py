@@ -114,6 +114,11 @@ class CalibrationData:
         return self.convention("softening_observable") == "storage"
 
     @property
+    def width_q_inverse(self) -> bool:
+        """True when the dissipation data are resonance widths (metadata q_inverse_observable "half_power_width")."""
+        return self.convention("q_inverse_observable") == "half_power_width"
+
+    @property
     def f_hat_scale_sd(self) -> float:
         """sd (dex) of the common factor the f_hat columns are known up to (metadata f_hat_scale_sd_dex; 0: exact)."""
         meta = getattr(self.dataset, "metadata", None) or {}

@@ -166,7 +166,7 @@ def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | No
         @jax.jit
         def run(d):  # called at once below: the loop variables it closes over are this iteration's
             def one(v):
-                r = predict_points(spec, v, pc, pf, forward=fwd)
+                r = predict_points(spec, v, pc, pf, forward=fwd, family=fam)
                 return r.of(fam), r.ok
             return jax.vmap(one)(d) if fwd.vectorizable else jax.lax.map(one, d)
 

@@ -294,6 +294,22 @@ def _fmt_table(summ) -> str:
     return "\n".join(lines)
 
 
+def q_inverse_reading(data) -> str:
+    """How the report says dissipation.csv was read (metadata q_inverse_observable, stzjax.data.read)."""
+    meta = getattr(data.dataset, "metadata", None) or {}
+    if data.width_q_inverse:
+        return ("Q^-1 is read as the resonance's half-power width over its peak frequency (metadata q_inverse_observable "
+                "\"half_power_width\"): the model's Q^-1 is the width of its own single-mode resonance, with the "
+                "dispersive modulus and the baseline Q0^-1 inside it (stzjax.forward.resonance_q_inverse).")
+    if "q_inverse_observable" in meta:
+        return ("Q^-1 is read as tan delta, the loss tangent of the modulus at the drive frequency (metadata "
+                "q_inverse_observable \"tan_delta\"), plus the baseline Q0^-1.")
+    return ("**Note:** the metadata do not say what Q^-1 is (q_inverse_observable), so it is read as tan delta at the "
+            "drive frequency, plus the baseline Q0^-1. If Q^-1 comes from resonance widths (sweeps), add "
+            "\"q_inverse_observable\": \"half_power_width\" to metadata.json: with the dispersive STZ modulus the "
+            "width differs from tan delta (docs/MODEL.md).")
+
+
 def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Path:
     d = res.spec.data
     diag = res.diagnostics
@@ -305,6 +321,8 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
                  "Q0^-1" if d.n_diss else "")
               + (f", {d.n_series} compaction time-series rows at {len(d.series_rows)} condition(s) (chi law: the "
                  "closed-form averaged law of MODEL.md section 8, rate log10_tau_chi)" if d.n_series else "") + "."]
+    if d.n_diss:
+        lines += ["", q_inverse_reading(d)]
     if getattr(ds, "metadata", {}).get("synthetic"):
         lines += ["", "**The data are synthetic/reconstructed, not measured** (see the dataset's provenance)."]
     lines += [""]
@@ -396,5 +414,6 @@ def write_report(res, out_dir, figures: bool = True, truth: dict | None = None) 
 
 
 __all__ = [
+    "q_inverse_reading",
     "plot_alpha", "plot_curves", "plot_loo_pit", "plot_pairs", "plot_residuals", "plot_series", "write_report",
 ]

@@ -136,17 +136,28 @@ def narrowed_prior_mask(spec: ModelSpec, draws: dict, seed: int = 0) -> np.ndarr
     return np.random.default_rng(seed).uniform(size=w.shape) < np.exp(w)
 
 
-def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward | None = None):
+def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward | None = None,
+                   family: str | None = None):
     """adapter.PointPredictions (softening, compaction, Q^-1 with the baseline where values hold log10_Qinv0, ok)
     at arbitrary (condition row, f) points for one parameter set.
 
-    forward defaults to spec.forward; an 'auto' forward's mask must then match the points."""
+    forward defaults to spec.forward; an 'auto' forward's mask must then match the points. family: what the points
+    are, "soft", "comp" or "diss" (all of one family), or None: the data's own points in data order. Where the
+    data's Q^-1 is a resonance width (metadata q_inverse_observable), the dissipation points' Q^-1 is computed as
+    one (adapter.point_predictions' width_at)."""
     params = stz_params_from(values)
     scale = f_scale_of(values)
     cond = data_conditions(spec.data, params, values["log10_alpha"], scale)
     qinv0 = qinv_baseline(spec.data, values["log10_Qinv0"]) if "log10_Qinv0" in values else None
+    width_at = None
+    if spec.data.width_q_inverse:
+        if family is None and len(np.asarray(f)) != len(spec.data.f):
+            raise ValueError(f"predict_points: {len(np.asarray(f))} points are not the data's {len(spec.data.f)}: say "
+                             "which family they are (family='soft', 'comp' or 'diss')")
+        width_at = spec.data.family_slice("diss") if family is None else (slice(None) if family == "diss" else None)
     return point_predictions(forward or spec.forward, params, cond, jnp.asarray(f) * scale, group=np.asarray(cond_idx),
-                             qinv0=qinv0, f_ref=spec.data.softening_reference(scale), storage=spec.data.storage_softening)
+                             qinv0=qinv0, f_ref=spec.data.softening_reference(scale), storage=spec.data.storage_softening,
+                             width_at=width_at)
 
 
 def predict_series(spec: ModelSpec, values: dict, data: CalibrationData | None = None):
