@@ -245,3 +245,33 @@ def test_public_names_exist(mod):
     module = importlib.import_module(mod)
     missing = [n for n in getattr(module, "__all__", []) if not hasattr(module, n) and f"{mod}.{n}" not in MODULES]
     assert not missing, f"{mod}.__all__ names {missing}, which it does not define"
+
+
+def test_dataset_modules_import_no_physics():
+    """docs/ARCHITECTURE.md: the dataset I/O (stzjax.data.*) imports nothing of the physics or the solvers, directly
+    or through another module, its package's __init__ included (Python runs it first); the calibration's dataset as
+    arrays (calibration.points) neither, through the modules it imports (the calibration package's __init__ gathers
+    the whole calibration)."""
+    physics = ("stzjax.closed_form", "stzjax.element", "stzjax.harmonics", "stzjax.orbit", "stzjax.solve",
+               "stzjax.element_table", "stzjax.resonator", "stzjax.evaluators", "stzjax.fidelity", "stzjax.forward",
+               "stzjax.chi_dynamics", "stzjax.synthetic")
+    g = _graph()
+
+    def closure(mod, parents=True):
+        seen, todo = set(), [mod]
+        while todo:
+            m = todo.pop()
+            parts = m.split(".")
+            for parent in (".".join(parts[:i]) for i in range(2, len(parts)) if parents):
+                if parent in MODULES and parent not in seen:
+                    seen.add(parent)
+                    todo.append(parent)
+            for n in g.get(m, ()):
+                if n not in seen:
+                    seen.add(n)
+                    todo.append(n)
+        return seen
+
+    bad = {m: sorted(x for x in closure(m, parents=m != "stzjax.calibration.points") if x.startswith(physics))
+           for m in MODULES if m.startswith("stzjax.data") or m == "stzjax.calibration.points"}
+    assert not {m: v for m, v in bad.items() if v}, bad

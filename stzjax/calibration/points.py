@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..chi_dynamics.series import SeriesPlan, series_plan, stack_plans
+from ..data.series_plan import SeriesPlan, series_plan, stack_plans
 from ..data.read import METADATA_CHOICES
 
 #: The point families, in the order their points are concatenated (short names: the model's site suffixes).

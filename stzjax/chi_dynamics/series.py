@@ -1,16 +1,16 @@
 """A measured compaction time series: the exact per-level solution of the closed-form law behind it (relaxed_chi), on
-per-condition plans (SeriesPlan), the calibration's path."""
+per-condition plans (SeriesPlan, stzjax.data.series_plan: the rows as levels and observations), the calibration's path."""
 
 from __future__ import annotations
 
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
 from .. import closed_form as cf
+from ..data.series_plan import SeriesPlan, level_starts, series_plan, stack_plans  # noqa: F401 (re-exported)
 from ..params import Condition, STZParams
 from ..solve import is_concrete
 
@@ -30,52 +30,8 @@ DELTA_MAX = 8.0
 def series_drive(t_s, f_hat) -> Drive:
     """The drive of a measured series (rows sorted by time): it changes at every row whose f_hat differs from the
     row before (the first row starts the first level), and the level is that row's f_hat (the drive in force
-    at t_s). t_s: (n,) s strictly increasing; f_hat: (n,) >= 0."""
-    t = np.asarray(t_s, dtype=float)
-    f = np.asarray(f_hat, dtype=float)
-    change = np.concatenate([[True], f[1:] != f[:-1]])
-    return make_drive(t[change], f[change])
-
-
-class SeriesPlan(eqx.Module):
-    """A measured series as levels and observations (numpy arrays; `stack_plans` pads several to one shape).
-
-    level_f: (n_levels,) drive of each level. level_hold: (n_levels,) s, time from its start to the next level's
-    (the last: to the last row). obs_level: (n_obs,) level index of every observation, in row order. obs_elapsed:
-    (n_obs,) s since the start of its level. obs_f: (n_obs,) drive in force at the observation."""
-
-    level_f: np.ndarray
-    level_hold: np.ndarray
-    obs_level: np.ndarray
-    obs_elapsed: np.ndarray
-    obs_f: np.ndarray
-
-
-def series_plan(t_s, f_hat) -> SeriesPlan:
-    """SeriesPlan of a series whose rows are (t_s (n,) s, strictly increasing; f_hat (n,) >= 0); the pack is at
-    rest (chi0) at the first row. Concrete numpy: built once per dataset, static under jit."""
-    t = np.asarray(t_s, dtype=float)
-    drive = series_drive(t, f_hat)
-    starts = np.asarray(drive.times)
-    level = np.searchsorted(starts, t, side="right") - 1
-    return SeriesPlan(level_f=np.asarray(drive.levels), level_hold=np.diff(np.append(starts, t[-1])),
-                      obs_level=level, obs_elapsed=t - starts[level], obs_f=np.asarray(f_hat, dtype=float))
-
-
-def stack_plans(plans) -> SeriesPlan:
-    """Several SeriesPlans as one with a leading series axis, padded to the longest: padding levels have no drive
-    and no duration (chi does not move), padding observations repeat the series' last one (callers drop them)."""
-    n_lv = max(p.level_f.shape[0] for p in plans)
-    n_obs = max(p.obs_level.shape[0] for p in plans)
-
-    def pad(x, n, value=None):
-        return np.concatenate([x, np.full(n - x.shape[0], x[-1] if value is None else value, dtype=x.dtype)])
-
-    return SeriesPlan(level_f=np.stack([pad(p.level_f, n_lv, 0.0) for p in plans]),
-                      level_hold=np.stack([pad(p.level_hold, n_lv, 0.0) for p in plans]),
-                      obs_level=np.stack([pad(p.obs_level, n_obs) for p in plans]),
-                      obs_elapsed=np.stack([pad(p.obs_elapsed, n_obs) for p in plans]),
-                      obs_f=np.stack([pad(p.obs_f, n_obs) for p in plans]))
+    at t_s). t_s: (n,) s strictly increasing; f_hat: (n,) >= 0 (stzjax.data.series_plan.level_starts)."""
+    return make_drive(*level_starts(t_s, f_hat))
 
 
 def _excess_integrand(u, a):
@@ -192,6 +148,4 @@ def series_dV_rel(params: STZParams, cond: Condition, law: ChiLaw, plan: SeriesP
     return volume_change(params, cond, chi, m_hat_at(params, cond, chi, jnp.asarray(plan.obs_f))), ok
 
 
-__all__ = [
-    "SeriesPlan", "relaxed_chi", "series_dV_rel", "series_drive", "series_plan",
-]
+__all__ = ["relaxed_chi", "series_dV_rel", "series_drive"]
