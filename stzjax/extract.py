@@ -24,14 +24,19 @@ Per condition (wave, p) the reference is its lowest drive level:
 - f_hat from the sweep folder's drive_mapping ("strain": pi u_peak / L, u_peak the fitted peak displacement;
   "constant": c * drive_level, with "sd_dex" the calibration fits the factor: metadata f_hat_scale_sd_dex).
 
-What a resonance measures is written into the metadata, and the calibration models it: "v0_state": "reference"
-(v0 is the reference state's speed, whose storage modulus lies below the model's unrelaxed modulus0 by a few per
-cent: modulus0 is solved from rho v0^2 = Re mu*(f_ref), calibration.adapter.reference_modulus0) and
-"softening_observable": "storage" (a resonance frequency gives the storage modulus Re mu*, where Eq. 8's softening is
-the travelling wave's 1 / Re(1/mu*) = |mu*|^2 / Re mu*: they differ by 1 + tan^2 delta, up to 1 % at Q^-1 = 0.1), and
-"q_inverse_observable": "half_power_width" (a fitted peak's Q^-1 is its width over its frequency; the calibration
-then computes the width of the model's own resonance, stzjax.forward.resonance_q_inverse), unless the sweeps'
-metadata name it (stzjax.synthetic.generate_sweeps' says "tan_delta": its modulus is fixed across a sweep).
+What a resonance measures is written into the metadata, and the calibration models it (the sweeps' own
+declarations, where their metadata make them, win):
+- "v0_state": "reference": v0 is the reference state's speed, whose storage modulus lies below the model's
+  unrelaxed modulus0 by a few per cent (modulus0 is solved from rho v0^2 = Re mu*(f_ref),
+  calibration.adapter.reference_modulus0);
+- "softening_observable": "resonance_frequency": the softening is (f_r(f) / f_r,ref)^2 - 1, each level at its own
+  resonance; the calibration evaluates every point at the model's own resonance (calibration.adapter.
+  resonance_predictions). At one fixed frequency this would be the storage modulus Re mu* ("storage"), where Eq. 8's
+  softening is the travelling wave's 1 / Re(1/mu*) = |mu*|^2 / Re mu*: they differ by 1 + tan^2 delta;
+- "q_inverse_observable": "half_power_width": a fitted peak's Q^-1 is its width over its frequency, and the
+  calibration computes the width of the model's own resonance (stzjax.forward.resonance_q_inverse).
+stzjax.synthetic.generate_sweeps holds the modulus fixed at the reference resonance across its sweeps, so its
+metadata say "storage" and "tan_delta", which are exact for them.
 Before the two were modelled, a calibration of extracted synthetic sweeps was off by ~0.01 dex in alpha and 2-4 % in
 chi1 (3-15 sd); tests/test_extract.py checks the recovery with them.
 """
@@ -216,11 +221,11 @@ def sweeps_to_dataset(sw: Sweeps, fits: SweepFits) -> tuple[Dataset, list[dict]]
     meta["extracted_from"] = {"sweeps": str(sw.path), "line_shape": fits.line_shape, "reference": "lowest drive level of "
                               "each condition", "sweeps_generator": meta.pop("generator", None)}
     meta["generator"] = None
-    # what these numbers are: storage-modulus ratios (resonance frequencies) and the reference state's speed
-    meta["softening_observable"] = "storage"
+    # what these numbers are: ratios of resonance frequencies, the reference state's speed, and peak widths, unless
+    # the sweeps' metadata say otherwise (generate_sweeps' resonances hold the modulus fixed at the reference
+    # resonance: their frequencies give the storage modulus there, their widths tan delta)
+    meta.setdefault("softening_observable", "resonance_frequency")
     meta["v0_state"] = "reference"
-    # a fitted peak's Q^-1 is its width over its frequency, unless the sweeps' metadata say otherwise (generate_sweeps'
-    # resonances hold the modulus fixed across a sweep: their width is tan delta)
     meta.setdefault("q_inverse_observable", "half_power_width")
     if sw.drive_mapping["kind"] == "constant" and sw.drive_mapping.get("sd_dex", 0.0) > 0:
         meta["f_hat_scale_sd_dex"] = float(sw.drive_mapping["sd_dex"])  # the constant is then a parameter

@@ -207,6 +207,23 @@ def resonance_q_inverse(fwd: Forward, params: STZParams, cond: Condition, f, gro
     return (jnp.where(ok, q, 0.0).reshape(shape), jnp.where(ok, w_r, 0.0).reshape(shape), ok.reshape(shape))
 
 
+def at_own_resonance(fwd: Forward, params: STZParams, cond: Condition, f, group=None, qinv0=None):
+    """fwd at each point's own resonance: (obs, q_width, omega_r, ok). omega_r is the peak of the single-mode
+    resonance with fwd's modulus at the point's drive (resonance_q_inverse, with the baseline qinv0), obs fwd's
+    Observables there (cond.omega where the peak was not found, ok False), q_width the resonance's Q^-1. cond, f,
+    group: as a call of fwd (the results have the points' shape)."""
+    f = jnp.asarray(f, dtype=float)
+    if fwd.model == "auto" and fwd.use_nonlinear is None:
+        fwd = fwd.at(params, cond, f, group)
+    q_w, w_r, ok = resonance_q_inverse(fwd, params, cond, f, group, qinv0)
+    shape = jnp.shape(q_w)
+    rows = broadcast_rows(cond, f) if group is None else take_rows(cond, np.asarray(group, int))
+    w = jnp.where(ok, w_r, jnp.broadcast_to(rows.omega, shape)).reshape(-1)
+    obs = fwd(params, resonator.with_omega(rows, w), jnp.broadcast_to(f, shape).reshape(-1))
+    obs = jax.tree_util.tree_map(lambda x: x.reshape(shape), obs)
+    return obs, q_w, w_r, ok & obs.ok
+
+
 def prediction_validity(fwd, obs, bounds: dict, tol: dict, mask=None):
     """Is each prediction of fwd valid? (valid, why): valid has obs.x_hat's shape, why is one reason per point ("" where
     valid). obs: fwd's Observables; bounds: fidelity.error_bounds at the same points; tol: {"softening",
@@ -240,5 +257,5 @@ def prediction_validity(fwd, obs, bounds: dict, tol: dict, mask=None):
 
 __all__ = [
     "Forward", "Observables", "closed_observables", "element_observables", "make_forward", "observables",
-    "prediction_validity", "resonance_q_inverse",
+    "at_own_resonance", "prediction_validity", "resonance_q_inverse",
 ]

@@ -19,7 +19,7 @@ import numpy as np
 
 from .. import closed_form as cf
 from ..chi_dynamics import ChiLaw, series_dV_rel
-from ..forward import Forward, make_forward, resonance_q_inverse
+from ..forward import Forward, at_own_resonance, make_forward, resonance_q_inverse
 from ..params import STZParams, take_rows
 from .points import CalibrationData
 
@@ -100,7 +100,7 @@ def f_scale_of(values: dict):
 
 
 def point_predictions(forward: Forward, params: STZParams, cond, f, group=None, qinv0=None,
-                      f_ref=None, storage: bool = False, width_at=None) -> PointPredictions:
+                      f_ref=None, storage: bool = False, width_at=None, resonance: bool = False) -> PointPredictions:
     """PointPredictions of `forward` at the points (group: the condition row of each point, None: cond
     broadcasts against f); qinv0: optional (k,) baseline Q0^-1 per condition row (qinv_baseline), added to
     the STZ Q^-1; f_ref: optional (k,) drive of each condition's softening reference (0: f -> 0), the softening then
@@ -108,7 +108,11 @@ def point_predictions(forward: Forward, params: STZParams, cond, f, group=None, 
     not of Eq. 8's 1/Re(1/mu*), i.e. (1 + s)/(1 + s_ref) (1 + q_ref^2)/(1 + q^2) - 1 with q the STZ Q^-1 (qinv0,
     f_ref and storage need group). width_at: the points (a slice or indices; needs group) whose Q^-1 is the
     resonance's half-power width (stzjax.forward.resonance_q_inverse, the baseline inside the modulus) instead of
-    tan delta plus the baseline."""
+    tan delta plus the baseline. resonance: the data are resonances (metadata softening_observable
+    "resonance_frequency"; needs group): every point is evaluated at its own resonance, the softening is
+    (w_r(f) / w_r(f_ref))^2 - 1 (resonance_predictions); storage is then not used."""
+    if resonance:
+        return resonance_predictions(forward, params, cond, f, group, qinv0, f_ref, width_at)
     obs = forward(params, cond, jnp.asarray(f), group=group)
     ok = obs.ok
     softening = obs.softening
@@ -133,6 +137,39 @@ def point_predictions(forward: Forward, params: STZParams, cond, f, group=None, 
                                                obs=jax.tree.map(lambda x: x[idx], obs))
             qinv = qinv.at[idx].set(q_w)
             ok = ok.at[idx].set(ok[idx] & ok_w)
+    return PointPredictions(jnp.where(ok, softening, 0.0), jnp.where(ok, obs.compaction, 0.0),
+                            jnp.where(ok, qinv, 0.0), ok)
+
+
+def resonance_predictions(forward: Forward, params: STZParams, cond, f, group, qinv0=None, f_ref=None,
+                          width_at=None) -> PointPredictions:
+    """PointPredictions of resonance data: each point at its own resonance (the drive of a resonance experiment
+    follows its peak as the pack softens).
+
+    omega_r(f) is the peak of the single-mode resonance with the model's modulus at the point's drive and the
+    baseline inside it (stzjax.forward.resonance_q_inverse). The compaction, m_hat and tan delta are the model's at
+    omega_r. The softening is (omega_r(f) / omega_r(f_ref))^2 - 1 with the condition's reference f_ref (0: f -> 0),
+    what a ratio of resonance frequencies measures; Eq. 8's softening is at one fixed frequency. Q^-1: the width
+    at width_at, else tan delta at omega_r plus the baseline. Costs resonator.WIDTH_NODES + 2 evaluations of the
+    model per point, and as many per condition for the reference."""
+    g = np.asarray(group, int)
+    f = jnp.asarray(f, dtype=float)
+    obs, q_w, w_r, ok_r = at_own_resonance(forward, params, cond, f, group=g, qinv0=qinv0)
+    # the reference f -> 0 is the linear limit, where every model is the closed form at f = 0
+    _, w_ref, ok_ref = resonance_q_inverse(make_forward("closed"), params, cond, jnp.zeros(jnp.shape(cond.p)),
+                                           qinv0=qinv0)
+    if f_ref is not None:
+        f_ref = jnp.asarray(f_ref, dtype=float)
+        _, w_at, ok_at = resonance_q_inverse(reference_forward(forward), params, cond,
+                                             jnp.where(f_ref > 0, f_ref, 1e-8), qinv0=qinv0)
+        w_ref, ok_ref = jnp.where(f_ref > 0, w_at, w_ref), jnp.where(f_ref > 0, ok_at, ok_ref)
+    x = w_r / w_ref[g]
+    softening = (x - 1.0) * (x + 1.0)  # x^2 - 1 without the cancellation
+    ok = ok_r & ok_ref[g]
+    qinv = obs.q_inverse if qinv0 is None else obs.q_inverse + jnp.asarray(qinv0)[g]
+    if width_at is not None:
+        idx = np.arange(len(g))[width_at]
+        qinv = qinv.at[idx].set(q_w[idx])
     return PointPredictions(jnp.where(ok, softening, 0.0), jnp.where(ok, obs.compaction, 0.0),
                             jnp.where(ok, qinv, 0.0), ok)
 

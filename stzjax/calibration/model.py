@@ -250,7 +250,8 @@ def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
     qinv0 = qinv_baseline(data, qinv_baselines(priors, data)) if data.n_diss else None
     pred = point_predictions(spec.forward, params, cond, data.f * scale, group=data.cond_idx, qinv0=qinv0,
                              f_ref=data.softening_reference(scale), storage=data.storage_softening,
-                             width_at=data.family_slice("diss") if data.width_q_inverse else None)
+                             width_at=data.family_slice("diss") if data.width_q_inverse else None,
+                             resonance=data.resonance_softening)
     ok = pred.ok
     if data.n_series:
         series, ok_series = series_predictions(params, cond, chi_law(priors), data)

@@ -114,6 +114,12 @@ class CalibrationData:
         return self.convention("softening_observable") == "storage"
 
     @property
+    def resonance_softening(self) -> bool:
+        """True when the data are resonances, each level at its own (metadata softening_observable
+        "resonance_frequency"): every point is evaluated at its own resonance."""
+        return self.convention("softening_observable") == "resonance_frequency"
+
+    @property
     def width_q_inverse(self) -> bool:
         """True when the dissipation data are resonance widths (metadata q_inverse_observable "half_power_width")."""
         return self.convention("q_inverse_observable") == "half_power_width"

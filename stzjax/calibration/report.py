@@ -321,6 +321,10 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
                  "Q0^-1" if d.n_diss else "")
               + (f", {d.n_series} compaction time-series rows at {len(d.series_rows)} condition(s) (chi law: the "
                  "closed-form averaged law of MODEL.md section 8, rate log10_tau_chi)" if d.n_series else "") + "."]
+    if d.resonance_softening:
+        lines += ["", "The data are resonances (metadata softening_observable \"resonance_frequency\"): every point is "
+                  "evaluated at its own resonance, and the softening is (f_r(f) / f_r(f_ref))^2 - 1 of the model's own "
+                  "resonance (stzjax.calibration.adapter.resonance_predictions), not Eq. 8 at one frequency."]
     if d.n_diss:
         lines += ["", q_inverse_reading(d)]
     if getattr(ds, "metadata", {}).get("synthetic"):

@@ -157,7 +157,7 @@ def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward 
         width_at = spec.data.family_slice("diss") if family is None else (slice(None) if family == "diss" else None)
     return point_predictions(forward or spec.forward, params, cond, jnp.asarray(f) * scale, group=np.asarray(cond_idx),
                              qinv0=qinv0, f_ref=spec.data.softening_reference(scale), storage=spec.data.storage_softening,
-                             width_at=width_at)
+                             width_at=width_at, resonance=spec.data.resonance_softening)
 
 
 def predict_series(spec: ModelSpec, values: dict, data: CalibrationData | None = None):

@@ -58,13 +58,15 @@ CURVE_OPTIONAL = ("sigma",)
 
 METADATA_KEYS = ("L_mm", "rho_kg_per_m3", "grain_diameter_mm", "provenance", "synthetic", "generator")
 #: Optional metadata keys that say what the data measure, with their allowed values (first: the default).
-#: softening_observable: "wave_speed" (Eq. 8's modulus, from travelling-wave speeds) or "storage" (Re mu*, from
-#: resonance frequencies); v0_state: "unrelaxed" (rho v0^2 is the model's modulus0) or "reference" (v0 is the speed
+#: softening_observable: "wave_speed" (Eq. 8's modulus, from travelling-wave speeds), "storage" (Re mu* at the
+#: condition's frequency) or "resonance_frequency" ((f_r(f) / f_r(f_ref))^2 - 1, each level at its own resonance: what
+#: resonance sweeps measure, every observable then evaluated at the level's resonance); v0_state: "unrelaxed" (rho v0^2 is the model's modulus0) or "reference" (v0 is the speed
 #: measured in the reference state, f_hat_ref or f -> 0, whose storage modulus is below modulus0);
 #: q_inverse_observable: what dissipation.csv's Qinv is, "tan_delta" (the loss tangent of the modulus at the drive
 #: frequency) or "half_power_width" (a resonance's full width at half power over its peak frequency, what a sweep
 #: gives; stzjax.forward.resonance_q_inverse).
-METADATA_CHOICES = {"softening_observable": ("wave_speed", "storage"), "v0_state": ("unrelaxed", "reference"),
+METADATA_CHOICES = {"softening_observable": ("wave_speed", "storage", "resonance_frequency"),
+                    "v0_state": ("unrelaxed", "reference"),
                     "q_inverse_observable": ("tan_delta", "half_power_width")}
 
 #: Relative tolerance within which two p_MPa values (parsed from text) name the same pressure.

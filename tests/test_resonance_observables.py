@@ -1,16 +1,21 @@
-"""Q^-1 as a resonance shows it: the half-power width over the peak frequency (issue 25 item 3).
+"""What a resonance shows (issue 25 items 2 and 3): each level at its own resonance, whose frequency gives the softening,
+and Q^-1 as the half-power width over the peak frequency.
 
 - identity: a modulus independent of frequency, M'(1 - i q), has the width sqrt(1 + q) - sqrt(1 - q) exactly;
-- independent computation: on the closed form's dispersive modulus, scipy's minimize_scalar (peak) and brentq
-  (half-power points) on the exact |k^2 mu*(w) - rho w^2| give the same width and peak;
+- independent computation: on the closed form's dispersive modulus, scipy's brentq (peak: the root of the slope of
+  |D|^2 from its analytic derivative; half-power points) on the exact |k^2 mu*(w) - rho w^2| gives the same width and
+  peak;
 - the element: the table's width equals the direct solves' within the table's accuracy; the baseline adds to the
   width to first order; gradients equal finite differences;
 - the data: q_inverse_observable is checked by name, the calibration's dissipation points use the width only where
-  the metadata say so, and the report says how Q^-1 was read.
+  the metadata say so, and the report says how Q^-1 was read;
+- independent computation: the resonance-frequency softening, (w_r(f) / w_r(0))^2 - 1, equals the ratio of the peaks
+  scipy finds on the closed form's exact resonance; extract names it for sweeps whose metadata do not.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import equinox as eqx
@@ -18,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy.optimize import brentq, minimize_scalar
+from scipy.optimize import brentq
 
 from stzjax import closed_form as cf
 from stzjax import resonator as rz
@@ -43,16 +48,31 @@ def test_width_of_a_constant_modulus_is_its_exact_formula():
         # achieved <= 3e-15 relative for both; tol 1e-10 / 1e-12
 
 
+def _peak(cond, f):
+    """The resonance's peak by scipy: the root of d|D|^2/dw = 2 Re(conj(D) dD/dw), D = k^2 mu*(w) - rho w^2, with
+    mu* = mu0 (a - i w) / (b - i w), so dD/dw = -i k^2 mu0 (b - a) / (b - i w)^2 - 2 rho w (a root, not a minimum:
+    brentq resolves it to 1e-15)."""
+    k, rho, mu0 = float(jnp.pi / cond.L), float(cond.rho), float(cond.modulus0)
+    a, b = float(cond.alpha), float(cf.beta(PARAMS, cond, f))
+
+    def slope(w):
+        d = k**2 * mu0 * (a - 1j * w) / (b - 1j * w) - rho * w * w
+        dd = -1j * k**2 * mu0 * (b - a) / (b - 1j * w) ** 2 - 2 * rho * w
+        return (np.conj(d) * dd).real
+
+    w_c = float(rz.resonance_omega(PARAMS, cond, f))
+    return brentq(slope, 0.97 * w_c, 1.03 * w_c, xtol=1e-15 * w_c, rtol=1e-15)
+
+
 def _scipy_width(cond, f):
-    """Peak and half-power points of |k^2 mu*(w) - rho w^2| by scipy on the closed form's exact modulus."""
+    """Width, peak and tan delta at the peak of |k^2 mu*(w) - rho w^2| by scipy on the closed form's exact modulus."""
     k, rho, mu0 = float(jnp.pi / cond.L), float(cond.rho), float(cond.modulus0)
 
     def g(w):
         mu = complex(cf.complex_modulus(PARAMS, rz.with_omega(cond, w), f))
         return abs(k**2 * mu - rho * w * w) ** 2 / (k**2 * mu0) ** 2
 
-    w_c = float(rz.resonance_omega(PARAMS, cond, f))
-    w_r = minimize_scalar(g, bracket=(0.99 * w_c, w_c, 1.01 * w_c), tol=1e-14).x
+    w_r = _peak(cond, f)
     q = float(cf.q_inverse(PARAMS, rz.with_omega(cond, w_r), f))
     lo = brentq(lambda w: g(w) - 2 * g(w_r), w_r * (1 - 5 * q), w_r, xtol=1e-15 * w_r)
     hi = brentq(lambda w: g(w) - 2 * g(w_r), w_r, w_r * (1 + 5 * q), xtol=1e-15 * w_r)
@@ -147,3 +167,65 @@ def test_metadata_names_the_q_inverse_observable_and_the_calibration_reads_it(tm
     assert np.max(np.abs(np.asarray(width.q_inverse[diss] / tan.q_inverse[diss]) - 1)) > 1e-3
     with pytest.raises(ValueError, match="family"):
         predict_points(spec, values, d.cond_idx[:3], d.f[:3])
+
+
+@pytest.mark.parametrize("wave,p", [("S", 0.141e6), ("P", 1.131e6), ("S", 0.071e6)])
+def test_resonance_softening_is_the_ratio_of_the_peaks_scipy_finds(wave, p):
+    from stzjax.calibration.adapter import resonance_predictions
+
+    cond = reconstructed_condition(wave, p)
+    rows = jax.tree.map(lambda x: jnp.asarray(x)[None], cond)
+    f = jnp.array([1e-6, 1e-5, 3e-5, 1e-4])
+    pred = jax.jit(lambda f: resonance_predictions(make_forward("closed"), PARAMS, rows, f, np.zeros(4, int)))(f)
+    assert bool(jnp.all(pred.ok))
+
+
+    ref = np.array([(_peak(cond, float(x)) / _peak(cond, 0.0)) ** 2 - 1 for x in f])
+    np.testing.assert_allclose(np.asarray(pred.softening), ref, rtol=1e-6, atol=1e-9)
+    # achieved <= 4.4e-9 absolute, 1.5e-7 relative (the degree-4 polynomial over a band of up to +-34 %); tol 1e-6 + 1e-9
+    # it is not Eq. 8 at the fundamental: they differ by more than the tolerance at the strongest drive
+    eq8 = np.asarray(cf.softening(PARAMS, cond, f))
+    assert abs(ref[-1] - eq8[-1]) > 1e-4
+
+
+def test_extract_names_what_sweeps_measure_unless_the_sweeps_do():
+    from stzjax.extract import fit_sweeps, sweeps_to_dataset
+    from stzjax.synthetic import generate_sweeps
+
+    sw = generate_sweeps(pressures_Pa=(0.141e6,), waves=("S",), levels=(1e-6, 1e-5, 1e-4), n_freq=21)
+    assert sw.metadata["softening_observable"] == "storage" and sw.metadata["q_inverse_observable"] == "tan_delta"
+    fits = fit_sweeps(sw)
+    ds, _ = sweeps_to_dataset(sw, fits)
+    assert ds.metadata["softening_observable"] == "storage" and ds.metadata["q_inverse_observable"] == "tan_delta"
+    bare = dataclasses.replace(sw, metadata={k: v for k, v in sw.metadata.items()
+                                             if k not in ("softening_observable", "q_inverse_observable")})
+    ds, _ = sweeps_to_dataset(bare, fits)
+    assert ds.metadata["softening_observable"] == "resonance_frequency"
+    assert ds.metadata["q_inverse_observable"] == "half_power_width"
+    assert ds.metadata["v0_state"] == "reference"
+
+
+def test_calibration_of_resonance_data_evaluates_each_point_at_its_own_resonance(tmp_path):
+    from numpyro.infer.util import log_density
+
+    from stzjax.calibration.adapter import resonance_predictions, stz_params_from
+    from stzjax.calibration.build import build_spec
+    from stzjax.calibration.fit import paper_start
+    from stzjax.calibration.spec import predict_points
+    from stzjax.data import load_dataset, reconstructed_path, write_dataset
+
+    write_dataset(tmp_path, load_dataset(reconstructed_path()))
+    meta_file = tmp_path / "metadata.json"
+    meta = json.loads(meta_file.read_text())
+    meta_file.write_text(json.dumps({**meta, "softening_observable": "resonance_frequency"}))
+    spec = build_spec(load_dataset(tmp_path), model="closed", alpha_law="free")
+    d = spec.data
+    assert d.resonance_softening
+    values = {k: jnp.asarray(v) for k, v in paper_start(spec).items()}
+    got = predict_points(spec, values, d.cond_idx, d.f)
+    cond = d.conditions(10.0 ** values["log10_alpha"])
+    want = resonance_predictions(spec.forward, stz_params_from(values), cond, d.f, d.cond_idx)
+    assert bool(jnp.all(got.ok))
+    for field in ("softening", "compaction", "q_inverse"):
+        np.testing.assert_allclose(np.asarray(getattr(got, field)), np.asarray(getattr(want, field)), rtol=1e-12)
+    assert np.isfinite(float(log_density(spec.model, (), spec.observed, values)[0]))
