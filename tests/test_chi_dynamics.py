@@ -88,6 +88,7 @@ def _averaging_error(ratio):
     return float(jnp.max(jnp.abs(dv[0] - dv[1]))) / change
 
 
+@pytest.mark.long  # resolved reference runs at three time-scale ratios: make examples (CI runs both)
 def test_averaging_error_falls_with_time_scale_ratio_and_is_negligible_at_the_shipped_rate():
     """First-order averaging: error = C ratio. Three ratios, tau_chi = 30, 100, 300 drive periods."""
     ratios = np.array([1 / 30, 1 / 100, 1 / 300])
@@ -189,6 +190,7 @@ def test_synthetic_series_is_seeded_and_exact_without_noise():
     assert 0.5 < np.std(z) < 1.5 and z.size == t.size
 
 
+@pytest.mark.long  # renders the Fig. 1(d) scene: make examples (CI runs both)
 def test_scene_renders_a_png(tmp_path):
     from stzjax.scenes import compaction_steps
 

@@ -64,6 +64,7 @@ def test_top_candidate_shrinks_the_target_more_than_a_low_one(setting, tmp_path)
     np.testing.assert_allclose([sd_top, sd_low], [top["target_sd_after"], low["target_sd_after"]], rtol=0.1)
 
 
+@pytest.mark.long  # a design study over three pressures: make examples (CI runs both)
 def test_new_pressures_rank_by_their_leverage_on_the_power_law():
     """Candidates at pressures the data do not have (power law: alpha there is the law's prediction plus its 0.02 dex
     scatter; v0 and w by the log-log fit of the dataset's): for the law's exponent, a point below the measured range

@@ -63,6 +63,7 @@ def test_deviation_form_equals_standard_element():
         np.testing.assert_allclose(m_lin / np.sqrt(1 + m_lin**2) * np.exp(L[2]), float(ss.m_hat), rtol=2e-11)
 
 
+@pytest.mark.long  # 12 direct element solves: make examples (CI runs both)
 def test_table_matches_direct_solves_at_random_points():
     pts = et.random_points(12, seed=2026)  # 12 direct solves; the build checks 400 (table_info)
     ref = et.solve_points(*pts, batch=SOLVE_BATCH)

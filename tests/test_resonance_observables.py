@@ -169,14 +169,22 @@ def test_metadata_names_the_q_inverse_observable_and_the_calibration_reads_it(tm
         predict_points(spec, values, d.cond_idx[:3], d.f[:3])
 
 
-@pytest.mark.parametrize("wave,p", [("S", 0.141e6), ("P", 1.131e6), ("S", 0.071e6)])
-def test_resonance_softening_is_the_ratio_of_the_peaks_scipy_finds(wave, p):
+def _closed_resonance(rows, f):
     from stzjax.calibration.adapter import resonance_predictions
 
+    return resonance_predictions(make_forward("closed"), PARAMS, rows, f, np.zeros(4, int))
+
+
+#: one compiled call for every case
+_closed_resonance = jax.jit(_closed_resonance)
+
+
+@pytest.mark.parametrize("wave,p", [("S", 0.141e6), ("P", 1.131e6), ("S", 0.071e6)])
+def test_resonance_softening_is_the_ratio_of_the_peaks_scipy_finds(wave, p):
     cond = reconstructed_condition(wave, p)
     rows = jax.tree.map(lambda x: jnp.asarray(x)[None], cond)
     f = jnp.array([1e-6, 1e-5, 3e-5, 1e-4])
-    pred = jax.jit(lambda f: resonance_predictions(make_forward("closed"), PARAMS, rows, f, np.zeros(4, int)))(f)
+    pred = _closed_resonance(rows, f)
     assert bool(jnp.all(pred.ok))
 
 

@@ -40,6 +40,7 @@ def test_linear_resonator_matches_analytic_amplitude():
                   <= np.asarray(strain / R.wavenumber(COND)) * (1 + 1e-12))
 
 
+@pytest.mark.long  # nonlinear resonator sweeps at rising drive: make examples (CI runs both)
 def test_nonlinear_resonance_sweep_rising_drive():
     res, ws = _curves("nonlinear")
     assert np.all(np.asarray(res.result) == Result.OK)

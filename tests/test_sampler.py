@@ -119,6 +119,7 @@ def _nuts(potential, d, z0, regularize, imm=None):
     return {k: np.asarray(v)[None] for k, v in mcmc.get_extra_fields().items()}, np.asarray(mcmc.get_samples())
 
 
+@pytest.mark.long  # a study of the frozen chains' root cause: make examples (CI runs both)
 def test_unregularized_metric_freezes_whitened_one_mixes(gaussian_30):
     """The root cause of the frozen chains: with the adapted covariance not regularized (the old route), the first
     25-draw window of a d = 30 posterior gives a rank-deficient covariance, and the chain freezes (step size driven

@@ -10,6 +10,7 @@ import numpy as np
 from jax import Array
 
 from .. import closed_form as cf
+from ..data.series_plan import checked_drive
 from ..params import Condition, STZParams
 
 #: Default rate: tau_chi = 1e3 s at f_ref = 1e-5 (the paper's f_crit). The paper gives no number; with it the
@@ -47,14 +48,7 @@ class Drive(eqx.Module):
 
 def make_drive(times, levels) -> Drive:
     """A checked Drive (concrete inputs): times strictly increasing and finite, levels finite and >= 0."""
-    t = np.atleast_1d(np.asarray(times, dtype=float))
-    f = np.atleast_1d(np.asarray(levels, dtype=float))
-    if t.shape != f.shape or t.ndim != 1:
-        raise ValueError(f"times and levels must be 1-d of one length, got {t.shape} and {f.shape}")
-    if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
-        raise ValueError(f"drive times must be finite and strictly increasing, got {t.tolist()}")
-    if not (np.all(np.isfinite(f)) and np.all(f >= 0)):
-        raise ValueError(f"drive levels must be finite and >= 0, got {f.tolist()}")
+    t, f = checked_drive(times, levels)
     return Drive(times=jnp.asarray(t), levels=jnp.asarray(f))
 
 

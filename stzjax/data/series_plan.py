@@ -8,18 +8,25 @@ import equinox as eqx
 import numpy as np
 
 
-def level_starts(t_s, f_hat) -> tuple[np.ndarray, np.ndarray]:
-    """(times (n_levels,) s, levels (n_levels,)) of a series' drive (rows sorted by time): a level starts at the first
-    row and at every row whose f_hat differs from the row before, and holds that row's f_hat. t_s: (n,) s, finite and
-    strictly increasing; f_hat: (n,) finite, >= 0 (ValueError otherwise)."""
-    t = np.atleast_1d(np.asarray(t_s, dtype=float))
-    f = np.atleast_1d(np.asarray(f_hat, dtype=float))
+def checked_drive(times, levels) -> tuple[np.ndarray, np.ndarray]:
+    """(times, levels) as 1-d float arrays of one length, times finite and strictly increasing, levels finite and
+    >= 0 (ValueError otherwise): the one check of a drive protocol (chi_dynamics.law.make_drive calls it too)."""
+    t = np.atleast_1d(np.asarray(times, dtype=float))
+    f = np.atleast_1d(np.asarray(levels, dtype=float))
     if t.shape != f.shape or t.ndim != 1:
         raise ValueError(f"times and levels must be 1-d of one length, got {t.shape} and {f.shape}")
     if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
         raise ValueError(f"drive times must be finite and strictly increasing, got {t.tolist()}")
     if not (np.all(np.isfinite(f)) and np.all(f >= 0)):
         raise ValueError(f"drive levels must be finite and >= 0, got {f.tolist()}")
+    return t, f
+
+
+def level_starts(t_s, f_hat) -> tuple[np.ndarray, np.ndarray]:
+    """(times (n_levels,) s, levels (n_levels,)) of a series' drive (rows sorted by time): a level starts at the first
+    row and at every row whose f_hat differs from the row before, and holds that row's f_hat. t_s: (n,) s, finite and
+    strictly increasing; f_hat: (n,) finite, >= 0 (ValueError otherwise)."""
+    t, f = checked_drive(t_s, f_hat)
     change = np.concatenate([[True], f[1:] != f[:-1]])
     return t[change], f[change]
 
@@ -64,4 +71,4 @@ def stack_plans(plans) -> SeriesPlan:
                       obs_f=np.stack([pad(p.obs_f, n_obs) for p in plans]))
 
 
-__all__ = ["SeriesPlan", "level_starts", "series_plan", "stack_plans"]
+__all__ = ["SeriesPlan", "checked_drive", "level_starts", "series_plan", "stack_plans"]
