@@ -368,6 +368,7 @@ def test_packing_bound_narrows_the_prior_by_its_stated_rule():
     assert np.all(packing_log_weights(off, {k: box[k] for k in latent_sites(off)}) == 0.0)
 
 
+@pytest.mark.long  # a NUTS run of the lag coordinate: make examples (CI runs both)
 def test_power_law_samples_the_lag_smooth_through_alpha_to_infinity():
     """The power law samples z_ref = w_ref / alpha_ref (calibration.model): log10_alpha_ref = log10(w_ref / |z_ref|) is
     deterministic, and the log density is smooth through z_ref = 0 (alpha_ref -> infinity, where the data bound

@@ -60,6 +60,7 @@ def test_stationary_value_is_closed_form_chi():
     assert float(hist.dV_rel[0]) == pytest.approx(float(jump), rel=1e-13) and float(jump) < 0
 
 
+@pytest.mark.long  # linear element solves at 16 nodes: make examples (CI runs both)
 def test_plastic_power_is_the_elements_energy_loss():
     """The closed-form P(chi, f) = <s dgpl/dt> equals w / (2 pi) times the linear element's loop area at every
     drive level and chi node (element_factors with the linear element: every factor 1)."""

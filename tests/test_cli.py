@@ -115,6 +115,7 @@ def test_calibrate_unknown_model_lists_choices(capsys):
     assert "invalid choice: 'quantum'" in capsys.readouterr().err
 
 
+@pytest.mark.long  # the CLI's direct element solves: make examples (CI runs both)
 def test_predict_nonlinear_ode_tends_to_closed_form_and_departs_at_large_drive(capsys):
     code, out, _ = run_cli(capsys, "predict", "--wave", "S", "--p-MPa", "0.141", "--f", "1e-7", "1e-4",
                            "--model", "nonlinear", "--element", "ode", "--json")

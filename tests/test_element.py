@@ -142,6 +142,7 @@ def test_linear_strain_driven_reproduces_re_and_im_of_mu():
     assert np.all(rel(ss.dissipation, math.pi * LIN_F**2 * LIN_COND.modulus0 * -jnp.imag(mu)) < 5e-11)
 
 
+@pytest.mark.long  # a limit over a drive sweep of direct solves: make examples (CI runs both)
 def test_nonlinear_tends_to_linear_as_f_to_zero():
     fs = jnp.array([1e-6, 1e-7, 1e-8] * 2 + [1e-8])
     cond = cond_batch([("S", 0.141e6, 0, 1.0)] * 3 + [("P", 0.566e6, 0, 0.3)] * 3 + [("S", 2.263e6, 0, 30.0)])

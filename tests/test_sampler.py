@@ -148,6 +148,7 @@ def test_separate_modes_groups_chains_by_log_density():
     assert len(one) == 1
 
 
+@pytest.mark.long  # two NUTS runs: make examples (CI runs both)
 def test_extended_chains_continue_without_new_warmup():
     """calibration.nuts._extend (the low-ESS remedy): chains continued from their last states keep the adapted step
     size and mass matrix (no adaptation restarts, even though the first kernel's warm-up was longer than the
