@@ -41,6 +41,7 @@ def test_table_info_records_its_accuracy():
     assert max(info["last_decade_change"].values()) <= 10 * L_TOL, info["last_decade_change"]
 
 
+@pytest.mark.long  # both forms of the element at stiff points: make examples (CI runs both)
 def test_deviation_form_equals_standard_element():
     """Two formulations (deviation state + by-parts projections vs m state + direct quadrature of gpl)
     give the same modulus ratio, loss and m_hat where both are accurate (stiffness <= ~1e3)."""

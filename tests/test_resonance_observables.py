@@ -111,6 +111,7 @@ def test_element_width_from_the_table_equals_the_width_from_direct_solves():
     # achieved ~1e-7 relative (the table's accuracy in Q^-1); tol 1e-5
 
 
+@pytest.mark.long  # a compiled gradient of the width: make examples (CI runs both)
 def test_width_baseline_adds_to_first_order_and_gradient_equals_finite_differences():
     cond = reconstructed_condition("S", 0.141e6)
     f = jnp.array([1e-5, 5e-5])
