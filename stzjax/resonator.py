@@ -235,7 +235,7 @@ def sweep_omegas(params: STZParams, cond: Condition, n: int = 64, lo: float = 0.
 #: there (it changes on the scale of alpha, the half-power band spans ~ Q^-1 w), so a polynomial of degree
 #: WIDTH_NODES - 1 through them is exact to ~ h^WIDTH_NODES (h: the band's relative half-width, ~ 2 Q^-1).
 WIDTH_NODES = 5
-#: The sampled band: w_c (1 + h [-1, 1]), h = WIDTH_WINDOW Q^-1 + |w_c / w - 1|; the half-power points lie ~ Q^-1 / 2
+#: The sampled band: w_c (1 + h [-1, 1]), h = WIDTH_WINDOW Q^-1 + |w_c / w - 1| (+ 1e-6); the half-power points lie ~ Q^-1 / 2
 #: from the peak, so they sit at a quarter of the band.
 WIDTH_WINDOW = 2.0
 #: Newton iterations for the peak and for each half-power point (quadratic convergence from a start within ~Q^2).
@@ -250,7 +250,8 @@ def width_nodes(cond: Condition, storage_ratio, q_inverse, n: int = WIDTH_NODES)
     centre (1 + h x_j) at the Chebyshev points x_j of [-1, 1]."""
     k = wavenumber(cond)
     centre = k * jnp.sqrt(cond.modulus0 * storage_ratio / cond.rho)
-    h = WIDTH_WINDOW * jnp.abs(q_inverse) + jnp.abs(centre / cond.omega - 1.0)
+    # never narrower than 1e-6: a placeholder modulus (a failed solve: no loss, no softening) keeps finite nodes
+    h = WIDTH_WINDOW * jnp.abs(q_inverse) + jnp.abs(centre / cond.omega - 1.0) + 1e-6
     x = jnp.cos(jnp.pi * (jnp.arange(n) + 0.5) / n)
     return centre * (1.0 + h * x.reshape((n,) + (1,) * jnp.ndim(centre))), centre, h
 
