@@ -147,8 +147,10 @@ def test_main_job_stopped_with_ctrl_c_keeps_the_previous_results(tmp_path):
     assert first.returncode in (0, 2), first.stderr[-2000:]
     before = {f.name: _digest(f) for f in out.iterdir()}
     assert "posterior.nc" in before and "report.md" in before
-    p = subprocess.Popen([*cli[:-2], "--seed", "7", "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, env=_env())
+    # the interrupted run samples long (its draws are never kept): 20 draws end within a second or two of the MAP
+    # table's line, and a loaded machine could deliver the signal after the run had finished
+    long_run = [*cli[:cli.index("--samples") + 1], "5000", "--chains", "1", "--seed", "7", "--out", str(out)]
+    p = subprocess.Popen(long_run, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
     err = ""
     t0 = time.time()
     # the MAP table is logged before NUTS starts: interrupt the sampling
