@@ -1,0 +1,88 @@
+"""How much room the closed-form recovery test has: tests/test_calibration.py::test_recovery_covers_every_parameter
+asserts every truth inside its 99 % HDI for one sampler seed. Here the same data (generate_synthetic, data seed 11)
+are calibrated at the same defaults with sampler seeds 0 .. n-1. For each parameter the script records where the
+truth falls in the pooled draws (its posterior quantile) and whether it is inside the 99 % HDI.
+
+    python benchmarks/recovery_margin.py              # 20 sampler seeds -> results/recovery_margin.json
+    python benchmarks/recovery_margin.py --tiny --out /tmp/w   # 2 seeds, short chains (a smoke run)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--tiny", action="store_true")
+    a = ap.parse_args(argv)
+    import stzjax
+
+    stzjax.configure()
+    from stzjax.cache import enable_compilation_cache
+    from stzjax.calibration import run_calibration
+    from stzjax.calibration.build import build_spec
+    from stzjax.calibration.diagnostics import hdi
+    from stzjax.calibration.nuts import request_host_devices
+    from stzjax.data import write_dataset
+    from stzjax.synthetic import generate_synthetic
+
+    request_host_devices(4)
+    enable_compilation_cache()
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from helpers import TRUTH_PARAMS, truth_alpha  # the recovery test's truth
+
+    from test_calibration import RECOVERY_HDI, recovery_truth
+
+    ds = generate_synthetic(TRUTH_PARAMS, alpha_of_p=truth_alpha, seed=11)
+    truth = recovery_truth(ds.pressures, build_spec(ds, "closed").data.p_ref)
+    seeds = list(range(2 if a.tiny else a.seeds))
+    extra = {"num_warmup": 100, "num_samples": 100} if a.tiny else {}
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        write_dataset(Path(tmp) / "data", ds)
+        for s in seeds:
+            res = run_calibration(Path(tmp) / "data", model="closed", out_dir=Path(tmp) / f"cal{s}", seed=s,
+                                  n_curve_draws=10, figures=False, verbose=False, **extra)
+            row = {"seed": s, "max_rhat": float(res.diagnostics.max_rhat), "n_divergent": int(res.diagnostics.n_divergent)}
+            for k in ["chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM", "log10_alpha_ref", "alpha_n"]:
+                x = np.asarray(res.nuts.samples[k]).reshape(-1)
+                lo, hi = hdi(x, RECOVERY_HDI)[0]
+                row[k] = {"quantile": float(np.mean(x < truth[k])), "inside": bool(lo <= truth[k] <= hi)}
+            for i, t in enumerate(truth["log10_alpha"]):
+                x = np.asarray(res.nuts.samples["log10_alpha"]).reshape(-1, len(truth["log10_alpha"]))[:, i]
+                lo, hi = hdi(x, RECOVERY_HDI)[0]
+                row[f"log10_alpha[{i}]"] = {"quantile": float(np.mean(x < t)), "inside": bool(lo <= t <= hi)}
+            rows.append(row)
+            print(s, {k: round(v["quantile"], 3) for k, v in row.items() if isinstance(v, dict)}, flush=True)
+    names = [k for k in rows[0] if isinstance(rows[0][k], dict)]
+    q = {k: [r[k]["quantile"] for r in rows] for k in names}
+    summary = {k: {"quantile_min": min(v), "quantile_max": max(v), "inside_all_seeds": all(r[k]["inside"] for r in rows)}
+               for k, v in q.items()}
+    doc = {"study": "recovery_margin", "mode": "tiny" if a.tiny else "full", "hdi_prob": RECOVERY_HDI,
+           "data_seed": 11, "sampler_seeds": seeds, "runs": rows, "summary": summary,
+           "all_inside_share": float(np.mean([all(r[k]["inside"] for k in names) for r in rows])),
+           "commit": subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                    cwd=Path(__file__).parent).stdout.strip(),
+           "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}"}
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "recovery_margin.json").write_text(json.dumps(doc, indent=1))
+    print(json.dumps(summary, indent=1), "\nall inside:", doc["all_inside_share"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
