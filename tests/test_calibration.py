@@ -170,6 +170,10 @@ def recovery(synthetic, tmp_path_factory):
 
 
 def test_recovery_covers_every_parameter(recovery):
+    # room, measured over sampler seeds 0-19 on these data (benchmarks/recovery_margin.py -> results/
+    # recovery_margin.json): every truth inside its 99 % HDI at every seed, R-hat <= 1.0062, no divergence; the truths
+    # nearest an edge sit at posterior quantiles 0.029-0.040 (log10_alpha[1]) and 0.950-0.961 (chi1_P), against edges
+    # near 0.005 and 0.995: the seed-to-seed spread of those quantiles (+-0.006) is a quarter of the distance
     res, truth = recovery
     verdicts = assert_recovers_every_parameter(res, truth)
     # the power law ties the alphas together: every one is identified here, so every one was checked two-sided
