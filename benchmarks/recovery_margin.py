@@ -42,9 +42,7 @@ def main(argv=None) -> int:
     request_host_devices(4)
     enable_compilation_cache()
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from helpers import TRUTH_PARAMS, truth_alpha  # the recovery test's truth
-
-    from test_calibration import RECOVERY_HDI, recovery_truth
+    from helpers import RECOVERY_HDI, TRUTH_PARAMS, recovery_truth, truth_alpha  # the recovery test's truth and check
 
     ds = generate_synthetic(TRUTH_PARAMS, alpha_of_p=truth_alpha, seed=11)
     truth = recovery_truth(ds.pressures, build_spec(ds, "closed").data.p_ref)

@@ -14,7 +14,7 @@ from stzjax.choices import MODELS
 from stzjax.data import DataError, load_dataset, reconstructed_path, write_dataset
 from stzjax.synthetic import generate_synthetic
 
-from helpers import TRUTH_PARAMS, truth_alpha
+from helpers import TRUTH_PARAMS, assert_recovers_every_parameter, recovery_truth, truth_alpha
 
 #: one worker runs the whole file (make test: --dist loadgroup): its module fixtures are computed once
 pytestmark = pytest.mark.xdist_group("test_calibration")
@@ -114,44 +114,6 @@ def test_grad_nonlinear_matches_finite_differences(element):
                                f_soft=[1e-6, 1e-5, 5e-5], f_comp=[1e-6, 1e-5], comp_pressures_Pa=[0.141e6], seed=5)
     spec = build_spec(small, "nonlinear", alpha_law="free", element=element)
     _grad_check(spec, seed=2, n_draws=1)
-
-
-def recovery_truth(pressures, p_ref) -> dict:
-    """The generating values in the sampled parameterization, the power law's hyperparameters included."""
-    return {"chi0": 0.07, "chi1_S": 0.025, "chi1_P": 0.011, "log10_p0": 30.8, "log10_epsM": float(np.log10(3e7)),
-            "log10_alpha": np.log10(truth_alpha(pressures)), "log10_alpha_ref": float(np.log10(truth_alpha(p_ref))),
-            "alpha_n": 0.7}
-
-
-#: Every parameter is checked at once (5 globals, 2 hyperparameters, 6 alphas): at the 99 % HDI a calibrated
-#: posterior misses one of 13 with probability ~12 % (independent checks), at 94 % ~55 %. SBC
-#: (benchmarks/sbc.py) is what checks the intervals' coverage; this checks one dataset end to end.
-RECOVERY_HDI = 0.99
-
-
-def assert_recovers_every_parameter(res, truth, prob=RECOVERY_HDI) -> dict:
-    """Each global and hyperparameter inside its `prob` HDI; each alpha(p) as the report states it: inside its HDI
-    where the report calls it identified (or weakly), above the report's 97 % lower bound where it says "bounded
-    below only". Returns {alpha label: the report's verdict}."""
-    from stzjax.calibration.diagnostics import hdi
-
-    names = ["chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM"]
-    names += ["log10_alpha_ref", "alpha_n"] if res.spec.alpha_law == "power" else []
-    for k in names:
-        lo, hi = hdi(res.nuts.samples[k].reshape(-1), prob)[0]
-        assert lo <= truth[k] <= hi, (k, lo, hi, truth[k])
-    rows = {r["parameter"]: r for r in res.identifiability}
-    n_p = res.spec.data.n_pressures
-    h = hdi(res.nuts.samples["log10_alpha"].reshape(-1, n_p), prob)
-    verdicts = {}
-    for i in range(n_p):
-        row, t = rows[f"log10_alpha[{i}]"], truth["log10_alpha"][i]
-        verdicts[row["parameter"]] = row["verdict"]
-        if row["verdict"].startswith("bounded below only"):
-            assert t >= row["q03"], (i, row, t)  # the report's claim: alpha >= 10**q03 (97 %)
-        else:
-            assert h[i, 0] <= t <= h[i, 1], (i, row["verdict"], h[i], t)
-    return verdicts
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,8 @@ import pytest
 from stzjax.calibration import build_spec
 from stzjax.data import write_dataset
 from stzjax.synthetic import generate_synthetic
-from test_calibration import SHORT, TRUTH_PARAMS, assert_recovers_every_parameter, recovery_truth, truth_alpha
+from helpers import TRUTH_PARAMS, assert_recovers_every_parameter, recovery_truth, truth_alpha
+from test_calibration import SHORT
 
 #: one worker runs the whole file (--dist loadgroup): its module fixtures are computed once. Every test here needs the
 #: nonlinear calibration (~110 s of NUTS on the table): the file is `make examples` (CI), not `make test` (marker long)
