@@ -32,7 +32,7 @@ def main(argv=None) -> int:
 
     stzjax.configure()
     from stzjax.cache import enable_compilation_cache
-    from stzjax.calibration import run_calibration
+    from stzjax.calibration import CalibrationConfig, run_calibration
     from stzjax.calibration.build import build_spec
     from stzjax.calibration.diagnostics import hdi
     from stzjax.calibration.nuts import request_host_devices
@@ -48,13 +48,17 @@ def main(argv=None) -> int:
     truth = recovery_truth(ds.pressures, build_spec(ds, "closed").data.p_ref)
     seeds = list(range(2 if a.tiny else a.seeds))
     extra = {"num_warmup": 100, "num_samples": 100} if a.tiny else {}
+    cfg = CalibrationConfig().replace(**extra) if extra else CalibrationConfig()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         write_dataset(Path(tmp) / "data", ds)
         for s in seeds:
-            res = run_calibration(Path(tmp) / "data", model="closed", out_dir=Path(tmp) / f"cal{s}", seed=s,
-                                  n_curve_draws=10, figures=False, verbose=False, **extra)
-            row = {"seed": s, "max_rhat": float(res.diagnostics.max_rhat), "n_divergent": int(res.diagnostics.n_divergent)}
+            res = run_calibration(Path(tmp) / "data", cfg, model="closed", out_dir=Path(tmp) / f"cal{s}", seed=s,
+                                  n_curve_draws=10, figures=False, verbose=False)
+            row = {"seed": s, "max_rhat": float(res.diagnostics.max_rhat), "n_divergent": int(res.diagnostics.n_divergent),
+                   "step_sizes": [h["step_size"] for h in res.nuts.health],
+                   "depth1_shares": [h["depth1_share"] for h in res.nuts.health],
+                   "frozen_chains": sum(h["frozen"] for h in res.nuts.health)}
             for k in ["chi0", "chi1_S", "chi1_P", "log10_p0", "log10_epsM", "log10_alpha_ref", "alpha_n"]:
                 x = np.asarray(res.nuts.samples[k]).reshape(-1)
                 lo, hi = hdi(x, RECOVERY_HDI)[0]
@@ -71,6 +75,8 @@ def main(argv=None) -> int:
                for k, v in q.items()}
     doc = {"study": "recovery_margin", "mode": "tiny" if a.tiny else "full", "hdi_prob": RECOVERY_HDI,
            "data_seed": 11, "sampler_seeds": seeds, "runs": rows, "summary": summary,
+           "settings": {"model": "closed", "alpha_law": "power", "nuts": {k: getattr(cfg.nuts, k) for k in
+                        ("num_chains", "num_warmup", "num_samples", "target_accept_prob")}},
            "all_inside_share": float(np.mean([all(r[k]["inside"] for k in names) for r in rows])),
            "commit": subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                                     cwd=Path(__file__).parent).stdout.strip(),
