@@ -198,7 +198,7 @@ def resonance_q_inverse(fwd: Forward, params: STZParams, cond: Condition, f, gro
     m_c, ok = modulus(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, shape).reshape(-1), obs))
     omegas, centre, h = resonator.width_nodes(rows, jnp.real(m_c), -jnp.imag(m_c) / jnp.real(m_c))
     samples = []
-    for w in omegas:
+    for w in omegas:  # a loop, not vmap: concrete inputs keep the direct element's choice of solver per point
         m_j, ok_j = modulus(fwd(params, resonator.with_omega(rows, w), f_pts))
         samples.append(m_j)
         ok = ok & ok_j
