@@ -1,9 +1,13 @@
-"""How much room the closed-form recovery test has: tests/test_calibration.py::test_recovery_covers_every_parameter
-asserts every truth inside its 99 % HDI for one sampler seed. Here the same data (generate_synthetic, data seed 11)
-are calibrated at the same defaults with sampler seeds 0 .. n-1. For each parameter the script records where the
-truth falls in the pooled draws (its posterior quantile) and whether it is inside the 99 % HDI.
+"""How much room the recovery tests have. tests/test_calibration.py::test_recovery_covers_every_parameter (closed
+form) and tests/test_calibration_element.py::test_nonlinear_recovery_covers_every_parameter (nonlinear element
+through the table, data from direct element solves) assert every truth inside its 99 % HDI for one sampler seed.
+Here the same data (data seed 11, resp. 12) are calibrated at the test's settings with sampler seeds 0 .. n-1. For
+each parameter the script records where the truth falls in the pooled draws (its posterior quantile), whether it is
+inside the 99 % HDI, and whether the test's whole check (tests/helpers.assert_recovers_every_parameter, the
+diagnostics and, for the element, the table-against-direct-solve check) passes.
 
-    python benchmarks/recovery_margin.py              # 20 sampler seeds -> results/recovery_margin.json
+    python benchmarks/recovery_margin.py                     # closed, 20 sampler seeds -> results/recovery_margin.json
+    python benchmarks/recovery_margin.py --model nonlinear   # -> results/recovery_margin_nonlinear.json
     python benchmarks/recovery_margin.py --tiny --out /tmp/w   # 2 seeds, short chains (a smoke run)
 """
 
@@ -27,6 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--tiny", action="store_true")
+    ap.add_argument("--model", choices=("closed", "nonlinear"), default="closed")
     a = ap.parse_args(argv)
     import stzjax
 
@@ -42,20 +47,27 @@ def main(argv=None) -> int:
     request_host_devices(4)
     enable_compilation_cache()
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from helpers import RECOVERY_HDI, TRUTH_PARAMS, recovery_truth, truth_alpha  # the recovery test's truth and check
+    # the recovery tests' truth, data and check
+    from helpers import (NONLINEAR_RECOVERY_RUN, RECOVERY_HDI, TRUTH_PARAMS, assert_recovers_every_parameter,
+                         nonlinear_recovery_dataset, recovery_truth, truth_alpha)
 
-    ds = generate_synthetic(TRUTH_PARAMS, alpha_of_p=truth_alpha, seed=11)
+    nonlinear = a.model == "nonlinear"
+    data_seed = 12 if nonlinear else 11
+    ds = nonlinear_recovery_dataset() if nonlinear else generate_synthetic(TRUTH_PARAMS, alpha_of_p=truth_alpha,
+                                                                           seed=data_seed)
     truth = recovery_truth(ds.pressures, build_spec(ds, "closed").data.p_ref)
     seeds = list(range(2 if a.tiny else a.seeds))
-    extra = {"num_warmup": 100, "num_samples": 100} if a.tiny else {}
+    extra = dict(NONLINEAR_RECOVERY_RUN) if nonlinear else {}
+    extra.update({"num_warmup": 100, "num_samples": 100} if a.tiny else {})
     cfg = CalibrationConfig().replace(**extra) if extra else CalibrationConfig()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         write_dataset(Path(tmp) / "data", ds)
         for s in seeds:
-            res = run_calibration(Path(tmp) / "data", cfg, model="closed", out_dir=Path(tmp) / f"cal{s}", seed=s,
+            res = run_calibration(Path(tmp) / "data", cfg, model=a.model, out_dir=Path(tmp) / f"cal{s}", seed=s,
                                   n_curve_draws=10, figures=False, verbose=False)
             row = {"seed": s, "max_rhat": float(res.diagnostics.max_rhat), "n_divergent": int(res.diagnostics.n_divergent),
+                   "n_solver_failures": int(res.diagnostics.n_solver_failures),
                    "step_sizes": [h["step_size"] for h in res.nuts.health],
                    "depth1_shares": [h["depth1_share"] for h in res.nuts.health],
                    "frozen_chains": sum(h["frozen"] for h in res.nuts.health)}
@@ -67,6 +79,14 @@ def main(argv=None) -> int:
                 x = np.asarray(res.nuts.samples["log10_alpha"]).reshape(-1, len(truth["log10_alpha"]))[:, i]
                 lo, hi = hdi(x, RECOVERY_HDI)[0]
                 row[f"log10_alpha[{i}]"] = {"quantile": float(np.mean(x < t)), "inside": bool(lo <= t <= hi)}
+            try:
+                verdicts = assert_recovers_every_parameter(res, truth)
+                row["test_check"], row["alpha_verdicts"] = "pass", verdicts
+            except AssertionError as err:
+                row["test_check"], row["alpha_verdicts"] = f"fail: {err}", None
+            if nonlinear:
+                row["element_check"] = {k: res.element_check.get(k) for k in
+                                        ("n_direct_failed", "max_softening_in_sd", "max_compaction_in_sd")}
             rows.append(row)
             print(s, {k: round(v["quantile"], 3) for k, v in row.items() if isinstance(v, dict)}, flush=True)
     names = [k for k in rows[0] if isinstance(rows[0][k], dict)]
@@ -74,8 +94,9 @@ def main(argv=None) -> int:
     summary = {k: {"quantile_min": min(v), "quantile_max": max(v), "inside_all_seeds": all(r[k]["inside"] for r in rows)}
                for k, v in q.items()}
     doc = {"study": "recovery_margin", "mode": "tiny" if a.tiny else "full", "hdi_prob": RECOVERY_HDI,
-           "data_seed": 11, "sampler_seeds": seeds, "runs": rows, "summary": summary,
-           "settings": {"model": "closed", "alpha_law": "power", "nuts": {k: getattr(cfg.nuts, k) for k in
+           "data_seed": data_seed, "sampler_seeds": seeds, "runs": rows, "summary": summary,
+           "test_check_pass_share": float(np.mean([r["test_check"] == "pass" for r in rows])),
+           "settings": {"model": a.model, "alpha_law": cfg.alpha_law, "nuts": {k: getattr(cfg.nuts, k) for k in
                         ("num_chains", "num_warmup", "num_samples", "target_accept_prob")}},
            "all_inside_share": float(np.mean([all(r[k]["inside"] for k in names) for r in rows])),
            "commit": subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
@@ -83,8 +104,10 @@ def main(argv=None) -> int:
            "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}"}
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "recovery_margin.json").write_text(json.dumps(doc, indent=1))
-    print(json.dumps(summary, indent=1), "\nall inside:", doc["all_inside_share"])
+    name = "recovery_margin.json" if a.model == "closed" else f"recovery_margin_{a.model}.json"
+    (out / name).write_text(json.dumps(doc, indent=1))
+    print(json.dumps(summary, indent=1), "\nall inside:", doc["all_inside_share"], "test check passes:",
+          doc["test_check_pass_share"])
     return 0
 
 

@@ -58,3 +58,30 @@ def assert_recovers_every_parameter(res, truth, prob=RECOVERY_HDI) -> dict:
         else:
             assert h[i, 0] <= t <= h[i, 1], (i, row["verdict"], h[i], t)
     return verdicts
+
+
+def element_softening(params, cond, f):
+    """Softening of a DIRECT nonlinear element solve (not the table): the generator of the nonlinear recovery data."""
+    from stzjax.forward import element_observables
+
+    return element_observables(params, cond, f).softening
+
+
+def element_compaction(params, cond, f):
+    """Compaction of a DIRECT nonlinear element solve (not the table)."""
+    from stzjax.forward import element_observables
+
+    return element_observables(params, cond, f).compaction
+
+
+def nonlinear_recovery_dataset():
+    """The nonlinear recovery test's data (tests/test_calibration_element.py): direct element solves at the truth,
+    data seed 12."""
+    from stzjax.synthetic import generate_synthetic
+
+    return generate_synthetic(TRUTH_PARAMS, alpha_of_p=truth_alpha, seed=12, softening_fn=element_softening,
+                              compaction_fn=element_compaction)
+
+
+#: the nonlinear recovery test's sampler settings: the defaults with chains of 4 x (500 + 500), power law
+NONLINEAR_RECOVERY_RUN = {"num_warmup": 500, "num_samples": 500, "num_chains": 4, "alpha_law": "power"}

@@ -8,25 +8,13 @@ import pytest
 
 from stzjax.calibration import build_spec
 from stzjax.data import write_dataset
-from stzjax.synthetic import generate_synthetic
-from helpers import TRUTH_PARAMS, assert_recovers_every_parameter, recovery_truth, truth_alpha
+from helpers import (NONLINEAR_RECOVERY_RUN, assert_recovers_every_parameter, nonlinear_recovery_dataset,
+                     recovery_truth)
 from test_calibration import SHORT
 
 #: one worker runs the whole file (--dist loadgroup): its module fixtures are computed once. Every test here needs the
 #: nonlinear calibration (~110 s of NUTS on the table): the file is `make examples` (CI), not `make test` (marker long)
 pytestmark = [pytest.mark.xdist_group("test_calibration_element"), pytest.mark.long]
-
-
-def _element_softening(params, cond, f):
-    from stzjax.forward import element_observables
-
-    return element_observables(params, cond, f).softening
-
-
-def _element_compaction(params, cond, f):
-    from stzjax.forward import element_observables
-
-    return element_observables(params, cond, f).compaction
 
 
 @pytest.fixture(scope="module")
@@ -36,14 +24,12 @@ def nonlinear_recovery(tmp_path_factory):
     with chains of 4 x (500 + 500) instead of 4 x (1000 + 1000), which halves the test's sampling time."""
     from stzjax.calibration import run_calibration
 
-    ds = generate_synthetic(TRUTH_PARAMS, alpha_of_p=truth_alpha, seed=12, softening_fn=_element_softening,
-                            compaction_fn=_element_compaction)
+    ds = nonlinear_recovery_dataset()
     path = tmp_path_factory.mktemp("synthetic_nl") / "data"
     write_dataset(path, ds)
     truth = recovery_truth(ds.pressures, build_spec(ds, "closed").data.p_ref)
-    res = run_calibration(path, model="nonlinear", out_dir=tmp_path_factory.mktemp("calib_nl"), num_warmup=500,
-                          num_samples=500, num_chains=4, seed=0, alpha_law="power", n_curve_draws=50,
-                          figures=False, verbose=False)
+    res = run_calibration(path, model="nonlinear", out_dir=tmp_path_factory.mktemp("calib_nl"), seed=0,
+                          n_curve_draws=50, figures=False, verbose=False, **NONLINEAR_RECOVERY_RUN)
     return res, truth, path
 
 
