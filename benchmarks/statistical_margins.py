@@ -3,7 +3,7 @@
 
 - packing: tests/test_calibration.py::test_packing_bound_narrows_the_prior_by_its_stated_rule asserts quantiles of
   2000 prior draws (seed 0) against the ranges the prior must span; here prior_draws seeds 0 .. n-1.
-- scene: tests/test_scenes.py::test_softening_scene_curves_match_data_within_noise asserts 0.7 < mean z^2 < 1.4 for
+- scene: tests/test_scenes.py::test_softening_scene_curves_match_data_within_noise asserts 0.6 < mean z^2 < 1.5 for
   the shipped softening points against the softening scene; here the reconstruction's noise seeds 0 .. n-1 (the
   scene's curves do not depend on the noise, so they are computed once).
 - extract: tests/test_extract.py::test_extracted_dataset_calibrates_to_the_generating_parameters asserts the
@@ -32,7 +32,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 #: the test's thresholds: (site, quantile, "<" or ">", bound)
 PACKING_BOUNDS = (("chi0", 0.0, "<", 0.035), ("chi0", 0.995, ">", 0.12), ("log10_p0", 0.01, "<", 28.0),
                   ("log10_p0", 0.99, ">", 34.0), ("log10_epsM", 0.01, "<", 5.5), ("log10_epsM", 0.99, ">", 8.5))
-SCENE_BAND = (0.7, 1.4)
+SCENE_BAND = (0.6, 1.5)
 EXTRACT_Z = 4.0
 #: the extraction test's baseline loss (tests/test_extract.py QINV0)
 QINV0 = 5e-3
