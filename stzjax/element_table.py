@@ -473,6 +473,9 @@ if __name__ == "__main__":
     ap.add_argument("--check", type=int, default=256, help="random points to measure the table's error at")
     ap.add_argument("--out", default=str(ELEMENT_TABLE_PATH))
     a = ap.parse_args()
+    from .runtime import configure
+
+    configure()  # this process is ours: float64 (stzjax.runtime), else every element solve raises PrecisionError
     build(tuple(a.degrees), a.check, a.out)
 
 

@@ -259,19 +259,23 @@ def build_fidelity_table(size: str = "full", params: STZParams | None = None) ->
 
 
 def main(argv=None) -> int:
-    """python -m stzjax.fidelity [--quick] [--out PATH]: build the fidelity table and write it (default: the
+    """python -m stzjax.fidelity [--quick | --tiny] [--out PATH]: build the fidelity table and write it (default: the
     package's fidelity_table.json, which the rule reads)."""
     import argparse
 
     ap = argparse.ArgumentParser(description="build the closed form's fidelity table (stzjax.fidelity)")
-    ap.add_argument("--quick", action="store_true", help=f"the quick grid {BUILD_GRIDS['quick']} (not the package's)")
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help=f"the quick grid {BUILD_GRIDS['quick']} (not the package's)")
+    size.add_argument("--tiny", action="store_true", help=f"the tiny grid {BUILD_GRIDS['tiny']} (a smoke run)")
     ap.add_argument("--out", default=str(FIDELITY_TABLE_PATH))
     a = ap.parse_args(argv)
     from .artefacts import write_json_table
     from .cache import enable_compilation_cache
+    from .runtime import configure
 
+    configure()  # this process is ours: float64 (stzjax.runtime), else every element solve raises PrecisionError
     enable_compilation_cache()
-    tab, seconds = build_fidelity_table("quick" if a.quick else "full")
+    tab, seconds = build_fidelity_table("quick" if a.quick else "tiny" if a.tiny else "full")
     write_json_table(a.out, tab)
     print(f"fidelity table: {tab['n_points']} element solves in {seconds:.1f} s, {tab['n_failed']} failed; wrote {a.out}")
     return 0

@@ -245,3 +245,28 @@ def test_shipped_sweeps_extract_then_calibrate(tmp_path):
     idata = az.from_netcdf(out / "posterior.nc")
     assert idata.posterior["log10_Qinv0"].shape[-1] == 6 and "y_diss" in idata.log_likelihood
     assert (out / "dissipation.png").is_file() and "dissipation (Q^-1) points" in (out / "report.md").read_text()
+
+
+def test_library_table_builds_run_as_documented(tmp_path):
+    """`python -m stzjax.fidelity` in a fresh process (nothing has switched on float64 there): the tiny grid's table
+    is written, every element solve succeeded and it carries the fingerprint of this code (was: PrecisionError,
+    the module's main never called stzjax.configure)."""
+    out = tmp_path / "fidelity_table.json"
+    r = _run(["-m", "stzjax.fidelity", "--tiny", "--out", str(out)])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    tab = json.loads(out.read_text())
+    from stzjax import fidelity
+    from stzjax.fidelity import BUILD_GRIDS
+
+    n_nodes, n_p, n_f = BUILD_GRIDS["tiny"]
+    assert tab["n_points"] == 2 * n_nodes * n_p * n_f and tab["n_failed"] == 0
+    assert len(tab["g_softening"]) == n_nodes and all(g > 0 for g in tab["g_softening"])
+    assert tab["fingerprint"] == fidelity.fidelity_fingerprint()
+    # the element table's entry point, at degrees 2 x 2 x 2 (~1 min; the shipped table's take minutes)
+    out = tmp_path / "element_table.npz"
+    r = _run(["-m", "stzjax.element_table", "--degrees", "2", "2", "2", "--check", "2", "--out", str(out)])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    from stzjax import element_table
+
+    assert element_table.load_element_table(out).coeffs.shape == (3, 2, 2, 2)
+    assert element_table.table_info(out)["fingerprint"] == element_table.element_fingerprint()
