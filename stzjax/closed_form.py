@@ -100,8 +100,24 @@ def q_inverse(params: STZParams, cond: Condition, f) -> Array:
 
 
 def stress_amplitude(cond: Condition, f) -> Array:
-    """Element stress amplitude s_hat = modulus0 * f, Pa (MODEL.md convention)."""
+    """Element stress amplitude s_hat = modulus0 * f, Pa (MODEL.md convention: f as a stress in units of modulus0;
+    issue 25 makes f the strain amplitude, whose stress is `stress_amplitude_for_strain`)."""
     return cond.modulus0 * jnp.asarray(f)
+
+
+def modulus_magnitude_ratio(params: STZParams, cond: Condition, chi_value) -> Array:
+    """|mu*| / modulus0 = sqrt((alpha^2 + w^2) / (beta^2 + w^2)) at compactivity chi_value (<= 1)."""
+    a, w = cond.alpha, cond.omega
+    b = a * (1.0 + kappa_of_chi(params, cond, chi_value))
+    return jnp.sqrt((a**2 + w**2) / (b**2 + w**2))
+
+
+def stress_amplitude_for_strain(params: STZParams, cond: Condition, f, chi_value=None) -> Array:
+    """s_hat = |mu*| f, Pa: the stress amplitude of the linear element whose strain amplitude is f (for the linear
+    element the stress- and strain-driven elements then coincide). chi_value: the compactivity of mu* (default
+    chi(f))."""
+    chi_value = chi(params, cond, f) if chi_value is None else chi_value
+    return modulus_magnitude_ratio(params, cond, chi_value) * stress_amplitude(cond, f)
 
 
 def x_hat(params: STZParams, cond: Condition, f) -> Array:
@@ -151,6 +167,7 @@ def storage_loss(params: STZParams, cond: Condition, f) -> tuple[Array, Array]:
 
 __all__ = [
     "beta", "chi", "compaction", "compaction_from_m_hat", "complex_modulus", "kappa", "kappa_of_chi",
-    "m_hat_linear", "modulus_ratio", "omega_stz", "q_inverse", "response", "softening", "storage_loss", "stress_amplitude",
-    "stz_density", "volume_excess", "wave_factors", "wave_speed", "x_hat"
+    "m_hat_linear", "modulus_magnitude_ratio", "modulus_ratio", "omega_stz", "q_inverse", "response", "softening",
+    "storage_loss", "stress_amplitude", "stress_amplitude_for_strain", "stz_density", "volume_excess", "wave_factors",
+    "wave_speed", "x_hat"
 ]

@@ -307,42 +307,109 @@ class TableSteadyState(eqx.Module):
     """Steady-state observables from the table; shapes broadcast of (cond, f).
 
     modulus_ratio: mu/mu0 (= 1 / (1 + qc / pi)); softening: mu(f)/mu(0) - 1; tan_delta; m_hat;
-    result: 0 inside the table's domain, Result.OUTSIDE_TABLE outside (values there are clamped, finite).
+    x_hat: Omega s_hat / chi of the stress amplitude the element was driven with;
+    result: 0 inside the table's domain, Result.OUTSIDE_TABLE outside (values there are clamped, finite);
+    strain_steady_state also Result.NO_DRIVE_ROOT where no unique stress amplitude gives the strain.
     """
 
     modulus_ratio: Array
     softening: Array
     tan_delta: Array
     m_hat: Array
+    x_hat: Array
     result: Array
+
+
+def _compliance(table, params, pts, la_groups, chi, u, group):
+    """modulus0 (J', J'') and L_m, inside of the stress-driven element at stress amplitude u modulus0 and
+    compactivity chi (per point), from the table."""
+    a, w = pts.alpha, pts.omega
+    xh = cf.omega_stz(params, pts) * pts.modulus0 * u / chi
+    lc, ls, lm, inside = logratios(table, la_groups, xh, u * pts.modulus0 / (params.s0_over_p * pts.p), group)
+    k = cf.kappa_of_chi(params, pts, chi)
+    jp = 1.0 + k * (a**2 / (a**2 + w**2)) * jnp.exp(lc)  # modulus0 J' = 1 + qc / pi
+    jpp = k * (a * w / (a**2 + w**2)) * jnp.exp(ls)  # modulus0 J'' = qs / pi
+    return jp, jpp, lc, lm, xh, inside
+
+
+def _table_state(table, params, pts, la_groups, f, u, group, code=None) -> TableSteadyState:
+    """The observables at stress amplitude u modulus0 and compactivity chi(f) (per point)."""
+    a, w = pts.alpha, pts.omega
+    chi = cf.chi(params, pts, f)
+    jp, jpp, lc, lm, xh, inside = _compliance(table, params, pts, la_groups, chi, u, group)
+    r = a**2 / (a**2 + w**2)
+    k0, kf = cf.kappa(params, pts, 0.0), cf.kappa_of_chi(params, pts, chi)
+    m_hat = saturated_scale(a * xh / jnp.sqrt(a**2 + w**2)) * jnp.exp(lm)
+    out = jnp.where(inside, Result.OK, Result.OUTSIDE_TABLE).astype(jnp.int32)
+    return TableSteadyState(
+        modulus_ratio=1.0 / jp,
+        softening=r * (k0 - kf * jnp.exp(lc)) / jp,  # (1 + k0 r) / jp - 1 without the cancellation
+        tan_delta=jpp / jp,
+        m_hat=m_hat,
+        x_hat=xh,
+        result=out if code is None else jnp.where(out == Result.OK, code, out).astype(jnp.int32),
+    )
 
 
 def steady_state(params: STZParams, cond: Condition, f, table: ElementTable | None = None,
                  group=None) -> TableSteadyState:
-    """The nonlinear stress-driven element's steady state at (cond, f), from the table (jit/vmap/grad safe).
+    """The nonlinear stress-driven element's steady state at (cond, f), stress amplitude modulus0 f, from the table
+    (jit/vmap/grad safe).
 
     group: optional (n,) int array; then cond holds one row per group (shape (k,)) and f one value per
     point (shape (n,)), point i belonging to condition group[i] (logratios: cheaper for many points)."""
     table = default_table() if table is None else table
     f = jnp.asarray(f, dtype=float)
     pts = take_rows(cond, group)
-    _, xh, r0 = table_coordinates(params, pts, f)
-    lc, ls, lm, inside = logratios(table, jnp.log10(cond.alpha / cond.omega), xh, r0, group)
-    a, w = pts.alpha, pts.omega
-    r = a**2 / (a**2 + w**2)
-    k0, kf = cf.kappa(params, pts, 0.0), cf.kappa(params, pts, f)
-    jp = 1.0 + kf * r * jnp.exp(lc)  # modulus0 J' = 1 + qc / pi
-    jpp = kf * (a * w / (a**2 + w**2)) * jnp.exp(ls)  # modulus0 J'' = qs / pi
-    m_lin = cf.m_hat_linear(params, pts, f)
-    m_hat = saturated_scale(m_lin) * jnp.exp(lm)
-    code = jnp.where(inside, Result.OK, Result.OUTSIDE_TABLE).astype(jnp.int32)
-    return TableSteadyState(
-        modulus_ratio=1.0 / jp,
-        softening=r * (k0 - kf * jnp.exp(lc)) / jp,  # (1 + k0 r) / jp - 1 without the cancellation
-        tan_delta=jpp / jp,
-        m_hat=m_hat,
-        result=code,
-    )
+    return _table_state(table, params, pts, jnp.log10(cond.alpha / cond.omega), f, f, group)
+
+
+#: Newton iterations of strain_steady_state's root (from the linear stress: converged to 1e-13 in 3-4 where the
+#: strain rises steeply with the stress; the rest are margin), and its acceptance
+STRAIN_ROOT_ITERATIONS = 8
+STRAIN_ROOT_RTOL = 1e-10
+#: d ln(strain) / d ln(stress) below this counts as a fold: the strain barely rises with the stress there, so the
+#: stress of a measured strain is not unique (or not well defined)
+STRAIN_ROOT_MIN_SLOPE = 0.05
+
+
+def strain_steady_state(params: STZParams, cond: Condition, f, table: ElementTable | None = None,
+                        group=None) -> TableSteadyState:
+    """The nonlinear element driven so that its first-harmonic strain amplitude is f, from the table: issue 25's
+    candidate for f as the in-sample strain amplitude (not yet what the forward model evaluates;
+    benchmarks/drive_convention.py measures it against the strain-controlled element). The stress-driven element at compactivity chi(f) and the stress amplitude s_hat whose first
+    harmonic strain s_hat |J_1(s_hat)| is f, a scalar Newton root per point (exact table derivatives, started from
+    the linear s_hat = |mu*| f). Its gradient is the implicit function theorem's: the iterations are gradient-
+    stopped and one last Newton step carries the derivative, exact at the root.
+
+    result: Result.OUTSIDE_TABLE where the root's stress lies outside the table's domain; Result.NO_DRIVE_ROOT where
+    Newton did not converge to STRAIN_ROOT_RTOL or d ln(strain) / d ln(stress) < STRAIN_ROOT_MIN_SLOPE at the root
+    (a fold: no unique stress for this strain). Shapes and group as steady_state; x_hat is Omega s_hat / chi."""
+    table = default_table() if table is None else table
+    f = jnp.asarray(f, dtype=float)
+    pts = take_rows(cond, group)
+    la_groups = jnp.log10(cond.alpha / cond.omega)
+    chi = cf.chi(params, pts, f)
+    f_b = jnp.broadcast_to(f, jnp.broadcast_shapes(f.shape, jnp.shape(chi)))
+
+    def strain(u, params):
+        jp, jpp, *_ = _compliance(table, params, pts, la_groups, cf.chi(params, pts, f_b), u, group)
+        return u * jnp.sqrt(jp**2 + jpp**2)  # first-harmonic strain amplitude at stress u modulus0
+
+    def newton(u, params):
+        g, dg = jax.jvp(lambda v: strain(v, params), (u,), (jnp.ones_like(u),))  # points are independent
+        return u - (g - f_b) / dg, g, dg
+
+    p_sg = jax.lax.stop_gradient(params)
+    u = jax.lax.stop_gradient(cf.stress_amplitude_for_strain(params, pts, f_b, chi) / pts.modulus0)
+    # a loop, not unrolled: the iterations' graph (a jvp through the table each) is traced and compiled once
+    u = jax.lax.fori_loop(0, STRAIN_ROOT_ITERATIONS, lambda _, v: jnp.maximum(newton(v, p_sg)[0], 0.0), u)
+    u = jax.lax.stop_gradient(u)
+    u_root, g, dg = newton(u, params)  # the implicit function theorem's derivative, exact at the root
+    slope = jax.lax.stop_gradient(dg * u / jnp.maximum(g, 1e-300))
+    converged = jnp.abs(jax.lax.stop_gradient(g) - f_b) <= STRAIN_ROOT_RTOL * f_b + 1e-300
+    code = jnp.where(converged & ((slope >= STRAIN_ROOT_MIN_SLOPE) | (f_b == 0.0)), Result.OK, Result.NO_DRIVE_ROOT)
+    return _table_state(table, params, pts, la_groups, f_b, u_root, group, code)
 
 
 # ----------------------------------------------------------------------------- staleness fingerprint
@@ -482,5 +549,6 @@ if __name__ == "__main__":
 __all__ = [
     "ElementTable", "LOG10_AW", "R0_MAX", "ELEMENT_TABLE_PATH", "TableSteadyState", "TABLE_X_HAT_MAX", "build",
     "default_table", "element_fingerprint", "load_element_table", "logratios", "solve_points", "steady_state",
+    "strain_steady_state",
     "table_info",
 ]

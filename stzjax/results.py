@@ -23,6 +23,7 @@ class Result(enum.IntEnum):
     ROOT_FAILED = 3
     NONFINITE = 4
     OUTSIDE_TABLE = 5
+    NO_DRIVE_ROOT = 6
 
     @property
     def message(self) -> str:
@@ -39,6 +40,9 @@ _MESSAGES = {
     Result.NONFINITE: "a non-finite (NaN or inf) state or Jacobian appeared",
     Result.OUTSIDE_TABLE: "the point lies outside the element table's domain (stzjax.element_table: "
     "alpha/w >= 1e-2, x_hat <= 14, s_hat / s0 <= 0.75); use the direct element solve (element='ode')",
+    Result.NO_DRIVE_ROOT: "no unique stress amplitude gives this strain amplitude (the stress-driven element's "
+    "strain turns back with the stress, a fold, or the root did not converge); use the strain-driven element "
+    "(element='ode')",
 }
 
 

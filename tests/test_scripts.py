@@ -188,11 +188,11 @@ def test_stzjax_bench_tiny_runs_every_study_and_renders_their_tables(tmp_path):
     assert {f: _digest(f) for f in committed} == before
 
 
-@pytest.mark.parametrize("script", ["bench_element.py", "fit_check_false_alarm.py", "identifiability.py",
-                                    "table_series.py"])
+@pytest.mark.parametrize("script", ["bench_element.py", "drive_convention.py", "fit_check_false_alarm.py",
+                                    "identifiability.py", "table_series.py"])
 def test_benchmark_scripts_outside_stzjax_bench_run_tiny(script, tmp_path):
     args = [str(ROOT / "benchmarks" / script), "--tiny"]
-    if script in ("fit_check_false_alarm.py", "identifiability.py", "table_series.py"):
+    if script in ("drive_convention.py", "fit_check_false_alarm.py", "identifiability.py", "table_series.py"):
         args += ["--out", str(tmp_path)]
     r = _run(args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -203,6 +203,12 @@ def test_benchmark_scripts_outside_stzjax_bench_run_tiny(script, tmp_path):
     if script == "table_series.py":  # the two contractions of the table agree to rounding
         doc = json.loads((tmp_path / "table_series_tiny.json").read_text())
         assert doc["max_rel_value_diff"] < 1e-12 and doc["max_grad_diff_over_max_grad"] < 1e-12, doc
+    if script == "drive_convention.py":  # the root is the closer of the two to the strain-controlled element
+        doc = json.loads((tmp_path / "drive_convention.json").read_text())
+        for k in ("reconstruction", "recovery_set"):
+            r = doc[k]
+            assert r["stress_root"]["n_compared"] == r["n_points"] == 12
+            assert r["stress_root"]["max_softening_diff_in_sd"] < r["stress_today"]["max_softening_diff_in_sd"]
     if script == "fit_check_false_alarm.py":
         docs = list(tmp_path.glob("fit_check_false_alarm_*.json"))
         assert docs and json.loads(docs[0].read_text())
