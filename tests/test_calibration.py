@@ -325,8 +325,9 @@ def test_packing_bound_narrows_the_prior_by_its_stated_rule():
     # kept draws: every weight within what rejection leaves (a weight of -20 is kept with probability 2e-9)
     assert np.min(packing_log_weights(spec, {k: draws[k] for k in latent_sites(spec)})) > -20
     q = lambda k, p: float(np.quantile(draws[k], p))  # noqa: E731
-    # measured on the shipped design, 2000 draws: chi0 0.030 .. 0.176, q99.5 0.136-0.146 over seeds 0-4; log10 p0
-    # q01 23.7, q99 38.1; log10 epsM q01 2.8, q99 9.5
+    # measured on the shipped design, 2000 draws, over prior seeds 0-19 (benchmarks/results/statistical_margins.json,
+    # "packing"): chi0 q0 0.0300-0.0304, q99.5 0.135-0.154 (mean 0.141, sd 0.005: the closest bound, 3.9 sd away);
+    # log10 p0 q01 23.0-24.2, q99 37.4-38.3; log10 epsM q01 2.7-3.1, q99 9.3-9.8 (>= 9 sd from their bounds)
     assert q("chi0", 0.0) < 0.035 and q("chi0", 0.995) > 0.12
     assert q("log10_p0", 0.01) < 28.0 and q("log10_p0", 0.99) > 34.0
     assert q("log10_epsM", 0.01) < 5.5 and q("log10_epsM", 0.99) > 8.5

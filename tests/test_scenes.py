@@ -28,7 +28,7 @@ def test_softening_scene_curves_match_data_within_noise(dataset):
     z = (soft.value - model) / soft.sigma
     # The shipped points are the same model plus N(0, sigma): chi^2 / n must be ~1. Statistical (the shipped, seeded
     # noise): achieved 1.08. Over noise seeds 0-19 (benchmarks/results/statistical_margins.json, "scene") chi^2 / n
-    # has mean ~0.95 and sd ~0.10, so the band 0.6-1.5 leaves >= 3.5 sd on either side (0.7 left 2.5)
+    # has mean 0.951 and sd 0.099 (range 0.78-1.11), so the band 0.6-1.5 leaves 3.5 sd below, 5.5 above (0.7 left 2.5)
     assert 0.6 < np.mean(z**2) < 1.5
     # The scene uses the reconstruction's alpha(p) at each condition's pressure. Achieved 0 (the same function);
     # tol 1e-13 (floor; was 1e-12)
