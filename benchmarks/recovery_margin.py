@@ -88,8 +88,9 @@ def main(argv=None) -> int:
                 row["element_check"] = {k: res.element_check.get(k) for k in
                                         ("n_direct_failed", "max_softening_in_sd", "max_compaction_in_sd")}
             rows.append(row)
-            print(s, {k: round(v["quantile"], 3) for k, v in row.items() if isinstance(v, dict)}, flush=True)
-    names = [k for k in rows[0] if isinstance(rows[0][k], dict)]
+            # the parameters' entries (the element check and the alpha verdicts are dicts too)
+            names = [k for k, v in row.items() if isinstance(v, dict) and "quantile" in v]
+            print(s, {k: round(row[k]["quantile"], 3) for k in names}, flush=True)
     q = {k: [r[k]["quantile"] for r in rows] for k in names}
     summary = {k: {"quantile_min": min(v), "quantile_max": max(v), "inside_all_seeds": all(r[k]["inside"] for r in rows)}
                for k, v in q.items()}
