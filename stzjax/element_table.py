@@ -27,6 +27,11 @@ Above alpha/w = 1e4 the element is quasi-static and the value at 1e4 is used (th
 the last decade changed). Outside the domain the point's result is Result.OUTSIDE_TABLE: inference turns
 it into a rejected proposal, like a failed solve.
 
+Strain amplitude (issue 25's candidate, not yet the forward model's): strain_steady_state evaluates the table at
+the stress whose first-harmonic strain is f, a Newton root per point. It is not the strain-controlled element
+(gamma = f sin(w t)): the two differ in their harmonics, by up to ~1 noise sd in softening and 10-16 % in Q^-1 at
+f = 1e-4 (benchmarks/results/drive_convention.json).
+
 Build with `python -m stzjax.element_table` (minutes; writes element_table.npz next to this file,
 with its accuracy against direct solves at random points of the domain).
 

@@ -41,8 +41,8 @@ _MESSAGES = {
     Result.OUTSIDE_TABLE: "the point lies outside the element table's domain (stzjax.element_table: "
     "alpha/w >= 1e-2, x_hat <= 14, s_hat / s0 <= 0.75); use the direct element solve (element='ode')",
     Result.NO_DRIVE_ROOT: "no unique stress amplitude gives this strain amplitude (the stress-driven element's "
-    "strain turns back with the stress, a fold, or the root did not converge); use the strain-driven element "
-    "(element='ode')",
+    "strain turns back with the stress, a fold, or the root did not converge); stzjax.solve.steady_state(..., "
+    "drive='strain') solves the strain-controlled element directly",
 }
 
 
