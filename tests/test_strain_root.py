@@ -22,7 +22,9 @@ from stzjax.results import Result
 PARAMS = STZParams()
 
 
-@pytest.mark.parametrize("wave,p,f", [("S", 0.071e6, 1e-4), ("P", 0.566e6, 1e-4), ("S", 0.141e6, 3e-5)])
+#: the strongest drive in make test; two more in make examples (each a scipy reference, seconds)
+@pytest.mark.parametrize("wave,p,f", [("S", 0.071e6, 1e-4), pytest.param("P", 0.566e6, 1e-4, marks=pytest.mark.long),
+                                      pytest.param("S", 0.141e6, 3e-5, marks=pytest.mark.long)])
 def test_root_stress_gives_the_strain_in_the_independent_element(wave, p, f):
     """At the table's root stress u modulus0 the independent element (scipy BDF, its own equations), driven by that
     stress at compactivity chi(f), has first-harmonic strain amplitude u |modulus0 J_1| = f."""
