@@ -157,7 +157,9 @@ def test_main_job_stopped_with_ctrl_c_keeps_the_previous_results(tmp_path):
     while "chi0" not in err and p.poll() is None and time.time() - t0 < 300:
         err += p.stderr.readline()
     p.send_signal(signal.SIGINT)
-    rest_out, rest_err = p.communicate(timeout=120)
+    # a hang guard: Python handles the signal once control returns from native code, so a NUTS compilation in
+    # flight finishes first (>120 s on a CI machine also running a benchmark: it timed out there at 120)
+    rest_out, rest_err = p.communicate(timeout=600)
     err += rest_err
     assert p.returncode == 130, err[-2000:]
     assert "interrupted: the output folder keeps its previous files" in err and "Traceback" not in err
