@@ -34,10 +34,15 @@ def nonlinear_recovery(tmp_path_factory):
 
 
 def test_nonlinear_recovery_covers_every_parameter(nonlinear_recovery):
+    # room, measured over sampler seeds 0-19 on these data (benchmarks/recovery_margin.py --model nonlinear ->
+    # results/recovery_margin_nonlinear.json): this whole test passes at every seed; every truth inside its 99 % HDI,
+    # at posterior quantiles 0.12-0.93; all 6 alpha identified; no divergence, no frozen chain (step sizes 0.43-0.62);
+    # max R-hat 1.0051 +- 0.0018 (worst 1.0095): at these half-length chains 1.01 is 2.7 sd away, so the bound is
+    # 1.015 (5.6 sd; the production health check stays 1.01 at 4 x (1000 + 1000))
     res, truth, _ = nonlinear_recovery
     verdicts = assert_recovers_every_parameter(res, truth)
     assert sum(not v.startswith("bounded below only") for v in verdicts.values()) >= 3, verdicts
-    assert res.diagnostics.n_divergent == 0 and res.diagnostics.max_rhat <= 1.01
+    assert res.diagnostics.n_divergent == 0 and res.diagnostics.max_rhat <= 1.015
     assert res.diagnostics.n_solver_failures == 0
     # The table agrees with direct solves at the posterior median far inside the noise. The bound 0.01 sd is the
     # claim "far inside the noise" (the table's own accuracy is its promise, checked in test_element_table), not
