@@ -85,3 +85,19 @@ def nonlinear_recovery_dataset():
 
 #: the nonlinear recovery test's sampler settings: the defaults with chains of 4 x (500 + 500), power law
 NONLINEAR_RECOVERY_RUN = {"num_warmup": 500, "num_samples": 500, "num_chains": 4, "alpha_law": "power"}
+
+
+def assert_grad_matches_central_differences(fn, theta, rtol, atol_times_h):
+    """jax.grad(fn)(theta) against central differences at h = 1e-6 |theta_i| per component (fn jitted once):
+    assert_allclose(grad_i, fd_i, rtol, atol = atol_times_h / h)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    g = np.asarray(jax.jit(jax.grad(fn))(theta))
+    fn = jax.jit(fn)
+    for i in range(len(theta)):
+        h = 1e-6 * float(theta[i])
+        e = jnp.zeros(len(theta)).at[i].set(h)
+        fd = (float(fn(theta + e)) - float(fn(theta - e))) / (2 * h)
+        np.testing.assert_allclose(g[i], fd, rtol=rtol, atol=atol_times_h / h)

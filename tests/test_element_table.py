@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import assert_grad_matches_central_differences
 from stzjax import closed_form as cf
 from stzjax import element_table as et
 from stzjax import forward
@@ -146,16 +147,11 @@ def test_gradients_match_finite_differences():
         ss = et.steady_state(p, c, f)
         return jnp.sum(ss.softening * jnp.array([1.0, 2.0, 3.0])) + jnp.sum(ss.m_hat)
 
-    theta = jnp.asarray([0.065, 0.013, float(cond.alpha)])
-    g = np.asarray(jax.grad(soft)(theta))
-    for i in range(3):
-        h = 1e-6 * float(theta[i])
-        e = jnp.zeros(3).at[i].set(h)
-        fd = (float(soft(theta + e)) - float(soft(theta - e))) / (2 * h)
-        # the differences are at the central difference's round-off, 0.3 .. 1 eps |soft| / h (soft ~ 2; it varies
-        # with the CPU): achieved 0.07 of this tolerance (14x; 3e-4 of the old rtol 1e-6, atol 1e-12 / h). atol is
-        # ~10 eps |soft| / h
-        np.testing.assert_allclose(g[i], fd, rtol=2e-9, atol=5e-15 / h)
+    # the differences are at the central difference's round-off, 0.3 .. 1 eps |soft| / h (soft ~ 2; it varies
+    # with the CPU): achieved 0.07 of this tolerance (14x; 3e-4 of the old rtol 1e-6, atol 1e-12 / h). atol is
+    # ~10 eps |soft| / h
+    assert_grad_matches_central_differences(soft, jnp.asarray([0.065, 0.013, float(cond.alpha)]), rtol=2e-9,
+                                            atol_times_h=5e-15)
 
 
 def test_grouped_evaluation_equals_per_point():

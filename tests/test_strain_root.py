@@ -8,12 +8,12 @@ import dataclasses
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import independent_element as ref
+from helpers import assert_grad_matches_central_differences
 from stzjax import closed_form as cf
 from stzjax import element_table as et
 from stzjax.params import STZParams, reconstructed_condition
@@ -71,16 +71,10 @@ def test_root_gradient_matches_finite_differences():
         ss = et.strain_steady_state(p, c, f)
         return jnp.sum(ss.softening * jnp.array([1.0, 2.0, 3.0])) + jnp.sum(ss.tan_delta)
 
-    theta = jnp.asarray([0.065, 0.02, float(cond.alpha)])
-    g = np.asarray(jax.jit(jax.grad(soft))(theta))
-    soft = jax.jit(soft)  # one compile for the six differences
-    for i in range(3):
-        h = 1e-6 * float(theta[i])
-        e = jnp.zeros(3).at[i].set(h)
-        fd = (float(soft(theta + e)) - float(soft(theta - e))) / (2 * h)
-        # central differences at h = 1e-6 relative: truncation ~1e-12, round-off ~eps |soft| / h; tol as the
-        # stress table's gradient test, loosened 10x for the root's convergence (1e-10 relative in the stress)
-        np.testing.assert_allclose(g[i], fd, rtol=2e-8, atol=5e-14 / h)
+    # central differences at h = 1e-6 relative: truncation ~1e-12, round-off ~eps |soft| / h; tol as the stress
+    # table's gradient test, loosened 10x for the root's convergence (1e-10 relative in the stress)
+    assert_grad_matches_central_differences(soft, jnp.asarray([0.065, 0.02, float(cond.alpha)]), rtol=2e-8,
+                                            atol_times_h=5e-14)
 
 
 def test_result_codes(monkeypatch):
