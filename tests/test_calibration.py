@@ -102,7 +102,8 @@ def _grad_check(spec, seed, n_draws=2, rel=1e-6):
                 assert abs(an - fd) <= tol, (k, j, an, fd, tol)
 
 
-@pytest.mark.parametrize("alpha_law", ["free", "power"])
+# free: its own compile (~40 s cold), `make examples` (CI); power, the default law, stays in `make test`
+@pytest.mark.parametrize("alpha_law", [pytest.param("free", marks=pytest.mark.long), "power"])
 def test_grad_closed_matches_finite_differences(synthetic, alpha_law):
     _grad_check(build_spec(synthetic, "closed", alpha_law=alpha_law), seed=1)
 
@@ -131,6 +132,7 @@ def recovery(synthetic, tmp_path_factory):
     return res, truth
 
 
+@pytest.mark.long  # the recovery calibration at the default settings (~170 s cold): `make examples` (CI)
 def test_recovery_covers_every_parameter(recovery):
     # room, measured over sampler seeds 0-19 on these data (benchmarks/recovery_margin.py -> results/
     # recovery_margin.json): every truth inside its 99 % HDI at every seed, R-hat <= 1.0062, no divergence; the truths
@@ -161,6 +163,7 @@ def test_free_alpha_recovery_two_sided_and_bounded_below(synthetic, tmp_path_fac
     # report flags (its diagnostics warning), and the intervals above still hold.
 
 
+@pytest.mark.long  # the recovery calibration at the default settings (~170 s cold): `make examples` (CI)
 def test_recovery_diagnostics(recovery):
     res, _ = recovery
     assert res.diagnostics.n_divergent == 0
@@ -173,6 +176,7 @@ def test_recovery_diagnostics(recovery):
     assert res.fit.ok, res.fit.verdict()
 
 
+@pytest.mark.long  # the recovery calibration at the default settings (~170 s cold): `make examples` (CI)
 def test_report_files(recovery):
     import arviz as az
 

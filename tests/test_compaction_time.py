@@ -88,6 +88,7 @@ def test_iteration_flag_is_honest_and_the_quadrature_is_converged():
     assert not ok[~inside].any()
 
 
+@pytest.mark.long  # its own compile of the series' gradient (~35 s cold): `make examples` (CI)
 def test_gradients_match_central_differences():
     """The implicit-function derivative (the iteration carries no gradient) against central differences."""
     t, f = _series(per_level=8)

@@ -166,8 +166,8 @@ LOOPS = {d: jax.jit(jax.vmap(lambda c, f, d=d: loop(P, c, f, kind="nonlinear", d
          for d in ("stress", "strain")}
 
 
-# strain: one more compile of the loop (~10 s cold), `make examples` (CI)
-@pytest.mark.parametrize("drive", ["stress", pytest.param("strain", marks=pytest.mark.long)])
+@pytest.mark.long  # compiles the loop for both drives (~50 s cold): `make examples` (CI)
+@pytest.mark.parametrize("drive", ["stress", "strain"])
 def test_m_bounded_and_loops_close(drive):
     # the batch ends with a strongly driven point whose *linear* m_hat is 2.7 > 1
     cond, fs = B_COND, B_F
@@ -189,6 +189,7 @@ def test_m_bounded_and_loops_close(drive):
     assert np.all(rel(area, ss.dissipation) < 5e-4)
 
 
+@pytest.mark.long  # two shooting compiles of its own; make test checks the loss per cycle (tests/test_dissipation.py)
 def test_dissipation_nonnegative(shooting_results):
     for ss in shooting_results.values():
         assert np.all(np.asarray(ss.dissipation) >= 0.0)
@@ -258,6 +259,8 @@ def radau():
     return np.array([_radau_reference(*g) for g in GRID])
 
 
+@pytest.mark.long  # a second independent reference (scipy Radau, ~50 s of Python); test_independent_element's reference
+# covers the same element in make test
 def test_scipy_radau_agrees(shooting_results, radau):
     ss = jax.tree.map(lambda x: x[: len(GRID)], shooting_results["stress"])
     # achieved against the period-map reference: modulus ratio 1.7e-13, m_hat 1.6e-11 relative (1.8e-11 against the
@@ -309,8 +312,10 @@ OBS = {m: jax.jit(jax.vmap(jax.vmap(lambda th, c, f, m=m: _observables(th, c, f,
        for m in ("shooting", "transient")}
 
 
-# transient: ~30 s on a cold JAX cache, `make examples` (CI); shooting, the calibration's path, stays in `make test`
-@pytest.mark.parametrize("method", ["shooting", pytest.param("transient", marks=pytest.mark.long)])
+# the direct solve's gradient (element="ode"; ~70 s cold for shooting, ~30 s transient): `make examples` (CI). The
+# default path's (the table's) gradients are make test's: tests/test_element_table.py, tests/test_calibration.py
+@pytest.mark.long
+@pytest.mark.parametrize("method", ["shooting", "transient"])
 def test_gradients_match_central_differences(method):
     jac = np.asarray(JAC[method](THETA0, B_COND, B_F))  # (point, observable, theta)
     assert np.all(np.isfinite(jac))

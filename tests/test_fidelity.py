@@ -68,16 +68,22 @@ def test_unknown_observable_is_rejected(random_points):
         fidelity.needs_nonlinear(PARAMS, cond, f, 1e-3, observables=("tan_delta",))
 
 
-def test_table_matches_the_code_that_made_it():
-    """Staleness: fidelity_table.json records fidelity.fidelity_fingerprint() of the code that built it (the element's vector
-    field, the closed form, the settings), and one node's G, recomputed here as benchmarks/fidelity_map.py computes
-    it (2 waves x 4 pressures x 8 drives, each a direct element solve), equals the stored value."""
-    import math
-
+def test_table_fingerprint_is_the_code_s():
+    """Staleness: fidelity_table.json records fidelity.fidelity_fingerprint() of the code that built it (the element's
+    vector field, the closed form, the settings)."""
     tab = fidelity.load_fidelity_table()
     assert tab.get("fingerprint") == fidelity.fidelity_fingerprint(), (
         "stzjax/fidelity_table.json was made by other code than this (its fingerprint differs): rebuild it with "
         "`python benchmarks/fidelity_map.py --write-table`")
+
+
+@pytest.mark.long  # 64 direct element solves (~20 s cold): `make examples` (CI); the fingerprint above is make test's
+def test_table_matches_the_code_that_made_it():
+    """One node's G, recomputed here as benchmarks/fidelity_map.py computes it (2 waves x 4 pressures x 8 drives, each
+    a direct element solve), equals the value fidelity_table.json stores."""
+    import math
+
+    tab = fidelity.load_fidelity_table()
     from fidelity_map import batch_conditions
 
     from stzjax import closed_form as cf

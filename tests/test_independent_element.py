@@ -217,6 +217,7 @@ def test_fingerprint_sees_changes(monkeypatch):
 NODES = [(47, 16, 0), (36, 22, 4), (25, 30, 9)]
 
 
+@pytest.mark.long  # three node solves (~40 s cold); make test catches a stale table by its fingerprint (above)
 def test_table_nodes_recomputed():
     """Three nodes solved again with the table's node solver (element_table.solve_points) equal the table's
     interpolant there to the accuracy the table claims (table_info()["max_abs_error"], ~1e-5; achieved <= 1.1e-13:
@@ -246,6 +247,7 @@ def test_build_records_the_fingerprint(tmp_path, monkeypatch):
 
 
 # ----------------------------------------------------------------------------- steady_state, solved
+@pytest.mark.long  # the direct solves at stiff points (~80 s cold): `make examples` (CI); make test compares the table
 def test_steady_state_solves_every_point(direct):
     """steady_state returns result 0 at every point, stiffness 80 to 5.9e9 (placed before the tests that need the
     reference, so that the reference's worker finishes while this process compiles and runs these solves)."""
@@ -317,6 +319,7 @@ def test_reference_is_periodic_and_its_two_losses_agree(refs):
 DIRECT_RTOL = {"one_minus_ratio": 5e-10, "m_hat": 3e-11, "tan_delta": 1e-5, "loss_vs_compliance": 6e-10}
 
 
+@pytest.mark.long  # shares the direct solves above: `make examples` (CI)
 @pytest.mark.parametrize("name", NAMES)
 def test_steady_state_matches_reference(name, direct, refs):
     """stzjax.solve.steady_state (defaults: its own solver and form per point) returns result 0 and agrees with the

@@ -47,6 +47,7 @@ def test_softening_scene_curves_match_data_within_noise(dataset):
     assert len(fig.axes) == 2 and fig.axes[0].get_xscale() == "log"
 
 
+@pytest.mark.long  # a second scene compile (~20 s cold); the scene's curves are checked against data above
 def test_softening_scene_follows_given_parameters(dataset):
     params = STZParams(chi1_S=0.03, chi1_P=0.01)
     f = np.array([1e-5, 1e-4])
