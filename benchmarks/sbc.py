@@ -41,6 +41,8 @@ temporary name first.
         --batch 4                # sbc_closed_default.json (one device: --devices 2 hung here, every thread idle)
     python benchmarks/sbc.py --model closed --prior default --reps 200 --chains 4 --warmup 300 --samples 300 \
         --production-check 8     # its unhealthy replications again at 4 x (1000 + 1000): ..._production_check.json
+    python benchmarks/sbc.py --model closed --prior default --reps 200 --chains 4 --warmup 1000 --samples 1000 \
+        --batch 4                # sbc_closed_default_production.json: every replication at the production lengths
     python benchmarks/sbc.py --tiny --out /tmp/sbc   # seconds: the CI run of this script
 """
 
@@ -588,9 +590,15 @@ def summarize(a, spec, cols, done: dict, n_rejected: int, compile_s: float, run_
     return doc
 
 
+#: run_nuts's default lengths (chains, warm-up, samples): a study at these is named ..._production
+PRODUCTION_LENGTHS = (4, 1000, 1000)
+
+
 def stem(a) -> str:
-    """sbc_MODEL (narrow prior) or sbc_MODEL_default (production prior): the files of one study."""
-    return f"sbc_{a.model}" + ("_default" if a.prior == "default" else "")
+    """sbc_MODEL (narrow prior) or sbc_MODEL_default (production prior), with _production at the production sampler
+    lengths (PRODUCTION_LENGTHS): the files of one study."""
+    name = f"sbc_{a.model}" + ("_default" if a.prior == "default" else "")
+    return name + ("_production" if (a.chains, a.warmup, a.samples) == PRODUCTION_LENGTHS else "")
 
 
 def _commit() -> str:
