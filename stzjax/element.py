@@ -213,6 +213,42 @@ def deviation_m(t, y, args: ElementArgs):
     return jnp.tanh(x) / args.m_scale - y[0]
 
 
+def strain_deviation_vector_field():
+    """Strain-driven nonlinear element in deviation form (gamma = f sin(2 pi tau) prescribed): the form that stays
+    accurate where the element is stiff (alpha cosh(x_hat) / w >> 1; the standard strain-driven form reaches
+    max_steps past stiffness ~2e4, as the stress-driven standard form does past ~1e6).
+
+    State y = [sigma, d, g, Qc, Qs]: sigma = s / s_hat and the auxiliary quadratures of vector_field("nonlinear",
+    "strain"), with u replaced by the lag d = (tanh x - m) / m_scale, x = x_hat sigma. h = sinh x - m cosh x =
+    m_scale d cosh x is then a product, never a difference of two numbers of size cosh x:
+      dsigma/dtau = 2 pi cos(2 pi tau) - dg,      dg = a K h,
+      dd/dtau = (x_hat sech^2(x) dsigma/dtau - dm/dtau) / m_scale,      dm/dtau = a h (1 - m r0 sigma).
+    Odd under (tau + 1/2, y -> -y) like vector_field, so stzjax.orbit.shoot applies; m / m_scale is
+    strain_deviation_m(t, y, args)."""
+
+    def vf(t, y, args: ElementArgs):
+        c = jnp.cos(TWO_PI * t)
+        sig = y[0]
+        x = jnp.clip(args.x_hat * sig, -X_CLIP, X_CLIP)
+        th, ch = jnp.tanh(x), jnp.cosh(x)
+        d = args.m_scale * y[1]
+        m = th - d
+        h = ch * d
+        dg = args.a * args.K * h
+        dsig = TWO_PI * c - dg
+        dm = args.a * h * (1.0 - m * args.r0 * sig)
+        dd = (args.x_hat * dsig / ch**2 - dm) / args.m_scale
+        return jnp.stack([dsig, dd, dg, dg * c, dg * jnp.sin(TWO_PI * t)])
+
+    return vf
+
+
+def strain_deviation_m(t, y, args: ElementArgs):
+    """m / m_scale from the strain-driven deviation-form state."""
+    x = jnp.clip(args.x_hat * y[0], -X_CLIP, X_CLIP)
+    return jnp.tanh(x) / args.m_scale - y[1]
+
+
 def linear_phasors(params: STZParams, cond: Condition, f):
     """Complex amplitudes (e^{-i w t} convention) of the linear steady state at unit drive phasor i
     (i.e. drive sin(w t)): returns (sigma_stress, sigma_strain, m_stress, m_strain) where
@@ -250,5 +286,6 @@ def stiffness_ratio(params: STZParams, cond: Condition, f) -> Array:
 
 __all__ = [
     "DRIVES", "ElementArgs", "KINDS", "amplitude", "deviation_vector_field", "element_args", "initial_guess",
-    "linear_phasors", "stiffness_ratio", "stz_rates", "vector_field",
+    "linear_phasors", "stiffness_ratio", "strain_deviation_m", "strain_deviation_vector_field", "stz_rates",
+    "vector_field",
 ]

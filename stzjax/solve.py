@@ -42,7 +42,9 @@ default) therefore integrates the stress-driven nonlinear element in deviation f
 (element.deviation_vector_field: the lag d = (tanh x - m) / m_scale, h = d cosh x a product) whenever it
 shoots on an implicit solver, i.e. wherever choose_regime says "stiff"; Qc, Qs are then K times its
 projections Pc, Ps. tests/test_stiff_element.py checks it against an independent solver at stiffness 1e5,
-1e7 and the element table's edge (3.9e9). The linear model and the strain drive keep the standard form.
+1e7 and the element table's edge (3.9e9). The strain-driven nonlinear element has its own deviation form
+(element.strain_deviation_vector_field: sigma a state, u replaced by d), chosen by the same rule: its standard form
+reaches max_steps past stiffness ~2e4 (tests/test_strain_deviation.py). The linear model keeps the standard form.
 
 Plain transient (method="transient", the reference, stzjax.orbit.transient)
 -------------------------------------------------------------------------
@@ -78,6 +80,7 @@ from .element import (
     N_AUX,
     N_DYN,
     TWO_PI,
+    X_CLIP,
     amplitude,
     check_model_drive,
     deviation_m,
@@ -85,6 +88,8 @@ from .element import (
     element_args,
     initial_guess,
     stiffness_ratio,
+    strain_deviation_m,
+    strain_deviation_vector_field,
     vector_field,
 )
 from .jit import compiled
@@ -274,15 +279,16 @@ class SteadyState(eqx.Module):
 
 
 def resolve_form(form: str, model: str, drive: str, config: SolverConfig) -> str:
-    """The element form steady_state integrates: "deviation" (element.deviation_vector_field) or
-    "standard" (element.vector_field). "auto": deviation for the stress-driven nonlinear element when
-    shooting with an implicit solver (the stiff regime, where the standard form's h = sinh x - m cosh x
-    loses digits to cancellation), standard otherwise. config must be resolved (solver set)."""
+    """The element form steady_state integrates: "deviation" (element.deviation_vector_field for the stress
+    drive, element.strain_deviation_vector_field for the strain drive) or "standard" (element.vector_field).
+    "auto": deviation for the nonlinear element when shooting with an implicit solver (the stiff regime, where the
+    standard form's h = sinh x - m cosh x loses digits to cancellation), standard otherwise. config must be
+    resolved (solver set)."""
     check_choice("form", form, FORMS)
-    deviation_ok = model == "nonlinear" and drive == "stress" and config.method == "shooting"
+    deviation_ok = model == "nonlinear" and config.method == "shooting"
     if form == "deviation" and not deviation_ok:
-        raise ValueError("form 'deviation' exists for the stress-driven nonlinear element with method "
-                         f"'shooting' only, not model={model!r}, drive={drive!r}, method={config.method!r}")
+        raise ValueError("form 'deviation' exists for the nonlinear element with method 'shooting' only, not "
+                         f"model={model!r}, drive={drive!r}, method={config.method!r}")
     if form == "auto":
         return "deviation" if deviation_ok and regime_of(config.solver) == "stiff" else "standard"
     return form
@@ -296,11 +302,18 @@ def _steady_state_impl(params, cond, f, kind: str, drive: str, config: SolverCon
     args = element_args(params, cond, f, kind)
     vf = vector_field(kind, drive)
     n_dyn, ext = N_DYN[drive], M_INDEX[drive]
-    if form == "deviation":
+    if form == "deviation" and drive == "stress":
         # state [d, Pc, Ps], d = (tanh x - m) / m_scale = -u at tau = 0 (x = 0); Qc, Qs = K (Pc, Ps)
         guess = -initial_guess(params, cond, f, kind, drive, args)
         out = shoot(deviation_vector_field(), args, guess, 2, deviation_m, config)
         qc, qs = 2.0 * args.K * out.y_half[1], 2.0 * args.K * out.y_half[2]
+    elif form == "deviation":
+        # state [sigma, d, g, Qc, Qs]: the standard strain-driven state with u replaced by d = tanh(x_hat sigma) /
+        # m_scale - u
+        sig0, u0 = initial_guess(params, cond, f, kind, drive, args)
+        d0 = jnp.tanh(jnp.clip(args.x_hat * sig0, -X_CLIP, X_CLIP)) / args.m_scale - u0
+        out = shoot(strain_deviation_vector_field(), args, jnp.stack([sig0, d0]), N_AUX, strain_deviation_m, config)
+        qc, qs = 2.0 * out.y_half[n_dyn + 1], 2.0 * out.y_half[n_dyn + 2]
     elif config.method == "shooting":
         guess = initial_guess(params, cond, f, kind, drive, args)
         out = shoot(vf, args, guess, N_AUX, ext, config)

@@ -371,17 +371,19 @@ def test_failures_are_flagged_not_nan():
 
 # ----------------------------------------------------------------------------- stiff-safe form and batches
 def test_form_selection():
-    """form="auto" takes the deviation form exactly for the stress-driven nonlinear element shooting on an
-    implicit solver (the stiff regime). Its values are checked against an independent solver in
+    """form="auto" takes the deviation form exactly for the nonlinear element shooting on an implicit solver (the
+    stiff regime), for either drive. The stress-driven form's values are checked against an independent solver in
     tests/test_stiff_element.py, and the form itself against the standard element in
-    tests/test_element_table.py::test_deviation_form_equals_standard_element."""
+    tests/test_element_table.py::test_deviation_form_equals_standard_element; the strain-driven form's in
+    tests/test_strain_deviation.py."""
     resolve = stzjax.solve.resolve_form
     stiff = stzjax.solve.resolve_config(stzjax.SolverConfig(solver=stzjax.solve.default_solver("stiff", 1e-10)))
     nonstiff = stzjax.solve.resolve_config(stzjax.SolverConfig())
     assert resolve("auto", "nonlinear", "stress", stiff) == "deviation"
     assert resolve("auto", "nonlinear", "stress", nonstiff) == "standard"
     assert resolve("auto", "linear", "stress", stiff) == "standard"
-    assert resolve("auto", "nonlinear", "strain", stiff) == "standard"
+    assert resolve("auto", "nonlinear", "strain", stiff) == "deviation"
+    assert resolve("auto", "nonlinear", "strain", nonstiff) == "standard"
     assert resolve("auto", "nonlinear", "stress", stiff.replace(method="transient")) == "standard"
     assert resolve("standard", "nonlinear", "stress", stiff) == "standard"
     assert resolve("deviation", "nonlinear", "stress", nonstiff) == "deviation"
@@ -389,8 +391,8 @@ def test_form_selection():
 
 def test_deviation_form_refused_where_it_does_not_exist():
     cond = make_cond("S", 0.141e6, 3.0)
-    with pytest.raises(ValueError, match="deviation.*stress-driven nonlinear"):
-        steady_state(P, cond, jnp.asarray(1e-5), drive="strain", form="deviation")
+    with pytest.raises(ValueError, match="deviation.*nonlinear element"):
+        steady_state(P, cond, jnp.asarray(1e-5), kind="linear", form="deviation")
     with pytest.raises(ValueError, match="unknown form"):
         steady_state(P, cond, jnp.asarray(1e-5), form="fast")
 
