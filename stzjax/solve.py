@@ -80,7 +80,6 @@ from .element import (
     N_AUX,
     N_DYN,
     TWO_PI,
-    X_CLIP,
     amplitude,
     check_model_drive,
     deviation_m,
@@ -309,9 +308,9 @@ def _steady_state_impl(params, cond, f, kind: str, drive: str, config: SolverCon
         qc, qs = 2.0 * args.K * out.y_half[1], 2.0 * args.K * out.y_half[2]
     elif form == "deviation":
         # state [sigma, d, g, Qc, Qs]: the standard strain-driven state with u replaced by d = tanh(x_hat sigma) /
-        # m_scale - u
+        # m_scale - u, which is strain_deviation_m of the standard state (the map u <-> d is its own inverse)
         sig0, u0 = initial_guess(params, cond, f, kind, drive, args)
-        d0 = jnp.tanh(jnp.clip(args.x_hat * sig0, -X_CLIP, X_CLIP)) / args.m_scale - u0
+        d0 = strain_deviation_m(0.0, jnp.stack([sig0, u0]), args)
         out = shoot(strain_deviation_vector_field(), args, jnp.stack([sig0, d0]), N_AUX, strain_deviation_m, config)
         qc, qs = 2.0 * out.y_half[n_dyn + 1], 2.0 * out.y_half[n_dyn + 2]
     elif config.method == "shooting":
