@@ -5,9 +5,11 @@ At every point of two datasets, the nonlinear element's softening, Q^-1 (tan del
   stress_root   the stress-driven table at the stress whose first-harmonic strain is f
                 (element_table.strain_steady_state: a Newton root per point, IFT gradient),
 against the reference: the strain-controlled element (gamma = f sin(w t)), a direct diffrax solve
-(solve.steady_state_batch, drive="strain"). The datasets: the shipped reconstruction (the paper's values) and the
-nonlinear recovery test's data (tests/helpers.py: other parameters, data seed 12). Differences in softening are in
-units of each point's noise sd. Then the three evaluators' wall times, one batched jitted call each over the
+(solve.steady_state_batch, drive="strain", with concrete inputs: its points sorted by stiffness, the stiff ones on
+Kvaerno5 in the strain-driven deviation form). The datasets: the shipped reconstruction (the paper's values), the
+nonlinear recovery test's data (tests/helpers.py: other parameters, data seed 12), and the same points with every
+alpha x 1000 (alpha / w ~ 1e2-1e4, stiffness up to ~1e6: where a strain-controlled reference needs the deviation
+form). Differences in softening are in units of each point's noise sd. Then the three evaluators' wall times, one batched jitted call each over the
 recovery set's softening points, warm, measured side by side (median of repeats).
 
     python benchmarks/drive_convention.py            # -> results/drive_convention.json
@@ -24,12 +26,14 @@ from pathlib import Path
 
 from _common import RESULTS, machine, write
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from stzjax import closed_form as cf
 from stzjax import element_table as et
+from stzjax.element import stiffness_ratio
 from stzjax.solve import steady_state_batch
 
 
@@ -51,11 +55,13 @@ def evaluators(params):
         return jax.jit(run)
 
     def strain(c, f):
+        # concrete inputs, not jitted: steady_state_batch then puts each point on the solver and form of its
+        # stiffness (a traced batch would run the nonstiff default everywhere, which fails past stiffness ~2e4)
         ss = steady_state_batch(params, c, f, kind="nonlinear", drive="strain")
         return ss.modulus_ratio / cf.modulus_ratio(params, c, 0.0) - 1.0, ss.tan_delta, ss.m_hat, ss.result
 
     return {"stress_today": table(et.steady_state), "stress_root": table(et.strain_steady_state),
-            "strain_controlled": jax.jit(strain)}
+            "strain_controlled": strain}
 
 
 def compare(params, c, f, sigma) -> dict:
@@ -123,9 +129,13 @@ def main(argv=None) -> int:
     rec = generate_synthetic(TRUTH_PARAMS, alpha_of_p=truth_alpha, seed=12)
     pts = _points(rec, truth_alpha, n)
     doc["recovery_set"] = compare(TRUTH_PARAMS, *pts)
+    stiff = (eqx.tree_at(lambda c: c.alpha, pts[0], pts[0].alpha * 1e3),) + tuple(pts[1:])
+    doc["recovery_set_alpha_x1000"] = compare(TRUTH_PARAMS, *stiff)
+    doc["recovery_set_alpha_x1000"]["max_stiffness"] = float(np.max(np.asarray(
+        stiffness_ratio(TRUTH_PARAMS, stiff[0], stiff[1]))))
     doc["timings_recovery_set"] = timings(TRUTH_PARAMS, *pts[:2], repeats=2 if a.tiny else 5)
     doc["total_s"] = time.perf_counter() - t0
-    for k in ("reconstruction", "recovery_set"):
+    for k in ("reconstruction", "recovery_set", "recovery_set_alpha_x1000"):
         r = doc[k]
         print(f"{k}: {r['n_points']} points, f <= {r['f_max']:.1e}")
         for m in ("stress_today", "stress_root"):

@@ -207,8 +207,10 @@ def test_benchmark_scripts_outside_stzjax_bench_run_tiny(script, tmp_path):
         assert doc["max_rel_value_diff"] < 1e-12 and doc["max_grad_diff_over_max_grad"] < 1e-12, doc
     if script == "drive_convention.py":  # the root is the closer of the two to the strain-controlled element
         doc = json.loads((tmp_path / "drive_convention.json").read_text())
-        for k in ("reconstruction", "recovery_set"):
+        for k in ("reconstruction", "recovery_set", "recovery_set_alpha_x1000"):
             r = doc[k]
+            # every point compared: the strain-controlled reference solved at each (in the stiff set on its
+            # deviation form), and the root inside the table
             assert r["stress_root"]["n_compared"] == r["n_points"] == 12
             assert r["stress_root"]["max_softening_diff_in_sd"] < r["stress_today"]["max_softening_diff_in_sd"]
     if script == "fit_check_false_alarm.py":
