@@ -15,6 +15,7 @@ more than its standard error, the same sign as the materials' offsets.
     python benchmarks/map_coverage.py --noise-scale 0 --copies 1   # the data without noise: where is the mode?
     python benchmarks/map_coverage.py --noise-scale 0 --copies 1 --nuts   # ... and the posterior mean
     python benchmarks/map_coverage.py --noise-scale 0 --copies 1 --baseline-prior flat_in_Q   # which prior moves it
+    python benchmarks/map_coverage.py --noise-scale 0 --copies 1 --baseline-prior half_normal # a proper candidate
 
 --baseline-prior replaces the baselines' prior (for this study only) by one flat in Q0^-1 or flat in log Q0^-1 (a
 density 1/Q0^-1), in the same sampled coordinate t, to tell whether the baselines' prior is what moves the MAP. Those
@@ -36,13 +37,16 @@ from pathlib import Path
 import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
-BASELINE_PRIORS = ("production", "flat_in_Q", "flat_in_logQ")
+BASELINE_PRIORS = ("production", "flat_in_Q", "flat_in_logQ", "half_normal")
+#: the half-normal candidate's scale: Q0^-1 ~ HalfNormal(0.05), nearly flat over 0-0.02 (density ratio 0.92)
+HALF_NORMAL_SCALE = 0.05
 
 
 def replaced_baselines(kind: str):
     """calibration.model.qinv_baselines with the prior on Q0^-1 flat in Q0^-1 or in log Q0^-1, sampled in the same
     coordinate t (Q0^-1 = c softplus(t)); t's own site gets a Normal(0, 1e6) (flat where it matters, and drawable,
-    which fit_map's prior draws need)."""
+    which fit_map's prior draws need). "half_normal": a proper prior, Q0^-1 ~ HalfNormal(HALF_NORMAL_SCALE), in the
+    same coordinate (a candidate for the production prior: drawable, so the MAP is the default search)."""
     import jax
     import jax.numpy as jnp
     import numpyro
@@ -52,6 +56,12 @@ def replaced_baselines(kind: str):
 
     def qinv_baselines(priors, data):
         c = jnp.asarray(qinv0_scale(priors, data))
+        if kind == "half_normal":
+            coordinate = dist.TransformedDistribution(dist.HalfNormal(HALF_NORMAL_SCALE), [
+                dist.transforms.AffineTransform(0.0, 1.0 / c), dist.transforms.SoftplusTransform().inv])
+            with numpyro.plate("diss_condition", len(data.diss_rows)):
+                t = numpyro.sample("qinv0_coordinate", coordinate)
+            return numpyro.deterministic("log10_Qinv0", jnp.log10(c * jax.nn.softplus(t)))
         with numpyro.plate("diss_condition", len(data.diss_rows)):
             t = numpyro.sample("qinv0_coordinate", dist.Normal(0.0, 1e6))
         q = c * jax.nn.softplus(t)
@@ -134,7 +144,7 @@ def main(argv=None) -> int:
         y = {f"y_{fam}": mean[fam] + a.noise_scale * sigma[fam] * rng.standard_normal(mean[fam].shape)
              for fam, _ in families}
         sp = dataclasses.replace(spec, data=dataclasses.replace(d, **y))
-        r = (fit_map(sp, seed=copy) if a.baseline_prior == "production"
+        r = (fit_map(sp, seed=copy) if a.baseline_prior in ("production", "half_normal")
              else fit_map(sp, seed=copy, start=truth_start(truth, sp), n_restarts=1, n_global=0))
         cov = np.asarray(r.laplace().covariance)
         x_map, unravel = ravel_pytree({k: jnp.asarray(v) for k, v in r.unconstrained.items()})
