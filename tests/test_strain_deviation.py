@@ -70,6 +70,7 @@ def deviation_solves():
     return batch("deviation")(cond, jnp.array([f for _, f in POINTS]))
 
 
+@pytest.mark.long  # its own compile (~45 s cold); no forward model evaluates the strain drive yet: `make examples` (CI)
 def test_stiff_strain_drive_tends_to_its_quasi_static_limit(deviation_solves):
     ss = deviation_solves
     assert np.all(np.asarray(ss.result) == Result.OK), np.asarray(ss.result)
