@@ -8,9 +8,10 @@ against the reference: the strain-controlled element (gamma = f sin(w t)), a dir
 (solve.steady_state_batch, drive="strain", with concrete inputs: its points sorted by stiffness, the stiff ones on
 Kvaerno5 in the strain-driven deviation form). The datasets: the shipped reconstruction (the paper's values), the
 nonlinear recovery test's data (tests/helpers.py: other parameters, data seed 12), and the same points with every
-alpha x 1000 (alpha / w ~ 1e2-1e4, stiffness up to ~1e6: where a strain-controlled reference needs the deviation
-form). Differences in softening are in units of each point's noise sd. Then the three evaluators' wall times, one batched jitted call each over the
-recovery set's softening points, warm, measured side by side (median of repeats).
+alpha x 1000 (alpha / w ~ 1e2-1e4, stiffness up to ~1e7: where a strain-controlled reference needs the deviation
+form). Differences in softening are in units of each point's noise sd. Then the three evaluators' wall times, one
+batched call each (the two tables jitted) over the recovery set's softening points, warm, measured side by side
+(median of repeats).
 
     python benchmarks/drive_convention.py            # -> results/drive_convention.json
     python benchmarks/drive_convention.py --tiny --out /tmp/w   # 12 points of each set

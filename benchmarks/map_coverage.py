@@ -53,15 +53,12 @@ def replaced_baselines(kind: str):
     import numpyro.distributions as dist
 
     from stzjax.calibration.model import qinv0_scale
+    from stzjax.calibration.model import qinv_baselines as production
 
     def qinv_baselines(priors, data):
-        c = jnp.asarray(qinv0_scale(priors, data))
         if kind == "half_normal":
-            coordinate = dist.TransformedDistribution(dist.HalfNormal(HALF_NORMAL_SCALE), [
-                dist.transforms.AffineTransform(0.0, 1.0 / c), dist.transforms.SoftplusTransform().inv])
-            with numpyro.plate("diss_condition", len(data.diss_rows)):
-                t = numpyro.sample("qinv0_coordinate", coordinate)
-            return numpyro.deterministic("log10_Qinv0", jnp.log10(c * jax.nn.softplus(t)))
+            return production(priors, data, q0_prior=dist.HalfNormal(HALF_NORMAL_SCALE))
+        c = jnp.asarray(qinv0_scale(priors, data))
         with numpyro.plate("diss_condition", len(data.diss_rows)):
             t = numpyro.sample("qinv0_coordinate", dist.Normal(0.0, 1e6))
         q = c * jax.nn.softplus(t)

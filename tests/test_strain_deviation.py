@@ -13,6 +13,7 @@ O(w / alpha): both scalings are asserted, so the comparison is not only a tolera
 
 from __future__ import annotations
 
+import functools
 import math
 
 import equinox as eqx
@@ -48,6 +49,7 @@ def stack(conds):
     return jax.tree.map(lambda *xs: jnp.stack(xs), *conds)
 
 
+@functools.cache
 def batch(form: str):
     """One compiled, vmapped solve of the strain-driven element on the stiff solver (one shape: 8 points)."""
     return jax.jit(jax.vmap(lambda c, f: steady_state(P, c, f, kind="nonlinear", drive="strain", form=form, **STIFF)))

@@ -204,12 +204,14 @@ def qinv0_coordinate(log10_qinv0, scale):
     return dist.transforms.SoftplusTransform().inv(10.0 ** jnp.asarray(log10_qinv0) / jnp.asarray(scale))
 
 
-def qinv_baselines(priors: Priors, data: CalibrationData):
+def qinv_baselines(priors: Priors, data: CalibrationData, q0_prior: dist.Distribution | None = None):
     """log10 Q0^-1 of every condition row with dissipation points (data.diss_rows), shape (m,): the log-normal prior,
-    sampled as t = softplus^-1(Q0^-1 / c) (site "qinv0_coordinate"; module docstring)."""
+    sampled as t = softplus^-1(Q0^-1 / c) (site "qinv0_coordinate"; module docstring). q0_prior: another prior on
+    Q0^-1 (a positive distribution) in the same coordinate, for studies of the prior (benchmarks/map_coverage.py)."""
     c = jnp.asarray(qinv0_scale(priors, data))
     ln10 = float(np.log(10.0))
-    q0 = dist.LogNormal(priors.log10_qinv0_loc * ln10, priors.log10_qinv0_scale * ln10)
+    q0 = (dist.LogNormal(priors.log10_qinv0_loc * ln10, priors.log10_qinv0_scale * ln10) if q0_prior is None
+          else q0_prior)
     coordinate = dist.TransformedDistribution(q0, [dist.transforms.AffineTransform(0.0, 1.0 / c),
                                                    dist.transforms.SoftplusTransform().inv])
     with numpyro.plate("diss_condition", len(data.diss_rows)):
