@@ -186,12 +186,13 @@ def packing_log_weight(m: dict, ds) -> float:
     params, alpha, _, _ = conditions_of(m)
     conds = ds.make_conditions(jnp.asarray(alpha))
     table = make_forward("nonlinear")
-    comp = []
-    for fam in (ds.softening, ds.compaction, ds.dissipation):
-        if len(fam):
-            pts = jax.tree_util.tree_map(lambda x: x[np.asarray(fam.cond_idx)], conds)
-            comp.append(np.asarray(table(params, pts, jnp.asarray(fam.f_hat)).compaction))
-    return float(packing_bound(Priors(), jnp.asarray(np.concatenate(comp))))
+    fams = [fam for fam in (ds.softening, ds.compaction, ds.dissipation) if len(fam)]
+    # one compiled evaluation over every family's points (op by op it costs ~5 s per dataset)
+    idx = np.concatenate([np.asarray(fam.cond_idx) for fam in fams])
+    f_hat = np.concatenate([np.asarray(fam.f_hat) for fam in fams])
+    pts = jax.tree_util.tree_map(lambda x: x[idx], conds)
+    comp = np.asarray(jax.jit(table)(params, pts, jnp.asarray(f_hat)).compaction)
+    return float(packing_bound(Priors(), jnp.asarray(comp)))
 
 
 def in_prior(m: dict, log_weight: float, seed: int) -> bool:

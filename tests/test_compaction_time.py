@@ -42,7 +42,10 @@ def _series(levels=LEVELS, hold=1e3, per_level=20):
     return t, f
 
 
-@pytest.mark.parametrize("log10_tau", [-1.0, 1.0, 3.0, 5.0])
+#: 1.0 and 5.0 are make examples' (each a long solve at rtol 1e-12); make test keeps a rate far faster than the hold
+#: and one as slow as it
+@pytest.mark.parametrize("log10_tau", [-1.0, pytest.param(1.0, marks=pytest.mark.long), 3.0,
+                                       pytest.param(5.0, marks=pytest.mark.long)])
 def test_exact_solution_matches_diffrax_integration_of_the_same_law(log10_tau):
     """relaxed_chi (quadrature + Newton per level) against averaged_history (Kvaerno5 at rtol 1e-12, no code in
     common but the law's closed-form pieces), on a staircase that rises, falls, stops and restarts, for rates from

@@ -346,18 +346,19 @@ def _ratio_and_state(params, c, f, **kw):
     return ss.modulus_ratio, ss
 
 
-# a failed solve returns flags and finite values, and a finite gradient (cannot poison a batched loss)
-FAIL_MAXSTEPS = jax.jit(jax.vmap(jax.value_and_grad(lambda pp, c, f: _ratio_and_state(pp, c, f, max_steps=8),
-                                                    has_aux=True), in_axes=(None, 0, 0)))
+# a failed solve returns flags and finite values (cannot poison a batched loss), and a finite gradient
+FAIL_MAXSTEPS = jax.jit(jax.vmap(lambda c, f: steady_state(P, c, f, max_steps=8)))
+FAIL_MAXSTEPS_GRAD = jax.jit(jax.vmap(jax.value_and_grad(lambda pp, c, f: _ratio_and_state(pp, c, f, max_steps=8),
+                                                         has_aux=True), in_axes=(None, 0, 0)))
 FAIL_NEWTON = jax.jit(jax.vmap(lambda c, f: steady_state(P, c, f, newton_max_steps=1)))
+VALUE_FIELDS = ("modulus_ratio", "storage", "loss", "tan_delta", "m_hat", "dissipation")
 
 
 def test_failures_are_flagged_not_nan():
-    (_, ss), grad = FAIL_MAXSTEPS(P, B_COND, B_F)
+    ss = FAIL_MAXSTEPS(B_COND, B_F)
     assert np.all(np.asarray(ss.result) == Result.MAX_STEPS)
-    for name in ("modulus_ratio", "storage", "loss", "tan_delta", "m_hat", "dissipation"):
+    for name in VALUE_FIELDS:
         assert np.all(np.isfinite(getattr(ss, name)))
-    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(grad))
     with pytest.raises(SolveError, match="max_steps") as err:
         check_result(ss)
     assert "p=0.071 MPa" in str(err.value) and "f=0.0001" in str(err.value)
@@ -367,6 +368,15 @@ def test_failures_are_flagged_not_nan():
     with pytest.raises(SolveError, match="Newton"):
         check_result(ss)
     assert "max_steps" in describe_result(Result.MAX_STEPS)
+
+
+@pytest.mark.long  # compiles a gradient through the shooting solve (~30 s cold); make test checks the flags and values
+def test_failed_solve_has_finite_values_and_gradient():
+    (_, ss), grad = FAIL_MAXSTEPS_GRAD(P, B_COND, B_F)
+    assert np.all(np.asarray(ss.result) == Result.MAX_STEPS)
+    for name in VALUE_FIELDS:
+        assert np.all(np.isfinite(getattr(ss, name)))
+    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(grad))
 
 
 # ----------------------------------------------------------------------------- stiff-safe form and batches

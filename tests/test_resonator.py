@@ -22,6 +22,7 @@ def _curves(model):
     return jax.jit(jax.vmap(lambda f: R.resonance_curve(P, COND, f, ws, kind=model)))(FS), ws
 
 
+@pytest.mark.long  # compiles the resonator's sweep (~30 s cold); the closed-form resonance is make test's
 def test_linear_resonator_matches_analytic_amplitude():
     res, ws = _curves("linear")
     assert np.all(np.asarray(res.result) == Result.OK)
