@@ -56,7 +56,7 @@ from .choices import check_choice
 from .data.containers import Dataset
 from .data.read import (COMPACTION_FILE, CONDITION_COLUMNS, CONDITION_OPTIONAL, CONDITIONS_FILE, DISSIPATION_FILE,
                         FAMILIES, METADATA_FILE, SERIES_FILE, SOFTENING_FILE, Table, assemble)
-from .data.sweeps import Sweeps, load_sweeps
+from .data.sweeps import RESONANCE_FILE, Sweeps, load_sweeps, sweep_problems
 from .data.text import fmt_float, mpa_text
 from .data.write import write_dataset
 from .files import staged_folder, write_text_atomic
@@ -279,7 +279,11 @@ def extract_dataset(sweeps, out, figures: bool = True) -> dict:
     softening.csv, dissipation.csv, metadata.json) with extraction.csv (every sweep's fits with both peak models)
     and, with figures, figures/sweep_NNN.png. Written into a staging folder and moved in whole (an interrupted run
     leaves no half dataset). Returns {"dataset": Dataset, "fits": {model: SweepFits}, "rows": [...]}."""
-    sw = sweeps if isinstance(sweeps, Sweeps) else load_sweeps(sweeps)
+    if isinstance(sweeps, Sweeps):  # made in memory: the checks load_sweeps makes on a file
+        sw = sweeps
+        sweep_problems(sw, "sweeps" if sw.path is None else Path(sw.path) / RESONANCE_FILE).raise_if_any()
+    else:
+        sw = load_sweeps(sweeps)
     fits = {name: fit_sweeps(sw, name) for name in LINE_SHAPES}
     ds, rows = sweeps_to_dataset(sw, fits["resonator"])
     header = ["sweep", "wave", "p_MPa", "drive_level", "f_hat", "reference"] + [

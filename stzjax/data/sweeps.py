@@ -17,6 +17,21 @@ drive_mapping (metadata.json) says how a sweep's drive becomes the model's f_hat
                                                     the calibration then fits the common factor, log10 ~ N(0, s))
 
 Every problem is named by file, column and data row, as in stzjax.data.read.
+
+A sweep the single-mode resonance fit cannot measure is an error that names it (sweep_shape_problems, applied by
+load_sweeps and by stzjax.extract to sweeps made in memory), never a silent fit:
+- its peak at an edge of the swept window, or the half-power band (amplitude >= peak / sqrt 2) not inside the
+  window on both sides: the width, so Q^-1, is not measured (sweep wider);
+- fewer than MIN_POINTS_IN_BAND frequencies inside the half-power band (sweep finer);
+- two peaks: a second local maximum of at least SECOND_PEAK_SHARE of the peak, separated from it by a dip below
+  DIP_SHARE of the smaller (two modes, or a mode split);
+- a fold: two neighbouring frequencies whose amplitudes differ by more than FOLD_JUMP_SHARE of the peak. With
+  MIN_POINTS_IN_BAND points in the band the steepest step of a single resonance is ~0.19 of its peak, so a larger
+  one is a jump (a nonlinear resonance past its fold, hysteretic between up and down sweeps), which the
+  single-mode model with a fixed modulus along the sweep cannot represent;
+- within a condition (wave, p), a sweep at a higher drive_level whose peak amplitude lies below the previous
+  level's by more than DRIVE_PEAK_SLACK of it plus 3 sd (mislabelled or mixed-up drive levels: a resonance's peak
+  rises with its drive).
 """
 
 from __future__ import annotations
@@ -34,8 +49,8 @@ from .containers import DataError, Problems, frozen
 from .read import check_metadata, parse_number, parse_pressure, parse_wave, read_table, read_utf8
 from .text import fmt_float, m_from_mm, mpa_text
 
-__all__ = ["DRIVE_MAPPINGS", "RESONANCE_FILE", "SWEEP_METADATA_FILE", "Sweeps", "load_sweeps", "sweeps_from_rows",
-           "write_sweeps"]
+__all__ = ["DRIVE_MAPPINGS", "RESONANCE_FILE", "SWEEP_METADATA_FILE", "Sweeps", "drive_order_problem", "load_sweeps",
+           "sweep_problems", "sweep_shape_problem", "sweeps_from_rows", "write_sweeps"]
 
 RESONANCE_FILE = "resonance.csv"
 SWEEP_METADATA_FILE = "metadata.json"
@@ -43,6 +58,14 @@ DRIVE_MAPPINGS = ("strain", "constant")
 #: Plausible drive frequencies, Hz: a value outside is almost surely in the wrong unit (kHz, rad/s).
 F_HZ_RANGE = (1.0, 1e8)
 MIN_POINTS_PER_SWEEP = 5
+#: The shape checks (module docstring). The shipped sweeps: 9-11 points in the band, edges <= 0.27 of the peak,
+#: steepest step 0.105 of the peak.
+MIN_POINTS_IN_BAND = 5
+HALF_POWER = 1.0 / math.sqrt(2.0)
+SECOND_PEAK_SHARE = 0.5
+DIP_SHARE = 0.7
+FOLD_JUMP_SHARE = 0.4
+DRIVE_PEAK_SLACK = 0.02
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -112,6 +135,86 @@ def _check_mapping(meta: dict, file: str, unit: str) -> None:
             raise DataError(f"{file}: drive_mapping 'sd_dex' (the constant's uncertainty, decades; the calibration "
                             f"then fits the factor) must be a number in [0, 3], got {sd!r}", file=file,
                             column="drive_mapping")
+
+
+def sweep_shape_problem(f_hz, amplitude) -> tuple[str, int, str] | None:
+    """The first reason (module docstring) why one sweep (frequencies ascending, amplitudes > 0) cannot be fitted as
+    a single resonance: (text, index of the offending point in the sweep, column), or None when it can."""
+    f, a = np.asarray(f_hz, float), np.asarray(amplitude, float)
+    k = int(np.argmax(a))
+    peak = a[k]
+    window = f"the swept window {fmt_float(f[0])}..{fmt_float(f[-1])} Hz"
+    if k in (0, len(a) - 1):
+        return (f"its peak (f_Hz {fmt_float(f[k])}) is at an edge of {window}: the resonance is not inside it; "
+                "sweep wider", k, "f_Hz")
+    side = "low" if a[0] >= HALF_POWER * peak else "high" if a[-1] >= HALF_POWER * peak else None
+    if side is not None:
+        edge = 0 if side == "low" else len(a) - 1
+        return (f"its amplitude at the {side}-frequency edge of {window} is {a[edge] / peak:.2f} of the peak, above "
+                f"the half-power level 1/sqrt 2: the width (Q^-1) is not measured; sweep wider", edge, "f_Hz")
+    in_band = int(np.sum(a >= HALF_POWER * peak))
+    if in_band < MIN_POINTS_IN_BAND:
+        return (f"only {in_band} frequencies lie inside its half-power band (amplitude >= peak / sqrt 2) around "
+                f"f_Hz {fmt_float(f[k])}; at least {MIN_POINTS_IN_BAND} are needed to measure the width: sweep finer",
+                k, "f_Hz")
+    steps = np.abs(np.diff(a)) / peak
+    i = int(np.argmax(steps))
+    if steps[i] > FOLD_JUMP_SHARE:
+        return (f"its amplitude jumps by {steps[i]:.2f} of the peak between f_Hz {fmt_float(f[i])} and "
+                f"{fmt_float(f[i + 1])}: a fold (a nonlinear resonance that jumps, hysteretic between up and down "
+                "sweeps), which the single-mode fit cannot represent", i + 1, _AMPLITUDE)
+    interior = np.nonzero((a[1:-1] >= a[:-2]) & (a[1:-1] >= a[2:]))[0] + 1
+    for j in interior:
+        if j == k or a[j] < SECOND_PEAK_SHARE * peak:
+            continue
+        lo, hi = sorted((j, k))
+        if np.min(a[lo:hi + 1]) < DIP_SHARE * a[j]:
+            return (f"it has two peaks, at f_Hz {fmt_float(f[k])} and {fmt_float(f[j])} ({a[j] / peak:.2f} of the "
+                    "first, a dip between them): two modes or a split mode, not one resonance", j, _AMPLITUDE)
+    return None
+
+
+#: column placeholder of sweep_shape_problem, replaced by the file's amplitude column's name
+_AMPLITUDE = "amplitude"
+
+
+def drive_order_problem(levels, peaks, peak_sds) -> tuple[str, int] | None:
+    """The first drive level (index into the condition's sweeps, ascending in level) whose peak amplitude lies below
+    the previous level's by more than DRIVE_PEAK_SLACK of it plus 3 sd (NaN sd: 0), as (text, index), or None."""
+    for i in range(1, len(levels)):
+        sd = math.hypot(*(0.0 if not math.isfinite(v) else v for v in (peak_sds[i - 1], peak_sds[i])))
+        if peaks[i] < peaks[i - 1] * (1.0 - DRIVE_PEAK_SLACK) - 3.0 * sd:
+            return (f"its peak amplitude {fmt_float(peaks[i])} at drive_level {fmt_float(levels[i])} is below "
+                    f"{fmt_float(peaks[i - 1])} at the lower drive_level {fmt_float(levels[i - 1])}: a resonance's "
+                    "peak rises with its drive (mislabelled or mixed-up drive levels?)", i)
+    return None
+
+
+def sweep_problems(sw: "Sweeps", file, rows=None) -> Problems:
+    """Every sweep of sw that fails sweep_shape_problem or drive_order_problem, as Problems naming file, column and
+    the data row (rows: the data row of each of sw's rows, default none)."""
+    problems = Problems()
+    amp_col = f"amplitude_{sw.amplitude_unit}"
+    row_of = (lambda i: None) if rows is None else (lambda i: int(rows[i]))  # noqa: E731
+    peaks = {}
+    for j in range(sw.n_sweeps):
+        idx = sw.sweep_rows(j)
+        wave, p, level = sw.sweep_key(j)
+        name = f"the sweep (wave {wave}, p_MPa {mpa_text(p)}, drive_level {fmt_float(level)})"
+        bad = sweep_shape_problem(sw.f_hz[idx], sw.amplitude[idx])
+        if bad is not None:
+            text, at, column = bad
+            problems.add(file, amp_col if column == _AMPLITUDE else column, row_of(idx[at]), f"{name}: {text}")
+        k = idx[int(np.argmax(sw.amplitude[idx]))]
+        peaks.setdefault((wave, p), []).append((level, float(sw.amplitude[k]), float(sw.sigma[k]), k))
+    for (wave, p), rows_k in peaks.items():
+        levels, pk, sd, at = zip(*sorted(rows_k))
+        bad = drive_order_problem(levels, pk, sd)
+        if bad is not None:
+            text, i = bad
+            problems.add(file, "drive_level", row_of(at[i]),
+                         f"the sweep (wave {wave}, p_MPa {mpa_text(p)}, drive_level {fmt_float(levels[i])}): {text}")
+    return problems
 
 
 def load_sweeps(path) -> Sweeps:
@@ -186,8 +289,10 @@ def load_sweeps(path) -> Sweeps:
                          f"has {n} frequencies; at least {MIN_POINTS_PER_SWEEP} are needed to fit a resonance")
     problems.raise_if_any()
     col = lambda i, dtype=float: frozen([r[i] for r in parsed], dtype)  # noqa: E731
-    return Sweeps(folder, meta, col(1, "<U1"), col(2), col(3), col(4), col(5), col(6), frozen(sweep), unit,
-                  m_from_mm(meta["L_mm"]), float(meta["rho_kg_per_m3"]))
+    sw = Sweeps(folder, meta, col(1, "<U1"), col(2), col(3), col(4), col(5), col(6), frozen(sweep), unit,
+                m_from_mm(meta["L_mm"]), float(meta["rho_kg_per_m3"]))
+    sweep_problems(sw, file, [r[0] for r in parsed]).raise_if_any()
+    return sw
 
 
 def write_sweeps(path, sweeps: Sweeps) -> pathlib.Path:
