@@ -139,3 +139,46 @@ def test_sweeps_made_in_memory_are_checked_before_the_fit(tmp_path):
     with pytest.raises(DataError, match="a fold") as e:
         extract_dataset(bad, tmp_path / "out", figures=False)
     assert e.value.column == "amplitude_m" and not (tmp_path / "out").exists()
+
+
+def test_up_and_down_sweeps_that_disagree_are_hysteresis():
+    """Both directions in one sweep: agreeing within noise they are one resonance (every point kept); a down sweep
+    that stays on the upper branch past the up sweep's jump (a fold's hysteresis) is named."""
+    f = grid()
+    rng = np.random.default_rng(5)
+    up = resonance(f) * (1 + 0.01 * rng.standard_normal(f.size))
+    down = resonance(f) * (1 + 0.01 * rng.standard_normal(f.size))
+    ff, aa = np.concatenate([f, f]), np.concatenate([up, down])
+    dd, ss = np.array(["up"] * f.size + ["down"] * f.size), 0.01 * aa
+    order = np.argsort(ff, kind="stable")
+    assert S.hysteresis_problem(ff[order], aa[order], ss[order], dd[order]) is None
+    assert S.sweep_shape_problem(ff[order], aa[order]) is None
+    lagging = resonance(f, f0=0.97 * F0) * (1 + 0.01 * rng.standard_normal(f.size))  # the other branch
+    aa = np.concatenate([up, lagging])
+    got = S.hysteresis_problem(ff[order], aa[order], 0.01 * aa[order], dd[order])
+    assert got is not None and "hysteresis" in got[0] and got[2] == "amplitude"
+
+
+def test_directions_round_trip_and_a_bad_one_is_named(tmp_path):
+    sw = load_sweeps(sweeps_path())
+    rows = sw.sweep_rows(0)
+    down = np.array(sw.direction, dtype="<U4")
+    down[:] = "up"
+    # sweep 0 swept down as well: the same frequencies, amplitudes 0.5 % apart (within its 1 % sigma)
+    extra = {name: np.concatenate([getattr(sw, name), getattr(sw, name)[rows]]) for name in
+             ("wave", "p", "drive_level", "f_hz", "sigma", "sweep")}
+    amp = np.concatenate([sw.amplitude, sw.amplitude[rows] * 1.005])
+    direction = np.concatenate([down, np.full(len(rows), "down")])
+    both = S.Sweeps(None, sw.metadata, extra["wave"], extra["p"], extra["drive_level"], extra["f_hz"], amp,
+                    extra["sigma"], extra["sweep"], sw.amplitude_unit, sw.L, sw.rho, direction)
+    write_sweeps(tmp_path, both)
+    back = load_sweeps(tmp_path)
+    assert len(back.f_hz) == len(sw.f_hz) + len(rows) and set(back.direction) == {"up", "down"}
+    assert np.sum(back.sweep == 0) == 2 * len(rows)  # one sweep, both directions
+    path = tmp_path / "resonance.csv"
+    lines = path.read_text().splitlines()
+    lines[3] = lines[3].rsplit(",", 1)[0] + ",sideways"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError) as e:
+        load_sweeps(tmp_path)
+    assert e.value.column == "direction" and e.value.row == 3 and "sideways" in str(e.value)

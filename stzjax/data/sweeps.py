@@ -1,13 +1,14 @@
 """Raw resonance sweeps: a folder of `resonance.csv` + `metadata.json` (`load_sweeps`, `write_sweeps`); the
 synthetic sweep generator lives apart, in stzjax.synthetic (`generate_sweeps`).
 
-    resonance.csv   wave, p_MPa, drive_level, f_Hz, amplitude_<unit>[, sigma]
+    resonance.csv   wave, p_MPa, drive_level, f_Hz, amplitude_<unit>[, sigma][, direction]
     metadata.json   L_mm, rho_kg_per_m3, grain_diameter_mm, provenance, synthetic, generator, drive_mapping
 
 One sweep is the rows of one (wave, p_MPa, drive_level): amplitude against the swept drive frequency f_Hz at a fixed
 drive (Fig. 1(b)). The amplitude column carries its unit in its name: `amplitude_m` (displacement at the sample's
 free end, m) or any other `amplitude_<unit>` (e.g. `amplitude_V`, a sensor voltage). `sigma` is the amplitude's
-one-sd error, in the same unit (empty: fitted from the residuals).
+one-sd error, in the same unit (empty: fitted from the residuals). `direction` (optional): "up" or "down", the
+direction the frequency was swept in (empty: not recorded); a sweep may hold both, each frequency once per direction.
 
 drive_mapping (metadata.json) says how a sweep's drive becomes the model's f_hat:
     {"kind": "strain"}                              f_hat = pi u_peak / L (the paper's measured strain amplitude,
@@ -25,6 +26,8 @@ load_sweeps and by stzjax.extract to sweeps made in memory), never a silent fit:
 - fewer than MIN_POINTS_IN_BAND frequencies inside the half-power band (sweep finer);
 - two peaks: a second local maximum of at least SECOND_PEAK_SHARE of the peak, separated from it by a dip below
   DIP_SHARE of the smaller (two modes, or a mode split);
+- up and down sweeps of one drive level that differ by more than HYSTERESIS_SHARE of the peak plus 3 sd at a
+  frequency (the down sweep interpolated onto the up sweep's frequencies): hysteresis, a fold;
 - a fold: two neighbouring frequencies whose amplitudes differ by more than FOLD_JUMP_SHARE of the peak. With
   MIN_POINTS_IN_BAND points in the band the steepest step of a single resonance is ~0.19 of its peak, so a larger
   one is a jump (a nonlinear resonance past its fold, hysteretic between up and down sweeps), which the
@@ -49,8 +52,9 @@ from .containers import DataError, Problems, frozen
 from .read import check_metadata, parse_number, parse_pressure, parse_wave, read_table, read_utf8
 from .text import fmt_float, m_from_mm, mpa_text
 
-__all__ = ["DRIVE_MAPPINGS", "RESONANCE_FILE", "SWEEP_METADATA_FILE", "Sweeps", "drive_order_problem", "load_sweeps",
-           "sweep_problems", "sweep_shape_problem", "sweeps_from_rows", "write_sweeps"]
+__all__ = ["DIRECTIONS", "DRIVE_MAPPINGS", "RESONANCE_FILE", "SWEEP_METADATA_FILE", "Sweeps", "drive_order_problem",
+           "hysteresis_problem", "load_sweeps", "sweep_problems", "sweep_shape_problem", "sweeps_from_rows",
+           "write_sweeps"]
 
 RESONANCE_FILE = "resonance.csv"
 SWEEP_METADATA_FILE = "metadata.json"
@@ -66,6 +70,8 @@ SECOND_PEAK_SHARE = 0.5
 DIP_SHARE = 0.7
 FOLD_JUMP_SHARE = 0.4
 DRIVE_PEAK_SLACK = 0.02
+HYSTERESIS_SHARE = 0.1
+DIRECTIONS = ("up", "down")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -75,6 +81,7 @@ class Sweeps:
     wave (n,) str; p (n,) Pa; drive_level (n,) the drive in the source's units; f_hz (n,) drive frequency, Hz;
     amplitude (n,) in `amplitude_unit`; sigma (n,) its one-sd error (NaN: none given); sweep (n,) int, the index of
     the row's sweep (one per (wave, p, drive_level), numbered in sorted order). L, rho: as Dataset (m, kg/m^3).
+    direction (n,) str: "up", "down" or "" (not recorded; the default).
     metadata: metadata.json as loaded; drive_mapping its "drive_mapping" object.
     """
 
@@ -90,6 +97,11 @@ class Sweeps:
     amplitude_unit: str
     L: float
     rho: float
+    direction: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.direction is None:
+            object.__setattr__(self, "direction", frozen(np.full(len(self.f_hz), ""), "<U4"))
 
     @property
     def n_sweeps(self) -> int:
@@ -174,6 +186,27 @@ def sweep_shape_problem(f_hz, amplitude) -> tuple[str, int, str] | None:
     return None
 
 
+def hysteresis_problem(f_hz, amplitude, sigma, direction) -> tuple[str, int, str] | None:
+    """Where one sweep holds both directions: the first frequency of the up sweep at which the down sweep
+    (interpolated linearly in f) differs from it by more than HYSTERESIS_SHARE of the peak plus 3 sd (NaN sd: 0),
+    as sweep_shape_problem's (text, index, column), or None (one direction only, or the two agree)."""
+    f, a, d = np.asarray(f_hz, float), np.asarray(amplitude, float), np.asarray(direction)
+    sd = np.where(np.isfinite(sigma), sigma, 0.0)
+    up, down = np.nonzero(d == "up")[0], np.nonzero(d == "down")[0]
+    if len(up) < 2 or len(down) < 2:
+        return None
+    common = up[(f[up] >= f[down].min()) & (f[up] <= f[down].max())]
+    a_down = np.interp(f[common], f[down], a[down])
+    sd_down = np.interp(f[common], f[down], sd[down])
+    excess = np.abs(a[common] - a_down) - HYSTERESIS_SHARE * a.max() - 3.0 * np.hypot(sd[common], sd_down)
+    if not len(common) or np.max(excess) <= 0:
+        return None
+    i = common[int(np.argmax(excess > 0))]
+    return (f"its up and down sweeps differ by {abs(a[i] - np.interp(f[i], f[down], a[down])) / a.max():.2f} of the "
+            f"peak at f_Hz {fmt_float(f[i])} (more than {HYSTERESIS_SHARE:g} of it plus 3 sd): hysteresis, a nonlinear "
+            "resonance past its fold, which the single-mode fit cannot represent", int(i), _AMPLITUDE)
+
+
 #: column placeholder of sweep_shape_problem, replaced by the file's amplitude column's name
 _AMPLITUDE = "amplitude"
 
@@ -201,7 +234,8 @@ def sweep_problems(sw: "Sweeps", file, rows=None) -> Problems:
         idx = sw.sweep_rows(j)
         wave, p, level = sw.sweep_key(j)
         name = f"the sweep (wave {wave}, p_MPa {mpa_text(p)}, drive_level {fmt_float(level)})"
-        bad = sweep_shape_problem(sw.f_hz[idx], sw.amplitude[idx])
+        bad = hysteresis_problem(sw.f_hz[idx], sw.amplitude[idx], sw.sigma[idx], sw.direction[idx])
+        bad = sweep_shape_problem(sw.f_hz[idx], sw.amplitude[idx]) if bad is None else bad
         if bad is not None:
             text, at, column = bad
             problems.add(file, amp_col if column == _AMPLITUDE else column, row_of(idx[at]), f"{name}: {text}")
@@ -242,7 +276,7 @@ def load_sweeps(path) -> Sweeps:
     amp_col = amp_cols[0]
     unit = amp_col[len("amplitude_"):]
     _check_mapping(meta, str(meta_file), unit)
-    table = read_table(res_file, ("wave", "p_MPa", "drive_level", "f_Hz", amp_col), ("sigma",))
+    table = read_table(res_file, ("wave", "p_MPa", "drive_level", "f_Hz", amp_col), ("sigma", "direction"))
     file, problems = table.file, Problems()
     parsed = []
     for row, cells in table.rows:
@@ -265,19 +299,25 @@ def load_sweeps(path) -> Sweeps:
         if s is not None and not math.isnan(s) and s <= 0:
             problems.add(file, "sigma", row, f"sigma must be > 0 (leave the cell empty if unknown), got {cells['sigma']}")
             s = None
-        if None not in (wave, p, level, fr, a, s):
-            parsed.append((row, wave, p, level, fr, a, s))
+        direction = cells.get("direction", "").strip().lower()
+        if direction not in ("", *DIRECTIONS):
+            problems.add(file, "direction", row, f"direction must be one of {list(DIRECTIONS)} or empty (not "
+                         f"recorded), got {cells['direction']!r}")
+            direction = None
+        if None not in (wave, p, level, fr, a, s, direction):
+            parsed.append((row, wave, p, level, fr, a, s, direction))
     problems.raise_if_any()
     first = {}
-    for row, wave, p, level, fr, *_ in parsed:
-        key = (wave, p, level, fr)
+    for row, wave, p, level, fr, *_, direction in parsed:
+        key = (wave, p, level, fr, direction)
         if key in first:
+            swept = f", direction {direction}" if direction else ""
             problems.add(file, "f_Hz", row, f"duplicated row (wave {wave}, p_MPa {mpa_text(p)}, drive_level {level!r}, "
-                         f"f_Hz {fr!r}): same as data row {first[key]}")
+                         f"f_Hz {fr!r}{swept}): same as data row {first[key]}")
         else:
             first[key] = row
     problems.raise_if_any()
-    parsed.sort(key=lambda r: (WAVES.index(r[1]), r[2], r[3], r[4]))
+    parsed.sort(key=lambda r: (WAVES.index(r[1]), r[2], r[3], r[4], r[7]))
     keys = [(r[1], r[2], r[3]) for r in parsed]
     uniq = list(dict.fromkeys(keys))
     sweep = np.array([uniq.index(k) for k in keys], dtype=np.int64)
@@ -290,7 +330,7 @@ def load_sweeps(path) -> Sweeps:
     problems.raise_if_any()
     col = lambda i, dtype=float: frozen([r[i] for r in parsed], dtype)  # noqa: E731
     sw = Sweeps(folder, meta, col(1, "<U1"), col(2), col(3), col(4), col(5), col(6), frozen(sweep), unit,
-                m_from_mm(meta["L_mm"]), float(meta["rho_kg_per_m3"]))
+                m_from_mm(meta["L_mm"]), float(meta["rho_kg_per_m3"]), col(7, "<U4"))
     sweep_problems(sw, file, [r[0] for r in parsed]).raise_if_any()
     return sw
 
@@ -302,10 +342,12 @@ def write_sweeps(path, sweeps: Sweeps) -> pathlib.Path:
     folder = pathlib.Path(path).expanduser()
     folder.mkdir(parents=True, exist_ok=True)
     write_text_atomic(folder / SWEEP_METADATA_FILE, json.dumps(sweeps.metadata, indent=2, allow_nan=False) + "\n")
-    lines = [f"wave,p_MPa,drive_level,f_Hz,amplitude_{sweeps.amplitude_unit},sigma"]
+    swept = bool(np.any(sweeps.direction != ""))  # the column only where a direction was recorded
+    lines = [f"wave,p_MPa,drive_level,f_Hz,amplitude_{sweeps.amplitude_unit},sigma" + (",direction" if swept else "")]
     for i in range(len(sweeps.f_hz)):
-        lines.append(",".join([str(sweeps.wave[i]), mpa_text(sweeps.p[i]), fmt_float(sweeps.drive_level[i]),
-                               fmt_float(sweeps.f_hz[i]), fmt_float(sweeps.amplitude[i]), fmt_float(sweeps.sigma[i])]))
+        cells = [str(sweeps.wave[i]), mpa_text(sweeps.p[i]), fmt_float(sweeps.drive_level[i]),
+                 fmt_float(sweeps.f_hz[i]), fmt_float(sweeps.amplitude[i]), fmt_float(sweeps.sigma[i])]
+        lines.append(",".join(cells + ([str(sweeps.direction[i])] if swept else [])))
     write_text_atomic(folder / RESONANCE_FILE, "\n".join(lines) + "\n")
     return folder
 
