@@ -76,7 +76,8 @@ class SweepFits:
 
     f_r (Hz), q_inverse, peak (the amplitude unit) with one-sd errors sd_f_r, sd_q_inverse, sd_peak; chi2_red: the
     reduced chi-square (with the file's sigma; ~1 for a model that fits); n: points per sweep; converged: the
-    Levenberg-Marquardt step ended below 1e-8 in every log parameter. cov_log: (n_sweeps, 3, 3) the covariance of
+    last accepted Levenberg-Marquardt step, or the Gauss-Newton step from the result, is below 1e-8 in every log
+    parameter. cov_log: (n_sweeps, 3, 3) the covariance of
     (log f_r, log Q^-1, log peak)."""
 
     line_shape: str
@@ -141,7 +142,10 @@ def _lm_fit(x0, f, a, s, w, model_index):
         x, _, last = jax.lax.fori_loop(0, LM_ITERATIONS, step, (x0, 1e-3, jnp.inf))
         r = residual(x, ff, aa, ss, ww)
         J = jax.jacfwd(residual)(x, ff, aa, ss, ww)
-        return x, jnp.linalg.inv(J.T @ J), jnp.sum(r**2), last
+        # the undamped Gauss-Newton step from the result: at the optimum it is ~0 even where the last accepted step
+        # was not (the steps after it rejected, rounding keeping the sum of squares from falling further)
+        gn = jnp.max(jnp.abs(jnp.linalg.solve(J.T @ J, J.T @ r)))
+        return x, jnp.linalg.inv(J.T @ J), jnp.sum(r**2), jnp.minimum(last, gn)
 
     return jax.vmap(one)(x0, f, a, s, w)
 

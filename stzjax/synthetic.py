@@ -72,6 +72,7 @@ __all__ = [
     "RECON_QINV0",
     "add_compaction_series",
     "add_dissipation",
+    "generate_dispersive_sweeps",
     "generate_reconstructed",
     "generate_sweeps",
     "generate_synthetic",
@@ -591,3 +592,95 @@ def generate_sweeps(
     keys = list(dict.fromkeys((r[0], r[1], r[2]) for r in rows))
     # through text and back, as the loader would give it
     return sweeps_from_rows(meta, rows, [keys.index((r[0], r[1], r[2])) for r in rows], f_ref, L, rho)
+
+
+def generate_dispersive_sweeps(
+    params: STZParams | None = None,
+    pressures_Pa: Sequence[float] = (0.071e6, 0.141e6, 0.566e6),
+    waves: Sequence[str] = WAVES,
+    levels: Sequence[float] = tuple(np.geomspace(1e-6, 1e-4, 9)),
+    n_freq: int = 41,
+    qinv0: float = 5e-3,
+    noise_rel: float = 0.01,
+    seed: int = 20221004,
+    alpha_of_p=reconstructed_alpha,
+    v0_of=reconstructed_v0,
+    L: float | None = None,
+    rho: float | None = None,
+) -> Sweeps:
+    """Resonance sweeps as a resonance records them, from code that shares nothing with the fit or the likelihood
+    (issue 26 item 2): the single-mode resonator u(w) = F / |k^2 mu_tot(w) - rho w^2|, k = pi / L, with the
+    closed-form STZ modulus evaluated at every swept frequency w (dispersive), not held at one frequency as
+    generate_sweeps holds it, so neither stzjax.extract's line shape nor Q^-1 = tan delta is exact for these curves.
+
+    Written here in numpy from MODEL.md's equations (no stzjax.closed_form, resonator or forward code):
+    chi = chi0 + chi1 tanh((p0/p)^(1/6) f_hat / c_f), kappa = c_k modulus0 eps0 Omega exp(-1/chi) / chi,
+    Omega = eps0 / (epsZ p), mu*(w) = modulus0 (alpha - i w) / (alpha (1 + kappa) - i w), and a non-STZ loss inside
+    the modulus, mu_tot = mu* - i qinv0 Re mu*. chi is set by each level's f_hat, the strain amplitude at the sweep's
+    peak: F is chosen so that k u(w_r) = f_hat at the peak w_r (found by a bounded search of |D(w)|). n_freq
+    frequencies span 4 half-widths (at least +-2 %) around each peak; amplitude_m = u (1 + noise_rel z), z ~ N(0, 1)
+    from numpy default_rng(seed), sigma = noise_rel u. drive_level = F / F(first sweep), mapping "strain".
+
+    The metadata's generator record holds every sweep's truth from the noise-free curve: f_hat, the peak frequency
+    f_r_Hz, the half-power width width_Hz (|D|^2 = 2 |D(w_r)|^2 on either side, by brentq) and width / f_r. The
+    metadata name no observable: a resonance measures its peak frequency and its width, which is what stzjax extract
+    then writes. The nonlinear element's first-harmonic modulus (large x_hat) is not included."""
+    from scipy.optimize import brentq, minimize_scalar
+
+    params = STZParams() if params is None else params
+    P = {f.name: float(getattr(params, f.name)) for f in dataclasses.fields(params)}
+    L = DEFAULT_L if L is None else float(L)
+    rho = DEFAULT_RHO if rho is None else float(rho)
+    rng = np.random.default_rng(seed)
+    k = np.pi / L
+    levels = sorted(float(x) for x in levels)
+    rows, truths, f_first = [], [], None
+    for wave in [w for w in WAVES if w in {str(x).upper() for x in waves}]:
+        c_k, c_f = (2.0, 1.0) if wave == "S" else (math.sqrt(3.0), math.sqrt(3.0))
+        chi1 = P["chi1_S"] if wave == "S" else P["chi1_P"]
+        for p in sorted(pressures_Pa):
+            alpha, modulus0 = float(alpha_of_p(p)), rho * float(v0_of(wave, p)) ** 2
+            omega_stz = P["eps0"] / (P["epsZ"] * p)
+            for f_hat in levels:
+                chi = P["chi0"] + chi1 * math.tanh(10.0 ** ((P["log10_p0"] - math.log10(p)) / 6.0) * f_hat / c_f)
+                kappa = c_k * modulus0 * P["eps0"] * omega_stz * math.exp(-1.0 / chi) / chi
+
+                def d2(w, kappa=kappa, alpha=alpha, modulus0=modulus0):
+                    mu = modulus0 * (alpha - 1j * w) / (alpha * (1.0 + kappa) - 1j * w)
+                    return abs(k**2 * (mu - 1j * qinv0 * mu.real) - rho * w**2) ** 2
+
+                w0 = k * math.sqrt(modulus0 / rho)
+                grid = w0 * np.linspace(0.5, 1.05, 2201)
+                i = int(np.argmin([d2(w) for w in grid]))
+                w_r = float(minimize_scalar(d2, bounds=(grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]),
+                                            method="bounded", options={"xatol": 1e-12 * w0}).x)
+                target = 2.0 * d2(w_r)
+                lo = brentq(lambda w: d2(w) - target, 0.5 * w_r, w_r, xtol=1e-13 * w_r)
+                hi = brentq(lambda w: d2(w) - target, w_r, 1.5 * w_r, xtol=1e-13 * w_r)
+                q_width = (hi - lo) / w_r
+                F = f_hat / k * math.sqrt(d2(w_r))  # the force per volume whose peak strain k u(w_r) is f_hat
+                f_first = F if f_first is None else f_first
+                half = max(2.0 * q_width, 0.02)
+                w = w_r * np.linspace(1.0 - half, 1.0 + half, n_freq)
+                u = F / np.sqrt([d2(wi) for wi in w])
+                amp = u * (1.0 + noise_rel * rng.standard_normal(n_freq))
+                rows += [(wave, p, F, wi / (2 * np.pi), ai, noise_rel * ui) for wi, ai, ui in zip(w, amp, u)]
+                truths.append({"wave": wave, "p_MPa": float(mpa_text(p)), "f_hat": f_hat, "f_r_Hz": w_r / (2 * np.pi),
+                               "width_Hz": (hi - lo) / (2 * np.pi), "q_inverse_width": q_width, "chi": chi,
+                               "kappa": kappa})
+    settings = {"function": "stzjax.synthetic.generate_dispersive_sweeps", "params": P,
+                "pressures_MPa": [float(mpa_text(p)) for p in sorted(pressures_Pa)], "waves": list(waves),
+                "f_hat_levels": levels, "n_freq": int(n_freq), "qinv0": float(qinv0), "noise_rel": float(noise_rel),
+                "seed": int(seed), "alpha_per_s": [float(alpha_of_p(p)) for p in sorted(pressures_Pa)],
+                "model": "single-mode resonator with the closed-form STZ modulus at every swept frequency (dispersive), "
+                         "chi(f_hat) of each level's peak strain, a baseline loss qinv0 inside the modulus; "
+                         "drive_level = F / F(first sweep); numpy, apart from the fitting code",
+                "sweeps": truths}
+    meta = {"L_mm": mm_from_m(L), "rho_kg_per_m3": rho, "grain_diameter_mm": mm_from_m(DEFAULT_GRAIN_DIAMETER),
+            "provenance": "Synthetic: resonance sweeps generated by stzjax.synthetic.generate_dispersive_sweeps from "
+                          "the dispersive closed-form STZ resonator with a baseline loss and 1 % amplitude noise; "
+                          "not measured.",
+            "synthetic": True, "generator": settings, "drive_mapping": {"kind": "strain"}}
+    rows.sort(key=lambda r: (WAVES.index(r[0]), r[1], r[2], r[3]))
+    keys = list(dict.fromkeys((r[0], r[1], r[2]) for r in rows))
+    return sweeps_from_rows(meta, rows, [keys.index((r[0], r[1], r[2])) for r in rows], f_first, L, rho)

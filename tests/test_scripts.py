@@ -191,10 +191,10 @@ def test_stzjax_bench_tiny_runs_every_study_and_renders_their_tables(tmp_path):
 
 
 @pytest.mark.parametrize("script", ["bench_element.py", "drive_convention.py", "fit_check_false_alarm.py",
-                                    "identifiability.py", "table_series.py"])
+                                    "identifiability.py", "table_series.py", "strain_table_axes.py", "sweep_bias.py"])
 def test_benchmark_scripts_outside_stzjax_bench_run_tiny(script, tmp_path):
     args = [str(ROOT / "benchmarks" / script), "--tiny"]
-    if script in ("drive_convention.py", "fit_check_false_alarm.py", "identifiability.py", "table_series.py"):
+    if script != "bench_element.py":
         args += ["--out", str(tmp_path)]
     r = _run(args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -202,6 +202,12 @@ def test_benchmark_scripts_outside_stzjax_bench_run_tiny(script, tmp_path):
         doc = json.loads((tmp_path / "identifiability.json").read_text())
         assert doc["mode"] == "tiny" and doc["runs"]["dissipation"]["n_dissipation"] > 0
         assert (tmp_path / "identifiability.png").stat().st_size > 10_000
+    if script == "strain_table_axes.py":  # every node solved; kappa -> 0 meets the stress table
+        doc = json.loads((tmp_path / "strain_table_axes.json").read_text())
+        assert all(r["all_ok"] for r in doc["points"]) and doc["max_kappa0_minus_stress_table"] < 1e-4, doc
+    if script == "sweep_bias.py":  # the fits converge and their pulls are O(1)
+        doc = json.loads((tmp_path / "sweep_bias.json").read_text())
+        assert doc["all_converged"] and doc["over_seeds"]["max_abs_pull_f_r"]["max"] < 6.0, doc["over_seeds"]
     if script == "table_series.py":  # the two contractions of the table agree to rounding
         doc = json.loads((tmp_path / "table_series_tiny.json").read_text())
         assert doc["max_rel_value_diff"] < 1e-12 and doc["max_grad_diff_over_max_grad"] < 1e-12, doc
