@@ -19,7 +19,7 @@ drive_mapping (metadata.json) says how a sweep's drive becomes the model's f_hat
 
 Every problem is named by file, column and data row, as in stzjax.data.read.
 
-A sweep the single-mode resonance fit cannot measure is an error that names it (sweep_shape_problems, applied by
+A sweep the single-mode resonance fit cannot measure is an error that names it (sweep_problems, applied by
 load_sweeps and by stzjax.extract to sweeps made in memory), never a silent fit:
 - its peak at an edge of the swept window, or the half-power band (amplitude >= peak / sqrt 2) not inside the
   window on both sides: the width, so Q^-1, is not measured (sweep wider);
