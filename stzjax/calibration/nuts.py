@@ -189,6 +189,9 @@ def whitened_potential(spec: ModelSpec, init):
     def to_flat(z):
         return x_map + w @ z
 
+    # jitted once: each MCMC object of a run (first run, remedy, continuations, retries) traces its kernel again, and
+    # with one jitted potential the model inside it is traced only once (its jaxpr cached by jax.jit)
+    @jax.jit
     def potential(z):
         e = both(unravel(to_flat(z)))
         return e[0] - e[1]
