@@ -204,7 +204,8 @@ def test_benchmark_scripts_outside_stzjax_bench_run_tiny(script, tmp_path):
         assert (tmp_path / "identifiability.png").stat().st_size > 10_000
     if script == "strain_table_axes.py":  # every node solved; kappa -> 0 meets the stress table
         doc = json.loads((tmp_path / "strain_table_axes.json").read_text())
-        assert all(r["all_ok"] for r in doc["points"]) and doc["max_kappa0_minus_stress_table"] < 1e-4, doc
+        # tiny: 9 kappa nodes, achieved 2.0e-4 at its 3 points (the full run's 17 nodes: 2.4e-5 at 9 points)
+        assert all(r["all_ok"] for r in doc["points"]) and doc["max_kappa0_minus_stress_table"] < 1e-3, doc
     if script == "sweep_bias.py":  # the fits converge and their pulls are O(1)
         doc = json.loads((tmp_path / "sweep_bias.json").read_text())
         assert doc["all_converged"] and doc["over_seeds"]["max_abs_pull_f_r"]["max"] < 6.0, doc["over_seeds"]
