@@ -142,10 +142,11 @@ def _lm_fit(x0, f, a, s, w, model_index):
         x, _, last = jax.lax.fori_loop(0, LM_ITERATIONS, step, (x0, 1e-3, jnp.inf))
         r = residual(x, ff, aa, ss, ww)
         J = jax.jacfwd(residual)(x, ff, aa, ss, ww)
+        cov = jnp.linalg.inv(J.T @ J)
         # the undamped Gauss-Newton step from the result: at the optimum it is ~0 even where the last accepted step
         # was not (the steps after it rejected, rounding keeping the sum of squares from falling further)
-        gn = jnp.max(jnp.abs(jnp.linalg.solve(J.T @ J, J.T @ r)))
-        return x, jnp.linalg.inv(J.T @ J), jnp.sum(r**2), jnp.minimum(last, gn)
+        gn = jnp.max(jnp.abs(cov @ (J.T @ r)))
+        return x, cov, jnp.sum(r**2), jnp.minimum(last, gn)
 
     return jax.vmap(one)(x0, f, a, s, w)
 

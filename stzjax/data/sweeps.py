@@ -72,6 +72,8 @@ FOLD_JUMP_SHARE = 0.4
 DRIVE_PEAK_SLACK = 0.02
 HYSTERESIS_SHARE = 0.1
 DIRECTIONS = ("up", "down")
+#: the column the shape checks name for the amplitude; sweep_problems puts the file's amplitude_<unit> in its place
+_AMPLITUDE = "amplitude"
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -205,10 +207,6 @@ def hysteresis_problem(f_hz, amplitude, sigma, direction) -> tuple[str, int, str
     return (f"its up and down sweeps differ by {abs(a[i] - np.interp(f[i], f[down], a[down])) / a.max():.2f} of the "
             f"peak at f_Hz {fmt_float(f[i])} (more than {HYSTERESIS_SHARE:g} of it plus 3 sd): hysteresis, a nonlinear "
             "resonance past its fold, which the single-mode fit cannot represent", int(i), _AMPLITUDE)
-
-
-#: column placeholder of sweep_shape_problem, replaced by the file's amplitude column's name
-_AMPLITUDE = "amplitude"
 
 
 def drive_order_problem(levels, peaks, peak_sds) -> tuple[str, int] | None:
