@@ -1,7 +1,7 @@
 """The sampled coordinate of the dissipation baselines: log10 Q0^-1 (before) against t = softplus^-1(Q0^-1 / c).
 
 calibration.model samples each condition's baseline Q0^-1 as t, Q0^-1 = c softplus(t) with c the condition's noise
-sd (the prior on Q0^-1 is the same log-normal either way; the model's docstring says why). This study measures what
+sd (the prior on Q0^-1 is the same either way: the production prior's; the model's docstring says why). This study measures what
 the coordinate changes, on one dataset with dissipation, the materials set's material 1 (benchmarks/materials.py:
 direct element solves, 8 baselines, 224 points), nonlinear (table) model: for each coordinate, in its own process
 (compiled functions are cached by spec), the MAP as `stzjax calibrate` runs it, then the whitened NUTS without the
@@ -34,12 +34,15 @@ COORDINATES = ("log", "softplus")
 
 
 def log_coordinate_baselines(priors, data):
-    """The earlier coordinate, for comparison: log10 Q0^-1 sampled directly."""
+    """The earlier coordinate, for comparison: log10 Q0^-1 sampled directly (the same prior on Q0^-1)."""
+    import numpy as np
     import numpyro
     import numpyro.distributions as dist
 
+    log10 = [dist.transforms.ExpTransform().inv, dist.transforms.AffineTransform(0.0, 1.0 / np.log(10.0))]
     with numpyro.plate("diss_condition", len(data.diss_rows)):
-        return numpyro.sample("log10_Qinv0", dist.Normal(priors.log10_qinv0_loc, priors.log10_qinv0_scale))
+        return numpyro.sample("log10_Qinv0", dist.TransformedDistribution(dist.HalfNormal(priors.qinv0_prior_scale),
+                                                                          log10))
 
 
 def measure(coordinate: str, num_warmup: int, num_samples: int, seeds) -> list[dict]:

@@ -15,12 +15,14 @@ more than its standard error, the same sign as the materials' offsets.
     python benchmarks/map_coverage.py --noise-scale 0 --copies 1   # the data without noise: where is the mode?
     python benchmarks/map_coverage.py --noise-scale 0 --copies 1 --nuts   # ... and the posterior mean
     python benchmarks/map_coverage.py --noise-scale 0 --copies 1 --baseline-prior flat_in_Q   # which prior moves it
-    python benchmarks/map_coverage.py --noise-scale 0 --copies 1 --baseline-prior half_normal # a proper candidate
+    python benchmarks/map_coverage.py --noise-scale 0 --copies 1 --baseline-prior log_normal  # the earlier prior
 
 --baseline-prior replaces the baselines' prior (for this study only) by one flat in Q0^-1 or flat in log Q0^-1 (a
 density 1/Q0^-1), in the same sampled coordinate t, to tell whether the baselines' prior is what moves the MAP. Those
 priors cannot be drawn from, so there the MAP starts at the truth (a single start, no global stage); with the
 production prior a start at the truth reaches the same mode as the default search (checked on material 11's data).
+"log_normal" is the production prior before the half-normal replaced it (log10 Q0^-1 ~ Normal(-2.5, 1)), the one
+that moved the MAP (results files of this study made before that change, with "production" in them, used it).
 """
 
 from __future__ import annotations
@@ -37,16 +39,16 @@ from pathlib import Path
 import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
-BASELINE_PRIORS = ("production", "flat_in_Q", "flat_in_logQ", "half_normal")
-#: the half-normal candidate's scale: Q0^-1 ~ HalfNormal(0.05), nearly flat over 0-0.02 (density ratio 0.92)
-HALF_NORMAL_SCALE = 0.05
+BASELINE_PRIORS = ("production", "flat_in_Q", "flat_in_logQ", "log_normal")
+#: the earlier production prior of the baselines: log10 Q0^-1 ~ Normal(LOG_NORMAL_LOC, LOG_NORMAL_SCALE)
+LOG_NORMAL_LOC, LOG_NORMAL_SCALE = -2.5, 1.0
 
 
 def replaced_baselines(kind: str):
     """calibration.model.qinv_baselines with the prior on Q0^-1 flat in Q0^-1 or in log Q0^-1, sampled in the same
     coordinate t (Q0^-1 = c softplus(t)); t's own site gets a Normal(0, 1e6) (flat where it matters, and drawable,
-    which fit_map's prior draws need). "half_normal": a proper prior, Q0^-1 ~ HalfNormal(HALF_NORMAL_SCALE), in the
-    same coordinate (a candidate for the production prior: drawable, so the MAP is the default search)."""
+    which fit_map's prior draws need). "log_normal": the earlier production prior, in the same coordinate (drawable,
+    so the MAP is the default search)."""
     import jax
     import jax.numpy as jnp
     import numpyro
@@ -56,8 +58,9 @@ def replaced_baselines(kind: str):
     from stzjax.calibration.model import qinv_baselines as production
 
     def qinv_baselines(priors, data):
-        if kind == "half_normal":
-            return production(priors, data, q0_prior=dist.HalfNormal(HALF_NORMAL_SCALE))
+        if kind == "log_normal":
+            ln10 = float(np.log(10.0))
+            return production(priors, data, q0_prior=dist.LogNormal(LOG_NORMAL_LOC * ln10, LOG_NORMAL_SCALE * ln10))
         c = jnp.asarray(qinv0_scale(priors, data))
         with numpyro.plate("diss_condition", len(data.diss_rows)):
             t = numpyro.sample("qinv0_coordinate", dist.Normal(0.0, 1e6))
@@ -141,7 +144,7 @@ def main(argv=None) -> int:
         y = {f"y_{fam}": mean[fam] + a.noise_scale * sigma[fam] * rng.standard_normal(mean[fam].shape)
              for fam, _ in families}
         sp = dataclasses.replace(spec, data=dataclasses.replace(d, **y))
-        r = (fit_map(sp, seed=copy) if a.baseline_prior in ("production", "half_normal")
+        r = (fit_map(sp, seed=copy) if a.baseline_prior in ("production", "log_normal")
              else fit_map(sp, seed=copy, start=truth_start(truth, sp), n_restarts=1, n_global=0))
         cov = np.asarray(r.laplace().covariance)
         x_map, unravel = ravel_pytree({k: jnp.asarray(v) for k, v in r.unconstrained.items()})

@@ -33,6 +33,7 @@ material; over all (material, model, parameter) truths the share inside their 94
 is needed, with chains that still move.
 
     python benchmarks/materials.py                 # 8 materials -> results/materials.json (resumes after a kill)
+    python benchmarks/materials.py --rerun 1,3 # materials 1 and 3 again (new runs supersede theirs in the runs file)
     python benchmarks/materials.py --tiny --out /tmp/m   # the cheapest material, closed form only: a smoke run
 """
 
@@ -389,7 +390,15 @@ def main(argv=None) -> int:
                     "packing weight is recorded, not applied)")
     ap.add_argument("--summarize", action="store_true", help="run nothing: write the summary of the runs already in "
                     "the out folder (a stopped run's partial result, marked mode 'partial')")
+    ap.add_argument("--rerun", default="", metavar="I,J,...",
+                    help="calibrate these materials again with --models (after a change that concerns only them, "
+                         "e.g. the prior of the dissipation baselines); their new runs are appended and supersede "
+                         "the earlier ones (the last run of a material and model counts)")
     a = ap.parse_args(argv)
+    try:
+        rerun = {int(x) for x in a.rerun.split(",") if x.strip()}
+    except ValueError:
+        ap.error(f"--rerun {a.rerun!r}: material indices separated by commas, e.g. 1,3,7")
     import stzjax
 
     stzjax.configure()  # float64 and equinox's NaN error mode first (stzjax.runtime)
@@ -410,7 +419,9 @@ def main(argv=None) -> int:
     if reps_path.exists():
         for line in reps_path.read_text().splitlines():
             r = json.loads(line)
-            done[(r["material"], r["model"])] = r
+            done[(r["material"], r["model"])] = r  # the last run of a (material, model) counts (--rerun)
+    for key in [k for k in done if k[0] in rerun and k[1] in models]:
+        del done[key]
     t_all = time.perf_counter()
     commit = _commit()  # the code this process runs (read at its start, not when it ends)
     print(f"materials (seed {a.seed}), models {models}; {len(done)} runs already in {reps_path}", flush=True)

@@ -4,7 +4,7 @@
                   [--pressures-MPa ...] [--posterior NC]
 
 The parameters theta are the model's physical ones: chi0, chi1_S, chi1_P, log10 p0, log10 epsM, log10 alpha at
-every pressure, log10 Q0^-1 of every condition (those without dissipation data at their prior, Normal(-2.5, 1),
+every pressure, log10 Q0^-1 of every condition (those without dissipation data at their prior, the half-normal's in log10,
 linearized at its median) and, with the power law, log10 alpha_ref and n. Their current uncertainty is the
 covariance Sigma of posterior draws: a calibration's posterior.nc, or by default the Laplace approximation at the
 MAP (the MAP's inverse Hessian, sampled and mapped to theta).
@@ -229,7 +229,9 @@ def design(spec: ModelSpec, draws: dict, target: str, candidates: list[Candidate
     missing = np.all(np.isnan(theta[:, q0_cols]), axis=0)
     # a baseline the data do not inform yet: its prior variance, independent of the rest, and the linearization at
     # its prior median (at prior draws, spread over two decades, the lucky small-baseline draws would dominate)
-    theta[:, q0_cols[missing]] = pri.log10_qinv0_loc
+    # the half-normal prior in log10 (its median and variance), from draws as the free law's lag below
+    log10_q0 = np.log10(np.abs(np.random.default_rng([seed, 1]).normal(0.0, pri.qinv0_prior_scale, 100_000)))
+    theta[:, q0_cols[missing]] = np.median(log10_q0)
     # new pressures: alpha there (power law: its deviation from the law, N(0, scatter^2); free law: its prior,
     # log10 w_ref - log10 |z|, z ~ N(0, lag scale)), and the new conditions' baselines at their prior
     if spec.alpha_law == "power":
@@ -238,12 +240,12 @@ def design(spec: ModelSpec, draws: dict, target: str, candidates: list[Candidate
         lag = np.log10(np.abs(np.random.default_rng(seed).normal(0.0, pri.alpha_lag_scale, 100_000)))
         w_ref = np.array([np.exp(np.mean(np.log(new["omega"][new["pidx"] == j]))) for j in range(m_p)])
         a_mean, a_var = np.log10(w_ref) - np.median(lag), np.full(m_p, np.var(lag))
-    extra_mean = np.concatenate([a_mean, np.full(m_rows, pri.log10_qinv0_loc)])
+    extra_mean = np.concatenate([a_mean, np.full(m_rows, np.median(log10_q0))])
     theta = np.concatenate([theta, np.broadcast_to(extra_mean, (n_draws, len(extra_mean)))], axis=1)
     sigma = np.cov(theta, rowvar=False)
     fixed = np.concatenate([q0_cols[missing], d0 + np.arange(len(extra_mean))])
-    sigma[fixed, fixed] = np.concatenate([np.full(int(missing.sum()), pri.log10_qinv0_scale**2), a_var,
-                                          np.full(m_rows, pri.log10_qinv0_scale**2)])
+    sigma[fixed, fixed] = np.concatenate([np.full(int(missing.sum()), np.var(log10_q0)), a_var,
+                                          np.full(m_rows, np.var(log10_q0))])
     base = {k_: np.median(np.asarray(v, float).reshape((n_draws,) + np.shape(v)[1:]), axis=0)
             for k_, v in draws.items() if k_ not in ("n_failed",)}
     fam_noise = _family_noise(spec, draws, noise)

@@ -185,15 +185,15 @@ def test_model_likelihood_uses_dissipation_with_a_baseline(with_dissipation):
     np.testing.assert_allclose(np.asarray(pred2 - pred)[moved], 1e-3, rtol=1e-9)  # achieved 1e-13
 
 
-def test_baseline_coordinate_keeps_the_log_normal_prior_and_is_linear_in_the_loss_where_the_data_bound_it(
+def test_baseline_coordinate_keeps_the_half_normal_prior_and_is_linear_in_the_loss_where_the_data_bound_it(
         with_dissipation):
     """The baselines are sampled as t = softplus^-1(Q0^-1 / c) (calibration.model, "Sampled coordinate"): a change
-    of coordinate only, so log10 Q0^-1 must still be Normal(loc, scale) a priori, the model's map and
+    of coordinate only, so Q0^-1 must still be HalfNormal(scale) a priori, the model's map and
     qinv0_coordinate must be inverses over the prior's range, and near the data's upper bound (Q0^-1 ~ c) the
     coordinate must be linear in Q0^-1 (not the log's super-exponential wall)."""
     import jax
     from numpyro import handlers
-    from scipy.stats import kstest, norm
+    from scipy.stats import halfnorm, kstest
 
     from stzjax.calibration.build import build_spec
     from stzjax.calibration.model import qinv0_coordinate, qinv0_scale, qinv_baselines
@@ -211,14 +211,14 @@ def test_baseline_coordinate_keeps_the_log_normal_prior_and_is_linear_in_the_los
 
     keys = jax.random.split(jax.random.PRNGKey(3), 4000)
     y = np.asarray(jax.vmap(lambda k: one_draw(k)[0])(keys))
-    # KS p over 20 seeds of these draws: 0.06 .. 0.99; a wrong Jacobian moves the whole law (p ~ 0)
-    assert kstest(y, norm(pr.log10_qinv0_loc, pr.log10_qinv0_scale).cdf).pvalue > 1e-3
-    # the log density of t is the log-normal's at Q0^-1 = c softplus(t) times dQ/dt = c sigmoid(t)
+    # KS p over 20 seeds of these draws: 0.033 .. 0.99; a wrong Jacobian moves the whole law (p ~ 0)
+    prior = halfnorm(scale=pr.qinv0_prior_scale)
+    assert kstest(y, lambda v: prior.cdf(10.0 ** v)).pvalue > 1e-3
+    # the log density of t is the half-normal's at Q0^-1 = c softplus(t) times dQ/dt = c sigmoid(t)
     _, _, fn = one_draw(keys[0])
     t = jnp.linspace(-25.0, 400.0, 41)[:, None]
     q = c[0] * jax.nn.softplus(t)
-    expected = (norm.logpdf(np.log10(np.asarray(q)), pr.log10_qinv0_loc, pr.log10_qinv0_scale)
-                - np.log(np.asarray(q) * np.log(10.0)) + np.log(c[0] * np.asarray(jax.nn.sigmoid(t))))
+    expected = prior.logpdf(np.asarray(q)) + np.log(c[0] * np.asarray(jax.nn.sigmoid(t)))
     np.testing.assert_allclose(np.asarray(fn.log_prob(jnp.broadcast_to(t, (41, len(c)))))[:, 0], expected[:, 0],
                                rtol=1e-10, atol=1e-10)
     # inverse over 12 decades of Q0^-1 (prior +- 6 sd), achieved ~1e-15 relative; tol 1e-10

@@ -54,19 +54,26 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
   relaxation runs over ~1e2..1e4 s, and the prior's 95 % range 1 s .. 1e6 s covers any plausible lab rate.
   The series is always predicted by the closed-form averaged law, solved exactly per drive level
   (chi_dynamics.relaxed_chi), whatever the forward model of the steady curves.
-* log10 Q0^-1 ~ Normal(-2.5, 1) per condition with dissipation points, only with dissipation.csv: the measured
+* Q0^-1 ~ HalfNormal(0.05) per condition with dissipation points, only with dissipation.csv: the measured
   internal friction is Q^-1 = Q0^-1 + Q_STZ^-1(f), the baseline the loss that is not STZ (radiation into the
-  cell, viscous and frictional losses at the transducers, the electronics), constant in drive. Its 95 % range
-  Q0 ~ 3 .. 3e4 covers unconsolidated packs (Q ~ 10-100) and a well-isolated cell; in log space (it spans
-  decades). The data pin it at the lowest drives. It is what makes the STZ loss identifiable from its rise
-  with drive, not from its absolute level: Q_STZ^-1 rises with kappa(f) as w alpha / (alpha^2 + w^2) while
+  cell, viscous and frictional losses at the transducers, the electronics), constant in drive. Q0 >= 10 with 95 %
+  probability (unconsolidated packs have Q ~ 10-100; a well-isolated cell far more, down to Q0^-1 -> 0, where the
+  density is largest). The data pin it at the lowest drives. It is what makes the STZ loss identifiable from its
+  rise with drive, not from its absolute level: Q_STZ^-1 rises with kappa(f) as w alpha / (alpha^2 + w^2) while
   the softening rises as alpha^2 / (alpha^2 + w^2), so their ratio pins alpha / w also where alpha >> w.
-  Sampled coordinate (the prior on Q0^-1 is the log-normal above, unchanged; only the coordinate NUTS moves in
-  differs): t with Q0^-1 = c softplus(t), c the condition's dissipation noise sd (the file's sigma, median over its
-  points; Priors.sigma_diss_scale where the file gives none), `qinv0_scale`; log10_Qinv0 is a deterministic site.
+  Why half-normal, not log-normal: the data are linear in Q0^-1, and this prior is nearly flat over the range they
+  measure (its density falls by 8 % from 0 to 0.02), so a pinned baseline is not pulled. The log-normal over
+  decades that it replaces (log10 Q0^-1 ~ Normal(-2.5, 1)) falls as ~1/Q0^-1 over that range: it pulled every
+  baseline down by a small share of its sd, and with a dozen baselines on one direction of the posterior (the STZ
+  loss up, chi0 up, the baselines down) the pulls added up to about one posterior sd in chi0, so the 94 % HDIs of
+  the materials with dissipation covered their truths less often than 94 % (docs/calibration.md, "Other
+  materials"; benchmarks/map_coverage.py measured both priors).
+  Sampled coordinate (the prior on Q0^-1 is the half-normal above; only the coordinate NUTS moves in differs):
+  t with Q0^-1 = c softplus(t), c the condition's dissipation noise sd (the file's sigma, median over its points;
+  Priors.sigma_diss_scale where the file gives none), `qinv0_scale`; log10_Qinv0 is a deterministic site.
   Why: where the STZ loss explains the measured loss at the lowest drives, the data bound Q0^-1 from above only,
   at about c, and in log10 Q0^-1 that bound is a super-exponential wall (the likelihood falls as exp(-(10^y/c)^2))
-  beside the prior's Gaussian tail towards Q0 -> infinity: the posterior there was 2-3 times wider than the
+  beside a prior-dominated tail towards Q0 -> infinity: the posterior there was 2-3 times wider than the
   Laplace approximation at the MAP and skewed, NUTS needed ~45 leapfrog steps a draw and diverged at the wall. In t
   the bound is Gaussian (t ~ Q0^-1 / c near it), a well-pinned baseline (Q0^-1 >> c) is linear in t as the data
   are, and the tail towards Q0^-1 -> 0 is the prior's (t ~ ln(Q0^-1 / c)).
@@ -205,13 +212,12 @@ def qinv0_coordinate(log10_qinv0, scale):
 
 
 def qinv_baselines(priors: Priors, data: CalibrationData, q0_prior: dist.Distribution | None = None):
-    """log10 Q0^-1 of every condition row with dissipation points (data.diss_rows), shape (m,): the log-normal prior,
+    """log10 Q0^-1 of every condition row with dissipation points (data.diss_rows), shape (m,): the half-normal prior,
     sampled as t = softplus^-1(Q0^-1 / c) (site "qinv0_coordinate"; module docstring). q0_prior: another prior on
     Q0^-1 (a positive distribution) in the same coordinate, for studies of the prior (benchmarks/map_coverage.py)."""
     c = jnp.asarray(qinv0_scale(priors, data))
     ln10 = float(np.log(10.0))
-    q0 = (dist.LogNormal(priors.log10_qinv0_loc * ln10, priors.log10_qinv0_scale * ln10) if q0_prior is None
-          else q0_prior)
+    q0 = dist.HalfNormal(priors.qinv0_prior_scale) if q0_prior is None else q0_prior
     coordinate = dist.TransformedDistribution(q0, [dist.transforms.AffineTransform(0.0, 1.0 / c),
                                                    dist.transforms.SoftplusTransform().inv])
     with numpyro.plate("diss_condition", len(data.diss_rows)):

@@ -60,8 +60,7 @@ class Priors:
     log10_tau_chi_loc: float = 3.0
     log10_tau_chi_scale: float = 1.5
     sigma_series_scale: float = 1e-5
-    log10_qinv0_loc: float = -2.5
-    log10_qinv0_scale: float = 1.0
+    qinv0_prior_scale: float = 0.05
     sigma_diss_scale: float = 1e-3
     #: the physical criterion that narrows the joint prior (model.packing_bound): |dV/V| <= this at every point
     packing_bound: float = PACKING_VOLUME_RANGE
@@ -99,7 +98,7 @@ class Priors:
             f"{self.alpha_lag_ref_scale}), n ~ Normal({self.alpha_n_loc}, {self.alpha_n_scale})",
             f"sigma_soft ~ HalfNormal({self.sigma_soft_scale}), sigma_comp ~ HalfNormal({self.sigma_comp_scale}), "
             f"sigma_series ~ HalfNormal({self.sigma_series_scale}) (only where the file gives no sigma)",
-            f"with dissipation.csv: log10 Q0^-1 ~ Normal({self.log10_qinv0_loc}, {self.log10_qinv0_scale}) per "
+            f"with dissipation.csv: Q0^-1 ~ HalfNormal({self.qinv0_prior_scale}) per "
             f"condition (the non-STZ loss), sigma_diss ~ HalfNormal({self.sigma_diss_scale}) where the file gives none",
             f"narrowed to |dV/V| <= {self.packing_bound:.3g} (random loose to random close packing) predicted at "
             f"every point of the design",
