@@ -30,7 +30,9 @@ the fit verdict, and per parameter the truth, the posterior mean, sd and 94 % HD
 Pass (issue 23 item 5): for nonlinear and auto, no frozen chain, R-hat <= 1.01, ESS bulk and tail >= 400 in every
 material; over all (material, model, parameter) truths the share inside their 94 % HDIs consistent with 94 %
 (two-sided binomial test at the 5 % level) and none beyond 4 posterior sd; closed fails its verdict where the element
-is needed, with chains that still move.
+is needed, with chains that still move. "Warned" counts the runs whose report tells the user not to trust the model:
+the verdict fails, or the closed form's validity check flags points (its error bound above noise sd / 3 at the
+posterior; the report then says to rerun with --model auto).
 
     python benchmarks/materials.py                 # 8 materials -> results/materials.json (resumes after a kill)
     python benchmarks/materials.py --rerun 1,3 # materials 1 and 3 again (new runs supersede theirs in the runs file)
@@ -317,6 +319,9 @@ def calibrate(m: dict, model: str, data_dir: Path, seed: int) -> dict:
         "map_restarts_at_mode": res.map.n_converged, "fit_passes": bool(res.fit.ok),
         "fit_verdict": res.fit.verdict(), "parameters": score(res, truths(m, res.spec)),
         "joint": joint(res, truths(m, res.spec)),
+        # the points evaluated with the closed form whose error bound exceeds noise sd / 3 at the posterior: the
+        # report then advises --model auto (calibration.checks.closed_form_validity)
+        "validity_flagged": int(res.fit.validity.get("n_flagged", 0)),
     }
 
 
@@ -352,6 +357,10 @@ def _summarize(recs: list[dict]) -> dict:
             "max_rhat": max(r["max_rhat"] for r in rs), "min_ess_bulk": min(r["min_ess_bulk"] for r in rs),
             "min_ess_tail": min(r["min_ess_tail"] for r in rs),
             "fit_passes": int(sum(r["fit_passes"] for r in rs)),
+            # what the user is told: the verdict fails, or the closed form's validity check flags points (the report
+            # then says to rerun with --model auto); None where a run predates the record
+            "materials_warned": (int(sum(not r["fit_passes"] or r["validity_flagged"] > 0 for r in rs))
+                                 if all("validity_flagged" in r for r in rs) else None),
             "n_truths": len(pars), "n_inside_hdi94": int(inside), "coverage": inside / len(pars),
             "binomial_p": float(binomtest(inside, len(pars), HDI_PROB).pvalue),
             "max_abs_z": float(max(abs(p["z"]) for p in pars)),

@@ -258,9 +258,10 @@ def materials_block(results: Path) -> str:
         return f"_No materials results in {results.name}/ (benchmarks/materials.py writes them)._"
     d = _load(results, name)
     rows = ["| model | materials | healthy (no dropped chain or retry, R-hat <= 1.01, ESS bulk and tail >= 400) | "
-            "max R-hat | min ESS bulk / tail | fit verdict passes | truths inside their 94 % HDI | binomial p "
-            "(against 94 %) | max abs(z) | joint: share of draws farther than the truth, per material (Fisher p) |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+            "max R-hat | min ESS bulk / tail | fit verdict passes | warned: verdict fails or closed-form validity "
+            "flags points | truths inside their 94 % HDI | binomial p (against 94 %) | max abs(z) | joint: share of "
+            "draws farther than the truth, per material (Fisher p) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     away = d["summary"].get("outside_prior")
     groups = [("", d["summary"])] + ([(" (outside the prior)", away["by_model"])] if away else [])
     for label, by_model in groups:
@@ -269,6 +270,7 @@ def materials_block(results: Path) -> str:
                 continue
             rows.append(f"| {model}{label} | {s_['materials']} | {s_['healthy_materials']} | {s_['max_rhat']:.4f} | "
                         f"{s_['min_ess_bulk']:.0f} / {s_['min_ess_tail']:.0f} | {s_['fit_passes']} | "
+                        f"{'-' if s_.get('materials_warned') is None else s_['materials_warned']} | "
                         f"{s_['n_inside_hdi94']}/{s_['n_truths']} ({s_['coverage']:.1%}) | {s_['binomial_p']:.3f} | "
                         f"{s_['max_abs_z']:.2f} | {_joint(s_)} |")
     note = []
