@@ -67,3 +67,29 @@ def test_packing_rule_keeps_the_materials_of_the_prior_and_rejects_those_behind_
     w1 = mt.packing_log_weight(mats[1], load_dataset(results / "materials_data" / "material_1"))
     w4 = mt.packing_log_weight(mats[4], load_dataset(results / "materials_data" / "material_4"))
     assert w1 == 0.0 and w4 < -60.0, (w1, w4)
+
+
+def _run(material, fit_passes, validity_flagged=None):
+    r = {"material": material, "model": "closed", "wall_s": 1.0, "max_rhat": 1.001, "min_ess_bulk": 900.0,
+         "min_ess_tail": 800.0, "n_retries": 0, "n_extensions": 0, "chains_dropped": [], "fit_passes": fit_passes,
+         "parameters": [{"inside": True, "z": 0.5}]}
+    if validity_flagged is not None:
+        r["validity_flagged"] = validity_flagged
+    return r
+
+
+def test_a_closed_run_warns_when_its_verdict_fails_or_its_validity_check_flags_points():
+    # passes and flags nothing: not warned; fails: warned; passes but flags 3 points (the report advises
+    # --model auto): warned
+    s = materials._summarize([_run(1, True, 0), _run(2, False, 0), _run(3, True, 3)])["closed"]
+    assert s["fit_passes"] == 2 and s["materials_warned"] == 2
+    # a run that predates the validity record: the count is unknown, not a guess
+    assert materials._summarize([_run(1, True, 0), _run(2, True)])["closed"]["materials_warned"] is None
+
+
+def test_rerun_names_material_indices():
+    import pytest
+
+    with pytest.raises(SystemExit) as e:
+        materials.main(["--rerun", "1,three"])
+    assert e.value.code == 2  # argparse's usage error, before anything runs
