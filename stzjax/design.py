@@ -4,8 +4,8 @@
                   [--pressures-MPa ...] [--posterior NC]
 
 The parameters theta are the model's physical ones: chi0, chi1_S, chi1_P, log10 p0, log10 epsM, log10 alpha at
-every pressure, log10 Q0^-1 of every condition (those without dissipation data at their prior, the half-normal's in log10,
-linearized at its median) and, with the power law, log10 alpha_ref and n. Their current uncertainty is the
+every pressure, log10 Q0^-1 of every condition (those without dissipation data at their prior, the half-normal's
+in log10, linearized at its median) and, with the power law, log10 alpha_ref and n. Their current uncertainty is the
 covariance Sigma of posterior draws: a calibration's posterior.nc, or by default the Laplace approximation at the
 MAP (the MAP's inverse Hessian, sampled and mapped to theta).
 
