@@ -154,13 +154,13 @@ def test_extracted_dataset_calibrates_to_the_generating_parameters(extracted):
     m = fit_map(spec, n_restarts=8, seed=0)
     sd = {k: np.std(v, axis=0) for k, v in laplace_draws(m, 2000).items()}
     # Statistical (the sweeps' noise seed): over noise seeds 0-19 (benchmarks/results/statistical_margins.json,
-    # "extract") the 120 z have sd 0.98 and |z| <= 3.25; the bound 4 is >= 3.3 of their sd from the most offset
-    # parameter's mean (chi0, mean -0.53)
+    # "extract") the 120 z have sd 1.00 and |z| <= 3.36; the bound 4 is >= 3.2 of their sd from the most offset
+    # parameter's mean (chi0, mean -0.64)
     z = (np.asarray(m.values["log10_alpha"]) - np.log10(reconstructed_alpha(ds.pressures))) / sd["log10_alpha"]
-    assert np.all(np.abs(z) < 4), z  # achieved 0.08, 0.34, 1.4 sd (sd 0.0014 .. 0.0018 dex)
+    assert np.all(np.abs(z) < 4), z  # achieved 0.07, 0.34, 1.4 sd (sd 0.0014 .. 0.0018 dex)
     for name, truth in (("chi0", PARAMS.chi0), ("chi1_S", PARAMS.chi1_S), ("chi1_P", PARAMS.chi1_P)):
         z = (float(m.values[name]) - truth) / sd[name]
-        assert abs(z) < 4, (name, z)  # achieved -1.5, 1.5, 2.5 sd (sd ~4e-5)
+        assert abs(z) < 4, (name, z)  # achieved -1.5, 1.5, 2.6 sd (sd ~4e-5)
 
 
 def _values_and_spec(ds):
