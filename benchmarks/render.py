@@ -192,7 +192,8 @@ def chi_dynamics_block(results: Path) -> str:
 
 
 SBC_FILES = (("sbc_closed.json", "closed form"), ("sbc_nonlinear.json", "nonlinear table"),
-             ("sbc_closed_default.json", "closed form"))
+             ("sbc_closed_default.json", "closed form"), ("sbc_closed_default_production.json", "closed form"),
+             ("sbc_nonlinear_default_production.json", "nonlinear table"))
 
 
 def sbc_block(results: Path) -> str:
