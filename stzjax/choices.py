@@ -6,6 +6,9 @@
              nonlinear  the nonlinear driven element (Eqs. 4-5)
              auto       the closed form, and the nonlinear element only where the fidelity rule
                         (stzjax.fidelity) says the closed form misses the tolerance
+    likelihood  what the calibration of raw resonance sweeps fits (stzjax calibrate --sweeps):
+             extracted  the softening and Q^-1 that stzjax.extract fits to every peak (the two-step route)
+             sweeps     every resonance curve as recorded (stzjax.calibration.sweep_likelihood)
     element  how an element model is evaluated (nonlinear and auto; the linear model is always "ode"):
              table      the nonlinear element's Chebyshev table (stzjax.element_table; microseconds
                         a point, checked against direct solves) -- the default
@@ -20,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 MODELS = ("closed", "linear", "nonlinear", "auto")
+LIKELIHOODS = ("extracted", "sweeps")
 ELEMENTS = ("table", "ode")
 #: The element evaluation used when none is given (what makes NUTS on the nonlinear model affordable).
 DEFAULT_ELEMENT = "table"
@@ -50,5 +54,5 @@ def resolve_element(model: str, element: str | None) -> str:
 
 
 __all__ = [
-    "DEFAULT_ELEMENT", "ELEMENTS", "MODELS", "check_choice", "resolve_element",
+    "DEFAULT_ELEMENT", "ELEMENTS", "LIKELIHOODS", "MODELS", "check_choice", "resolve_element",
 ]

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .choices import ELEMENTS, MODELS, check_choice
+from .choices import ELEMENTS, LIKELIHOODS, MODELS, check_choice
 
 SCENES = ("softening", "compaction", "hysteresis", "resonance", "compaction-steps")
 
@@ -211,7 +211,7 @@ def _config_of(args):
     cfg = CalibrationConfig.from_dict(doc, where=where)
     flags = {"model": args.model, "element": args.element, "alpha_law": args.alpha_law, "seed": args.seed,
              "progress": args.progress}
-    for name in ("num_warmup", "num_samples", "num_chains", "n_restarts"):
+    for name in ("num_warmup", "num_samples", "num_chains", "n_restarts", "likelihood"):
         flags[name] = getattr(args, name, None)
     return cfg.replace(**{k: v for k, v in flags.items() if v is not None})
 
@@ -262,7 +262,7 @@ def cmd_calibrate(args) -> int:
     if getattr(args, "sweeps", None):
         if args.dataset:
             raise SystemExit("error: give a DATASET or --sweeps SWEEPS, not both")
-        from .data import DataError
+        from .data import DataError, load_sweeps
         from .extract import extract_dataset
 
         try:  # sweeps -> dataset (as `stzjax extract`), kept beside the report
@@ -273,10 +273,19 @@ def cmd_calibrate(args) -> int:
             raise SystemExit(f"error: {args.sweeps}: {e}") from None
         print(f"extracted: {Path(out) / 'dataset'}")
         ds = _dataset_arg(Path(out) / "dataset")
+        sweeps = load_sweeps(args.sweeps) if cfg.likelihood == "sweeps" else None
     else:
+        if cfg.likelihood == "sweeps":
+            raise SystemExit("error: --likelihood sweeps fits raw resonance sweeps: give them with --sweeps SWEEPS")
         ds = _dataset_arg(args.dataset or cfg.dataset)
+        sweeps = None
     _check_calibration_args(cfg, ds)
-    res = run_calibration(ds, cfg, out_dir=out)
+    try:
+        res = run_calibration(ds, cfg, out_dir=out, sweeps=sweeps)
+    except ValueError as e:
+        if sweeps is None:
+            raise
+        raise SystemExit(f"error: {e}") from None
     print(f"report: {Path(out) / 'report.md'}")
     return _warn(res, args.strict)
 
@@ -488,7 +497,10 @@ def build_parser() -> argparse.ArgumentParser:
                 c.add_argument("--out", default=None, help="report folder (default results/calibration)")
                 c.add_argument("--sweeps", default=None, metavar="SWEEPS",
                                help="raw resonance sweeps instead of a DATASET: extract them (as `stzjax extract`) "
-                                    "into OUT/dataset, then calibrate that")
+                                    "into OUT/dataset, then calibrate that (--likelihood says how)")
+                c.add_argument("--likelihood", choices=LIKELIHOODS, default=None,
+                               help="with --sweeps: 'extracted' fits the softening and Q^-1 extracted from every peak "
+                                    "(the default), 'sweeps' every resonance curve as recorded (model closed)")
             c.add_argument("--num-warmup", "--warmup", dest="num_warmup", type=int, default=None,
                            help="NUTS warmup (default 1000)")
             c.add_argument("--num-samples", "--samples", dest="num_samples", type=int, default=None,

@@ -12,6 +12,7 @@ from .config import CalibrationConfig
 from .fit import fit_map
 from .points import CalibrationData
 from .spec import ModelSpec
+from .sweep_likelihood import sweep_data
 
 #: Restarts of the closed-form MAP at which 'auto' evaluates its mask (auto_reference).
 AUTO_MAP_RESTARTS = 8
@@ -23,16 +24,25 @@ def _config(config, options) -> CalibrationConfig:
 
 
 def build_spec(dataset, config: CalibrationConfig | str | None = None, *, reference: dict | None = None,
-               use_nonlinear=None, **options) -> ModelSpec:
+               use_nonlinear=None, sweeps=None, **options) -> ModelSpec:
     """ModelSpec from a Dataset (or a path to one) and a CalibrationConfig, passed whole (its model, element,
     alpha_law, priors and solver are what a spec holds; a model name stands for CalibrationConfig(model=name));
     options: config fields applied on top, e.g. `build_spec(ds, "closed", alpha_law="free")`.
 
     Model 'auto' needs its per-point mask: `use_nonlinear` (a ready boolean mask over the points), or `reference`,
     the constrained values of a closed-form MAP of these data, at which `adapter.auto_mask` computes it
-    (auto_reference(dataset, config) fits one). Building a spec never runs an optimizer."""
+    (auto_reference(dataset, config) fits one). Building a spec never runs an optimizer.
+
+    sweeps: the raw resonance sweeps (stzjax.data.Sweeps) that `dataset` was extracted from; with the config's
+    likelihood "sweeps" the spec fits them (calibration.sweep_likelihood), which needs them."""
     cfg = _config(config, options)
     data = CalibrationData.from_dataset(as_dataset(dataset))
+    if cfg.likelihood == "sweeps":
+        if sweeps is None:
+            raise ValueError("likelihood 'sweeps' needs the raw resonance sweeps: stzjax calibrate --sweeps SWEEPS "
+                             "--likelihood sweeps (or build_spec(..., sweeps=load_sweeps(SWEEPS)))")
+        return ModelSpec(data, make_forward(cfg.model, cfg.element, use_nonlinear, cfg.solver), cfg.priors,
+                         cfg.alpha_law, sweep_data(sweeps, data))
     if cfg.model == "auto" and use_nonlinear is None:
         if reference is None:
             raise ValueError("model 'auto' needs its mask: pass reference= (the values of a closed-form MAP of these "

@@ -122,7 +122,8 @@ def judge(curves: list, overall_p: float, curve_alpha: float | None = None) -> l
             why.append(f"{c['n_beyond']} points beyond {OUTLIER_SD:g} sd")
         c["fails"] = bool(why)
         if why:
-            fails.append(f"{c['family']} {c['wave']} {c['p_MPa']:.4g} MPa ({', '.join(why)})")
+            name = f"sweep {c['sweep']}" if "sweep" in c else f"{c['family']} {c['wave']} {c['p_MPa']:.4g} MPa"
+            fails.append(f"{name} ({', '.join(why)})")
     if overall_p < OVERALL_ALPHA:
         fails.append(f"overall posterior predictive p = {overall_p:.2g} < {OVERALL_ALPHA}")
     return fails
@@ -276,6 +277,57 @@ def fit_checks(spec: ModelSpec, idata, samples: dict, predictions: dict) -> FitC
                     loo=loo_summary(idata, names), validity=validity, failures=failures, curve_alpha=curve_alpha)
 
 
+#: posterior draws behind the sweep likelihood's checks (each evaluates every sweep's curve once)
+SWEEP_CHECK_DRAWS = 400
+
+
+def sweep_fit_checks(spec: ModelSpec, samples: dict, n_draws: int = SWEEP_CHECK_DRAWS, seed: int = 0) -> FitCheck:
+    """The checks of the sweep likelihood (calibration.sweep_likelihood), one curve a sweep: the amplitude's
+    standardized residuals at the posterior-mean curve, and per sweep the posterior predictive p-value of the
+    chi-square discrepancy, T(a, theta) = sum ((a - g* h) / s)^2 against T(a_rep, theta), a_rep = g* h + s eps,
+    over n_draws posterior draws (g* the draw's best gain, fitted to the data: T(a) is then smaller than it would
+    be at the true gain by ~1, so the p-values lean high, never towards a false alarm). The verdict rule is
+    VERDICT_RULE with "curve" read as "sweep". The closed form's validity is judged at the extracted dataset's
+    points (closed_form_validity), where the nonlinear element would differ; PSIS-LOO is not computed (the
+    gain-marginal likelihood is one term a sweep, not one a point)."""
+    from .sweep_likelihood import sweep_curves
+
+    sd = spec.sweeps
+    flat = {k: _flat(v) for k, v in samples.items() if k != "n_failed"}
+    n_tot = flat["chi0"].shape[0]
+    pick = np.sort(np.random.default_rng(seed).choice(n_tot, size=min(n_draws, n_tot), replace=False))
+    draws = {k: jnp.asarray(v[pick]) for k, v in flat.items()}
+    mu, s, _ = (np.asarray(x) for x in jax.jit(jax.vmap(lambda v: sweep_curves(spec, v)))(draws))
+    rng = np.random.default_rng(seed + 1)
+    a, w = sd.amplitude, sd.weight > 0
+    a_rep = mu + s * rng.standard_normal(mu.shape)
+    t_obs = np.sum(np.where(w, ((a - mu) / s) ** 2, 0.0), -1)  # (draws, n_sweeps)
+    t_rep = np.sum(np.where(w, ((a_rep - mu) / s) ** 2, 0.0), -1)
+    z = (a - mu.mean(0)) / s.mean(0)
+    curves, res, wave, p_mpa, f_hat = [], [], [], [], []
+    d = spec.data
+    for j in range(sd.n_sweeps):
+        c = sd.cond_idx[j]
+        zj = z[j][w[j]]
+        res.append(zj)
+        wave += [str(d.cond_wave[c])] * zj.size
+        p_mpa += [float(d.cond_p[c] / 1e6)] * zj.size
+        f_hat += [float(sd.f_hat[j])] * zj.size
+        curves.append({"family": "sweep", "wave": str(d.cond_wave[c]), "p_MPa": float(d.cond_p[c] / 1e6),
+                       "sweep": sd.labels[j], "f_hat": float(sd.f_hat[j]), "n": int(w[j].sum()),
+                       "chi2": float(np.sum(zj**2)), "p_value": float(np.mean(t_rep[:, j] >= t_obs[:, j])),
+                       "n_beyond": int(np.sum(np.abs(zj) > OUTLIER_SD)), "max_abs_residual": float(np.max(np.abs(zj)))})
+    residuals = {"sweep": np.concatenate(res)}
+    overall = {"p_value": float(np.mean(t_rep.sum(-1) >= t_obs.sum(-1))), "n": int(w.sum()),
+               "chi2": float(np.sum(residuals["sweep"] ** 2))}
+    curve_alpha = PPC_ALPHA / max(len(curves), 1)
+    failures = judge(curves, overall["p_value"], curve_alpha)
+    return FitCheck(model=f"{spec.forward.label}, sweep likelihood", residuals=residuals,
+                    points={"sweep": {"wave": np.asarray(wave), "p_MPa": np.asarray(p_mpa), "f_hat": np.asarray(f_hat)}},
+                    curves=curves, overall=overall, loo=None, validity=closed_form_validity(spec, samples),
+                    failures=failures, curve_alpha=curve_alpha)
+
+
 __all__ = [
-    "FitCheck", "VERDICT_RULE", "fit_checks", "judge",
+    "FitCheck", "VERDICT_RULE", "fit_checks", "judge", "sweep_fit_checks",
 ]

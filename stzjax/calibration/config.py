@@ -20,7 +20,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..choices import MODELS, check_choice, resolve_element
+from ..choices import LIKELIHOODS, MODELS, check_choice, resolve_element
 from ..orbit import SolverConfig
 from .diagnostics import ESS_MIN
 from .priors import ALPHA_LAWS, Priors
@@ -149,6 +149,8 @@ class CalibrationConfig:
 
     model, element: stzjax.choices (element None: the model's default, the table for nonlinear/auto).
     alpha_law: "power" (hierarchical power law alpha(p), the default) or "free" (one alpha per pressure).
+    likelihood: with raw resonance sweeps, "extracted" (the points stzjax.extract fits to the peaks, the default)
+    or "sweeps" (every resonance curve: calibration.sweep_likelihood; the closed model only).
     seed: the MAP's global stage, the chains and the report's predictive draws.
     map: a MapConfig (fit_map); nuts: a NutsConfig (run_nuts).
     n_curve_draws: posterior draws behind the predictive curves of the report; figures: write PNGs.
@@ -160,6 +162,7 @@ class CalibrationConfig:
     model: str = "closed"
     element: str | None = None
     alpha_law: str = "power"
+    likelihood: str = "extracted"
     seed: int = 0
     map: MapConfig = field(default_factory=MapConfig)
     nuts: NutsConfig = field(default_factory=NutsConfig)
@@ -175,6 +178,7 @@ class CalibrationConfig:
         check_choice("model", self.model, MODELS)
         resolve_element(self.model, self.element)
         check_choice("alpha law", self.alpha_law, ALPHA_LAWS)
+        check_choice("likelihood", self.likelihood, LIKELIHOODS)
         _check_counts(self, ("n_curve_draws",))
         for name, cls in (("priors", Priors), *_GROUPS.items()):
             v = getattr(self, name)

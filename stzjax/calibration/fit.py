@@ -247,6 +247,8 @@ def fit_map(
     pred = Predictive(aux.model, num_samples=n_draw, return_sites=sites)
     draws = jax.jit(lambda k: pred(k, **{k2: None for k2 in aux.observed}))(jax.random.PRNGKey(seed))
     draws = {k: np.array(v) for k, v in draws.items()}
+    for k, v in spec.start_values().items():  # sites every restart starts at (ModelSpec.start_values)
+        draws[k][len(given):] = v
     for i, g in enumerate(given[:n_draw]):
         for k, v in g.items():
             if k in draws:

@@ -95,7 +95,8 @@ def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = No
         mu = pred[f"mu_{fam}"]
         sd = point_sigma(spec, s, fam)
         pp[f"y_{fam}"] = mu + sd * rng.standard_normal(mu.shape)
-        ll[f"y_{fam}"] = norm.logpdf(y, mu, sd)
+        if spec.sweeps is None:  # with the sweep likelihood the points are shown beside the fit, not fitted
+            ll[f"y_{fam}"] = norm.logpdf(y, mu, sd)
         obs[f"y_{fam}"] = y
     ex = nuts.extra
     stats = {
@@ -111,8 +112,9 @@ def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = No
     coords = {"pressure_MPa": data.pressures / 1e6, "soft_point": np.arange(data.n_soft),
               "comp_point": np.arange(data.n_comp), "diss_point": np.arange(data.n_diss),
               "series_point": np.arange(data.n_series),
-              "diss_condition": [f"{data.cond_wave[r]} {data.cond_p[r] / 1e6:.6g} MPa" for r in data.diss_rows]}
-    dims = {"log10_alpha": ["pressure_MPa"], "log10_Qinv0": ["diss_condition"], "y_soft": ["soft_point"],
+              "diss_condition": [f"{data.cond_wave[r]} {data.cond_p[r] / 1e6:.6g} MPa" for r in data.diss_rows],
+              "condition": [f"{w} {p / 1e6:.6g} MPa" for w, p in zip(data.cond_wave, data.cond_p)]}
+    dims = {"log10_alpha": ["pressure_MPa"], "log10_Qinv0": ["diss_condition"], "ln_modulus0_offset": ["condition"], "y_soft": ["soft_point"],
             "y_comp": ["comp_point"], "y_diss": ["diss_point"], "y_series": ["series_point"]}
     const = {}
     for fam in ("soft", "comp", "diss"):
@@ -132,7 +134,7 @@ def to_inference_data(spec: ModelSpec, nuts: NutsResult, prior: dict | None = No
         idata = az.from_dict(posterior=posterior, sample_stats=stats, posterior_predictive=pp, log_likelihood=ll,
                              observed_data=obs, constant_data=const, coords=coords, dims={**dims, **cdims}, **kw)
     idata.posterior.attrs.update({"forward_model": spec.forward.model, "element": spec.forward.element,
-                                  "alpha_law": spec.alpha_law,
+                                  "alpha_law": spec.alpha_law, "likelihood": spec.likelihood,
                                   "chain_method": nuts.chain_method})
     return idata
 

@@ -62,6 +62,10 @@ class Priors:
     sigma_series_scale: float = 1e-5
     qinv0_prior_scale: float = 0.05
     sigma_diss_scale: float = 1e-3
+    #: the sweep likelihood (calibration.sweep_likelihood): relative amplitude noise where the file gives no sigma,
+    #: and the prior sd of ln(modulus0 / the reference sweep's modulus) per condition
+    sigma_amplitude_scale: float = 0.02
+    modulus0_offset_scale: float = 0.01
     #: the physical criterion that narrows the joint prior (model.packing_bound): |dV/V| <= this at every point
     packing_bound: float = PACKING_VOLUME_RANGE
 

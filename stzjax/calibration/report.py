@@ -196,7 +196,8 @@ def plot_residuals(res, path: Path) -> Path:
                 sel = (pts["wave"] == wave) & (pts["p_MPa"] == p)
                 if np.any(sel):
                     x = np.maximum(pts["t_s"][sel], 1e-3) if in_time else pts["f_hat"][sel]
-                    ax.plot(x, z[sel], "o-", ms=4, lw=0.8, color=colour[p], label=f"{p:.3g} MPa")
+                    ax.plot(x, z[sel], "o" if fam == "sweep" else "o-", ms=2.5 if fam == "sweep" else 4, lw=0.8,
+                            color=colour[p], label=f"{p:.3g} MPa")
             for lvl, ls in ((2, ":"), (4, "--")):
                 ax.axhline(lvl, color="grey", ls=ls, lw=0.8)
                 ax.axhline(-lvl, color="grey", ls=ls, lw=0.8)
@@ -211,6 +212,58 @@ def plot_residuals(res, path: Path) -> Path:
             if c == 1 and r == 0:
                 ax.legend(fontsize=7, title="pressure", title_fontsize=7)
     fig.suptitle(f"Standardized residuals, {res.model} model (dotted: 2 sd, dashed: 4 sd)")
+    return _save(fig, path, dpi=120)
+
+
+def plot_sweep_fits(res, path: Path, n_draws: int = 100, seed: int = 0) -> Path:
+    """The sweep likelihood's fit (calibration.sweep_likelihood): at one pressure (the middle one), every drive
+    level's sweep divided by its best gain, S and P panels, with the posterior-mean curve and its 94 % band over
+    n_draws posterior draws; below, the standardized residuals."""
+    import jax
+
+    from .sweep_likelihood import sweep_curves
+
+    plt = _plt()
+    spec, sd = res.spec, res.spec.sweeps
+    d = spec.data
+    flat = {k: np.asarray(v).reshape((-1,) + np.shape(v)[2:]) for k, v in res.nuts.samples.items() if k != "n_failed"}
+    n = flat["chi0"].shape[0]
+    pick = np.sort(np.random.default_rng(seed).choice(n, size=min(n_draws, n), replace=False))
+    mu, s, g = (np.asarray(x) for x in jax.jit(jax.vmap(lambda v: sweep_curves(spec, v)))(
+        {k: v[pick] for k, v in flat.items()}))
+    shape = mu / g[..., None]  # each draw's curve at unit gain
+    p_mid = d.pressures[len(d.pressures) // 2]
+    waves = [w for w in ("S", "P") if np.any((d.cond_wave == w) & np.isclose(d.cond_p, p_mid))]
+    fig, axes = plt.subplots(2, len(waves), figsize=(6.2 * len(waves), 7.2), squeeze=False,
+                             gridspec_kw={"height_ratios": [3, 1.3]})
+    cmap = plt.get_cmap("plasma")
+    for c, wave in enumerate(waves):
+        js = [j for j in range(sd.n_sweeps) if d.cond_wave[sd.cond_idx[j]] == wave
+              and np.isclose(d.cond_p[sd.cond_idx[j]], p_mid)]
+        for i, j in enumerate(js):
+            col = cmap(0.85 * i / max(len(js) - 1, 1))
+            w = sd.weight[j] > 0
+            f_khz = sd.omega[j][w] / (2e3 * np.pi)
+            g_mean = g[:, j].mean()
+            lo, hi = np.percentile(shape[:, j][:, w], [3, 97], axis=0)
+            axes[0, c].fill_between(f_khz, lo, hi, color=col, alpha=0.3, lw=0)
+            axes[0, c].plot(f_khz, shape[:, j][:, w].mean(0), color=col, lw=1.0,
+                            label=rf"$\hat f$ = {sd.f_hat[j]:.2g}")
+            axes[0, c].errorbar(f_khz, sd.amplitude[j][w] / g_mean, yerr=s[:, j][:, w].mean(0) / g_mean, fmt="o",
+                                ms=2.5, color=col, elinewidth=0.6)
+            z = (sd.amplitude[j][w] - mu[:, j][:, w].mean(0)) / s[:, j][:, w].mean(0)
+            axes[1, c].plot(f_khz, z, "o", ms=2.5, color=col)
+        axes[0, c].set_title(f"{wave} waves, p = {p_mid / 1e6:.3g} MPa: data / best gain, posterior mean, 94 % band",
+                             fontsize=9)
+        axes[0, c].set_ylabel(r"amplitude / gain, $k^2\mu_0/|k^2\mu_{tot}-\rho\omega^2|$ (-)")
+        axes[0, c].legend(fontsize=7, title="drive", title_fontsize=7)
+        for lvl, ls in ((2, ":"), (4, "--")):
+            axes[1, c].axhline(lvl, color="grey", ls=ls, lw=0.8)
+            axes[1, c].axhline(-lvl, color="grey", ls=ls, lw=0.8)
+        axes[1, c].axhline(0, color="k", lw=0.6)
+        axes[1, c].set_xlabel("drive frequency (kHz)")
+        axes[1, c].set_ylabel("residual / noise sd (-)")
+    fig.suptitle(f"Resonance sweeps fitted directly (sweep likelihood, {res.model} modulus at every swept frequency)")
     return _save(fig, path, dpi=120)
 
 
@@ -310,6 +363,22 @@ def q_inverse_reading(data) -> str:
             "width differs from tan delta (docs/MODEL.md).")
 
 
+def likelihood_reading(spec) -> str:
+    """Which likelihood the calibration used, as the report states it."""
+    sd = spec.sweeps
+    if sd is None:
+        return ("Likelihood: the points above (softening, compaction, dissipation), one Normal a point"
+                + (" -- extracted from resonance sweeps by stzjax extract (the two-step route, --likelihood extracted)"
+                   if spec.data.resonance_softening else "") + ".")
+    noise = "the file's sigma" if sd.has_sigma else "relative amplitude noise sigma_amplitude (fitted)"
+    return (f"Likelihood: **the resonance sweeps** (--likelihood sweeps): {sd.n_sweeps} sweeps, {sd.n_points} amplitude "
+            "points, each sweep the single-mode resonator with the closed-form STZ modulus at every swept frequency, "
+            "the baseline Q0^-1 of its condition inside the modulus, a free modulus0 per condition "
+            f"(ln_modulus0_offset) and its own gain (integrated out); noise: {noise} "
+            "(stzjax.calibration.sweep_likelihood). The softening and Q^-1 points in the figures are the two-step "
+            "route's extraction of the same sweeps, shown beside this fit, not fitted.")
+
+
 def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Path:
     d = res.spec.data
     diag = res.diagnostics
@@ -321,7 +390,8 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
                  "Q0^-1" if d.n_diss else "")
               + (f", {d.n_series} compaction time-series rows at {len(d.series_rows)} condition(s) (chi law: the "
                  "closed-form averaged law of MODEL.md section 8, rate log10_tau_chi)" if d.n_series else "") + "."]
-    if d.resonance_softening:
+    lines += ["", likelihood_reading(res.spec)]
+    if d.resonance_softening and res.spec.sweeps is None:
         lines += ["", "The data are resonances (metadata softening_observable \"resonance_frequency\"): every point is "
                   "evaluated at its own resonance, and the softening is (f_r(f) / f_r(f_ref))^2 - 1 of the model's own "
                   "resonance (stzjax.calibration.adapter.resonance_predictions), not Eq. 8 at one frequency."]
@@ -407,6 +477,8 @@ def write_report(res, out_dir, figures: bool = True, truth: dict | None = None) 
             figs["dissipation"] = plot_curves(res, "dissipation", out / "dissipation.png")
         if res.spec.data.n_series:
             figs["compaction_time"] = plot_series(res, out / "compaction_time.png")
+        if res.spec.sweeps is not None:
+            figs["sweeps"] = plot_sweep_fits(res, out / "sweeps.png")
         figs["alpha_of_p"] = plot_alpha(res, out / "alpha_of_p.png", truth)
         figs["pairs"] = plot_pairs(res, out / "pairs.png", truth)
         if getattr(res, "fit", None) is not None:

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..data import as_dataset, reconstructed_path
 from . import diagnostics as dg
-from .checks import FitCheck, fit_checks
+from .checks import FitCheck, fit_checks, sweep_fit_checks
 from .build import auto_reference, build_spec
 from .config import CalibrationConfig
 from .fit import MAPResult, fit_map
@@ -73,7 +73,7 @@ def _map(spec: ModelSpec, cfg: CalibrationConfig, reference: dict | None = None)
 
 
 def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, out_dir=None, truth: dict | None = None,
-                    use_nonlinear=None, closed_reference: dict | None = None, verbose: bool = True,
+                    use_nonlinear=None, closed_reference: dict | None = None, verbose: bool = True, sweeps=None,
                     **options) -> CalibrationResult:
     """Calibrate the STZ model against a dataset (a folder path or a loaded Dataset; default: config.dataset,
     else the shipped reconstruction).
@@ -83,7 +83,8 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
     posterior.nc (arviz InferenceData), summary.csv, report.md and PNG figures. `truth` (synthetic data):
     parameter values to mark in the figures and report. use_nonlinear: a ready 'auto' mask; closed_reference:
     the values of a closed-form MAP of these data (auto computes its mask there instead of fitting one).
-    verbose: log the MAP, the summary and the timings (logging, logger "stzjax.calibration", INFO).
+    verbose: log the MAP, the summary and the timings (logging, logger "stzjax.calibration", INFO). sweeps: the raw
+    resonance sweeps `dataset` was extracted from (stzjax.data.Sweeps), fitted when config.likelihood is "sweeps".
     """
     cfg = (config or CalibrationConfig()).replace(**options)
     out_dir = cfg.out_dir if out_dir is None else out_dir
@@ -95,9 +96,12 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
     dataset = as_dataset(dataset)
     t = time.perf_counter()
     reference = None
+    if cfg.likelihood == "sweeps" and cfg.model != "closed":
+        raise ValueError(f"likelihood 'sweeps' takes model 'closed' only (the resonator's modulus at every swept "
+                         f"frequency is the closed form's), not {cfg.model!r}; use likelihood 'extracted' for it")
     if cfg.model == "auto" and use_nonlinear is None:
         reference = closed_reference if closed_reference is not None else auto_reference(dataset, cfg)
-    spec = build_spec(dataset, cfg, reference=reference, use_nonlinear=use_nonlinear)
+    spec = build_spec(dataset, cfg, reference=reference, use_nonlinear=use_nonlinear, sweeps=sweeps)
     timings["setup_s"] = time.perf_counter() - t
     m = _map(spec, cfg, reference)
     timings["map_s"] = m.wall_s
@@ -122,7 +126,7 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
     curves = predictive_curves(spec, nuts.samples, m, n_draws=cfg.n_curve_draws, seed=cfg.seed)
     timings["postprocess_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    fit = fit_checks(spec, idata, nuts.samples, preds)
+    fit = fit_checks(spec, idata, nuts.samples, preds) if spec.sweeps is None else sweep_fit_checks(spec, nuts.samples)
     timings["fit_checks_s"] = time.perf_counter() - t
     check = None
     if spec.forward.model != "closed" and spec.forward.element == "table":

@@ -18,19 +18,32 @@ from .adapter import data_conditions, f_scale_of, point_predictions, qinv_baseli
 from .model import stz_model
 from .points import CalibrationData
 from .priors import ALPHA_LAWS, GLOBAL_SITES, Priors
+from .sweep_likelihood import SweepData, sweep_model
 
 
 @dataclass(frozen=True, eq=False)
 class ModelSpec:
-    """Everything static about one calibration problem; `spec.model` is the numpyro model."""
+    """Everything static about one calibration problem; `spec.model` is the numpyro model.
+
+    sweeps: the raw resonance sweeps (calibration.sweep_likelihood.SweepData) for the sweep likelihood, which then
+    replaces the points' likelihood (data: the sweeps' extracted dataset, whose conditions and points the priors,
+    the packing bound and the report use); None: the points' likelihood."""
 
     data: CalibrationData
     forward: Forward
     priors: Priors = Priors()
     alpha_law: str = "power"
+    sweeps: SweepData | None = None
 
     def __post_init__(self):
         check_choice("alpha law", self.alpha_law, ALPHA_LAWS)
+        if self.sweeps is not None and self.forward.model != "closed":
+            raise ValueError(f"the sweep likelihood models every resonance with the closed-form modulus at each swept "
+                             f"frequency; model {self.forward.model!r} is not available with it: use model 'closed', "
+                             "or likelihood 'extracted'")
+        if self.sweeps is not None and self.data.n_series:
+            raise ValueError("the sweep likelihood does not take a compaction time series: use likelihood "
+                             "'extracted'")
         if self.data.f_hat_scale_sd > 0 and self.data.n_series:
             raise ValueError("a drive known up to a factor (metadata f_hat_scale_sd_dex) is not supported with a "
                              "compaction time series (compaction_time.csv): give its f_hat exactly")
@@ -41,23 +54,45 @@ class ModelSpec:
             )
 
     @property
+    def likelihood(self) -> str:
+        """"sweeps" (every resonance curve) or "extracted" (the points)."""
+        return "extracted" if self.sweeps is None else "sweeps"
+
+    @property
+    def fit_sigma_amplitude(self) -> bool:
+        return self.sweeps is not None and not self.sweeps.has_sigma
+
+    @property
     def fit_sigma_soft(self) -> bool:
-        return bool(np.any(~np.isfinite(self.data.sigma_soft)))
+        return self.sweeps is None and bool(np.any(~np.isfinite(self.data.sigma_soft)))
 
     @property
     def fit_sigma_comp(self) -> bool:
-        return self.data.n_comp > 0 and bool(np.any(~np.isfinite(self.data.sigma_comp)))
+        return self.sweeps is None and self.data.n_comp > 0 and bool(np.any(~np.isfinite(self.data.sigma_comp)))
 
     @property
     def fit_sigma_diss(self) -> bool:
-        return self.data.n_diss > 0 and bool(np.any(~np.isfinite(self.data.sigma_diss)))
+        return self.sweeps is None and self.data.n_diss > 0 and bool(np.any(~np.isfinite(self.data.sigma_diss)))
 
     @property
     def fit_sigma_series(self) -> bool:
         return self.data.n_series > 0 and bool(np.any(~np.isfinite(self.data.sigma_series)))
 
     def model(self, y_soft=None, y_comp=None, y_series=None, y_diss=None):
+        if self.sweeps is not None:  # its data are static arrays of SweepData: the keywords are not used
+            sweep_model(self)
+            return
         stz_model(self, y_soft=y_soft, y_comp=y_comp, y_series=y_series, y_diss=y_diss)
+
+    def start_values(self) -> dict:
+        """Sites whose MAP restarts all start at a given value (site -> value), not at prior draws: the sweep
+        likelihood's modulus offsets start at 0, the measured reference peaks (calibration.sweep_likelihood)."""
+        if self.sweeps is None:
+            return {}
+        start = {"modulus0_offset_z": np.zeros(len(self.data.cond_p))}
+        if self.sweeps.absolute:
+            start["f_hat_offset_z"] = np.zeros(self.sweeps.n_sweeps)
+        return start
 
     def closed(self) -> "ModelSpec":
         """The same problem with the closed-form forward model (self if it is one already): prior draws and the
@@ -65,11 +100,13 @@ class ModelSpec:
         milliseconds where an ODE model compiles for seconds."""
         if self.forward.model == "closed":
             return self
-        return ModelSpec(self.data, make_forward("closed"), self.priors, self.alpha_law)
+        return ModelSpec(self.data, make_forward("closed"), self.priors, self.alpha_law, self.sweeps)
 
     @property
     def observed(self) -> dict:
-        """The observed values as model keyword arguments."""
+        """The observed values as model keyword arguments (none for the sweep likelihood: SweepData holds them)."""
+        if self.sweeps is not None:
+            return {}
         kw = {"y_soft": jnp.asarray(self.data.y_soft)}
         if self.data.n_comp:
             kw["y_comp"] = jnp.asarray(self.data.y_comp)
@@ -190,6 +227,10 @@ def sampled_names(spec: ModelSpec) -> list[str]:
         names.append("log10_f_hat_scale")
     if spec.fit_sigma_diss:
         names.append("sigma_diss")
+    if spec.sweeps is not None:
+        names.append("ln_modulus0_offset")
+    if spec.fit_sigma_amplitude:
+        names.append("sigma_amplitude")
     return names
 
 

@@ -1,0 +1,138 @@
+"""The sweep likelihood (stzjax.calibration.sweep_likelihood, `--likelihood sweeps`; issue 26 item 1): its pieces
+against independent computations (a quadrature over the gain, a dense grid for the peak, the numpy generator's curves),
+and a calibration of the cheapest raw-sweep set from generate_dispersive_sweeps (item 3's cheapest set)."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from stzjax.calibration import CalibrationConfig, build_spec, fit_map, run_calibration
+from stzjax.calibration.checks import sweep_fit_checks
+from stzjax.calibration.spec import ModelSpec
+from stzjax.calibration.sweep_likelihood import gain_marginal_log_likelihood, resonance_shapes
+from stzjax.extract import fit_sweeps, sweeps_to_dataset
+from stzjax.forward import make_forward
+from stzjax.params import Condition, STZParams
+from stzjax.design import laplace_draws
+from stzjax.synthetic import generate_dispersive_sweeps, reconstructed_alpha, reconstructed_v0
+
+pytestmark = pytest.mark.xdist_group("test_sweep_likelihood")
+
+#: the cheapest set: two pressures, S and P, five levels, 25 frequencies a sweep (200 points)
+CHEAP = dict(pressures_Pa=(0.071e6, 0.283e6), levels=tuple(np.geomspace(1e-6, 1e-4, 5)), n_freq=25, noise_rel=0.01,
+             seed=7)
+
+
+@pytest.fixture(scope="module")
+def cheap():
+    sw = generate_dispersive_sweeps(**CHEAP)
+    ds, _ = sweeps_to_dataset(sw, fit_sweeps(sw))
+    return sw, ds
+
+
+
+def test_gain_marginal_equals_a_quadrature_over_the_gain():
+    """log L_j (Laplace over g, flat in log g) against the log of the integral over ln g of the Gaussian likelihood
+    of a = g h + noise, by scipy.quad; and unchanged by h -> c h. At 1 % noise the Laplace error is O(1e-5) nats."""
+    rng = np.random.default_rng(3)
+    n = 30
+    x = np.linspace(-3, 3, n)
+    h = 1.0 / np.sqrt((1 - (1 + 0.01 * x) ** 2) ** 2 + 1e-4)
+    s = 0.01 * 2.5 * h
+    a = 2.5 * h + s * rng.standard_normal(n)
+    w = np.ones(n)
+    ll = float(gain_marginal_log_likelihood(*(jnp.asarray(v)[None] for v in (h, a, s, w)))[0])
+
+    def integrand(lng, shift):
+        g = np.exp(lng)
+        return np.exp(-0.5 * np.sum(((a - g * h) / s) ** 2) + shift)
+
+    g_hat = np.sum(a * h / s**2) / np.sum(h**2 / s**2)
+    shift = 0.5 * np.sum(((a - g_hat * h) / s) ** 2)
+    val, _ = quad(integrand, np.log(g_hat) - 0.05, np.log(g_hat) + 0.05, args=(shift,), epsabs=0, epsrel=1e-12,
+                  points=[np.log(g_hat)])
+    ref = np.log(val) - shift - np.sum(np.log(s)) - 0.5 * n * np.log(2 * np.pi)
+    assert abs(ll - ref) < 1e-4  # achieved ~1e-6
+    ll_scaled = float(gain_marginal_log_likelihood(*(jnp.asarray(v)[None] for v in (1e3 * h, a, s, w)))[0])
+    assert abs(ll_scaled - ll) < 1e-9
+
+
+def _truth_conditions(sw):
+    """(k,) Conditions of the generator's truth, one per (wave, p) of the sweeps in their order, and the sweep ->
+    row map."""
+    keys = list(dict.fromkeys(sw.sweep_key(j)[:2] for j in range(sw.n_sweeps)))
+    cond = Condition(is_p=jnp.asarray([1.0 if w == "P" else 0.0 for w, _ in keys]),
+                     p=jnp.asarray([p for _, p in keys]),
+                     modulus0=jnp.asarray([sw.rho * reconstructed_v0(w, p) ** 2 for w, p in keys]),
+                     omega=jnp.ones(len(keys)), alpha=jnp.asarray([reconstructed_alpha(p) for _, p in keys]),
+                     rho=sw.rho, L=sw.L)
+    rows = np.asarray([keys.index(sw.sweep_key(j)[:2]) for j in range(sw.n_sweeps)])
+    return cond, rows
+
+
+def test_curves_equal_the_numpy_generator(cheap):
+    """At the generator's truth, the likelihood's curve h at every swept frequency is the generator's noise-free
+    amplitude u = F / |D| up to one factor per sweep (the gain: F / (k^2 modulus0)), to 1e-12."""
+    sw, ds = cheap
+    clean = generate_dispersive_sweeps(**{**CHEAP, "noise_rel": 0.0})
+    spec = build_spec(ds, "closed", alpha_law="free", likelihood="sweeps", sweeps=clean)
+    sd = spec.sweeps
+    cond, rows = _truth_conditions(clean)
+    assert np.array_equal(rows, sd.cond_idx)
+    f_hat = jnp.asarray([t["f_hat"] for t in clean.metadata["generator"]["sweeps"]])
+    qinv0 = jnp.full(len(rows), clean.metadata["generator"]["qinv0"])
+    h = np.asarray(resonance_shapes(STZParams(), cond, qinv0, sd, f_hat))
+    ratio = sd.amplitude / h
+    w = sd.weight > 0
+    for j in range(sd.n_sweeps):
+        np.testing.assert_allclose(ratio[j][w[j]], ratio[j][w[j]].mean(), rtol=1e-12)
+
+
+def test_the_sweep_likelihood_takes_the_closed_form_only(cheap):
+    sw, ds = cheap
+    spec = build_spec(ds, "closed", alpha_law="free", likelihood="sweeps", sweeps=sw)
+    with pytest.raises(ValueError, match="closed-form modulus at each swept frequency"):
+        ModelSpec(spec.data, make_forward("nonlinear"), spec.priors, "free", spec.sweeps)
+    with pytest.raises(ValueError, match="needs the raw resonance sweeps"):
+        build_spec(ds, "closed", likelihood="sweeps")
+    with pytest.raises(ValueError, match="model 'closed' only"):
+        run_calibration(ds, CalibrationConfig(model="nonlinear", likelihood="sweeps"), sweeps=sw)
+
+
+def test_cheapest_set_is_recovered(cheap):
+    """The cheapest raw-sweep set, by the sweep likelihood: the MAP and the Laplace approximation there (2000 draws)
+    put every truth (chi0, chi1_S, chi1_P, log10 p0, log10 alpha, log10 Q0^-1) within 4 sd, and the fit checks at
+    those draws pass. NUTS on this set, and on 20 sets far from the paper's, is benchmarks/sweep_coverage.py's."""
+    sw, _ = cheap
+    ds, _ = sweeps_to_dataset(sw, fit_sweeps(sw))
+    gen = sw.metadata["generator"]
+    spec = build_spec(ds, "closed", alpha_law="free", likelihood="sweeps", sweeps=sw)
+    m = fit_map(spec, n_restarts=4)
+    assert m.best_at_mode
+    draws = laplace_draws(m, 2000, seed=1)
+    truth = {k: gen["params"][k] for k in ("chi0", "chi1_S", "chi1_P", "log10_p0")}
+    truth["log10_alpha"] = np.log10(gen["alpha_per_s"])
+    truth["log10_Qinv0"] = np.full(len(spec.data.diss_rows), np.log10(gen["qinv0"]))
+    z = []
+    for k, v in truth.items():
+        x = np.asarray(draws[k]).reshape((-1,) + np.shape(v))
+        z += list(np.atleast_1d((x.mean(0) - v) / x.std(0)))
+    assert np.max(np.abs(z)) < 4.0, z  # achieved max |z| 1.5
+    fit = sweep_fit_checks(spec, {k: v[None] for k, v in draws.items()})
+    assert fit.ok, fit.verdict()
+    assert len(fit.curves) == sw.n_sweeps and fit.residuals["sweep"].size == len(sw.f_hz)
+
+
+def test_cli_says_what_the_sweep_likelihood_needs(cheap, tmp_path):
+    from stzjax import cli
+    from stzjax.data import write_sweeps
+
+    with pytest.raises(SystemExit, match="give them with --sweeps"):
+        cli.main(["calibrate", "--likelihood", "sweeps", "--out", str(tmp_path / "a")])
+    write_sweeps(tmp_path / "sw", cheap[0])
+    with pytest.raises(SystemExit, match="model 'closed' only"):
+        cli.main(["calibrate", "--sweeps", str(tmp_path / "sw"), "--likelihood", "sweeps", "--model", "nonlinear",
+                  "--out", str(tmp_path / "b")])
