@@ -345,23 +345,61 @@ def identifiability_block(results: Path) -> str:
 
 
 def sweep_workflow_block(results: Path) -> str:
-    """The sweep-to-parameters workflow on the shipped synthetic sweeps (benchmarks/sweep_workflow.py, not part of
-    `stzjax bench`); a folder without its results renders a note instead."""
+    """The sweep-to-parameters workflow on the shipped synthetic sweeps by both routes (benchmarks/sweep_workflow.py,
+    not part of `stzjax bench`); a folder without its results renders a note instead."""
     name = "sweep_workflow.json"
     if not (results / name).is_file():
         return f"_No sweep-workflow results in {results.name}/ (benchmarks/sweep_workflow.py writes them)._"
     d = _load(results, name)
-    rows = ["| parameter | truth | posterior median | 94 % HDI | covers the truth |", "|---|---|---|---|---|"]
-    for r in d["parameters"]:
-        rows.append(f"| {r['parameter']} | {r['truth']:.5g} | {r['median']:.5g} | [{r['hdi_low']:.5g}, "
-                    f"{r['hdi_high']:.5g}] | {'yes' if r['covers'] else '**no**'} |")
-    st, dg = d["settings"], d["diagnostics"]
-    return "\n".join(rows + ["", f"{d['n_covered']} of {d['n_parameters']} 94 % HDIs cover the generating value. "
-                                 f"{d['sweeps']['n_sweeps']} sweeps ({d['sweeps']['rows']} rows) extracted; "
-                                 f"closed form, free alpha law, NUTS {st['num_chains']} x "
-                                 f"({st['num_warmup']} + {st['num_samples']}): {dg['divergences']} divergences, R-hat "
-                                 f"max {dg['max_rhat']:.3f}, ESS bulk min {dg['min_ess_bulk']:.0f}. Does the model fit? "
-                                 f"{d['fit_verdict'].split(':')[0]}.", "", _source(name, d)])
+    if "routes" not in d:
+        return f"_{name} predates the two routes: rerun benchmarks/sweep_workflow.py._"
+    ex, sw = d["routes"]["extracted"], d["routes"]["sweeps"]
+    rows = ["| parameter | truth | two-step: median [94 % HDI] | z | sweeps: median [94 % HDI] | z | HDI width sweeps / "
+            "two-step |", "|---|---|---|---|---|---|---|"]
+    mark = lambda r: "" if r["covers"] else " **(misses)**"  # noqa: E731
+    for a, b in zip(ex["parameters"], sw["parameters"]):
+        width = (b["hdi_high"] - b["hdi_low"]) / (a["hdi_high"] - a["hdi_low"])
+        rows.append(f"| {a['parameter']} | {a['truth']:.5g} | {a['median']:.5g} [{a['hdi_low']:.5g}, {a['hdi_high']:.5g}]"
+                    f"{mark(a)} | {a['z']:+.2f} | {b['median']:.5g} [{b['hdi_low']:.5g}, {b['hdi_high']:.5g}]{mark(b)} | "
+                    f"{b['z']:+.2f} | {width:.2f} |")
+    st = d["settings"]
+
+    def line(label, r):
+        dg = r["diagnostics"]
+        return (f"{label}: {r['n_covered']} of {r['n_parameters']} HDIs cover the truth, {dg['divergences']} divergences, "
+                f"R-hat max {dg['max_rhat']:.3f}, ESS bulk min {dg['min_ess_bulk']:.0f}, fit {r['fit_verdict'].split(':')[0]}, "
+                f"wall {r['total_s']:.0f} s (extraction {r['extract_s']:.1f} s).")
+    return "\n".join(rows + ["", f"{d['sweeps']['n_sweeps']} sweeps ({d['sweeps']['rows']} rows); closed form, free alpha "
+                                 f"law, NUTS {st['num_chains']} x ({st['num_warmup']} + {st['num_samples']}), the routes "
+                                 "one after the other in one process.", "", line("Two-step (extracted)", ex),
+                             line("Sweep likelihood", sw), f"Wall time sweeps / two-step: "
+                             f"{d['wall_ratio_sweeps_over_extracted']:.2f}.", "", _source(name, d)])
+
+
+def sweep_coverage_block(results: Path) -> str:
+    """The sweep likelihood's coverage over independent raw-sweep sets, and the two-step route's z on the same sets
+    (benchmarks/sweep_coverage.py)."""
+    name = "sweep_coverage.json"
+    if not (results / name).is_file():
+        return f"_No sweep-coverage results in {results.name}/ (benchmarks/sweep_coverage.py writes them)._"
+    d = _load(results, name)
+    rows = ["| route | sets | truths inside 94 % HDI | binomial p | max abs z | rms z | verdict passes | "
+            "chains healthy | median wall (s) |", "|---|---|---|---|---|---|---|---|---|"]
+    for route, label in (("sweeps", "sweep likelihood"), ("extracted", "two-step (extracted)")):
+        r = d["summary"].get(route)
+        if r is None:
+            rows.append(f"| {label} | not run | | | | | | | |")
+            continue
+        rows.append(f"| {label} | {r['n_sets']} | {r['inside']}/{r['n_truths']} ({100 * r['share_inside']:.1f} %) | "
+                    f"{r['binomial_p']:.2g} | {r['max_abs_z']:.2f} | {r['rms_z']:.2f} | {r['verdict_passes']}/{r['n_sets']} | "
+                    f"{r['diagnostics_ok']}/{r['n_sets']} | {r['median_wall_s']:.0f} |")
+    st = d["settings"]
+    bias = d["summary"].get("extracted", {}).get("mean_z_by_parameter")
+    extra = []
+    if bias:
+        extra = ["", "Two-step route, mean z by parameter: " + ", ".join(f"{k} {v:+.2f}" for k, v in bias.items()) + "."]
+    return "\n".join(rows + extra + ["", f"Free alpha law, NUTS {st['chains']} x ({st['warmup']} + {st['samples']}), "
+                                          f"set seed {st['seed']}.", "", _source(name, d)])
 
 
 #: the pages that hold the rendered blocks (each block in exactly one), relative to the repository root
@@ -370,6 +408,7 @@ PAGES = ("README.md", "docs/cli.md", "docs/calibration.md", "docs/models.md", "d
 BLOCKS = {"speed": speed_block, "calibration": calibration_block, "main-job": main_job_block,
           "work-precision": work_precision_block, "chi-dynamics": chi_dynamics_block, "sbc": sbc_block, "materials": materials_block,
           "identifiability": identifiability_block, "sweep-workflow": sweep_workflow_block,
+          "sweep-coverage": sweep_coverage_block,
           "wall-time": wall_time_block}
 
 

@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
 import sys
 import time
 from pathlib import Path
@@ -191,7 +193,8 @@ def summarize(recs: list[dict]) -> dict:
         for p in pars:
             by_name.setdefault(p["parameter"].split("[")[0], []).append(p["z"])
         out[route] = {"sets": sorted(rs), "n_sets": len(rs), "n_truths": len(pars), "inside": int(inside),
-                      "share_inside": inside / len(pars), "binomial_p": float(binomtest(inside, len(pars), HDI_PROB).pvalue),
+                      "share_inside": inside / len(pars),
+                      "binomial_p": float(binomtest(inside, len(pars), HDI_PROB).pvalue),
                       "max_abs_z": float(np.max(np.abs(z))), "n_beyond_4sd": int(np.sum(np.abs(z) > 4)),
                       "rms_z": float(np.sqrt(np.mean(z**2))),
                       "mean_z_by_parameter": {k: float(np.mean(v)) for k, v in by_name.items()},
@@ -251,9 +254,13 @@ def main(argv=None) -> int:
     recs = [json.loads(line) for f in sorted(out.glob(f"{RUNS}_w*.jsonl")) for line in f.read_text().splitlines()
             if line]
     summary = summarize(recs)
-    (out / "sweep_coverage.json").write_text(json.dumps({"summary": summary, "settings": {
+    commits = sorted({c for r in summary.values() for c in r["commits"]})
+    commit = commits[0] if len(commits) == 1 else "mixed:" + ",".join(commits) if commits else "none"
+    (out / "sweep_coverage.json").write_text(json.dumps({"mode": "full", "summary": summary, "settings": {
         "seed": args.seed, "chains": args.chains, "warmup": args.warmup, "samples": args.samples,
-        "hdi_prob": HDI_PROB}, "commit": _commit()}, indent=1))
+        "hdi_prob": HDI_PROB}, "machine": {"machine": platform.machine(), "cpu_count": os.cpu_count(),
+                                           "commit": commit},
+        "summarized_at": _commit()}, indent=1))
     print(json.dumps(summary, indent=1))
     return 0
 

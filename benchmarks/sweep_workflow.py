@@ -1,14 +1,17 @@
-"""The sweep-to-parameters workflow on the shipped synthetic sweeps: extract, calibrate, compare with the truth.
+"""The sweep-to-parameters workflow on the shipped synthetic sweeps, by both routes: compare with the truth.
 
     python benchmarks/sweep_workflow.py [--quick | --tiny] [--out benchmarks/results]
 
-Runs what a user runs (`stzjax extract SWEEPS --out DATASET`, then `stzjax calibrate DATASET --alpha-law free`) in
-one process on stzjax/data/sweeps_synthetic (generate_sweeps: closed-form STZ resonator, paper's parameters,
-reconstruction's alpha law, Q0^-1 = 5e-3, 1 % amplitude noise) at the default sampler settings (--quick: NUTS
-2 x (300 + 300); --tiny: 1 x (20 + 20), 2 restarts, a smoke run written to a temporary folder unless --out is
-given). Writes sweep_workflow.json (each parameter's posterior median, 94 % HDI, the generating value, whether the
-HDI covers it; the sampler's diagnostics; the fit verdict) and three figures of the steps into sweep_workflow/:
-one sweep with its fits, the extracted dissipation with the posterior bands, alpha(p) against the truth.
+Runs what a user runs, `stzjax calibrate --sweeps SWEEPS --alpha-law free --likelihood L` for L = extracted (the
+two-step route: extract every peak, calibrate the points) and then sweeps (every resonance curve), one after the
+other in one process on stzjax/data/sweeps_synthetic (generate_dispersive_sweeps: the closed-form STZ modulus at
+every swept frequency, paper's parameters, reconstruction's alpha law, Q0^-1 = 5e-3, 1 % amplitude noise) at the
+default sampler settings (--quick: NUTS 2 x (300 + 300); --tiny: 1 x (20 + 20), 2 restarts, a smoke run written to
+a temporary folder unless --out is given). Each route's wall time includes its extraction (the sweep likelihood
+takes its conditions and drives from it). Writes sweep_workflow.json (per route: each parameter's posterior median,
+94 % HDI, the generating value, whether the HDI covers it, z; the diagnostics; the fit verdict; the wall times, and
+their ratio) and four figures into sweep_workflow/: one sweep with its fits, the extracted dissipation with the
+posterior bands, alpha(p) against the truth (the two-step route), and the sweeps fitted by the sweep likelihood.
 """
 
 from __future__ import annotations
@@ -38,8 +41,8 @@ def main(argv=None) -> int:
 
     stzjax.configure()  # float64 and equinox's NaN error mode first (stzjax.runtime)
     from stzjax.calibration import run_calibration
-    from stzjax.calibration.diagnostics import hdi
     from stzjax.calibration.nuts import request_host_devices
+    from stzjax.choices import LIKELIHOODS
     from stzjax.data import load_sweeps, sweeps_path
     from stzjax.extract import extract_dataset
 
@@ -47,24 +50,48 @@ def main(argv=None) -> int:
     request_host_devices(st["num_chains"])
     sw = load_sweeps(sweeps_path())
     g = sw.metadata["generator"]
-    t0 = time.perf_counter()
+    pg = g["params"]
+    figs = out / "sweep_workflow"
+    figs.mkdir(parents=True, exist_ok=True)
+    routes = {}
     with tempfile.TemporaryDirectory(prefix="stzjax-sweep-workflow-") as tmp:
-        ds_dir, cal_dir = Path(tmp) / "dataset", Path(tmp) / "calibration"
-        extract_dataset(sw, ds_dir, figures=True)
-        t_extract = time.perf_counter() - t0
-        pg = g["params"]
-        truth = {"chi0": pg["chi0"], "chi1_S": pg["chi1_S"], "chi1_P": pg["chi1_P"], "log10_p0": pg["log10_p0"],
-                 "log10_epsM": float(np.log10(pg["epsM"])), "log10_alpha": np.log10(g["alpha_per_s"])}
-        res = run_calibration(ds_dir, model="closed", alpha_law="free", out_dir=cal_dir, progress=False,
-                              verbose=False, truth=truth, **st)
-        figs = out / "sweep_workflow"
-        figs.mkdir(parents=True, exist_ok=True)
-        shutil.copy(ds_dir / "figures" / f"sweep_{SHOWN_SWEEP:03d}.png", figs / "1_sweep.png")
-        shutil.copy(cal_dir / "dissipation.png", figs / "2_dissipation.png")
-        shutil.copy(cal_dir / "alpha_of_p.png", figs / "3_alpha_of_p.png")
+        for likelihood in LIKELIHOODS:  # one after the other in one process: the wall times side by side
+            t0 = time.perf_counter()
+            ds_dir, cal_dir = Path(tmp) / f"dataset_{likelihood}", Path(tmp) / f"calibration_{likelihood}"
+            extract_dataset(sw, ds_dir, figures=likelihood == "extracted")
+            t_extract = time.perf_counter() - t0
+            truth = {"chi0": pg["chi0"], "chi1_S": pg["chi1_S"], "chi1_P": pg["chi1_P"], "log10_p0": pg["log10_p0"],
+                     "log10_epsM": float(np.log10(pg["epsM"])), "log10_alpha": np.log10(g["alpha_per_s"])}
+            res = run_calibration(ds_dir, model="closed", alpha_law="free", likelihood=likelihood, out_dir=cal_dir,
+                                  progress=False, verbose=False, truth=truth, sweeps=sw, **st)
+            wall = time.perf_counter() - t0
+            if likelihood == "extracted":
+                shutil.copy(ds_dir / "figures" / f"sweep_{SHOWN_SWEEP:03d}.png", figs / "1_sweep.png")
+                shutil.copy(cal_dir / "dissipation.png", figs / "2_dissipation.png")
+                shutil.copy(cal_dir / "alpha_of_p.png", figs / "3_alpha_of_p.png")
+            else:
+                shutil.copy(cal_dir / "sweeps.png", figs / "4_sweeps_fitted.png")
+            routes[likelihood] = _route_record(res, g, t_extract, wall)
+            print(f"{likelihood}: {wall:.1f} s; {routes[likelihood]['n_covered']}/{routes[likelihood]['n_parameters']} "
+                  f"94 % HDIs cover the truth; fit: {res.fit.verdict()[:60]}")
+    doc = {"mode": mode, "machine": machine(), "settings": {**st, "model": "closed", "alpha_law": "free"},
+           "sweeps": {"n_sweeps": sw.n_sweeps, "rows": len(sw.f_hz), "generator": g}, "routes": routes,
+           "wall_ratio_sweeps_over_extracted": routes["sweeps"]["total_s"] / routes["extracted"]["total_s"]}
+    (out / "sweep_workflow.json").write_text(json.dumps(doc, indent=2) + "\n")
+    print(f"wrote {out / 'sweep_workflow.json'} and {figs}/; wall time sweeps / extracted "
+          f"{doc['wall_ratio_sweeps_over_extracted']:.2f}")
+    return 0
+
+
+def _route_record(res, g: dict, t_extract: float, wall: float) -> dict:
+    """One route's numbers: per parameter the truth, median, 94 % HDI (and its width), whether it covers the truth,
+    and z = (mean - truth) / sd; the diagnostics, the verdict, the wall times."""
+    from stzjax.calibration.diagnostics import hdi
+
     s = res.nuts.samples
-    truth = {"chi0": g["params"]["chi0"], "chi1_S": g["params"]["chi1_S"], "chi1_P": g["params"]["chi1_P"],
-             "log10_p0": g["params"]["log10_p0"], "log10_alpha": np.log10(g["alpha_per_s"]),
+    pg = g["params"]
+    truth = {"chi0": pg["chi0"], "chi1_S": pg["chi1_S"], "chi1_P": pg["chi1_P"], "log10_p0": pg["log10_p0"],
+             "log10_alpha": np.log10(g["alpha_per_s"]),
              "log10_Qinv0": np.full(len(res.spec.data.diss_rows), np.log10(g["qinv0"]))}
     rows = []
     for name, tv in truth.items():
@@ -74,19 +101,13 @@ def main(argv=None) -> int:
         for j, t in enumerate(np.atleast_1d(tv)):
             rows.append({"parameter": name if x.shape[1] == 1 else f"{name}[{j}]", "truth": float(t),
                          "median": float(np.median(x[:, j])), "hdi_low": float(band[j, 0]),
-                         "hdi_high": float(band[j, 1]), "covers": bool(band[j, 0] <= t <= band[j, 1])})
+                         "hdi_high": float(band[j, 1]), "covers": bool(band[j, 0] <= t <= band[j, 1]),
+                         "z": float((x[:, j].mean() - t) / x[:, j].std())})
     dg = res.diagnostics
-    doc = {"mode": mode, "machine": machine(), "settings": {**st, "model": "closed", "alpha_law": "free"},
-           "sweeps": {"n_sweeps": sw.n_sweeps, "rows": len(sw.f_hz), "generator": g},
-           "extract_s": t_extract, "total_s": time.perf_counter() - t0, "parameters": rows,
-           "n_covered": sum(r["covers"] for r in rows), "n_parameters": len(rows),
-           "diagnostics": {"divergences": dg.n_divergent, "max_rhat": dg.max_rhat, "min_ess_bulk": dg.min_ess_bulk},
-           "fit_ok": bool(res.fit.ok), "fit_verdict": res.fit.verdict()}
-    (out / "sweep_workflow.json").write_text(json.dumps(doc, indent=2) + "\n")
-    print(f"extract {t_extract:.1f} s; {doc['n_covered']}/{doc['n_parameters']} 94 % HDIs cover the truth; "
-          f"divergences {dg.n_divergent}; fit: {res.fit.verdict()[:60]}")
-    print(f"wrote {out / 'sweep_workflow.json'} and {out / 'sweep_workflow'}/")
-    return 0
+    return {"extract_s": t_extract, "total_s": wall, "timings": res.timings, "parameters": rows,
+            "n_covered": sum(r["covers"] for r in rows), "n_parameters": len(rows),
+            "diagnostics": {"divergences": dg.n_divergent, "max_rhat": dg.max_rhat, "min_ess_bulk": dg.min_ess_bulk},
+            "fit_ok": bool(res.fit.ok), "fit_verdict": res.fit.verdict()}
 
 
 if __name__ == "__main__":

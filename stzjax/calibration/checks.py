@@ -285,8 +285,10 @@ def sweep_fit_checks(spec: ModelSpec, samples: dict, n_draws: int = SWEEP_CHECK_
     """The checks of the sweep likelihood (calibration.sweep_likelihood), one curve a sweep: the amplitude's
     standardized residuals at the posterior-mean curve, and per sweep the posterior predictive p-value of the
     chi-square discrepancy, T(a, theta) = sum ((a - g* h) / s)^2 against T(a_rep, theta), a_rep = g* h + s eps,
-    over n_draws posterior draws (g* the draw's best gain, fitted to the data: T(a) is then smaller than it would
-    be at the true gain by ~1, so the p-values lean high, never towards a false alarm). The verdict rule is
+    averaged over n_draws posterior draws: given theta, T(a_rep) is chi-square with n degrees of freedom, so each
+    draw's P(T(a_rep) >= T(a)) is its survival function (exact, and resolved below the per-sweep threshold). g* is
+    the draw's best gain, fitted to the data: T(a) is then smaller than at the true gain by ~1, so the p-values lean
+    high, never towards a false alarm. The verdict rule is
     VERDICT_RULE with "curve" read as "sweep". The closed form's validity is judged at the extracted dataset's
     points (closed_form_validity), where the nonlinear element would differ; PSIS-LOO is not computed (the
     gain-marginal likelihood is one term a sweep, not one a point)."""
@@ -298,11 +300,16 @@ def sweep_fit_checks(spec: ModelSpec, samples: dict, n_draws: int = SWEEP_CHECK_
     pick = np.sort(np.random.default_rng(seed).choice(n_tot, size=min(n_draws, n_tot), replace=False))
     draws = {k: jnp.asarray(v[pick]) for k, v in flat.items()}
     mu, s, _ = (np.asarray(x) for x in jax.jit(jax.vmap(lambda v: sweep_curves(spec, v)))(draws))
-    rng = np.random.default_rng(seed + 1)
+    from scipy.stats import chi2 as chi2_dist
+
     a, w = sd.amplitude, sd.weight > 0
-    a_rep = mu + s * rng.standard_normal(mu.shape)
     t_obs = np.sum(np.where(w, ((a - mu) / s) ** 2, 0.0), -1)  # (draws, n_sweeps)
-    t_rep = np.sum(np.where(w, ((a_rep - mu) / s) ** 2, 0.0), -1)
+    n_pts = w.sum(-1)
+    # Given a draw, T(a_rep) of Gaussian noise about that draw's curve is chi-square with n degrees of freedom, so
+    # P(T(a_rep) >= T(a) | theta) is its survival function, exactly: no replicated data, and p-values resolved far
+    # below the per-sweep threshold (~1e-4), which 1/n_draws could not resolve
+    p_sweep = chi2_dist.sf(t_obs, n_pts).mean(0)
+    p_all = float(chi2_dist.sf(t_obs.sum(-1), n_pts.sum()).mean())
     z = (a - mu.mean(0)) / s.mean(0)
     curves, res, wave, p_mpa, f_hat = [], [], [], [], []
     d = spec.data
@@ -315,10 +322,10 @@ def sweep_fit_checks(spec: ModelSpec, samples: dict, n_draws: int = SWEEP_CHECK_
         f_hat += [float(sd.f_hat[j])] * zj.size
         curves.append({"family": "sweep", "wave": str(d.cond_wave[c]), "p_MPa": float(d.cond_p[c] / 1e6),
                        "sweep": sd.labels[j], "f_hat": float(sd.f_hat[j]), "n": int(w[j].sum()),
-                       "chi2": float(np.sum(zj**2)), "p_value": float(np.mean(t_rep[:, j] >= t_obs[:, j])),
+                       "chi2": float(np.sum(zj**2)), "p_value": float(p_sweep[j]),
                        "n_beyond": int(np.sum(np.abs(zj) > OUTLIER_SD)), "max_abs_residual": float(np.max(np.abs(zj)))})
     residuals = {"sweep": np.concatenate(res)}
-    overall = {"p_value": float(np.mean(t_rep.sum(-1) >= t_obs.sum(-1))), "n": int(w.sum()),
+    overall = {"p_value": p_all, "n": int(w.sum()),
                "chi2": float(np.sum(residuals["sweep"] ** 2))}
     curve_alpha = PPC_ALPHA / max(len(curves), 1)
     failures = judge(curves, overall["p_value"], curve_alpha)
