@@ -293,17 +293,18 @@ def cmd_calibrate(args) -> int:
 def _warn(res, strict: bool) -> int:
     """Loud stderr warnings, the model's misfit apart from the sampler's trouble; the --strict exit code
     (5: the model does not fit, 4: the sampler diagnostics failed, 0 otherwise or without --strict)."""
+    from .calibration.report import other_models_advice, validity_advice
+
     code = 0
     if res.fit is not None and not res.fit.ok:
         bar = "!" * 78
-        others = " or ".join(f"--model {m}" for m in ("auto", "nonlinear", "closed") if m != res.spec.forward.model)
         print(f"{bar}\nWARNING: THE {res.model.upper()} MODEL DOES NOT FIT THE DATA (not a sampler problem: longer "
-              f"chains will not fix it).\n{res.fit.verdict()}\nTry {others}, or `stzjax compare` to see which model "
-              f"the data prefer.\n{bar}", file=sys.stderr)
+              f"chains will not fix it).\n{res.fit.verdict()}\n{other_models_advice(res.spec)}\n{bar}",
+              file=sys.stderr)
         code = 5
     if res.fit is not None and res.fit.validity["n_flagged"]:
         print(f"WARNING: {res.fit.validity['n_flagged']} data points lie outside the closed form's validity at the "
-              "posterior (see the report); rerun with --model auto or --model nonlinear", file=sys.stderr)
+              f"posterior (see the report). {validity_advice(res.spec)}", file=sys.stderr)
     if not res.diagnostics.ok:
         print("WARNING: sampler diagnostics failed (see the report); the posterior may not be trustworthy",
               file=sys.stderr)

@@ -4,6 +4,7 @@ and a calibration of the cheapest raw-sweep set from generate_dispersive_sweeps 
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -100,6 +101,12 @@ def test_the_sweep_likelihood_takes_the_closed_form_only(cheap):
         build_spec(ds, "closed", likelihood="sweeps")
     with pytest.raises(ValueError, match="model 'closed' only"):
         run_calibration(ds, CalibrationConfig(model="nonlinear", likelihood="sweeps"), sweeps=sw)
+    # the report's advice, where the closed form misfits or leaves its validity, names a run that exists
+    from stzjax.calibration.report import other_models_advice, validity_advice
+
+    for advice in (other_models_advice(spec), validity_advice(spec)):
+        assert "`--likelihood extracted --model auto`" in advice
+    assert build_spec(ds, CalibrationConfig(likelihood="extracted", model="closed")).sweeps is None
 
 
 def test_cheapest_set_is_recovered(cheap):
@@ -136,3 +143,29 @@ def test_cli_says_what_the_sweep_likelihood_needs(cheap, tmp_path):
     with pytest.raises(SystemExit, match="model 'closed' only"):
         cli.main(["calibrate", "--sweeps", str(tmp_path / "sw"), "--likelihood", "sweeps", "--model", "nonlinear",
                   "--out", str(tmp_path / "b")])
+
+
+def test_a_gain_per_sweep_changes_the_log_density_by_a_constant(cheap):
+    """With the drive mapping "constant" (amplitude in volts, f_hat = c * drive_level), a transducer gain of its own on
+    every sweep (amplitude and sigma times g_j) moves the log density by the same constant, -sum n_j log g_j, at every
+    parameter value: the gain is integrated out, so it cannot bias the calibration."""
+    import dataclasses
+
+    from numpyro.infer import Predictive
+    from numpyro.infer.util import log_density
+
+    sw, ds = cheap
+    meta = {**sw.metadata, "drive_mapping": {"kind": "constant", "f_hat_per_drive_level": 1e-6}}
+    volts = dataclasses.replace(sw, metadata=meta, amplitude_unit="V")
+    g = np.exp(np.random.default_rng(5).normal(0.0, 2.0, sw.n_sweeps))[sw.sweep]
+    gained = dataclasses.replace(volts, amplitude=volts.amplitude * g, sigma=volts.sigma * g)
+    specs = [build_spec(ds, "closed", alpha_law="free", likelihood="sweeps", sweeps=x) for x in (volts, gained)]
+    draws = Predictive(specs[0].model, num_samples=3)(jax.random.PRNGKey(2))
+    diffs = []
+    for i in range(3):
+        v = {k: x[i] for k, x in draws.items() if k != "n_failed" and not k.startswith(("log10_alpha", "log10_Qinv0",
+                                                                                         "ln_modulus0"))}
+        lp = [float(log_density(s.model, (), {}, v)[0]) for s in specs]
+        diffs.append(lp[0] - lp[1])
+    n_log_g = float(np.sum(np.log(g)))
+    np.testing.assert_allclose(diffs, n_log_g, rtol=1e-9)

@@ -330,7 +330,8 @@ def sweep_fit_checks(spec: ModelSpec, samples: dict, n_draws: int = SWEEP_CHECK_
     curve_alpha = PPC_ALPHA / max(len(curves), 1)
     failures = judge(curves, overall["p_value"], curve_alpha)
     return FitCheck(model=f"{spec.forward.label}, sweep likelihood", residuals=residuals,
-                    points={"sweep": {"wave": np.asarray(wave), "p_MPa": np.asarray(p_mpa), "f_hat": np.asarray(f_hat)}},
+                    points={"sweep": {"wave": np.asarray(wave), "p_MPa": np.asarray(p_mpa),
+                                      "f_hat": np.asarray(f_hat)}},
                     curves=curves, overall=overall, loo=None, validity=closed_form_validity(spec, samples),
                     failures=failures, curve_alpha=curve_alpha)
 

@@ -287,6 +287,25 @@ def plot_loo_pit(res, path: Path) -> Path:
     return _save(fig, path, dpi=120)
 
 
+def other_models_advice(spec) -> str:
+    """What to try when the model misfits: the other forward models, or with the sweep likelihood (closed form only)
+    the two-step route, which takes them all."""
+    if spec.sweeps is not None:
+        return ("The sweep likelihood has the closed form only: try `--likelihood extracted --model auto` or "
+                "`--likelihood extracted --model nonlinear` (the two-step route takes every forward model).")
+    return ("Try another forward model (" + " or ".join(f"`--model {m}`" for m in ("auto", "nonlinear", "closed")
+                                                     if m != spec.forward.model)
+            + "; `stzjax compare` says which one the data prefer).")
+
+
+def validity_advice(spec) -> str:
+    """The rerun that evaluates the element where the closed form's error bound is too large."""
+    if spec.sweeps is not None:
+        return ("The sweep likelihood has the closed form only: rerun with `--likelihood extracted --model auto` (the "
+                "two-step route with the element where the closed form is not good enough).")
+    return "Rerun with `--model auto` or `--model nonlinear`."
+
+
 def fit_section(res) -> list:
     """The "Does the model fit the data?" section of the report."""
     from .checks import OUTLIER_SD, PARETO_K_BAD, VERDICT_RULE
@@ -298,9 +317,7 @@ def fit_section(res) -> list:
     else:
         lines += [f"> **WARNING: THE MODEL DOES NOT FIT THE DATA.** {fit.verdict()}.", ">",
                   "> The curves miss the data systematically: this is a property of the model, not of the sampler, "
-                  "and longer chains will not fix it. Try another forward model ("
-                  + " or ".join(f"`--model {m}`" for m in ("auto", "nonlinear", "closed") if m != res.spec.forward.model)
-                  + "; `stzjax compare` says which one the data prefer).", ""]
+                  f"and longer chains will not fix it. {other_models_advice(res.spec)}", ""]
     lines += [f"Rule: {VERDICT_RULE}.", ""]
     bad = [c for c in fit.curves if c["fails"]]
     show = bad if bad else sorted(fit.curves, key=lambda c: c["p_value"])[:3]
@@ -308,7 +325,7 @@ def fit_section(res) -> list:
               "| family | wave | p (MPa) | points | chi-square | p-value | beyond " f"{OUTLIER_SD:g} sd | max abs residual (sd) |",
               "|---|---|---|---|---|---|---|---|"]
     for c in show:
-        lines.append(f"| {c['family']} | {c['wave']} | {c['p_MPa']:.4g} | {c['n']} | {c['chi2']:.1f} | "
+        lines.append(f"| {c.get('sweep', c['family'])} | {c['wave']} | {c['p_MPa']:.4g} | {c['n']} | {c['chi2']:.1f} | "
                      f"{c['p_value']:.3g} | {c['n_beyond']} | {c['max_abs_residual']:.2f} |")
     lines += ["", f"Overall: chi-square {fit.overall['chi2']:.1f} over {fit.overall['n']} points, posterior "
               f"predictive p = {fit.overall['p_value']:.3f} (per-curve threshold {fit.curve_alpha:.2g}).", ""]
@@ -316,8 +333,7 @@ def fit_section(res) -> list:
     if v["n_flagged"]:
         lines += [f"**Outside the closed form's validity:** at {v['n_flagged']} of {v['n_closed_points']} points "
                   f"evaluated with the closed form, its error bound (stzjax.fidelity) exceeds noise sd / 3 in at "
-                  f"least {v['share']:.0%} of {v['n_draws']} posterior draws. Rerun with `--model auto` or "
-                  "`--model nonlinear`.", "",
+                  f"least {v['share']:.0%} of {v['n_draws']} posterior draws. {validity_advice(res.spec)}", "",
                   "| family | wave | p (MPa) | f_hat | share of draws | median bound / sd |", "|---|---|---|---|---|---|"]
         for q in v["flagged"][:40]:
             lines.append(f"| {q['family']} | {q['wave']} | {q['p_MPa']:.4g} | {q['f_hat']:.3g} | {q['share']:.2f} | "
@@ -371,8 +387,8 @@ def likelihood_reading(spec) -> str:
                 + (" -- extracted from resonance sweeps by stzjax extract (the two-step route, --likelihood extracted)"
                    if spec.data.resonance_softening else "") + ".")
     noise = "the file's sigma" if sd.has_sigma else "relative amplitude noise sigma_amplitude (fitted)"
-    return (f"Likelihood: **the resonance sweeps** (--likelihood sweeps): {sd.n_sweeps} sweeps, {sd.n_points} amplitude "
-            "points, each sweep the single-mode resonator with the closed-form STZ modulus at every swept frequency, "
+    return (f"Likelihood: **the resonance sweeps** (--likelihood sweeps): {sd.n_sweeps} sweeps, {sd.n_points} "
+            "amplitude points, each sweep the single-mode resonator with the closed-form STZ modulus at every swept frequency, "
             "the baseline Q0^-1 of its condition inside the modulus, a free modulus0 per condition "
             f"(ln_modulus0_offset) and its own gain (integrated out); noise: {noise} "
             "(stzjax.calibration.sweep_likelihood). The softening and Q^-1 points in the figures are the two-step "
@@ -490,6 +506,6 @@ def write_report(res, out_dir, figures: bool = True, truth: dict | None = None) 
 
 
 __all__ = [
-    "q_inverse_reading",
+    "other_models_advice", "q_inverse_reading", "validity_advice",
     "plot_alpha", "plot_curves", "plot_loo_pit", "plot_pairs", "plot_residuals", "plot_series", "write_report",
 ]

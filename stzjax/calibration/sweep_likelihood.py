@@ -29,8 +29,8 @@ transducer's, and the drive force, which the data do not give apart from it).
   f_fit_j ~ Normal(f_hat_j, its fitted sd) as its likelihood (sweep_drives). With "constant" it is c * drive_level
   (times the common factor where metadata give its sd).
 * noise: the file's sigma where given; otherwise relative, s = sigma_amplitude |a| with sigma_amplitude ~
-  HalfNormal(Priors.sigma_amplitude_scale) (the observed amplitude stands in for the mean: at a 1 % noise the
-  difference is a 1e-4 relative bias in s).
+  HalfNormal(Priors.sigma_amplitude_scale) (the observed amplitude stands in for the mean, so that the gain stays
+  linear: at 1 % noise each point's s is off by ~1 % at random).
 * every other prior is the extracted route's (calibration.model), the packing bound included, evaluated at the
   extracted dataset's points, so the two routes share one prior.
 
@@ -66,9 +66,8 @@ class SweepData:
 
     cond_idx (n_sweeps,): the sweep's condition row of the CalibrationData; f_hat (n_sweeps,): its drive by the
     folder's drive_mapping (stzjax.extract.f_hat_of: for "strain" the fitted peak strain pi u_peak / L, f_hat_sd its
-    relative sd from the fit; for "constant" c * drive_level, f_hat_sd 0);
-    absolute: the drive is the sweep's measured peak strain (mapping "strain"), known to f_hat_sd; omega, amplitude, sigma,
-    weight (n_sweeps, n_max): angular frequency (rad/s), amplitude (the file's unit), its sd (NaN: not given) and 1
+    relative sd from the fit; for "constant" c * drive_level, f_hat_sd 0); absolute: the drive is the sweep's
+    measured peak strain (mapping "strain"), known to f_hat_sd; omega, amplitude, sigma, weight (n_sweeps, n_max): angular frequency (rad/s), amplitude (the file's unit), its sd (NaN: not given) and 1
     on data, 0 on padding. offset_scale (k,): s_c of every condition row. labels: "S 0.071 MPa level 2.3e-06" per
     sweep; amplitude_unit: the file's."""
 
