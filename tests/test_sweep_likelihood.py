@@ -117,7 +117,7 @@ def test_cheapest_set_is_recovered(cheap):
     ds, _ = sweeps_to_dataset(sw, fit_sweeps(sw))
     gen = sw.metadata["generator"]
     spec = build_spec(ds, "closed", alpha_law="free", likelihood="sweeps", sweeps=sw)
-    m = fit_map(spec, n_restarts=4)
+    m = fit_map(spec, n_restarts=2, n_global=64)  # every restart reaches one mode on this design; a small compile
     assert m.best_at_mode
     draws = laplace_draws(m, 2000, seed=1)
     truth = {k: gen["params"][k] for k in ("chi0", "chi1_S", "chi1_P", "log10_p0")}
