@@ -189,7 +189,11 @@ def modulus_offsets(priors: Priors, sd: SweepData, cond: Condition) -> Condition
     s = jnp.asarray(sd.offset_scale)
     with numpyro.plate("sweep_condition", s.shape[0]):
         z = numpyro.sample("modulus0_offset_z", dist.Normal(0.0, priors.modulus0_offset_scale / s))
-    ln_ratio = numpyro.deterministic("ln_modulus0_offset", s * z)
+    return with_modulus0_offsets(cond, numpyro.deterministic("ln_modulus0_offset", s * z))
+
+
+def with_modulus0_offsets(cond: Condition, ln_ratio) -> Condition:
+    """cond with every row's modulus0 times exp(ln_ratio) (k,)."""
     return eqx.tree_at(lambda c: c.modulus0, cond, cond.modulus0 * jnp.exp(ln_ratio))
 
 
@@ -247,7 +251,7 @@ def sweep_curves(spec, values: dict):
     params = stz_params_from(values)
     scale = f_scale_of(values)
     cond = data_conditions(data, params, values["log10_alpha"], scale)
-    cond = eqx.tree_at(lambda c: c.modulus0, cond, cond.modulus0 * jnp.exp(values["ln_modulus0_offset"]))
+    cond = with_modulus0_offsets(cond, values["ln_modulus0_offset"])
     qinv0 = qinv_baseline(data, values["log10_Qinv0"])
     f_hat = jnp.asarray(sd.f_hat) * (jnp.exp(jnp.asarray(sd.f_hat_sd) * values["f_hat_offset_z"]) if sd.absolute
                                      else scale)
@@ -258,4 +262,5 @@ def sweep_curves(spec, values: dict):
 
 
 __all__ = ["SweepData", "amplitude_sd", "best_gains", "curve_conditions", "gain_marginal_log_likelihood",
-           "modulus_offsets", "resonance_shapes", "sweep_curves", "sweep_data", "sweep_model"]
+           "modulus_offsets", "resonance_shapes", "sweep_curves", "sweep_data", "sweep_model",
+           "with_modulus0_offsets"]
