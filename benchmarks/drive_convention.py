@@ -1,9 +1,11 @@
 """Which element stands for a drive level whose f_hat is a strain amplitude (issue 25 item 1), measured.
 
 At every point of two datasets, the nonlinear element's softening, Q^-1 (tan delta) and m_hat from
-  stress_today  the stress-driven table at stress modulus0 f (today's forward model: f taken as a stress),
+  stress_today  the stress-driven table at stress modulus0 f (the stress drive: f taken as a stress, the forward
+                model's until issue 25),
   stress_root   the stress-driven table at the stress whose first-harmonic strain is f
-                (element_table.strain_steady_state: a Newton root per point, IFT gradient),
+                (element_table.strain_steady_state: a Newton root per point, IFT gradient; the strain drive's
+                table element),
 against the reference: the strain-controlled element (gamma = f sin(w t)), a direct diffrax solve
 (solve.steady_state_batch, drive="strain", with concrete inputs: its points sorted by stiffness, the stiff ones on
 Kvaerno5 in the strain-driven deviation form). The datasets: the shipped reconstruction (the paper's values), the

@@ -9,6 +9,14 @@
     likelihood  what the calibration of raw resonance sweeps fits (stzjax calibrate --sweeps):
              extracted  the softening and Q^-1 that stzjax.extract fits to every peak (the two-step route)
              sweeps     every resonance curve as recorded (stzjax.calibration.sweep_likelihood)
+    drive    what the drive amplitude f (f_hat) is, for every model:
+             strain     the in-sample strain amplitude of the mode (what a resonance measures: stzjax.extract's
+                        pi u_peak / L) -- the default. The closed form takes the linear element's stress |mu*| f;
+                        the table element the stress whose first-harmonic strain is f (a root per point); the
+                        ode element is strain-controlled.
+             stress     a stress amplitude modulus0 f (the model card's first convention). Kept to reproduce
+                        results made under it, and for a drive that really is a force (a stress-controlled
+                        rheometer); a resonance's f is not one.
     element  how an element model is evaluated (nonlinear and auto; the linear model is always "ode"):
              table      the nonlinear element's Chebyshev table (stzjax.element_table; microseconds
                         a point, checked against direct solves) -- the default
@@ -25,6 +33,9 @@ from collections.abc import Iterable
 MODELS = ("closed", "linear", "nonlinear", "auto")
 LIKELIHOODS = ("extracted", "sweeps")
 ELEMENTS = ("table", "ode")
+DRIVES = ("strain", "stress")
+#: What f is when nothing says otherwise: the strain amplitude a resonance measures (issue 25).
+DEFAULT_DRIVE = "strain"
 #: The element evaluation used when none is given (what makes NUTS on the nonlinear model affordable).
 DEFAULT_ELEMENT = "table"
 #: Models that solve the driven element somewhere (and so take an element choice).
@@ -54,5 +65,5 @@ def resolve_element(model: str, element: str | None) -> str:
 
 
 __all__ = [
-    "DEFAULT_ELEMENT", "ELEMENTS", "LIKELIHOODS", "MODELS", "check_choice", "resolve_element",
+    "DEFAULT_DRIVE", "DEFAULT_ELEMENT", "DRIVES", "ELEMENTS", "LIKELIHOODS", "MODELS", "check_choice", "resolve_element",
 ]

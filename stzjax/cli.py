@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .choices import ELEMENTS, LIKELIHOODS, MODELS, check_choice
+from .choices import DEFAULT_DRIVE, DRIVES, ELEMENTS, LIKELIHOODS, MODELS, check_choice
 
 SCENES = ("softening", "compaction", "hysteresis", "resonance", "compaction-steps")
 
@@ -76,7 +76,8 @@ def cmd_predict(args) -> int:
     params = STZParams(**_param_overrides(args.param))
     tol = {"softening": args.tol, "compaction": args.tol_compaction}
     try:
-        fwd = forward.make_forward(args.model, args.element, tol=tol if args.model == "auto" else None)
+        fwd = forward.make_forward(args.model, args.element, tol=tol if args.model == "auto" else None,
+                                   drive=args.drive)
         fwd = fwd.at(params, cond, f)
         mask = fwd.use_nonlinear
     except ValueError as e:
@@ -85,7 +86,7 @@ def cmd_predict(args) -> int:
     # stiffness (stzjax.solve.steady_state_batch), which a jit of the whole call would hide.
     call = fwd if not fwd.vectorizable else jax.jit(fwd.__call__)
     obs = call(params, cond, jnp.asarray(f))
-    bounds = {k: np.asarray(v) for k, v in fidelity.error_bounds(params, cond, jnp.asarray(f)).items()}
+    bounds = {k: np.asarray(v) for k, v in fidelity.error_bounds(params, cond, jnp.asarray(f), fwd.drive).items()}
     valid, why = forward.prediction_validity(fwd, obs, bounds, tol, mask)
     failed = np.asarray(obs.result) != 0
     columns = ("chi", "x_hat", "modulus_ratio", "softening", "m_hat", "compaction", "q_inverse", "q_inverse_width")
@@ -98,6 +99,7 @@ def cmd_predict(args) -> int:
         doc = {
             "model": args.model,
             "element": fwd.element,
+            "drive": fwd.drive,
             "condition": {"wave": args.wave, "p_Pa": p, "v0_m_per_s": v0, "alpha_per_s": alpha,
                           "omega_rad_per_s": float(cond.omega), "L_m": L, "rho_kg_per_m3": args.rho},
             "params": {k: float(getattr(params, k)) for k in ("eps0", "epsZ", "chi0", "chi1_S", "chi1_P",
@@ -445,7 +447,11 @@ def build_parser() -> argparse.ArgumentParser:
     pr = sub.add_parser("predict", help="evaluate the observables at given conditions and drive amplitudes")
     pr.add_argument("--wave", choices=("S", "P"), required=True)
     pr.add_argument("--p-MPa", dest="p_MPa", type=float, required=True, help="confining pressure, MPa")
-    pr.add_argument("--f", type=float, nargs="+", required=True, help="normalized drive amplitudes f-hat")
+    pr.add_argument("--f", type=float, nargs="+", required=True,
+                    help="drive amplitudes f-hat: the mode's strain amplitudes (see --drive)")
+    pr.add_argument("--drive", choices=DRIVES, default=DEFAULT_DRIVE,
+                    help="what --f is: 'strain' (default: the in-sample strain amplitude a resonance measures) or "
+                         "'stress' (a stress amplitude in units of modulus0, the model card's first convention)")
     pr.add_argument("--v0", type=float, help="unperturbed wave speed, m/s (default: reconstruction's v0(p))")
     pr.add_argument("--alpha", type=float, help="STZ rate alpha, 1/s (default: reconstruction's alpha(p))")
     pr.add_argument("--f-drive-Hz", dest="f_drive_Hz", type=float, help="drive frequency, Hz (default v0/(2L))")

@@ -1,8 +1,10 @@
 """Closed-form linear STZ response (MODEL.md section 3; paper Eqs. 7-11 and S1-S3).
 
-Pure `jax.numpy` functions of `(params, cond, f)`. `f` is the normalized drive amplitude
-f-hat (a strain-like number); any shape that broadcasts with the condition's fields.
-Every function is jit-, vmap- and grad-able.
+Pure `jax.numpy` functions of `(params, cond, f)`. `f` is the drive amplitude f-hat, by default the strain
+amplitude (stzjax.choices.DRIVES; `drive="stress"` reads it as a stress in units of modulus0); any shape that
+broadcasts with the condition's fields. Only the functions of the stress amplitude (x_hat, m_hat_linear,
+compaction) depend on the drive convention: chi(f) of Eq. 10, and so the modulus, the softening and Q^-1, are
+functions of f itself. Every function is jit-, vmap- and grad-able.
 
 Time dependence is e^{-i w t}, so a lossy modulus has Im mu* < 0.
 """
@@ -12,6 +14,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
+from .choices import DEFAULT_DRIVE, DRIVES, check_choice
 from .params import SQRT3, Condition, STZParams
 
 
@@ -100,8 +103,8 @@ def q_inverse(params: STZParams, cond: Condition, f) -> Array:
 
 
 def stress_amplitude(cond: Condition, f) -> Array:
-    """Element stress amplitude s_hat = modulus0 * f, Pa (MODEL.md convention: f as a stress in units of modulus0;
-    issue 25 makes f the strain amplitude, whose stress is `stress_amplitude_for_strain`)."""
+    """s_hat = modulus0 * f, Pa: the stress amplitude of drive f read as a stress in units of modulus0 (drive
+    "stress", and the stress-driven element's own coordinate)."""
     return cond.modulus0 * jnp.asarray(f)
 
 
@@ -120,16 +123,25 @@ def stress_amplitude_for_strain(params: STZParams, cond: Condition, f, chi_value
     return modulus_magnitude_ratio(params, cond, chi_value) * stress_amplitude(cond, f)
 
 
-def x_hat(params: STZParams, cond: Condition, f) -> Array:
+def drive_stress(params: STZParams, cond: Condition, f, drive: str = DEFAULT_DRIVE) -> Array:
+    """The closed form's stress amplitude s_hat (Pa) at drive f: |mu*| f for drive "strain" (f the strain
+    amplitude), modulus0 f for drive "stress"."""
+    check_choice("drive", drive, DRIVES)
+    if drive == "stress":
+        return stress_amplitude(cond, f)
+    return stress_amplitude_for_strain(params, cond, f)
+
+
+def x_hat(params: STZParams, cond: Condition, f, drive: str = DEFAULT_DRIVE) -> Array:
     """Amplitude of x = Omega s / chi, the argument of cosh and tanh; |x| << 1 is the linear regime."""
-    return omega_stz(params, cond) * stress_amplitude(cond, f) / chi(params, cond, f)
+    return omega_stz(params, cond) * drive_stress(params, cond, f, drive) / chi(params, cond, f)
 
 
-def m_hat_linear(params: STZParams, cond: Condition, f) -> Array:
+def m_hat_linear(params: STZParams, cond: Condition, f, drive: str = DEFAULT_DRIVE) -> Array:
     """Linear amplitude of m: alpha Omega s_hat / (chi sqrt(alpha^2 + w^2)). Can exceed 1:
     that is the linearization failing, not physics."""
     a, w = cond.alpha, cond.omega
-    return a * x_hat(params, cond, f) / jnp.sqrt(a**2 + w**2)
+    return a * x_hat(params, cond, f, drive) / jnp.sqrt(a**2 + w**2)
 
 
 def stz_density(chi_value) -> Array:
@@ -153,9 +165,9 @@ def compaction_from_m_hat(params: STZParams, cond: Condition, f, m_hat) -> Array
     return (ex_f - ex_0) / (1.0 + ex_0)
 
 
-def compaction(params: STZParams, cond: Condition, f) -> Array:
+def compaction(params: STZParams, cond: Condition, f, drive: str = DEFAULT_DRIVE) -> Array:
     """dV/V(f) with the linear m_hat (Eq. 11; Fig. 3, S-Fig. 2), negative for compaction."""
-    return compaction_from_m_hat(params, cond, f, m_hat_linear(params, cond, f))
+    return compaction_from_m_hat(params, cond, f, m_hat_linear(params, cond, f, drive))
 
 
 def storage_loss(params: STZParams, cond: Condition, f) -> tuple[Array, Array]:
@@ -166,7 +178,7 @@ def storage_loss(params: STZParams, cond: Condition, f) -> tuple[Array, Array]:
 
 
 __all__ = [
-    "beta", "chi", "compaction", "compaction_from_m_hat", "complex_modulus", "kappa", "kappa_of_chi",
+    "beta", "chi", "compaction", "drive_stress", "compaction_from_m_hat", "complex_modulus", "kappa", "kappa_of_chi",
     "m_hat_linear", "modulus_magnitude_ratio", "modulus_ratio", "omega_stz", "q_inverse", "response", "softening",
     "storage_loss", "stress_amplitude", "stress_amplitude_for_strain", "stz_density", "volume_excess", "wave_factors",
     "wave_speed", "x_hat"

@@ -255,7 +255,7 @@ def linear_phasors(params: STZParams, cond: Condition, f):
     sigma_* = s / s_hat and m_* = m phasors for stress drive (sigma = i) and strain drive
     (gamma / f = i). Closed form (closed_form.complex_modulus); used for initial guesses and tests."""
     mu = cf.complex_modulus(params, cond, f) / cond.modulus0
-    x_hat = cf.x_hat(params, cond, amplitude(f))
+    x_hat = cf.x_hat(params, cond, amplitude(f), drive="stress")  # the stress-driven phasors' scale
     lag = cond.alpha / (cond.alpha - 1j * cond.omega)
     sig_stress = 1j
     sig_strain = 1j * mu
@@ -280,7 +280,9 @@ def stiffness_ratio(params: STZParams, cond: Condition, f) -> Array:
     """alpha cosh(x_hat) / w: the stiffest relaxation rate of m per radian of drive.
 
     Explicit solvers (Tsit5) are efficient below ~100; above ~1e3 use default_solver("stiff")."""
-    xh = jnp.minimum(cf.x_hat(params, cond, f), X_CLIP)
+    # at the stress modulus0 f: the larger of the two conventions' amplitudes (|mu*| <= modulus0), so the solver
+    # chosen from it is never too weak for either drive
+    xh = jnp.minimum(cf.x_hat(params, cond, f, drive="stress"), X_CLIP)
     return cond.alpha * jnp.cosh(xh) / cond.omega
 
 

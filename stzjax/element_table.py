@@ -27,8 +27,8 @@ Above alpha/w = 1e4 the element is quasi-static and the value at 1e4 is used (th
 the last decade changed). Outside the domain the point's result is Result.OUTSIDE_TABLE: inference turns
 it into a rejected proposal, like a failed solve.
 
-Strain amplitude (issue 25's candidate, not yet the forward model's): strain_steady_state evaluates the table at
-the stress whose first-harmonic strain is f, a Newton root per point. It is not the strain-controlled element
+Strain amplitude (the forward model's default drive, stzjax.choices.DRIVES): strain_steady_state evaluates the table
+at the stress whose first-harmonic strain is f, a Newton root per point. It is not the strain-controlled element
 (gamma = f sin(w t)): the two differ in their harmonics, by up to ~1 noise sd in softening and 10-16 % in Q^-1 at
 f = 1e-4 (benchmarks/results/drive_convention.json).
 
@@ -305,7 +305,7 @@ def _grouped_series(coeffs, la_groups, Bx, Br, order, starts, inverse):
 def table_coordinates(params: STZParams, cond: Condition, f):
     """(log10 alpha/w, x_hat, r0 = s_hat / s0) of the element at drive f."""
     r0 = cf.stress_amplitude(cond, f) / (params.s0_over_p * cond.p)
-    return jnp.log10(cond.alpha / cond.omega), cf.x_hat(params, cond, f), r0
+    return jnp.log10(cond.alpha / cond.omega), cf.x_hat(params, cond, f, drive="stress"), r0
 
 
 class TableSteadyState(eqx.Module):
@@ -380,9 +380,9 @@ STRAIN_ROOT_MIN_SLOPE = 0.05
 
 def strain_steady_state(params: STZParams, cond: Condition, f, table: ElementTable | None = None,
                         group=None) -> TableSteadyState:
-    """The nonlinear element driven so that its first-harmonic strain amplitude is f, from the table: issue 25's
-    candidate for f as the in-sample strain amplitude (not yet what the forward model evaluates;
-    benchmarks/drive_convention.py measures it against the strain-controlled element). The stress-driven element at compactivity chi(f) and the stress amplitude s_hat whose first
+    """The nonlinear element driven so that its first-harmonic strain amplitude is f, from the table: what the
+    forward model's table element evaluates under the default strain drive (benchmarks/drive_convention.py measures
+    it against the strain-controlled element). The stress-driven element at compactivity chi(f) and the stress amplitude s_hat whose first
     harmonic strain s_hat |J_1(s_hat)| is f, a scalar Newton root per point (exact table derivatives, started from
     the linear s_hat = |mu*| f). Its gradient is the implicit function theorem's: the iterations are gradient-
     stopped and one last Newton step carries the derivative, exact at the root.

@@ -232,6 +232,7 @@ def sweeps_to_dataset(sw: Sweeps, fits: SweepFits) -> tuple[Dataset, list[dict]]
     meta.setdefault("softening_observable", "resonance_frequency")
     meta["v0_state"] = "reference"
     meta.setdefault("q_inverse_observable", "half_power_width")
+    meta.setdefault("drive_amplitude", "strain")  # f_hat is the peak strain (or stands for it up to the mapping's constant)
     if sw.drive_mapping["kind"] == "constant" and sw.drive_mapping.get("sd_dex", 0.0) > 0:
         meta["f_hat_scale_sd_dex"] = float(sw.drive_mapping["sd_dex"])  # the constant is then a parameter
     meta["provenance"] = (f"Extracted by stzjax.extract from the resonance sweeps in {sw.path} ({fits.line_shape} peak "

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import closed_form as cf
-from .choices import check_choice
+from .choices import DEFAULT_DRIVE, check_choice
 from .evaluators import closed_observables, element_observables
 from .artefacts import FINGERPRINT_DIGITS, fingerprint_of
 from .jit import compiled
@@ -75,8 +75,12 @@ def _envelope(nodes, values, log_aw):
     return SAFETY * jnp.max(near, axis=0)
 
 
-def error_bounds(params: STZParams, cond: Condition, f) -> dict:
+def error_bounds(params: STZParams, cond: Condition, f, drive: str = DEFAULT_DRIVE) -> dict:
     """Bounds on the closed form's errors at (cond, f), from the fidelity table (jit-able).
+
+    The table's G were measured against the stress-driven element; at the strain drive the bound is taken at the
+    closed form's stress amplitude |mu*| f (closed_form.drive_stress), where the element's root stress differs
+    from it at order x_hat^2 (tests/test_fidelity.py checks the promise against the strain-driven element).
 
     Returns {'softening': absolute, 'm_hat': absolute, 'compaction': absolute, 'x_hat': x_hat};
     bounds are +inf where x_hat > TRUSTED_X_HAT_MAX (the closed form is not trusted there).
@@ -84,12 +88,12 @@ def error_bounds(params: STZParams, cond: Condition, f) -> dict:
     tab = _table()
     f = jnp.asarray(f, dtype=float)
     log_aw = jnp.log10(cond.alpha / cond.omega)
-    x = cf.x_hat(params, cond, f)
+    x = cf.x_hat(params, cond, f, drive)
     g_s = _envelope(tab["log10_alpha_over_omega"], tab["g_softening"], log_aw)
     g_m = _envelope(tab["log10_alpha_over_omega"], tab["g_m_hat"], log_aw)
     e_soft = g_s * cf.kappa(params, cond, f) * x**2
     rel_m = g_m * x**2
-    m_lin = cf.m_hat_linear(params, cond, f)
+    m_lin = cf.m_hat_linear(params, cond, f, drive)
     # Eq. 11: dV depends on m_hat^2 through (Lambda^2/2) epsM; |m_n/m_l - 1| <= e gives
     # |m_l^2 - m_n^2| <= m_l^2 ((1 + e)^2 - 1).
     lam = cf.stz_density(cf.chi(params, cond, f))
@@ -106,13 +110,15 @@ def error_bounds(params: STZParams, cond: Condition, f) -> dict:
     }
 
 
-def needs_nonlinear(params: STZParams, cond: Condition, f, tol, observables=("softening", "compaction")):
+def needs_nonlinear(params: STZParams, cond: Condition, f, tol, observables=("softening", "compaction"),
+                    drive: str = DEFAULT_DRIVE):
     """Boolean mask (broadcast of cond, f): True where the closed form's bound exceeds `tol`.
 
     tol: absolute tolerance, a scalar or a dict {observable: tol} (e.g. the data's noise sd per
-    family). jit-able; the calibration's `auto` model uses it per data point.
+    family). drive: what f is (stzjax.choices.DRIVES). jit-able; the calibration's `auto` model uses it per data
+    point.
     """
-    bounds = error_bounds(params, cond, f)
+    bounds = error_bounds(params, cond, f, drive)
     mask = jnp.zeros(jnp.shape(bounds["x_hat"]), dtype=bool)
     for name in observables:
         check_choice("observable", name, OBSERVABLES)
@@ -121,21 +127,23 @@ def needs_nonlinear(params: STZParams, cond: Condition, f, tol, observables=("so
     return mask
 
 
-def choose_model(params: STZParams, cond: Condition, f, tol, observables=("softening", "compaction")) -> str:
+def choose_model(params: STZParams, cond: Condition, f, tol, observables=("softening", "compaction"),
+                 drive: str = DEFAULT_DRIVE) -> str:
     """The cheapest model meeting `tol` at every point of (cond, f): 'closed' or 'nonlinear'.
 
     For a scene pass its whole grid; for per-point choices use `needs_nonlinear`.
     """
-    mask = np.asarray(needs_nonlinear(params, cond, f, tol, observables))
+    mask = np.asarray(needs_nonlinear(params, cond, f, tol, observables, drive))
     return "nonlinear" if bool(mask.any()) else "closed"
 
 
-def closed_form_errors(params: STZParams, cond: Condition, f) -> dict:
-    """Measured errors of the closed form against the nonlinear element at scalar (cond, f);
+def closed_form_errors(params: STZParams, cond: Condition, f, drive: str = "stress") -> dict:
+    """Measured errors of the closed form against the nonlinear element at scalar (cond, f), both in the drive
+    convention `drive` (the table's G are measured with the stress drive, the element's own coordinate);
     vmap for batches. {'softening', 'm_hat', 'compaction': absolute; 'm_hat_rel':
     |m_n / m_l - 1|; 'kappa', 'x_hat'; 'result': the element's code (0 ok)}."""
-    nl = element_observables(params, cond, f)
-    cl = closed_observables(params, cond, f)
+    nl = element_observables(params, cond, f, drive=drive)
+    cl = closed_observables(params, cond, f, drive=drive)
     return {
         "softening": jnp.abs(nl.softening - cl.softening),
         "m_hat": jnp.abs(nl.m_hat - cl.m_hat),
@@ -173,7 +181,7 @@ def fidelity_fingerprint() -> str:
     closed = []
     for wave, p_pa, alpha, f in (("S", 0.071e6, 3e4, 1e-6), ("P", 0.283e6, 1e5, 3e-5), ("S", 1.0e6, 3e3, 1e-4)):
         cond = make_condition(wave, p_pa, alpha=alpha, modulus0=2400.0 * 200.0**2, omega=2 * math.pi * 5e3)
-        obs = closed_observables(params, cond, jnp.asarray(f))
+        obs = closed_observables(params, cond, jnp.asarray(f), drive="stress")
         closed += [obs.softening, obs.m_hat, obs.compaction]
     vals = np.concatenate([np.asarray(vf).ravel(), np.asarray(jnp.stack(closed))])
     return fingerprint_of(vals, "values", FINGERPRINT_DIGITS, observables=list(OBSERVABLES),
@@ -227,7 +235,7 @@ def build_fidelity_table(size: str = "full", params: STZParams | None = None) ->
         # f chosen so that x_hat spans 1e-3..1 at this condition (x_hat is linear in f to first order)
         c = reconstruction_conditions(np.array([w]), np.array([p]), alpha_over_omega=np.array([10**la]))
         c1 = take_rows(c, 0)
-        x_per_f = float(cf.x_hat(params, c1, 1e-9)) / 1e-9
+        x_per_f = float(cf.x_hat(params, c1, 1e-9, drive="stress")) / 1e-9
         for x in np.geomspace(1e-3, 1.0, n_f):
             waves.append(w)
             ps.append(p)

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import fidelity, resonator
-from .choices import MODELS, check_choice, resolve_element
+from .choices import DEFAULT_DRIVE, DRIVES, MODELS, check_choice, resolve_element
 from .evaluators import Observables, closed_observables, element_observables, table_observables
 from .orbit import SolverConfig
 from .params import Condition, STZParams, take_rows
@@ -41,7 +41,8 @@ class Forward:
     stzjax.choices.resolve_element). use_nonlinear (auto only): static boolean mask over the points of a
     call, True where the element is evaluated (None: computed by element_mask at each call, which then needs
     concrete inputs). config: SolverConfig of the "ode" element. tol (auto only): the rule's absolute tolerances,
-    a scalar or {observable: tol} (None: fidelity.DEFAULT_TOL).
+    a scalar or {observable: tol} (None: fidelity.DEFAULT_TOL). drive: what f is (stzjax.choices.DRIVES; default the
+    in-sample strain amplitude of the mode).
     group: None (cond broadcasts against f) or an (n,) int array (cond holds one row per experimental
     condition and point i belongs to row group[i]).
     """
@@ -51,6 +52,7 @@ class Forward:
     use_nonlinear: np.ndarray | None = None
     config: SolverConfig | None = None
     tol: dict | float | None = None
+    drive: str = DEFAULT_DRIVE
 
     def element_mask(self, params: STZParams, cond: Condition, f, observables=("softening", "compaction"),
                      tol=None):
@@ -63,7 +65,7 @@ class Forward:
         if self.model != "auto":
             return jnp.full(shape, self.model != "closed")
         tol = tol if tol is not None else (self.tol if self.tol is not None else fidelity.DEFAULT_TOL)
-        return jnp.broadcast_to(fidelity.needs_nonlinear(params, cond, f, tol, observables), shape)
+        return jnp.broadcast_to(fidelity.needs_nonlinear(params, cond, f, tol, observables, self.drive), shape)
 
     def at(self, params: STZParams, cond: Condition, f, group=None) -> "Forward":
         """auto with its mask fixed by element_mask at (params, cond, f) (concrete values; group as in a call):
@@ -72,13 +74,13 @@ class Forward:
             return self
         c = cond if group is None else take_rows(cond, np.asarray(group, int))
         mask = np.asarray(self.element_mask(params, c, f)).reshape(-1)
-        return Forward(self.model, self.element, mask, self.config, self.tol)
+        return Forward(self.model, self.element, mask, self.config, self.tol, self.drive)
 
     def _element(self, params, cond, f, group):
         if self.model == "linear" or self.element == "ode":
             return element_observables(params, take_rows(cond, group), f, kind=self.element_kind,
-                                       config=self.config)
-        return table_observables(params, cond, f, group)
+                                       config=self.config, drive=self.drive)
+        return table_observables(params, cond, f, group, drive=self.drive)
 
     def take(self, idx) -> "Forward":
         """The same model on a subset of a call's points (idx: integer indices into them): auto's fixed mask is cut to
@@ -86,7 +88,7 @@ class Forward:
         if self.model != "auto" or self.use_nonlinear is None:
             return self
         return Forward(self.model, self.element, np.asarray(self.use_nonlinear, bool)[np.asarray(idx, int)],
-                       self.config, self.tol)
+                       self.config, self.tol, self.drive)
 
     @property
     def element_kind(self) -> str:
@@ -98,7 +100,7 @@ class Forward:
         f = jnp.asarray(f, dtype=float)
         group = None if group is None else np.asarray(group, int)
         if self.model == "closed":
-            return closed_observables(params, take_rows(cond, group), f)
+            return closed_observables(params, take_rows(cond, group), f, self.drive)
         if self.model in ("linear", "nonlinear"):
             return self._element(params, cond, f, group)
         if self.use_nonlinear is None:
@@ -106,7 +108,7 @@ class Forward:
                 raise ValueError("model 'auto' with tolerances only needs concrete inputs (its mask selects which "
                                  "points are solved); under jit fix the mask first: fwd.at(params, cond, f)")
             return self.at(params, cond, f, group)(params, cond, f, group)
-        out = closed_observables(params, take_rows(cond, group), f)
+        out = closed_observables(params, take_rows(cond, group), f, self.drive)
         idx = np.nonzero(np.asarray(self.use_nonlinear, bool))[0]
         if idx.size == 0:
             return out
@@ -130,12 +132,14 @@ class Forward:
 
     @property
     def label(self) -> str:
-        """The model as reports name it: closed, nonlinear (table element), auto (ode element), ..."""
-        return self.model if self.model == "closed" else f"{self.model} ({self.element} element)"
+        """The model as reports name it: closed, nonlinear (table element), auto (ode element), ...; a stress drive
+        is named ("closed, stress drive"), the default strain drive is not."""
+        name = self.model if self.model == "closed" else f"{self.model} ({self.element} element)"
+        return name if self.drive == DEFAULT_DRIVE else f"{name}, {self.drive} drive"
 
     def with_element(self, element: str) -> "Forward":
         """The same model with another element evaluation (e.g. "ode" to check a table run)."""
-        return make_forward(self.model, element, self.use_nonlinear, self.config, tol=self.tol)
+        return make_forward(self.model, element, self.use_nonlinear, self.config, tol=self.tol, drive=self.drive)
 
 
 def broadcast_rows(cond: Condition, f) -> Condition:
@@ -145,12 +149,14 @@ def broadcast_rows(cond: Condition, f) -> Condition:
 
 
 def make_forward(model: str = "closed", element: str | None = None, use_nonlinear=None,
-                 config: SolverConfig | None = None, *, tol=None) -> Forward:
+                 config: SolverConfig | None = None, *, tol=None, drive: str = DEFAULT_DRIVE) -> Forward:
     """Forward model by name (stzjax.choices): model closed|linear|nonlinear|auto, element table|ode (None:
     the model's default). auto only: use_nonlinear, a fixed per-point boolean mask (e.g. Forward.at's), or tol,
     the rule's tolerances (Forward.element_mask; None: fidelity.DEFAULT_TOL). config: the ode element's
-    SolverConfig."""
+    SolverConfig. drive: what f is, "strain" (the default: the mode's in-sample strain amplitude) or "stress"
+    (modulus0 f; stzjax.choices.DRIVES)."""
     check_choice("model", model, MODELS)
+    check_choice("drive", drive, DRIVES)
     element = resolve_element(model, element)
     if model == "auto":
         if use_nonlinear is not None:
@@ -158,14 +164,15 @@ def make_forward(model: str = "closed", element: str | None = None, use_nonlinea
     elif use_nonlinear is not None or tol is not None:
         raise ValueError(f"use_nonlinear and tol (auto's mask and rule) are only meaningful with model 'auto', not "
                          f"{model!r}")
-    return Forward(model, element, use_nonlinear, config, tol)
+    return Forward(model, element, use_nonlinear, config, tol, drive)
 
 
 def observables(params: STZParams, cond: Condition, f, model: str = "closed", element: str | None = None, *,
-                use_nonlinear=None, config: SolverConfig | None = None, tol=None, group=None) -> Observables:
-    """Evaluate `model` at (params, cond, f): make_forward(model, element, use_nonlinear, config, tol=tol)(params,
-    cond, f, group). jit with model and element static (and auto's mask fixed)."""
-    return make_forward(model, element, use_nonlinear, config, tol=tol)(params, cond, f, group)
+                use_nonlinear=None, config: SolverConfig | None = None, tol=None, group=None,
+                drive: str = DEFAULT_DRIVE) -> Observables:
+    """Evaluate `model` at (params, cond, f): make_forward(model, element, use_nonlinear, config, tol=tol,
+    drive=drive)(params, cond, f, group). jit with model and element static (and auto's mask fixed)."""
+    return make_forward(model, element, use_nonlinear, config, tol=tol, drive=drive)(params, cond, f, group)
 
 
 def resonance_q_inverse(fwd: Forward, params: STZParams, cond: Condition, f, group=None, qinv0=None,

@@ -44,12 +44,14 @@ def test_nonlinear_recovery_covers_every_parameter(nonlinear_recovery):
     assert sum(not v.startswith("bounded below only") for v in verdicts.values()) >= 3, verdicts
     assert res.diagnostics.n_divergent == 0 and res.diagnostics.max_rhat <= 1.015
     assert res.diagnostics.n_solver_failures == 0
-    # The table agrees with direct solves at the posterior median far inside the noise. The bound 0.01 sd is the
-    # claim "far inside the noise" (the table's own accuracy is its promise, checked in test_element_table), not
-    # tightened: achieved 3.5e-4 sd (softening), 8.5e-5 sd (compaction)
+    # The element check compares the table (under the strain drive: the stress-driven element at the stress whose
+    # first-harmonic strain is f) with direct solves of the strain-controlled element that made these data. They
+    # differ in the harmonics the drive allows, by up to 1.03 sd at the reconstruction's strongest point
+    # (tests/test_drive.py): achieved 0.82 sd (softening); tol 1.5 sd. The report then advises --element ode
+    # (the check's 0.1 sd rule), the model that made the data.
     assert res.element_check["n_direct_failed"] == 0
-    assert res.element_check["max_softening_in_sd"] < 0.01
-    assert res.element_check["max_compaction_in_sd"] < 0.01
+    assert 0.1 < res.element_check["max_softening_in_sd"] < 1.5
+    assert res.element_check["max_compaction_in_sd"] < 1.5
 
 
 def test_closed_form_fits_element_data_worse(nonlinear_recovery):

@@ -69,16 +69,21 @@ def _predict(capsys, *argv):
 
 
 def test_predict_validity_flags_at_known_x_hat(capsys):
-    # Reconstruction at 0.141 MPa, S waves: x_hat = 0.025 at f = 1e-6 (linear regime), 1.96 at f = 1e-4
-    # (closed form not trusted, and its m_hat = 1.87 > 1 is impossible).
+    # Reconstruction at 0.141 MPa, S waves, f the strain amplitude: x_hat = Omega |mu*| f / chi = 0.0249 at f = 1e-6
+    # (linear regime), 1.40 at f = 1e-4 (closed form not trusted, and its m_hat = 1.33 > 1 is impossible). Under the
+    # stress drive (s_hat = modulus0 f) the same strain reads as a larger stress: 0.0253 and 1.96.
     code, doc, err = _predict(capsys, "--f", "1e-6", "1e-4")
-    assert code == 0
-    # the literals' rounding bounds the agreement (0.5e-5 / 0.02527 = 2e-4): achieved 1.2e-4; tol 5e-4 (was 1e-3)
-    np.testing.assert_allclose(doc["x_hat"], [0.02527, 1.9552], rtol=5e-4)
+    assert code == 0 and doc["drive"] == "strain"
+    # the literals' rounding bounds the agreement (0.5e-5 / 0.02487 = 2e-4): tol 5e-4
+    np.testing.assert_allclose(doc["x_hat"], [0.02487, 1.3959], rtol=5e-4)
     assert doc["valid"] == [True, False]
-    # a magnitude: the bound at f = 1e-6 is 3.2e-6
+    # a magnitude: the bound at f = 1e-6 is 3.1e-6
     assert doc["fidelity_bound"]["softening"][0] < 1e-4 and doc["fidelity_bound"]["softening"][1] is None
-    assert "outside its validity at f=0.0001" in err and "m_hat = 1.87 > 1" in err
+    assert "outside its validity at f=0.0001" in err and "m_hat = 1.33 > 1" in err
+    code, doc, err = _predict(capsys, "--f", "1e-6", "1e-4", "--drive", "stress")
+    assert code == 0 and doc["drive"] == "stress"
+    np.testing.assert_allclose(doc["x_hat"], [0.02527, 1.9552], rtol=5e-4)
+    assert "m_hat = 1.87 > 1" in err
     # The element (table) is valid at both; auto keeps the closed form at f = 1e-6 only.
     for extra in (["--model", "nonlinear"], ["--model", "auto"]):
         code, doc, err = _predict(capsys, "--f", "1e-6", "1e-4", *extra)

@@ -154,7 +154,8 @@ def test_a_short_step_of_drive_is_not_stepped_over():
     # achieved 7.3e-12 absolute: the pulse integrated as if alone (same solver, tolerances, another step sequence);
     # tol 1e-10 (14x)
     assert float(hist.chi[2]) == pytest.approx(float(alone.chi[-1]), abs=1e-10)
-    assert float(hist.chi[3]) == float(hist.chi[2])
+    # no drive after the pulse: chi holds, to the rounding of the solver's interpolation at t = 200 s (1 ulp measured)
+    assert float(hist.chi[3]) == pytest.approx(float(hist.chi[2]), rel=1e-14)
 
 
 def test_failed_solve_is_a_result_code_not_a_nan():

@@ -134,15 +134,22 @@ def test_predict_nonlinear_ode_tends_to_closed_form_and_departs_at_large_drive(c
     assert abs(nl["softening"][1] - float(closed[1])) > 0.01
     assert nl["m_hat"][1] < 1.0 < float(cf.m_hat_linear(STZParams(), cond, 1e-4))
     assert nl["result"] == [0, 0]
-    # The element's table gives the same numbers (stzjax.element_table: error <= 5e-5 relative).
+    # The element's table: under the strain drive it is the stress-driven element at the stress whose first-harmonic
+    # strain is f, not the strain-controlled element the ode element solves; they differ in the harmonics the drive
+    # allows, 2.3e-3 relative in softening at f = 1e-4 here (docs/MODEL.md); tol 1e-2
     code, out, _ = run_cli(capsys, "predict", "--wave", "S", "--p-MPa", "0.141", "--f", "1e-7", "1e-4",
                            "--model", "nonlinear", "--element", "table", "--json")
     tab = json.loads(out)
     assert code == 0 and tab["result"] == [0, 0]
-    # the tolerance is 2x the table's promise (5e-5), not this table's values, so that a rebuilt table within its
+    np.testing.assert_allclose(tab["softening"], nl["softening"], rtol=1e-2)
+    # ... and under the stress drive both evaluate the same element, so they agree to the table's accuracy: the
+    # tolerance is 2x the table's promise (5e-5), not this table's values, so that a rebuilt table within its
     # promise passes: achieved 1.7e-7 (softening) and 7.8e-8 (m_hat)
-    np.testing.assert_allclose(tab["softening"], nl["softening"], rtol=1e-4)
-    np.testing.assert_allclose(tab["m_hat"], nl["m_hat"], rtol=1e-4)
+    both = [json.loads(run_cli(capsys, "predict", "--wave", "S", "--p-MPa", "0.141", "--f", "1e-7", "1e-4",
+                               "--model", "nonlinear", "--element", element, "--drive", "stress", "--json")[1])
+            for element in ("table", "ode")]
+    np.testing.assert_allclose(both[0]["softening"], both[1]["softening"], rtol=1e-4)
+    np.testing.assert_allclose(both[0]["m_hat"], both[1]["m_hat"], rtol=1e-4)
 
 
 def test_inference_configs_are_valid():

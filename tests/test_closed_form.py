@@ -136,14 +136,17 @@ def test_softening_vanishes_at_zero_drive_and_is_monotone():
         np.testing.assert_allclose(d, naive, rtol=1e-12, atol=5e-15)
 
 
-def test_compaction_matches_eq11_and_m_hat_formula():
+@pytest.mark.parametrize("drive", ["strain", "stress"])
+def test_compaction_matches_eq11_and_m_hat_formula(drive):
     for wave, cond, f in CASES:
-        _, chi_f, om = numpy_beta(PARAMS, wave, float(cond.p), float(cond.modulus0), float(cond.alpha), f)
+        beta_f, chi_f, om = numpy_beta(PARAMS, wave, float(cond.p), float(cond.modulus0), float(cond.alpha), f)
         _, chi_0, _ = numpy_beta(PARAMS, wave, float(cond.p), float(cond.modulus0), float(cond.alpha), 0.0)
         a, w = float(cond.alpha), float(cond.omega)
-        m_hat = a * om * float(cond.modulus0) * f / (chi_f * math.hypot(a, w))
+        # the stress amplitude: modulus0 f (stress drive), or |mu*| f, mu* = modulus0 (a - i w) / (beta - i w)
+        ratio = 1.0 if drive == "stress" else abs((a - 1j * w) / (beta_f - 1j * w))
+        m_hat = a * om * float(cond.modulus0) * ratio * f / (chi_f * math.hypot(a, w))
         # achieved 3.6e-16; tol 1e-13 (floor)
-        assert float(cf.m_hat_linear(PARAMS, cond, f)) == pytest.approx(m_hat, rel=1e-13)
+        assert float(cf.m_hat_linear(PARAMS, cond, f, drive)) == pytest.approx(m_hat, rel=1e-13)
 
         def vol(chi, m):
             lam = 2 * np.exp(-1 / chi)
@@ -152,7 +155,7 @@ def test_compaction_matches_eq11_and_m_hat_formula():
         ref = vol(chi_f, m_hat) / vol(chi_0, 0.0) - 1
         # the reference's ratio - 1 rounds to ~1 ulp of 1 (absolute): achieved 1.4e-16 absolute (2.7e-9 relative at
         # the smallest dV/V); abs 1e-15 (7x) binds for |dV/V| < 1e-6, rel 1e-9 above (was 1e-7; 0.14 of it at most)
-        assert float(cf.compaction(PARAMS, cond, f)) == pytest.approx(ref, rel=1e-9, abs=1e-15)
+        assert float(cf.compaction(PARAMS, cond, f, drive)) == pytest.approx(ref, rel=1e-9, abs=1e-15)
 
 
 # ---- gradients against finite differences --------------------------------------------------

@@ -61,8 +61,9 @@ def test_exact_solution_matches_diffrax_integration_of_the_same_law(log10_tau):
     # measured <= 2.2e-11 in chi (the reference's tolerance; chi ~ 0.07); dV/V to 1.4e-8 of its span
     np.testing.assert_allclose(np.asarray(chi), np.asarray(ref.chi), rtol=0, atol=2e-10)
     span = float(np.ptp(np.asarray(ref.dV_rel)))
-    # a magnitude (the comparison below must be meaningful): achieved span 2.7e-4, and 1.15e-6 at log10_tau = 5
-    assert span > 1e-6  # the slowest rate moves chi little: the span is then mostly the m_hat jumps
+    # a magnitude (the comparison below must be meaningful): span 8.9e-7 at log10_tau = 5 (strain drive; 1.15e-6 under
+    # the stress drive), larger at the faster rates
+    assert span > 5e-7  # the slowest rate moves chi little: the span is then mostly the m_hat jumps
     assert float(np.max(np.abs(np.asarray(dv) - np.asarray(ref.dV_rel)))) < 2e-7 * span
     # drive off holds chi (P = 0, no recovery): equal to the last bit over that level
     off = f == 0.0

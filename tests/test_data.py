@@ -525,7 +525,8 @@ def test_generate_synthetic_from_a_forward_model_regenerates(tmp_path):
               seed=3)
     ds = generate_synthetic(forward=fwd, **kw)
     g = ds.metadata["generator"]
-    assert g["forward"] == {"model": "nonlinear", "element": "table", "tol": None} and "softening_fn" not in g
+    assert g["forward"] == {"model": "nonlinear", "element": "table", "tol": None, "drive": "strain"} and \
+        "softening_fn" not in g and ds.metadata["drive_amplitude"] == "strain"
     closed = generate_synthetic(**kw)
     # the element's softening departs from the closed form's at the largest drive (the data are the Forward's)
     assert not np.allclose(ds.softening.value, closed.softening.value, rtol=1e-3)

@@ -41,24 +41,27 @@ def test_closed_form_q_inverse_is_the_loss_tangent_of_the_complex_modulus():
     assert np.all(np.asarray(cf.q_inverse(PARAMS, cond, f)) > 0)
 
 
+@pytest.mark.parametrize("drive", ["strain", "stress"])
 @pytest.mark.parametrize("wave,p,f", [("S", 0.141e6, 2e-5), ("P", 0.566e6, 6e-5), ("S", 0.071e6, 5e-5)])
-def test_element_q_inverse_equals_its_energy_loss_per_cycle(wave, p, f):
-    """Q^-1 = (loop area) / (pi s_hat gamma'_hat), gamma'_hat the in-phase strain amplitude, both from the loop's
-    samples, not from the solver's projections: the area as the polygon's (trapezoid rule in gamma, second order:
-    its error (2 pi / n)^2 / 6 = 1e-7 relative at n = 8192 intervals), the projection by the periodic trapezoid rule
+def test_element_q_inverse_equals_its_energy_loss_per_cycle(wave, p, f, drive):
+    """Q^-1 = (loop area) / (pi x_hat y'_hat), x the driven variable (s for the stress drive, gamma for the strain
+    drive) and y'_hat the first harmonic of the other one in phase with it, both from the loop's samples, not from the
+    solver's projections: the area as the polygon's (trapezoid rule in gamma, second order: its error
+    (2 pi / n)^2 / 6 = 1e-7 relative at n = 8192 intervals), the projection by the periodic trapezoid rule
     (spectrally accurate)."""
     cond = reconstructed_condition(wave, p)
-    t, s, gamma, _ = (np.asarray(x) for x in loop(PARAMS, cond, f, n=8193))
+    t, s, gamma, _ = (np.asarray(x) for x in loop(PARAMS, cond, f, drive=drive, n=8193))
     area = np.sum(0.5 * (s[1:] + s[:-1]) * np.diff(gamma))  # oint s dgamma, J/m^3
     phase = 2 * np.pi * t / t[-1]
-    s_hat = float(cf.stress_amplitude(cond, f))
-    in_phase = 2 * np.mean(gamma[:-1] * np.sin(phase[:-1]))  # first harmonic of gamma in phase with s
-    q_loop = area / (np.pi * s_hat * in_phase)
-    q_model = float(observables(PARAMS, cond, f, "nonlinear", "ode").q_inverse)
+    driven_hat = float(cf.stress_amplitude(cond, f)) if drive == "stress" else f
+    other = gamma if drive == "stress" else s
+    in_phase = 2 * np.mean(other[:-1] * np.sin(phase[:-1]))  # first harmonic of the response in phase with the drive
+    q_loop = area / (np.pi * driven_hat * in_phase)
+    q_model = float(observables(PARAMS, cond, f, "nonlinear", "ode", drive=drive).q_inverse)
     assert q_model > 0
     np.testing.assert_allclose(q_model, q_loop, rtol=5e-7)
-    # achieved 9.8e-8 in all three cases, the polygon area's quadrature error (2049 samples: 1.57e-6, 16x more,
-    # as O(n^-2) says); tol 5e-7 (5x)
+    # achieved 9.8e-8 in all three cases (stress drive), the polygon area's quadrature error (2049 samples: 1.57e-6,
+    # 16x more, as O(n^-2) says); tol 5e-7 (5x)
 
 
 def test_small_drive_limit_is_the_closed_form():

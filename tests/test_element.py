@@ -122,7 +122,7 @@ def test_linear_stress_driven_reproduces_closed_form():
     # in-phase compliance: 1 / (modulus0 modulus_ratio) = modulus0 Re(1/mu*)
     J = 1.0 / cf.complex_modulus(P, LIN_COND, LIN_F)
     assert np.all(rel(1.0 / ss.modulus_ratio, LIN_COND.modulus0 * jnp.real(J)) < 2e-12)
-    assert np.all(rel(ss.m_hat, cf.m_hat_linear(P, LIN_COND, LIN_F)) < 1e-10)
+    assert np.all(rel(ss.m_hat, cf.m_hat_linear(P, LIN_COND, LIN_F, drive="stress")) < 1e-10)
     st, lo = cf.storage_loss(P, LIN_COND, LIN_F)
     assert np.all(rel(ss.storage, st / LIN_COND.modulus0) < 2e-12)
     assert np.all(rel(ss.loss, lo / LIN_COND.modulus0) < 5e-11)
@@ -140,6 +140,9 @@ def test_linear_strain_driven_reproduces_re_and_im_of_mu():
     assert np.all(rel(ss.tan_delta, -jnp.imag(mu) / jnp.real(mu)) < 5e-11)
     # dissipation = pi gamma_hat^2 mu''
     assert np.all(rel(ss.dissipation, math.pi * LIN_F**2 * LIN_COND.modulus0 * -jnp.imag(mu)) < 5e-11)
+    # the closed form's strain drive: the linear element's stress of strain f is |mu*| f, so its m_hat is the
+    # strain-controlled element's
+    assert np.all(rel(ss.m_hat, cf.m_hat_linear(P, LIN_COND, LIN_F, drive="strain")) < 1e-10)
 
 
 @pytest.mark.long  # a limit over a drive sweep of direct solves: make examples (CI runs both)
@@ -169,9 +172,9 @@ LOOPS = {d: jax.jit(jax.vmap(lambda c, f, d=d: loop(P, c, f, kind="nonlinear", d
 @pytest.mark.long  # compiles the loop for both drives (~50 s cold): `make examples` (CI)
 @pytest.mark.parametrize("drive", ["stress", "strain"])
 def test_m_bounded_and_loops_close(drive):
-    # the batch ends with a strongly driven point whose *linear* m_hat is 2.7 > 1
+    # the batch ends with a strongly driven point whose *linear* m_hat is 2.7 > 1 (at the stress modulus0 f)
     cond, fs = B_COND, B_F
-    assert float(cf.m_hat_linear(P, cond, fs)[-1]) > 1.0
+    assert float(cf.m_hat_linear(P, cond, fs, drive=drive)[-1]) > 1.0
     t, s, gamma, m, code = LOOPS[drive](cond, fs)
     assert np.all(np.asarray(code) == Result.OK)
     assert np.all(np.isfinite(m)) and np.all(np.abs(m) <= 1.0)

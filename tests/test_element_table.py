@@ -57,7 +57,7 @@ def test_deviation_form_equals_standard_element():
         kf = float(cf.kappa(PARAMS, cond, f))
         jp = 1.0 + kf * a**2 / (a**2 + w**2) * np.exp(L[0])
         jpp = kf * a * w / (a**2 + w**2) * np.exp(L[1])
-        m_lin = float(cf.m_hat_linear(PARAMS, cond, f))
+        m_lin = float(cf.m_hat_linear(PARAMS, cond, f, drive="stress"))  # the stress-driven element's
         # achieved (two solves at rtol 1e-10): modulus ratio 1.3e-13, tan_delta 5.0e-12, m_hat 2.6e-12; tols 1e-12
         # (8x), 5e-11 (10x), 2e-11 (8x); were 1e-8, 1e-7, 1e-7
         np.testing.assert_allclose(1.0 / jp, float(ss.modulus_ratio), rtol=1e-12)
@@ -79,11 +79,12 @@ def test_table_matches_direct_solves_at_random_points():
 @pytest.mark.parametrize("wave", ["S", "P"])
 def test_physical_observables_match_element_solves(wave):
     """Softening and m_hat on the shipped grid of drives at the lowest pressure (the most nonlinear
-    points, including x_hat ~ 9 for P waves), table vs forward.element_observables."""
+    points, including x_hat ~ 9 for P waves), table vs forward.element_observables, both stress-driven (the element
+    the table holds; under the strain drive the ode element is strain-controlled, tests/test_drive.py)."""
     cond = reconstructed_condition(wave, 0.071e6)
     f = jnp.asarray(np.geomspace(1e-6, 1e-4, 6))
-    tab = forward.observables(PARAMS, cond, f, model="nonlinear", element="table")
-    ode = forward.observables(PARAMS, cond, f, model="nonlinear", element="ode")
+    tab = forward.observables(PARAMS, cond, f, model="nonlinear", element="table", drive="stress")
+    ode = forward.observables(PARAMS, cond, f, model="nonlinear", element="ode", drive="stress")
     assert np.all(np.asarray(tab.result) == 0) and np.all(np.asarray(ode.result) == 0)
     # 5e-5 in L is 5e-5 relative in kappa r e^L; the direct solves are at rtol 1e-10. The tolerances follow the
     # table's promise, not this table's values (a rebuilt table within its promise must pass): achieved 0.0085,

@@ -17,8 +17,12 @@ PARAMS = STZParams()
 N = 48
 
 
-@pytest.fixture(scope="module")
-def random_points():
+@pytest.fixture(scope="module", params=["strain", "stress"])
+def random_points(request):
+    """(cond, f, errors, bounds) at N random points, in each drive convention: the table's G were measured with the
+    stress drive, and the strain drive's bound is taken at the closed form's stress |mu*| f (fidelity.error_bounds),
+    so the promise is checked against the strain-controlled element as well."""
+    drive = request.param
     rng = np.random.default_rng(2024)
     waves = rng.choice(["S", "P"], N)
     p = 10 ** rng.uniform(np.log10(0.05e6), np.log10(3e6), N)
@@ -29,13 +33,15 @@ def random_points():
     cond = Condition(is_p=jnp.asarray((waves == "P") * 1.0), p=jnp.asarray(p), modulus0=jnp.asarray(2400 * v0**2),
                      omega=jnp.asarray(omega), alpha=jnp.asarray(aw * omega), rho=jnp.full(N, 2400.0),
                      L=jnp.full(N, 0.0185))
-    err = jax.jit(jax.vmap(fidelity.closed_form_errors, (None, 0, 0)))(PARAMS, cond, jnp.asarray(f))
-    bounds = jax.vmap(fidelity.error_bounds, (None, 0, 0))(PARAMS, cond, jnp.asarray(f))
-    return cond, jnp.asarray(f), {k: np.asarray(v) for k, v in err.items()}, {k: np.asarray(v) for k, v in bounds.items()}
+    errors = jax.jit(jax.vmap(lambda c, fi: fidelity.closed_form_errors(PARAMS, c, fi, drive)))
+    err = errors(cond, jnp.asarray(f))
+    bounds = jax.vmap(lambda c, fi: fidelity.error_bounds(PARAMS, c, fi, drive))(cond, jnp.asarray(f))
+    return (cond, jnp.asarray(f), {k: np.asarray(v) for k, v in err.items()},
+            {k: np.asarray(v) for k, v in bounds.items()}, drive)
 
 
 def test_bounds_hold_where_finite(random_points):
-    _, _, err, bounds = random_points
+    _, _, err, bounds, _ = random_points
     ok = err["result"] == 0
     assert ok.all(), "nonlinear reference failed at a random point"
     finite = np.isfinite(bounds["softening"])
@@ -48,8 +54,8 @@ def test_bounds_hold_where_finite(random_points):
 
 @pytest.mark.parametrize("tol", [{"softening": 2e-3, "compaction": 2e-6}, {"softening": 1e-5, "compaction": 1e-9}])
 def test_choose_model_meets_tolerance(random_points, tol):
-    cond, f, err, _ = random_points
-    use_nl = np.asarray(jax.vmap(lambda c, fi: fidelity.needs_nonlinear(PARAMS, c, fi, tol), (0, 0))(cond, f))
+    cond, f, err, _, drive = random_points
+    use_nl = np.asarray(jax.vmap(lambda c, fi: fidelity.needs_nonlinear(PARAMS, c, fi, tol, drive=drive), (0, 0))(cond, f))
     closed = ~use_nl
     assert 0 < closed.sum() < N, "the rule should keep the closed form at some points and not at others"
     # the rule's promise is the tolerance: achieved worst error / tol 0.43 and 0.36 (softening at 2e-3 and 1e-5), 0.04
@@ -63,7 +69,7 @@ def test_choose_model_meets_tolerance(random_points, tol):
 
 
 def test_unknown_observable_is_rejected(random_points):
-    cond, f, _, _ = random_points
+    cond, f, _, _, _ = random_points
     with pytest.raises(ValueError, match="unknown observable"):
         fidelity.needs_nonlinear(PARAMS, cond, f, 1e-3, observables=("tan_delta",))
 
@@ -95,7 +101,7 @@ def test_table_matches_the_code_that_made_it():
     for w, p in rows:
         c1 = jax.tree_util.tree_map(lambda x: x[0], batch_conditions(np.array([w]), np.array([p]),
                                                                       alpha_over_omega=np.array([10**la])))
-        x_per_f = float(cf.x_hat(PARAMS, c1, 1e-9)) / 1e-9
+        x_per_f = float(cf.x_hat(PARAMS, c1, 1e-9, drive="stress")) / 1e-9
         for x in np.geomspace(1e-3, 1.0, 8):
             waves.append(w), ps.append(p), fs.append(x / x_per_f)
     cond = batch_conditions(np.array(waves), np.array(ps), alpha_over_omega=np.full(len(ps), 10**la))
@@ -118,11 +124,11 @@ def test_auto_rule_is_one_method_of_forward(random_points):
     with advice, and the other models' masks are constant."""
     from stzjax.forward import make_forward
 
-    cond, f, _, _ = random_points
+    cond, f, _, _, drive = random_points
     tol = {"softening": 2e-3, "compaction": 2e-6}
-    rule = make_forward("auto", tol=tol)
+    rule = make_forward("auto", tol=tol, drive=drive)
     mask = np.asarray(rule.element_mask(PARAMS, cond, f))
-    expect = np.asarray(jax.vmap(lambda c, fi: fidelity.needs_nonlinear(PARAMS, c, fi, tol))(cond, f))
+    expect = np.asarray(jax.vmap(lambda c, fi: fidelity.needs_nonlinear(PARAMS, c, fi, tol, drive=drive))(cond, f))
     np.testing.assert_array_equal(mask, expect)
     assert 0 < mask.sum() < N
     fixed = rule.at(PARAMS, cond, f)

@@ -104,8 +104,9 @@ def test_closed_form_width_matches_scipy_on_the_dispersive_modulus(wave, p, f, a
 def test_element_width_from_the_table_equals_the_width_from_direct_solves():
     cond = reconstructed_condition("S", 0.141e6)
     f = jnp.array([1e-5, 5e-5])
-    table, _, ok_t = resonance_q_inverse(make_forward("nonlinear", "table"), PARAMS, cond, f)
-    direct, _, ok_d = resonance_q_inverse(make_forward("nonlinear", "ode"), PARAMS, cond, f)
+    # both stress-driven: the element the table holds (under the strain drive the ode element is strain-controlled)
+    table, _, ok_t = resonance_q_inverse(make_forward("nonlinear", "table", drive="stress"), PARAMS, cond, f)
+    direct, _, ok_d = resonance_q_inverse(make_forward("nonlinear", "ode", drive="stress"), PARAMS, cond, f)
     assert bool(jnp.all(ok_t)) and bool(jnp.all(ok_d))
     np.testing.assert_allclose(np.asarray(table), np.asarray(direct), rtol=1e-5)
     # achieved ~1e-7 relative (the table's accuracy in Q^-1); tol 1e-5

@@ -61,7 +61,7 @@ def reference_forward(forward: Forward) -> Forward:
     the observed points only) the element it switches to."""
     if forward.model != "auto":
         return forward
-    return make_forward("nonlinear", forward.element, config=forward.config)
+    return make_forward("nonlinear", forward.element, config=forward.config, drive=forward.drive)
 
 
 #: Fixed-point iterations of reference_modulus0 (each multiplies the error by ~kappa r < 0.1).
@@ -213,7 +213,7 @@ def auto_mask(data: CalibrationData, params: STZParams, alpha_per_pressure, tol=
     family = np.empty(f.shape[0], dtype=object)
     for fam in data.families:
         family[data.family_slice(fam)] = fam
-    rule = make_forward("auto")
+    rule = make_forward("auto", drive=data.drive)
     m_soft = np.asarray(rule.element_mask(params, cond, f, ("softening",), tol=jnp.asarray(tol))).reshape(-1)
     m_comp = np.asarray(rule.element_mask(params, cond, f, ("compaction",), tol=jnp.asarray(tol))).reshape(-1)
     return np.where(family == "soft", m_soft, np.where(family == "comp", m_comp, True)).astype(bool)

@@ -120,6 +120,11 @@ class CalibrationData:
         return self.convention("softening_observable") == "resonance_frequency"
 
     @property
+    def drive(self) -> str:
+        """What the f_hat columns are (metadata drive_amplitude; stzjax.choices.DRIVES): the forward model's drive."""
+        return self.convention("drive_amplitude")
+
+    @property
     def width_q_inverse(self) -> bool:
         """True when the dissipation data are resonance widths (metadata q_inverse_observable "half_power_width")."""
         return self.convention("q_inverse_observable") == "half_power_width"

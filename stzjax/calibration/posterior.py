@@ -163,7 +163,7 @@ def predictive_curves(spec: ModelSpec, samples: dict, map_result: MAPResult | No
             sd_fam = point_sigma(spec, {k: np.asarray(v)[None] for k, v in ref.items()}, fam)
             tol = AUTO_TOL_FRACTION * float(np.median(sd_fam))
             mask = auto_mask(grid_data, stz_params_from(ref), 10.0 ** np.asarray(ref["log10_alpha"]), tol)
-            fwd = make_forward("auto", spec.forward.element, mask, spec.forward.config)
+            fwd = make_forward("auto", spec.forward.element, mask, spec.forward.config, drive=spec.forward.drive)
 
         @jax.jit
         def run(d):  # called at once below: the loop variables it closes over are this iteration's

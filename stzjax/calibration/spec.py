@@ -100,7 +100,8 @@ class ModelSpec:
         milliseconds where an ODE model compiles for seconds."""
         if self.forward.model == "closed":
             return self
-        return ModelSpec(self.data, make_forward("closed"), self.priors, self.alpha_law, self.sweeps)
+        return ModelSpec(self.data, make_forward("closed", drive=self.forward.drive), self.priors, self.alpha_law,
+                         self.sweeps)
 
     @property
     def observed(self) -> dict:

@@ -230,7 +230,7 @@ def sweep_model(spec):
     cond = data_conditions(data, params, log10_alpha, scale)
     if np.isfinite(priors.packing_bound):
         pts = take_rows(cond, jnp.asarray(data.cond_idx))
-        packing_bound(priors, cf.compaction(params, pts, jnp.asarray(data.f) * scale))
+        packing_bound(priors, cf.compaction(params, pts, jnp.asarray(data.f) * scale, spec.forward.drive))
     qinv0 = qinv_baseline(data, qinv_baselines(priors, data))
     cond = modulus_offsets(priors, sd, cond)
     f_hat = sweep_drives(sd, scale)

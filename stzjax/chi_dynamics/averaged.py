@@ -123,7 +123,7 @@ def averaged_history(params: STZParams, cond: Condition, drive: Drive, t_save, l
                      rtol: float = 1e-9, atol: float = 1e-13, solver=None, max_steps: int = 16_384) -> History:
     """chi(t) from the cycle-averaged law and the observables at t_save (s, (n,), >= drive.times[0]).
 
-    cond: scalar Condition (stress drive s_hat = modulus0 f). law: ChiLaw (default ChiLaw()). chi_init: chi at
+    cond: scalar Condition (f the strain amplitude, each level at its stress law.level_stress). law: ChiLaw (default ChiLaw()). chi_init: chi at
     drive.times[0] (default chi0 = chi(f -> 0): the pack at rest). model: a stzjax.forward.Forward or its name, "closed" (the closed form; traced
     inputs fine), "linear", "nonlinear" or "auto" (element factors, see element_factors; or pass `factors`).
     rtol / atol: the slow solve's PID tolerances on chi (~0.07). solver: a diffrax solver (default Kvaerno5).

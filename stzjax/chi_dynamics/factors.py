@@ -18,7 +18,7 @@ from ..jit import compiled
 from ..results import Result
 from ..solve import choose_config, is_concrete, steady_state
 
-from .law import DEFAULT_F_REF, Drive, m_hat_at, modulus_ratio_at, plastic_power
+from .law import DEFAULT_F_REF, Drive, level_stress, m_hat_at, modulus_ratio_at, plastic_power
 
 #: Default tolerances of the fidelity rule (model "auto"): fidelity.DEFAULT_TOL, as `stzjax predict`.
 AUTO_TOL = DEFAULT_TOL
@@ -117,7 +117,11 @@ def _factors_impl(params, cond, drive, chi_init, model, n_nodes, config, tol_key
     fwd = make_forward(model)
 
     def one(chi, f):
-        ss = steady_state(with_chi(params, chi), cond, f, kind=fwd.element_kind, drive="stress", config=config)
+        # the stress-driven element at the level's stress (law.level_stress): the factors correct the law's linear
+        # element at the same stress
+        f_stress = level_stress(params, cond, f) / cond.modulus0
+        ss = steady_state(with_chi(params, chi), cond, f_stress, kind=fwd.element_kind, drive="stress",
+                          config=config)
         p_el = ss.dissipation * cond.omega / TWO_PI
         vals = jnp.stack([p_el / plastic_power(params, cond, chi, f),
                           ss.modulus_ratio / modulus_ratio_at(params, cond, chi),

@@ -97,14 +97,23 @@ def save_times(drive: Drive, t_end: float, n_per_step: int = 64, first_s: float 
     return ts[(ts >= t[0]) & (ts <= t_end)]
 
 
-def plastic_power(params: STZParams, cond: Condition, chi, f) -> Array:
-    """<s dgpl/dt> over one steady period of the linear stress-driven element at compactivity chi, W/m^3.
+def level_stress(params: STZParams, cond: Condition, f) -> Array:
+    """s_hat, Pa, of a drive level of strain amplitude f (stzjax.choices.DEFAULT_DRIVE): the closed form's
+    |mu*(chi(f))| f (closed_form.drive_stress), held while chi relaxes towards chi(f). A convention (MODEL.md
+    section 8): the stress of a fixed strain moves with |mu*(chi)| by a few % within a level, and holding it keeps
+    P ~ e^{-1/chi} / chi, which the exact per-level solution (relaxed_chi) needs; at chi = chi(f) every observable is
+    the closed form's at the strain f."""
+    return cf.drive_stress(params, cond, f)
 
-    With s = s_hat sin(w t), the loop area is pi s_hat^2 J'' per period (J* = 1/mu*, e^{-i w t}: J'' > 0), and
-    J'' = w alpha kappa(chi) / (modulus0 (alpha^2 + w^2)) for the Zener element, so
-    P = w^2 alpha kappa(chi) s_hat^2 / (2 modulus0 (alpha^2 + w^2))."""
+
+def plastic_power(params: STZParams, cond: Condition, chi, f) -> Array:
+    """<s dgpl/dt> over one steady period of the linear element at compactivity chi and strain amplitude f, W/m^3.
+
+    With s = s_hat sin(w t), s_hat = level_stress(f), the loop area is pi s_hat^2 J'' per period
+    (J* = 1/mu*, e^{-i w t}: J'' > 0), and J'' = w alpha kappa(chi) / (modulus0 (alpha^2 + w^2)) for the Zener
+    element, so P = w^2 alpha kappa(chi) s_hat^2 / (2 modulus0 (alpha^2 + w^2))."""
     a, w = cond.alpha, cond.omega
-    s_hat = cf.stress_amplitude(cond, f)
+    s_hat = level_stress(params, cond, f)
     return 0.5 * w**2 * a * cf.kappa_of_chi(params, cond, chi) * s_hat**2 / (cond.modulus0 * (a**2 + w**2))
 
 
@@ -148,9 +157,11 @@ def softening_at(params: STZParams, cond: Condition, chi) -> Array:
 
 
 def m_hat_at(params: STZParams, cond: Condition, chi, f) -> Array:
-    """Linear amplitude of m at compactivity chi and drive f: alpha Omega s_hat / (chi sqrt(alpha^2 + w^2))."""
+    """Linear amplitude of m at compactivity chi and strain amplitude f: alpha Omega s_hat / (chi sqrt(alpha^2 + w^2)),
+    s_hat = level_stress(f)."""
     a, w = cond.alpha, cond.omega
-    return a * cf.omega_stz(params, cond) * cf.stress_amplitude(cond, f) / (chi * jnp.sqrt(a**2 + w**2))
+    s_hat = level_stress(params, cond, f)
+    return a * cf.omega_stz(params, cond) * s_hat / (chi * jnp.sqrt(a**2 + w**2))
 
 
 def volume_change(params: STZParams, cond: Condition, chi, m_hat) -> Array:
@@ -164,5 +175,6 @@ def volume_change(params: STZParams, cond: Condition, chi, m_hat) -> Array:
 __all__ = [
     "ChiLaw", "DEFAULT_F_REF", "DEFAULT_LOG10_TAU_CHI", "Drive", "FIG1D_HOLD_S", "FIG1D_LEVELS", "c0", "chi_rate",
     "drive_at", "drive_off", "fig1d_staircase", "m_hat_at", "make_drive", "modulus_ratio_at", "plastic_power",
+    "level_stress",
     "rate_constant", "relaxation_time", "save_times", "softening_at", "staircase", "step", "volume_change",
 ]

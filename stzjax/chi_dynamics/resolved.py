@@ -17,7 +17,7 @@ from ..jit import compiled
 from ..results import Result
 
 from .averaged import bucketed, check_times
-from .law import ChiLaw, Drive, chi_rate, drive_at, m_hat_at
+from .law import ChiLaw, Drive, chi_rate, drive_at, level_stress, m_hat_at
 
 class ResolvedRun(eqx.Module):
     """Fully resolved run at the save times: t (s), f_hat, chi, m (instantaneous), n_steps, result."""
@@ -44,7 +44,7 @@ def _resolved_impl(params, cond, law, drive, t_save, chi_init, rtol, atol, kind,
     def rhs(tau, y, args):
         u, chi = y[0], y[1]
         f = drive_at(drive_p, tau)
-        s = cf.stress_amplitude(cond, f) * jnp.sin(TWO_PI * tau)
+        s = level_stress(params, cond, f) * jnp.sin(TWO_PI * tau)  # the averaged law's stress of the level
         dm, h = stz_rates(kind, omega_stz * s / chi, m_scale * u, s / s0)
         power = s * c_k * a * params.eps0 * jnp.exp(-1.0 / chi) * h  # instantaneous s dgpl/dt, W/m^3
         return period * jnp.stack([a * dm / m_scale, chi_rate(params, cond, law, chi, f, power)])

@@ -64,8 +64,12 @@ METADATA_KEYS = ("L_mm", "rho_kg_per_m3", "grain_diameter_mm", "provenance", "sy
 #: measured in the reference state, f_hat_ref or f -> 0, whose storage modulus is below modulus0);
 #: q_inverse_observable: what dissipation.csv's Qinv is, "tan_delta" (the loss tangent of the modulus at the drive
 #: frequency) or "half_power_width" (a resonance's full width at half power over its peak frequency, what a sweep
-#: gives; stzjax.forward.resonance_q_inverse).
-METADATA_CHOICES = {"softening_observable": ("wave_speed", "storage", "resonance_frequency"),
+#: gives; stzjax.forward.resonance_q_inverse);
+#: drive_amplitude: what the f_hat columns are, "strain" (the in-sample strain amplitude of the mode, what stzjax extract
+#: writes: pi u_peak / L) or "stress" (a stress amplitude in units of modulus0, the model card's first convention;
+#: stzjax.choices.DRIVES).
+METADATA_CHOICES = {"drive_amplitude": ("strain", "stress"),
+                    "softening_observable": ("wave_speed", "storage", "resonance_frequency"),
                     "v0_state": ("unrelaxed", "reference"),
                     "q_inverse_observable": ("tan_delta", "half_power_width")}
 
