@@ -213,7 +213,7 @@ def _config_of(args):
     cfg = CalibrationConfig.from_dict(doc, where=where)
     flags = {"model": args.model, "element": args.element, "alpha_law": args.alpha_law, "seed": args.seed,
              "progress": args.progress}
-    for name in ("num_warmup", "num_samples", "num_chains", "n_restarts", "likelihood"):
+    for name in ("num_warmup", "num_samples", "num_chains", "n_restarts", "likelihood", "rising_loss"):
         flags[name] = getattr(args, name, None)
     return cfg.replace(**{k: v for k, v in flags.items() if v is not None})
 
@@ -508,6 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
                 c.add_argument("--likelihood", choices=LIKELIHOODS, default=None,
                                help="with --sweeps: 'extracted' fits the softening and Q^-1 extracted from every peak "
                                     "(the default), 'sweeps' every resonance curve as recorded (model closed)")
+                c.add_argument("--rising-loss", dest="rising_loss", action="store_true", default=None,
+                               help="with --likelihood sweeps: a non-STZ loss rising with drive, Q0^-1 + c f_hat, "
+                                    "c >= 0 fitted (one for the dataset), beside each condition's baseline")
             c.add_argument("--num-warmup", "--warmup", dest="num_warmup", type=int, default=None,
                            help="NUTS warmup (default 1000)")
             c.add_argument("--num-samples", "--samples", dest="num_samples", type=int, default=None,

@@ -609,6 +609,7 @@ def generate_dispersive_sweeps(
     noise_rel: float = 0.01,
     seed: int = 20221004,
     alpha_of_p=reconstructed_alpha,
+    qinv_slope: float = 0.0,
     v0_of=reconstructed_v0,
     L: float | None = None,
     rho: float | None = None,
@@ -621,7 +622,8 @@ def generate_dispersive_sweeps(
     Written here in numpy from MODEL.md's equations (no stzjax.closed_form, resonator or forward code):
     chi = chi0 + chi1 tanh((p0/p)^(1/6) f_hat / c_f), kappa = c_k modulus0 eps0 Omega exp(-1/chi) / chi,
     Omega = eps0 / (epsZ p), mu*(w) = modulus0 (alpha - i w) / (alpha (1 + kappa) - i w), and a non-STZ loss inside
-    the modulus, mu_tot = mu* - i qinv0 Re mu*. chi is set by each level's f_hat, the strain amplitude at the sweep's
+    the modulus, mu_tot = mu* - i (qinv0 + qinv_slope f_hat) Re mu* (qinv_slope > 0: a non-STZ loss rising with the
+    drive, e.g. frictional). chi is set by each level's f_hat, the strain amplitude at the sweep's
     peak: F is chosen so that k u(w_r) = f_hat at the peak w_r (found by a bounded search of |D(w)|). n_freq
     frequencies span 4 half-widths (at least +-2 %) around each peak; amplitude_m = u (1 + noise_rel z), z ~ N(0, 1)
     from numpy default_rng(seed), sigma = noise_rel u. drive_level = F / F(first sweep), mapping "strain".
@@ -650,9 +652,11 @@ def generate_dispersive_sweeps(
                 chi = P["chi0"] + chi1 * math.tanh(10.0 ** ((P["log10_p0"] - math.log10(p)) / 6.0) * f_hat / c_f)
                 kappa = c_k * modulus0 * P["eps0"] * omega_stz * math.exp(-1.0 / chi) / chi
 
-                def d2(w, kappa=kappa, alpha=alpha, modulus0=modulus0):
+                loss = qinv0 + qinv_slope * f_hat
+
+                def d2(w, kappa=kappa, alpha=alpha, modulus0=modulus0, loss=loss):
                     mu = modulus0 * (alpha - 1j * w) / (alpha * (1.0 + kappa) - 1j * w)
-                    return abs(k**2 * (mu - 1j * qinv0 * mu.real) - rho * w**2) ** 2
+                    return abs(k**2 * (mu - 1j * loss * mu.real) - rho * w**2) ** 2
 
                 w0 = k * math.sqrt(modulus0 / rho)
                 grid = w0 * np.linspace(0.5, 1.05, 2201)
@@ -675,7 +679,8 @@ def generate_dispersive_sweeps(
                                "kappa": kappa})
     settings = {"function": "stzjax.synthetic.generate_dispersive_sweeps", "params": P,
                 "pressures_MPa": [float(mpa_text(p)) for p in sorted(pressures_Pa)], "waves": list(waves),
-                "f_hat_levels": levels, "n_freq": int(n_freq), "qinv0": float(qinv0), "noise_rel": float(noise_rel),
+                "f_hat_levels": levels, "n_freq": int(n_freq), "qinv0": float(qinv0), "qinv_slope": float(qinv_slope),
+                "noise_rel": float(noise_rel),
                 "seed": int(seed), "alpha_per_s": [float(alpha_of_p(p)) for p in sorted(pressures_Pa)],
                 "model": "single-mode resonator with the closed-form STZ modulus at every swept frequency (dispersive), "
                          "chi(f_hat) of each level's peak strain, a baseline loss qinv0 inside the modulus; "

@@ -41,7 +41,8 @@ def test_closed_form_q_inverse_is_the_loss_tangent_of_the_complex_modulus():
     assert np.all(np.asarray(cf.q_inverse(PARAMS, cond, f)) > 0)
 
 
-@pytest.mark.parametrize("drive", ["strain", "stress"])
+#: the stress drive in make test, the strain drive's loops (a compile of their own) in make examples
+@pytest.mark.parametrize("drive", [pytest.param("strain", marks=pytest.mark.long), "stress"])
 @pytest.mark.parametrize("wave,p,f", [("S", 0.141e6, 2e-5), ("P", 0.566e6, 6e-5), ("S", 0.071e6, 5e-5)])
 def test_element_q_inverse_equals_its_energy_loss_per_cycle(wave, p, f, drive):
     """Q^-1 = (loop area) / (pi x_hat y'_hat), x the driven variable (s for the stress drive, gamma for the strain

@@ -19,6 +19,8 @@ from stzjax.results import Result
 from stzjax.solve import steady_state_batch
 
 PARAMS = STZParams()
+#: one worker runs the whole file (make test: --dist loadgroup): its module fixture is computed once
+pytestmark = pytest.mark.xdist_group("test_drive")
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +50,7 @@ def test_every_model_takes_f_as_the_strain_by_default(strongest_points):
         make_forward("closed", drive="force")
 
 
+@pytest.mark.long  # 13 strain-controlled direct solves (~25 s cold): make examples (CI runs both)
 def test_table_strain_drive_matches_the_strain_controlled_element(strongest_points):
     """The table's root (the stress-driven element at the stress whose first-harmonic strain is f) against the
     strain-controlled element gamma = f sin(w t) (a direct diffrax solve with its own equations, drive="strain"):

@@ -17,7 +17,8 @@ PARAMS = STZParams()
 N = 48
 
 
-@pytest.fixture(scope="module", params=["strain", "stress"])
+#: the default (strain) drive in make test; the stress drive, the table's build convention, in make examples
+@pytest.fixture(scope="module", params=["strain", pytest.param("stress", marks=pytest.mark.long)])
 def random_points(request):
     """(cond, f, errors, bounds) at N random points, in each drive convention: the table's G were measured with the
     stress drive, and the strain drive's bound is taken at the closed form's stress |mu*| f (fidelity.error_bounds),

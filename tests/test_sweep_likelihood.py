@@ -26,6 +26,10 @@ pytestmark = pytest.mark.xdist_group("test_sweep_likelihood")
 CHEAP = dict(pressures_Pa=(0.071e6, 0.283e6), levels=tuple(np.geomspace(1e-6, 1e-4, 5)), n_freq=25, noise_rel=0.01,
              seed=7)
 
+#: the rising loss's test set: the cheapest set with a non-STZ loss Q0^-1 + c f_hat, its rise at the strongest drive
+#: (c 1e-4 = 0.01) twice the baseline
+RISING_SLOPE = 100.0
+
 
 @pytest.fixture(scope="module")
 def cheap():
@@ -74,18 +78,20 @@ def _truth_conditions(sw):
     return cond, rows
 
 
-def test_curves_equal_the_numpy_generator(cheap):
+@pytest.mark.parametrize("slope", [0.0, RISING_SLOPE])
+def test_curves_equal_the_numpy_generator(cheap, slope):
     """At the generator's truth, the likelihood's curve h at every swept frequency is the generator's noise-free
-    amplitude u = F / |D| up to one factor per sweep (the gain: F / (k^2 modulus0)), to 1e-12."""
+    amplitude u = F / |D| up to one factor per sweep (the gain: F / (k^2 modulus0)), to 1e-12; with a loss rising
+    with drive too (the generator's Q0^-1 + c f_hat, the likelihood's rise q_rise = c f_max)."""
     sw, ds = cheap
-    clean = generate_dispersive_sweeps(**{**CHEAP, "noise_rel": 0.0})
-    spec = build_spec(ds, "closed", alpha_law="free", likelihood="sweeps", sweeps=clean)
+    clean = generate_dispersive_sweeps(**{**CHEAP, "noise_rel": 0.0}, qinv_slope=slope)
+    spec = build_spec(ds, "closed", alpha_law="free", likelihood="sweeps", sweeps=clean, rising_loss=slope > 0)
     sd = spec.sweeps
     cond, rows = _truth_conditions(clean)
     assert np.array_equal(rows, sd.cond_idx)
     f_hat = jnp.asarray([t["f_hat"] for t in clean.metadata["generator"]["sweeps"]])
     qinv0 = jnp.full(len(rows), clean.metadata["generator"]["qinv0"])
-    h = np.asarray(resonance_shapes(STZParams(), cond, qinv0, sd, f_hat))
+    h = np.asarray(resonance_shapes(STZParams(), cond, qinv0, sd, f_hat, qinv_rise=slope * sd.f_max))
     ratio = sd.amplitude / h
     w = sd.weight > 0
     for j in range(sd.n_sweeps):
@@ -169,3 +175,34 @@ def test_a_gain_per_sweep_changes_the_log_density_by_a_constant(cheap):
         diffs.append(lp[0] - lp[1])
     n_log_g = float(np.sum(np.log(g)))
     np.testing.assert_allclose(diffs, n_log_g, rtol=1e-9)
+
+
+@pytest.mark.long  # two MAPs of their own (~40 s each): make examples (CI runs both)
+def test_a_loss_rising_with_drive_is_caught_and_then_fitted():
+    """Sweeps with a non-STZ loss that rises with drive (generate_dispersive_sweeps qinv_slope): the sweep likelihood
+    without the rising loss puts alpha tens of sd off and its fit checks fail (the verdict catches the missing
+    term); with `rising_loss` every truth, the rise included, is within 4 sd of the Laplace posterior at the MAP and
+    the checks pass. Measured: without, log10 alpha z -28.6 and -18.8, checks fail; with, max |z| 1.7 (the rise
+    1.6), checks pass, the log density 144 nats higher."""
+    sw = generate_dispersive_sweeps(qinv_slope=RISING_SLOPE, **CHEAP)
+    ds, _ = sweeps_to_dataset(sw, fit_sweeps(sw))
+    gen = sw.metadata["generator"]
+    assert gen["qinv_slope"] == RISING_SLOPE
+    truth = {k: gen["params"][k] for k in ("chi0", "chi1_S", "chi1_P", "log10_p0")}
+    truth["log10_alpha"] = np.log10(gen["alpha_per_s"])
+    results = {}
+    for rising in (False, True):
+        spec = build_spec(ds, "closed", alpha_law="free", likelihood="sweeps", sweeps=sw, rising_loss=rising)
+        m = fit_map(spec, n_restarts=2, n_global=64)
+        draws = laplace_draws(m, 2000, seed=1)
+        want = dict(truth, **({"qinv_rise": RISING_SLOPE * spec.sweeps.f_max} if rising else {}))
+        z = {k: np.atleast_1d((np.asarray(draws[k]).reshape((-1,) + np.shape(v)).mean(0) - v)
+                              / np.asarray(draws[k]).reshape((-1,) + np.shape(v)).std(0)) for k, v in want.items()}
+        fit = sweep_fit_checks(spec, {k: v[None] for k, v in draws.items()})
+        results[rising] = (m.log_density, z, fit.ok)
+    (ll_without, z_without, ok_without), (ll_with, z_with, ok_with) = results[False], results[True]
+    assert not ok_without and np.max(np.abs(z_without["log10_alpha"])) > 8.0, z_without
+    assert ok_with and max(float(np.max(np.abs(v))) for v in z_with.values()) < 4.0, z_with
+    assert ll_with - ll_without > 50.0  # a separation: achieved 144 nats
+    with pytest.raises(ValueError, match="rising_loss .* likelihood 'sweeps'"):
+        CalibrationConfig(rising_loss=True)

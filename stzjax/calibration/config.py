@@ -151,6 +151,8 @@ class CalibrationConfig:
     alpha_law: "power" (hierarchical power law alpha(p), the default) or "free" (one alpha per pressure).
     likelihood: with raw resonance sweeps, "extracted" (the points stzjax.extract fits to the peaks, the default)
     or "sweeps" (every resonance curve: calibration.sweep_likelihood; the closed model only).
+    rising_loss: with the sweep likelihood, a non-STZ loss that rises with drive beside the baseline, Q0^-1_c + c f_hat
+    with c >= 0 (one c for the dataset; calibration.sweep_likelihood). Off by default: the baseline alone.
     seed: the MAP's global stage, the chains and the report's predictive draws.
     map: a MapConfig (fit_map); nuts: a NutsConfig (run_nuts).
     n_curve_draws: posterior draws behind the predictive curves of the report; figures: write PNGs.
@@ -163,6 +165,7 @@ class CalibrationConfig:
     element: str | None = None
     alpha_law: str = "power"
     likelihood: str = "extracted"
+    rising_loss: bool = False
     seed: int = 0
     map: MapConfig = field(default_factory=MapConfig)
     nuts: NutsConfig = field(default_factory=NutsConfig)
@@ -179,6 +182,10 @@ class CalibrationConfig:
         resolve_element(self.model, self.element)
         check_choice("alpha law", self.alpha_law, ALPHA_LAWS)
         check_choice("likelihood", self.likelihood, LIKELIHOODS)
+        if self.rising_loss and self.likelihood != "sweeps":
+            raise ValueError("rising_loss (a non-STZ loss rising with drive) is a term of the sweep likelihood: use it "
+                             "with likelihood 'sweeps' (stzjax calibrate --sweeps SWEEPS --likelihood sweeps "
+                             "--rising-loss)")
         _check_counts(self, ("n_curve_draws",))
         for name, cls in (("priors", Priors), *_GROUPS.items()):
             v = getattr(self, name)

@@ -66,6 +66,9 @@ class Priors:
     #: and the prior sd of ln(modulus0 / the reference sweep's modulus) per condition
     sigma_amplitude_scale: float = 0.02
     modulus0_offset_scale: float = 0.01
+    #: with the rising loss (CalibrationConfig.rising_loss): the half-normal scale of its rise in Q^-1 from no drive to
+    #: the sweeps' strongest drive, the baseline's own scale (qinv0_prior_scale): a loss of the size a baseline can have
+    qinv_rise_scale: float = 0.05
     #: the physical criterion that narrows the joint prior (model.packing_bound): |dV/V| <= this at every point
     packing_bound: float = PACKING_VOLUME_RANGE
 

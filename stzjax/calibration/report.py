@@ -389,7 +389,9 @@ def likelihood_reading(spec) -> str:
     noise = "the file's sigma" if sd.has_sigma else "relative amplitude noise sigma_amplitude (fitted)"
     return (f"Likelihood: **the resonance sweeps** (--likelihood sweeps): {sd.n_sweeps} sweeps, {sd.n_points} "
             "amplitude points, each sweep the single-mode resonator with the closed-form STZ modulus at every swept frequency, "
-            "the baseline Q0^-1 of its condition inside the modulus, a free modulus0 per condition "
+            "the baseline Q0^-1 of its condition inside the modulus"
+            + (" with a non-STZ loss rising with drive (qinv_rise, its rise at the strongest drive)" if sd.rising_loss
+               else "") + ", a free modulus0 per condition "
             f"(ln_modulus0_offset) and its own gain (integrated out); noise: {noise} "
             "(stzjax.calibration.sweep_likelihood). The softening and Q^-1 points in the figures are the two-step "
             "route's extraction of the same sweeps, shown beside this fit, not fitted.")

@@ -230,6 +230,8 @@ def sampled_names(spec: ModelSpec) -> list[str]:
         names.append("sigma_diss")
     if spec.sweeps is not None:
         names.append("ln_modulus0_offset")
+        if spec.sweeps.rising_loss:
+            names.append("qinv_rise")
     if spec.fit_sigma_amplitude:
         names.append("sigma_amplitude")
     return names

@@ -28,6 +28,11 @@ transducer's, and the drive force, which the data do not give apart from it).
   taken as exact it put log10 p0 5 sd off on the shipped design. So f_hat_j is a parameter, with the measurement
   f_fit_j ~ Normal(f_hat_j, its fitted sd) as its likelihood (sweep_drives). With "constant" it is c * drive_level
   (times the common factor where metadata give its sd).
+* a rising loss (optional: CalibrationConfig.rising_loss, `--rising-loss`): a non-STZ loss that grows with the
+  drive, e.g. frictional, beside the baseline: Q0^-1_c + q_rise f_hat_j / f_max inside the modulus, f_max the largest
+  fitted peak strain, q_rise ~ HalfNormal(Priors.qinv_rise_scale) (site "qinv_rise": the rise at the strongest drive;
+  c = q_rise / f_max >= 0). One for the dataset, not one per condition: a free rise per condition would take up the
+  drive dependence of the STZ loss that identifies alpha there.
 * noise: the file's sigma where given; otherwise relative, s = sigma_amplitude |a| with sigma_amplitude ~
   HalfNormal(Priors.sigma_amplitude_scale) (the observed amplitude stands in for the mean, so that the gain stays
   linear: at 1 % noise each point's s is off by ~1 % at random).
@@ -69,7 +74,8 @@ class SweepData:
     relative sd from the fit; for "constant" c * drive_level, f_hat_sd 0); absolute: the drive is the sweep's
     measured peak strain (mapping "strain"), known to f_hat_sd; omega, amplitude, sigma, weight (n_sweeps, n_max): angular frequency (rad/s), amplitude (the file's unit), its sd (NaN: not given) and 1
     on data, 0 on padding. offset_scale (k,): s_c of every condition row. labels: "S 0.071 MPa level 2.3e-06" per
-    sweep; amplitude_unit: the file's."""
+    sweep; amplitude_unit: the file's. rising_loss: the model has a non-STZ loss rising with drive (module docstring).
+    """
 
     cond_idx: np.ndarray
     f_hat: np.ndarray
@@ -82,6 +88,7 @@ class SweepData:
     offset_scale: np.ndarray
     labels: tuple
     amplitude_unit: str
+    rising_loss: bool = False
 
     @property
     def n_sweeps(self) -> int:
@@ -92,13 +99,19 @@ class SweepData:
         return int(self.weight.sum())
 
     @property
+    def f_max(self) -> float:
+        """The largest fitted peak strain (or nominal drive): the rising loss's unit of drive."""
+        return float(np.max(self.f_hat))
+
+    @property
     def has_sigma(self) -> bool:
         return bool(np.all(np.isfinite(self.sigma[self.weight > 0])))
 
 
-def sweep_data(sweeps, data: CalibrationData) -> SweepData:
+def sweep_data(sweeps, data: CalibrationData, rising_loss: bool = False) -> SweepData:
     """SweepData of a stzjax.data.Sweeps against the CalibrationData of its extracted dataset (stzjax.extract:
-    the same sweeps' conditions, in the same (wave, p) order). ValueError names a sweep whose condition is missing."""
+    the same sweeps' conditions, in the same (wave, p) order), with or without the rising loss. ValueError names a
+    sweep whose condition is missing."""
     from ..extract import f_hat_of, fit_sweeps
 
     fits = fit_sweeps(sweeps)
@@ -134,7 +147,7 @@ def sweep_data(sweeps, data: CalibrationData) -> SweepData:
     f_hat_sd = (np.where(np.isfinite(rel) & (rel > MIN_OFFSET_SCALE), rel, MIN_OFFSET_SCALE) if absolute
                 else np.zeros(sweeps.n_sweeps))
     return SweepData(np.asarray(cond_idx), np.asarray(f_hat, float), f_hat_sd, absolute, omega, amp, sig, w, scale,
-                     tuple(labels), sweeps.amplitude_unit)
+                     tuple(labels), sweeps.amplitude_unit, bool(rising_loss))
 
 
 def curve_conditions(cond: Condition, sd: SweepData, omega) -> Condition:
@@ -144,14 +157,16 @@ def curve_conditions(cond: Condition, sd: SweepData, omega) -> Condition:
     return eqx.tree_at(lambda c: c.omega, rows, jnp.asarray(omega))
 
 
-def resonance_shapes(params, cond: Condition, qinv0, sd: SweepData, f_hat, omega=None):
+def resonance_shapes(params, cond: Condition, qinv0, sd: SweepData, f_hat, omega=None, qinv_rise=0.0):
     """h (n_sweeps, m): k^2 modulus0 / |k^2 mu_tot(w) - rho w^2| of every sweep at angular frequencies omega
     (default: its swept ones, sd.omega; module docstring; dimensionless, the response to a unit force up to the
     gain). cond: (k,) conditions (their modulus0 the sampled one); qinv0: (k,) the baselines Q0^-1; f_hat
-    (n_sweeps,): every sweep's drive."""
+    (n_sweeps,): every sweep's drive; qinv_rise: the rising loss's rise at sd.f_max (0: none)."""
     c = curve_conditions(cond, sd, sd.omega if omega is None else omega)
-    mu = cf.complex_modulus(params, c, jnp.asarray(f_hat)[:, None])
-    mu_tot = mu - 1j * jnp.asarray(qinv0)[jnp.asarray(sd.cond_idx)][:, None] * jnp.real(mu)
+    f_hat = jnp.asarray(f_hat)
+    mu = cf.complex_modulus(params, c, f_hat[:, None])
+    loss = jnp.asarray(qinv0)[jnp.asarray(sd.cond_idx)] + qinv_rise * f_hat / sd.f_max
+    mu_tot = mu - 1j * loss[:, None] * jnp.real(mu)
     k2 = (jnp.pi / c.L) ** 2
     return k2 * c.modulus0 / jnp.abs(k2 * mu_tot - c.rho * c.omega**2)
 
@@ -210,10 +225,10 @@ def sweep_drives(sd: SweepData, f_scale):
     return jnp.asarray(sd.f_hat) * jnp.exp(jnp.asarray(sd.f_hat_sd) * z)
 
 
-def sweep_log_likelihood(params, cond, qinv0, sd: SweepData, f_hat, s):
+def sweep_log_likelihood(params, cond, qinv0, sd: SweepData, f_hat, s, qinv_rise=0.0):
     """(log likelihood (n_sweeps,), ok (n_sweeps,)): the gain-marginal likelihood of every sweep (module
     docstring); ok False where its curve is not finite and positive."""
-    h = resonance_shapes(params, cond, qinv0, sd, f_hat)
+    h = resonance_shapes(params, cond, qinv0, sd, f_hat, qinv_rise=qinv_rise)
     ok = jnp.all(jnp.isfinite(h) & (h > 0), -1)
     ll = gain_marginal_log_likelihood(jnp.where(ok[:, None], h, 1.0), jnp.asarray(sd.amplitude), s,
                                       jnp.asarray(sd.weight))
@@ -233,10 +248,11 @@ def sweep_model(spec):
         packing_bound(priors, cf.compaction(params, pts, jnp.asarray(data.f) * scale, spec.forward.drive))
     qinv0 = qinv_baseline(data, qinv_baselines(priors, data))
     cond = modulus_offsets(priors, sd, cond)
+    qinv_rise = numpyro.sample("qinv_rise", dist.HalfNormal(priors.qinv_rise_scale)) if sd.rising_loss else 0.0
     f_hat = sweep_drives(sd, scale)
     sigma_rel = None if sd.has_sigma else numpyro.sample("sigma_amplitude", dist.HalfNormal(
         priors.sigma_amplitude_scale))
-    ll, ok = sweep_log_likelihood(params, cond, qinv0, sd, f_hat, amplitude_sd(sd, sigma_rel))
+    ll, ok = sweep_log_likelihood(params, cond, qinv0, sd, f_hat, amplitude_sd(sd, sigma_rel), qinv_rise)
     n_failed = numpyro.deterministic("n_failed", jnp.sum(~ok))
     numpyro.factor("solver_failure", jnp.where(n_failed > 0, -jnp.inf, 0.0))
     numpyro.factor("y_sweeps", jnp.sum(jnp.where(ok, ll, 0.0)))
@@ -255,7 +271,7 @@ def sweep_curves(spec, values: dict):
     qinv0 = qinv_baseline(data, values["log10_Qinv0"])
     f_hat = jnp.asarray(sd.f_hat) * (jnp.exp(jnp.asarray(sd.f_hat_sd) * values["f_hat_offset_z"]) if sd.absolute
                                      else scale)
-    h = resonance_shapes(params, cond, qinv0, sd, f_hat)
+    h = resonance_shapes(params, cond, qinv0, sd, f_hat, qinv_rise=values.get("qinv_rise", 0.0))
     s = amplitude_sd(sd, values.get("sigma_amplitude"))
     g = best_gains(h, jnp.asarray(sd.amplitude), s, jnp.asarray(sd.weight))
     return g[:, None] * h, s, g
