@@ -80,10 +80,7 @@ def test_predict_validity_flags_at_known_x_hat(capsys):
     # a magnitude: the bound at f = 1e-6 is 3.1e-6
     assert doc["fidelity_bound"]["softening"][0] < 1e-4 and doc["fidelity_bound"]["softening"][1] is None
     assert "outside its validity at f=0.0001" in err and "m_hat = 1.33 > 1" in err
-    code, doc, err = _predict(capsys, "--f", "1e-6", "1e-4", "--drive", "stress")
-    assert code == 0 and doc["drive"] == "stress"
-    np.testing.assert_allclose(doc["x_hat"], [0.02527, 1.9552], rtol=5e-4)
-    assert "m_hat = 1.87 > 1" in err
+    # (--drive stress: test_cli.py's nonlinear predict test, in make examples)
     # The element (table) is valid at both; auto keeps the closed form at f = 1e-6 only.
     for extra in (["--model", "nonlinear"], ["--model", "auto"]):
         code, doc, err = _predict(capsys, "--f", "1e-6", "1e-4", *extra)
