@@ -108,8 +108,11 @@ def test_grad_closed_matches_finite_differences(synthetic, alpha_law):
     _grad_check(build_spec(synthetic, "closed", alpha_law=alpha_law), seed=1)
 
 
-# ode: a gradient through a batch of direct solves (~26 s on a cold JAX cache) runs in `make examples` (CI)
-@pytest.mark.parametrize("element", ["table", pytest.param("ode", marks=pytest.mark.long)])
+# both in `make examples` (CI): ode, a gradient through a batch of direct solves (~26 s on a cold JAX cache); table,
+# through the strain drive's root per point (~35 s cold). make test keeps the root's own gradient
+# (test_strain_root.py::test_root_gradient_matches_finite_differences) and the closed form's (above)
+@pytest.mark.long
+@pytest.mark.parametrize("element", ["table", "ode"])
 def test_grad_nonlinear_matches_finite_differences(element):
     small = generate_synthetic(TRUTH_PARAMS, pressures_Pa=[0.141e6, 0.566e6], alpha_of_p=truth_alpha,
                                f_soft=[1e-6, 1e-5, 5e-5], f_comp=[1e-6, 1e-5], comp_pressures_Pa=[0.141e6], seed=5)

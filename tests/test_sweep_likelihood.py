@@ -115,6 +115,7 @@ def test_the_sweep_likelihood_takes_the_closed_form_only(cheap):
     assert build_spec(ds, CalibrationConfig(likelihood="extracted", model="closed")).sweeps is None
 
 
+@pytest.mark.long  # a MAP of its own (~65 s cold): make examples (CI runs both)
 def test_cheapest_set_is_recovered(cheap):
     """The cheapest raw-sweep set, by the sweep likelihood: the MAP and the Laplace approximation there (2000 draws)
     put every truth (chi0, chi1_S, chi1_P, log10 p0, log10 alpha, log10 Q0^-1) within 4 sd, and the fit checks at
