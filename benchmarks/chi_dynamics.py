@@ -20,6 +20,13 @@
    nonlinear element's factors at the upper levels), whose element tables are built in every call. --tiny: the
    closed model only, one call.
 
+3. Shape of the relaxation against the spread of time scales W (ChiLaw.log10_rate_spread, MODEL.md section 8b),
+   W = 0 (the single-rate law), 2, 4, 6 decades at the default rate, on the shipped staircase: per step, the
+   decades of time from 10 % to 90 % of the step's change within its hold (dV/V of the closed-form law solved
+   exactly, chi_dynamics.series_dV_rel, 400 log-spaced times from 1e-4 s), and the share of each step's chi
+   change reached at the end of its hold (chi_dynamics.held_levels). Speed: averaged_history, model "closed",
+   with W = 4 beside the single-rate call of study 2 (same staircase and save times).
+
 --tiny is a smoke run of every code path (its numbers are not the README's): each model's averaged_history and
 element factors take seconds to trace, from the disk cache too, so it keeps the closed form only.
 
@@ -117,6 +124,53 @@ def speed_study(mode):
     return res
 
 
+SPREADS = (0.0, 2.0, 4.0, 6.0)
+
+
+def step_decades(law, drive, hold, n=400):
+    """Per step: log10(t90 / t10), the times since the step at which 10 % and 90 % of its change within the hold
+    are reached (dV/V), NaN where the change is below 1e-15."""
+    levels = np.asarray(drive.levels)
+    el = np.concatenate([[0.0], np.geomspace(1e-4, hold * (1 - 1e-9), n)])
+    t = np.concatenate([k * hold + el for k in range(levels.size)])
+    f = np.repeat(levels, el.size)
+    dv, ok = cd.series_dV_rel(PARAMS, COND, law, cd.series_plan(t, f))
+    assert bool(np.all(ok))
+    dv = np.asarray(dv).reshape(levels.size, el.size)
+    out = []
+    for row in dv:
+        change = row - row[0]
+        if abs(change[-1]) < 1e-15:
+            out.append(float("nan"))
+            continue
+        share = change / change[-1]
+        t10, t90 = (float(np.interp(q, share[1:], el[1:])) for q in (0.1, 0.9))
+        out.append(float(np.log10(t90 / t10)))
+    return out
+
+
+def shape_study(mode, speed):
+    drive = cd.fig1d_staircase()
+    rows = []
+    for w in SPREADS if mode != "tiny" else (0.0, 4.0):
+        law = cd.ChiLaw(log10_rate_spread=w)
+        held = cd.held_levels(PARAMS, COND, law, np.asarray(cd.FIG1D_LEVELS), cd.FIG1D_HOLD_S)
+        dec = step_decades(law, drive, cd.FIG1D_HOLD_S)
+        rows.append({"spread_decades": w, "decades_10_90": dec, "fraction_reached": np.asarray(held.fraction).tolist()})
+        print(f"  W = {w:g}: 10-90 % in {np.nanmin(dec):.2f} .. {np.nanmax(dec):.2f} decades; share of the chi change "
+              f"reached per step: {np.round(np.asarray(held.fraction), 3).tolist()}", flush=True)
+    reps = speed["closed"]["reps"]
+    t = cd.save_times(drive, 1e4, n_per_step=64)
+    fn = functools.partial(cd.averaged_history, PARAMS, COND, drive, t, cd.ChiLaw(log10_rate_spread=4.0), model="closed")
+    hist, first, med = timed(fn, reps)
+    assert int(hist.result) == 0
+    single = speed["closed"]["median_s"]
+    print(f"  staircase, spread 4 decades: median {1e3 * med:.1f} ms ({reps} calls; single rate {1e3 * single:.1f} ms), "
+          f"first call {first:.2f} s, {int(hist.n_steps)} steps", flush=True)
+    return {"rows": rows, "speed_spread4": {"median_s": med, "first_call_s": first, "reps": reps,
+                                            "solver_steps": int(hist.n_steps), "n_regions": cd.SPREAD_NODES}}
+
+
 def run(mode, out):
     enable_compilation_cache()
     t0 = time.perf_counter()
@@ -126,7 +180,11 @@ def run(mode, out):
     print("speed", flush=True)
     speed = speed_study(mode)
     t2 = time.perf_counter()
-    doc = document(mode, t2 - t0, {"averaging": t1 - t0, "speed": t2 - t1}, averaging=avg, speed=speed,
+    print("shape against the spread of time scales", flush=True)
+    shape = shape_study(mode, speed)
+    t3 = time.perf_counter()
+    doc = document(mode, t3 - t0, {"averaging": t1 - t0, "speed": t2 - t1, "shape": t3 - t2}, averaging=avg,
+                   speed=speed, shape=shape,
                    law={"log10_tau_chi": float(cd.ChiLaw().log10_tau_chi), "f_ref": float(cd.ChiLaw().f_ref)},
                    staircase={"levels": list(cd.FIG1D_LEVELS), "hold_s": cd.FIG1D_HOLD_S})
     write(out, "chi_dynamics.json", doc)

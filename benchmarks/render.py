@@ -188,6 +188,20 @@ def chi_dynamics_block(results: Path) -> str:
               + ", ".join(f"{m} {1e3 * sp[m]['median_s']:.0f} ms (first call {sp[m]['first_call_s']:.1f} s)"
                           for m in ("closed", "auto") if m in sp)
               + f"; target <= {sp['target_s']:g} s: {_met(sp['closed_meets_target'])}."]
+    if "shape" in doc:
+        sh = doc["shape"]
+        lines += ["", "| spread W (decades) | 10-90 % of a step's change within its hold (decades of time, min .. max "
+                  "over the steps) | share of the chi change reached at the end of the hold, steps 1 .. 10 |",
+                  "|---|---|---|"]
+        for r in sh["rows"]:
+            dec = [x for x in r["decades_10_90"] if x is not None and x == x]  # NaN / null: a step that did not move
+            lines.append(f"| {r['spread_decades']:g} | {min(dec):.2f} .. {max(dec):.2f} | "
+                         + " / ".join(f"{x:.2f}" for x in r["fraction_reached"]) + " |")
+        s4 = sh["speed_spread4"]
+        lines += ["", f"Staircase at the default rate (tau_chi = 1e3 s at f_ref = 1e-5), each step held 1e3 s. With a "
+                  f"spread of 4 decades ({s4['n_regions']} regions) the same history takes "
+                  f"{1e3 * s4['median_s']:.0f} ms after compilation (first call {s4['first_call_s']:.1f} s), beside "
+                  f"{1e3 * sp['closed']['median_s']:.0f} ms for one time scale, measured in the same run."]
     return "\n".join(lines + ["", _source("chi_dynamics.json", doc)])
 
 

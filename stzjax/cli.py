@@ -46,6 +46,26 @@ def _param_overrides(items):
     return out
 
 
+def _hold_law(args):
+    """The chi law of `predict --hold-s` (None without it); a bad hold or law exits naming the flag."""
+    from .chi_dynamics import DEFAULT_LOG10_TAU_CHI, RATE_SPREAD_MAX, ChiLaw
+
+    if args.hold_s is None:
+        if args.log10_tau_chi is not None or args.rate_spread != 0.0:
+            raise SystemExit("--log10-tau-chi and --rate-spread set the chi law of --hold-s: give --hold-s too")
+        return None
+    if not np.isfinite(args.hold_s) or args.hold_s <= 0:
+        raise SystemExit(f"--hold-s must be a finite time > 0 s, got {args.hold_s}")
+    if args.hold_s > 1e8:
+        raise SystemExit(f"--hold-s {args.hold_s:g} is over 3 years: give the hold in seconds (not ms or us)")
+    if not (0.0 <= args.rate_spread <= RATE_SPREAD_MAX):
+        raise SystemExit(f"--rate-spread must lie in [0, {RATE_SPREAD_MAX:g}] decades, got {args.rate_spread}")
+    tau = DEFAULT_LOG10_TAU_CHI if args.log10_tau_chi is None else args.log10_tau_chi
+    if not np.isfinite(tau):
+        raise SystemExit(f"--log10-tau-chi must be finite, got {args.log10_tau_chi}")
+    return ChiLaw(log10_tau_chi=float(tau), log10_rate_spread=float(args.rate_spread))
+
+
 def cmd_predict(args) -> int:
     import jax
     import jax.numpy as jnp
@@ -64,6 +84,7 @@ def cmd_predict(args) -> int:
         if problem is not None:
             raise SystemExit(f"--f values: {problem}")
     f = np.asarray(args.f, dtype=float)
+    law = _hold_law(args)
     p = args.p_MPa * 1e6
     L = args.L_mm * 1e-3
     v0 = args.v0 if args.v0 is not None else float(reconstructed_v0(args.wave, p))
@@ -95,6 +116,14 @@ def cmd_predict(args) -> int:
     width = forward.resonance_q_inverse(fwd, params, cond, jnp.asarray(f), obs=obs)[0]
     table["q_inverse_width"] = np.asarray(width).tolist()
     finite_or_none = lambda a: [float(x) if np.isfinite(x) else None for x in np.asarray(a).tolist()]  # noqa: E731
+    held = None
+    if law is not None:
+        from .chi_dynamics import held_levels
+        held = jax.jit(held_levels)(params, cond, law, jnp.asarray(f), args.hold_s)
+        if not bool(np.all(np.asarray(held.ok))):
+            print("the chi law's per-level solution did not converge at "
+                  + ", ".join(f"f={x:g}" for x, ok in zip(f, np.asarray(held.ok)) if not ok), file=sys.stderr)
+            return 3
     if args.json:
         doc = {
             "model": args.model,
@@ -112,6 +141,14 @@ def cmd_predict(args) -> int:
                                "compaction": finite_or_none(bounds["compaction"])},
             "tolerance": tol,
         }
+        if held is not None:
+            doc["hold"] = {"hold_s": args.hold_s, "order": "the --f values in the order given, from rest",
+                           "law": {"log10_tau_chi": float(law.log10_tau_chi), "f_ref": float(law.f_ref),
+                                   "log10_rate_spread": float(law.log10_rate_spread)},
+                           "model": "closed-form chi law (MODEL.md sections 8, 8b)",
+                           "fraction": np.asarray(held.fraction).tolist(), "chi": np.asarray(held.chi).tolist(),
+                           "softening": np.asarray(held.softening).tolist(),
+                           "compaction": np.asarray(held.dV_rel).tolist()}
         json.dump(doc, sys.stdout, indent=2)
         print()
     else:
@@ -122,6 +159,16 @@ def cmd_predict(args) -> int:
             mark = "   FAILED" if failed[i] else ("   INVALID" if not valid[i] else "")
             print(f"{fi:12.4e} " + " ".join(f"{table[c][i]:14.6e}" for c in columns)
                   + f" {bounds['softening'][i]:14.3e}" + mark)
+        if held is not None:
+            print(f"# after a hold of {args.hold_s:g} s at each f_hat in the order given, from rest (closed-form chi "
+                  f"law, log10 tau_chi = {float(law.log10_tau_chi):g}, spread {float(law.log10_rate_spread):g} "
+                  "decades): the share of each step's chi change reached, and the closed form's observables then")
+            print(f"{'f_hat':>12s} {'hold_fraction':>14s} {'softening':>14s} {'compaction':>14s} "
+                  f"{'steady_soft':>14s} {'steady_comp':>14s}")
+            for i, fi in enumerate(f):
+                print(f"{fi:12.4e} {float(held.fraction[i]):14.4f} {float(held.softening[i]):14.6e} "
+                      f"{float(held.dV_rel[i]):14.6e} {float(held.steady_softening[i]):14.6e} "
+                      f"{float(held.steady_dV_rel[i]):14.6e}")
     bad = ~valid & ~failed
     if np.any(bad):
         print(f"WARNING: the {fwd.label} model is outside its validity at "
@@ -213,7 +260,7 @@ def _config_of(args):
     cfg = CalibrationConfig.from_dict(doc, where=where)
     flags = {"model": args.model, "element": args.element, "alpha_law": args.alpha_law, "seed": args.seed,
              "progress": args.progress}
-    for name in ("num_warmup", "num_samples", "num_chains", "n_restarts", "likelihood", "rising_loss"):
+    for name in ("num_warmup", "num_samples", "num_chains", "n_restarts", "likelihood", "rising_loss", "rate_spread"):
         flags[name] = getattr(args, name, None)
     return cfg.replace(**{k: v for k, v in flags.items() if v is not None})
 
@@ -452,6 +499,15 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--drive", choices=DRIVES, default=DEFAULT_DRIVE,
                     help="what --f is: 'strain' (default: the in-sample strain amplitude a resonance measures) or "
                          "'stress' (a stress amplitude in units of modulus0, the model card's first convention)")
+    pr.add_argument("--hold-s", dest="hold_s", type=float, default=None,
+                    help="also predict each point at the end of a hold of this many seconds, the --f values applied "
+                         "in the order given from the pack at rest (the closed-form chi law, MODEL.md section 8): the "
+                         "share of each step's chi change reached, and softening and compaction then")
+    pr.add_argument("--log10-tau-chi", dest="log10_tau_chi", type=float, default=None,
+                    help="with --hold-s: the chi law's rate, log10(tau_chi / s) at f_ref = 1e-5 (default 3)")
+    pr.add_argument("--rate-spread", dest="rate_spread", type=float, default=0.0,
+                    help="with --hold-s: the spread of chi's time scales over the pack's regions, decades (0 .. 8; "
+                         "default 0: one time scale; MODEL.md section 8b)")
     pr.add_argument("--v0", type=float, help="unperturbed wave speed, m/s (default: reconstruction's v0(p))")
     pr.add_argument("--alpha", type=float, help="STZ rate alpha, 1/s (default: reconstruction's alpha(p))")
     pr.add_argument("--f-drive-Hz", dest="f_drive_Hz", type=float, help="drive frequency, Hz (default v0/(2L))")
@@ -491,6 +547,9 @@ def build_parser() -> argparse.ArgumentParser:
         c.add_argument("--seed", type=int, default=None)
         c.add_argument("--n-restarts", "--restarts", dest="n_restarts", type=int, default=None,
                        help="MAP restarts from prior draws (default 16)")
+        c.add_argument("--single-rate", dest="rate_spread", action="store_false", default=None,
+                       help="with a compaction time series: the chi law with one time scale (log10_rate_spread = 0) "
+                            "instead of a spread of time scales over the pack's regions (sampled by default)")
         _progress_args(c)
         c.set_defaults(func=func)
         if name == "fit":

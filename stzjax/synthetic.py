@@ -342,7 +342,7 @@ def add_compaction_series(
                 "noise_sd": float(noise_sd), "seed": int(seed), "alpha_per_s": [float(a) for a in alpha],
                 "params": _params_dict(params),
                 "law": {"log10_tau_chi": float(law.log10_tau_chi), "f_ref": float(law.f_ref),
-                        "recovery_rate": float(law.recovery_rate)},
+                        "recovery_rate": float(law.recovery_rate), "log10_rate_spread": float(law.log10_rate_spread)},
                 "model": "closed-form averaged law, stzjax.chi_dynamics.averaged_history (Kvaerno5, rtol 1e-10)"}
     meta = json.loads(json.dumps(ds.metadata))
     if not isinstance(meta.get("generator"), dict):

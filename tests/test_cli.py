@@ -219,3 +219,33 @@ def test_calibration_flags_are_named_after_the_fields():
         ["calibrate", "--warmup", "7", "--samples", "8", "--chains", "2", "--restarts", "3"]))
     assert new == old
     assert (new.nuts.num_warmup, new.nuts.num_samples, new.nuts.num_chains, new.map.n_restarts) == (7, 8, 2, 3)
+
+
+def test_single_rate_flag_fixes_the_spread_of_time_scales():
+    """--single-rate sets CalibrationConfig.rate_spread False (the chi law with one time scale); without it the spread
+    is sampled, and a TOML/--set value is overridden only by the flag."""
+    on = cli.calibration_config(cli.build_parser().parse_args(["fit"]))
+    off = cli.calibration_config(cli.build_parser().parse_args(["calibrate", "--single-rate"]))
+    via_set = cli.calibration_config(cli.build_parser().parse_args(["fit", "--set", "rate_spread=false"]))
+    assert on.rate_spread and not off.rate_spread and not via_set.rate_spread
+
+
+def test_predict_hold_reports_the_share_of_the_chi_change(capsys):
+    """--hold-s adds the end-of-hold block: a hold far beyond every time scale reaches the steady values, a short
+    one only a small share; bad holds exit naming the flag."""
+    base = ["predict", "--wave", "S", "--p-MPa", "0.141", "--f", "3e-6", "3e-5", "--json"]
+    args = cli.build_parser().parse_args(base + ["--hold-s", "1e7"])
+    assert args.func(args) == 0
+    doc = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose(doc["hold"]["fraction"], 1.0, atol=1e-6)
+    np.testing.assert_allclose(doc["hold"]["compaction"], doc["compaction"], rtol=1e-6)
+    args = cli.build_parser().parse_args(base + ["--hold-s", "10", "--rate-spread", "2"])
+    assert args.func(args) == 0
+    short = json.loads(capsys.readouterr().out)["hold"]
+    assert short["law"]["log10_rate_spread"] == 2.0 and max(short["fraction"]) < 0.5
+    for bad, words in ((["--hold-s", "-1"], "--hold-s must be"), (["--hold-s", "1e12"], "seconds"),
+                       (["--rate-spread", "2"], "give --hold-s"), (["--hold-s", "10", "--rate-spread", "9"],
+                                                                   "--rate-spread must")):
+        args = cli.build_parser().parse_args(base + bad)
+        with pytest.raises(SystemExit, match=words):
+            args.func(args)

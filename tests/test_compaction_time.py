@@ -20,6 +20,7 @@ from stzjax import closed_form as cf
 from stzjax.calibration import CalibrationConfig
 from stzjax.calibration.adapter import stz_params_from
 from stzjax.calibration.posterior import sampled_names
+from stzjax.calibration.diagnostics import hdi as hdi_of
 from stzjax.calibration.run import run_calibration
 from stzjax.calibration.spec import predict_series
 from stzjax.data import DataError, load_dataset, write_dataset
@@ -216,6 +217,11 @@ def test_calibration_recovers_the_rate_and_reports_the_series(calibrated):
     # the prior (Normal(3, 1.5)) is ~1000x wider than the posterior: the series identifies the rate. The threshold
     # says "identified", not a tolerance (achieved sd 0.0011, 45x below it)
     assert s.std() < 0.05
+    # the series was made by the single-rate law: the spread's 94 % HDI reaches the lower edge of its range (0);
+    # measured HDI [7e-5, 0.12] decades of the prior's 8
+    w = res.nuts.samples["log10_rate_spread"].reshape(-1)
+    assert float(hdi_of(w[:, None])[0, 0]) < 0.05, np.quantile(w, [0.03, 0.5, 0.97])
+    assert "consistent with a single time scale" in (out / "report.md").read_text()
     assert res.diagnostics.ok, res.diagnostics.failures
     assert res.fit.ok, res.fit.verdict()
     assert "compaction_time" in res.fit.residuals and len(res.fit.residuals["compaction_time"]) == 81

@@ -11,13 +11,16 @@
 # ---
 
 # %% [markdown]
-# # 7. Compaction in time: calibrating chi's rate from a drive staircase (paper Fig. 1(d), beyond the paper)
+# # 7. Compaction in time: calibrating chi's rate and its spread from a drive staircase (paper Fig. 1(d), beyond the paper)
 #
 # **What this shows.** The paper measures the pack's thickness under a staircase of rising drive (Fig. 1(d)) and
-# does not compute it. stzjax's chi law (docs/MODEL.md section 8) has one rate, $\tau_\chi$ (the relaxation time of
-# $\chi$ at the reference drive $\hat f = 10^{-5}$). Here a synthetic Fig. 1(d) staircase is added to the shipped
-# steady curves as a `compaction_time.csv` file, the calibration samples $\log_{10}\tau_\chi$ with the other
-# parameters, and we check that its 94 % HDI covers the value that made the data.
+# does not compute it; its inset shows log-like relaxation after each step. stzjax's chi law (docs/MODEL.md
+# section 8) has a rate, $\tau_\chi$ (the relaxation time of $\chi$ at the reference drive $\hat f = 10^{-5}$), and
+# a spread of time scales over the pack's regions, $W$ decades (`log10_rate_spread`, section 8b): with one time
+# scale ($W = 0$) a step relaxes exponentially, with a spread along a straight line in $\log t$. Here a synthetic
+# Fig. 1(d) staircase with a spread is added to the shipped steady curves as a `compaction_time.csv` file, the
+# calibration samples $\log_{10}\tau_\chi$ and $W$ with the other parameters, and we check that their 94 % HDIs
+# cover the values that made the data; then the single-rate law (`--single-rate`) is fitted to the same data.
 #
 # The data are **synthetic** (the reconstruction plus a staircase made by `stzjax.synthetic.add_compaction_series`),
 # so the truth is known. The series is predicted by the closed-form chi law solved exactly per drive level
@@ -53,14 +56,15 @@ print(f"stzjax {stzjax.__version__}, jax {jax.__version__}, fast mode: {FAST}")
 #
 # Ten rising drive levels, each held $10^3$ s, S waves at 0.141 MPa; 16 rows per level (one at each change of
 # drive, then log-spaced), noise sd $2\times10^{-6}$ on $\Delta V/V$. The truth: the paper's parameters, the
-# reconstruction's $\alpha(p)$ and $\log_{10}(\tau_\chi/\mathrm{s}) = 2.3$.
+# reconstruction's $\alpha(p)$, $\log_{10}(\tau_\chi/\mathrm{s}) = 2.3$ and a spread of $W = 3$ decades.
 
 
 # %%
-TRUTH_LOG10_TAU = 2.3
+TRUTH_LOG10_TAU, TRUTH_SPREAD = 2.3, 3.0
 base = generate_reconstructed()
 alpha = [reconstructed_alpha(p) for p in base.pressures]
-ds = add_compaction_series(base, STZParams(), alpha, cd.ChiLaw(log10_tau_chi=TRUTH_LOG10_TAU), p_Pa=0.141e6)
+ds = add_compaction_series(base, STZParams(), alpha,
+                           cd.ChiLaw(log10_tau_chi=TRUTH_LOG10_TAU, log10_rate_spread=TRUTH_SPREAD), p_Pa=0.141e6)
 folder = Path(tempfile.mkdtemp(prefix="stzjax_staircase_"))
 write_dataset(folder, ds)
 print(sorted(p.name for p in folder.iterdir()))
@@ -72,9 +76,10 @@ print(ds)
 # %% [markdown]
 # ## The forward model: exact per level, checked against diffrax
 #
-# `relaxed_chi` inverts the law's time integral per drive level (no step size); `averaged_history` integrates the
-# same law with diffrax (Kvaerno5, rtol $10^{-12}$). Their difference, for rates far faster and far slower than the
-# hold time, is at the reference's tolerance.
+# `relaxed_chi` inverts the law's time integral per drive level (no step size), in each region of the spread;
+# `averaged_history` integrates the same law with diffrax (Kvaerno5, rtol $10^{-12}$). Their difference, for rates
+# far faster and far slower than the hold time, is at the reference's tolerance. The single-rate law ($W = 0$) is
+# drawn beside: the same steady values, reached in one step of ~1.3 decades of time.
 
 
 # %%
@@ -84,16 +89,17 @@ plan = cd.series_plan(ts.t_s, ts.f_hat)
 drive = cd.series_drive(ts.t_s, ts.f_hat)
 fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
 rows = []
-for log10_tau in ((2.3,) if FAST else (1.0, 2.3, 4.0)):
-    law = cd.ChiLaw(log10_tau_chi=log10_tau)
+for log10_tau, spread in (((2.3, 3.0), (2.3, 0.0)) if FAST else ((1.0, 3.0), (2.3, 3.0), (4.0, 3.0), (2.3, 0.0))):
+    law = cd.ChiLaw(log10_tau_chi=log10_tau, log10_rate_spread=spread)
     dv, ok = cd.series_dV_rel(STZParams(), cond, law, plan)
     ref = cd.averaged_history(STZParams(), cond, drive, ts.t_s, law, rtol=1e-12, atol=1e-15, max_steps=1 << 17)
     cd.check_history(ref)
-    axes[0].plot(ts.t_s, np.asarray(dv), label=rf"$\log_{{10}}\tau_\chi$ = {log10_tau}")
+    axes[0].plot(ts.t_s, np.asarray(dv), label=rf"$\log_{{10}}\tau_\chi$ = {log10_tau}, $W$ = {spread:g}")
     chi, _ = cd.relaxed_chi(STZParams(), cond, law, plan)
-    rows.append({"log10 tau_chi": log10_tau, "max |chi - chi(diffrax)|": float(np.max(np.abs(chi - ref.chi))),
+    rows.append({"log10 tau_chi": log10_tau, "W (decades)": spread,
+                 "max |chi - chi(diffrax)|": float(np.max(np.abs(chi - ref.chi))),
                  "all converged": bool(np.all(ok)), "diffrax steps": int(ref.n_steps)})
-axes[0].plot(ts.t_s, ts.value, "k.", ms=3, label="synthetic data (truth 2.3)")
+axes[0].plot(ts.t_s, ts.value, "k.", ms=3, label="synthetic data (truth 2.3, W = 3)")
 axes[0].set_xlabel("time t (s)")
 axes[0].set_ylabel(r"$\Delta V/V$ (dimensionless)")
 axes[0].set_title("exact per-level solution of the chi law")
@@ -112,7 +118,8 @@ display(fmt(pd.DataFrame(rows), {"diffrax steps": "{:.0f}"}))
 # ## Calibration
 #
 # The same command as for the steady curves (`stzjax calibrate FOLDER` on the command line): the file's presence
-# adds $\log_{10}\tau_\chi \sim \mathrm{Normal}(3, 1.5)$ and the series' likelihood.
+# adds $\log_{10}\tau_\chi \sim \mathrm{Normal}(3, 1.5)$, $W \sim \mathrm{Uniform}(0, 8)$ decades and the series'
+# likelihood.
 
 
 # %%
@@ -127,7 +134,7 @@ print("timings (s):", {k: round(v, 1) for k, v in res.timings.items()})
 
 # %%
 params0 = STZParams()
-truth = {"log10_tau_chi": TRUTH_LOG10_TAU, "chi0": params0.chi0, "chi1_S": params0.chi1_S, "chi1_P": params0.chi1_P,
+truth = {"log10_tau_chi": TRUTH_LOG10_TAU, "log10_rate_spread": TRUTH_SPREAD, "chi0": params0.chi0, "chi1_S": params0.chi1_S, "chi1_P": params0.chi1_P,
          "log10_p0": params0.log10_p0, "log10_epsM": np.log10(params0.epsM)}
 cols = ["mean", "sd", "hdi_3%", "hdi_97%", "r_hat", "ess_bulk"]
 summ = res.summary.loc[list(truth), cols].copy()
@@ -138,11 +145,16 @@ display(fmt(summ, {"ess_bulk": "{:.0f}", "r_hat": "{:.3f}"}, default="{:.5g}"))
 
 
 # %% [markdown]
-# ## The series with its posterior bands, and the rate's posterior against its prior
+# ## The series with its posterior bands, every step on a log-time axis, and the rate's posterior against its prior
+#
+# The right panel is the paper's inset: the change since each step against the time since it, with the fitted
+# log-slope per step (the report's table, below, states it with the data's own).
 
 
 # %%
-display(Image(filename=str(res.files["compaction_time"]), width=900))
+display(Image(filename=str(res.files["compaction_time"]), width=1000))
+report = (out_dir / "report.md").read_text()
+print(report[report.index("## Compaction in time"):report.index("## Convergence")])
 ax = az.plot_posterior(res.idata, var_names=["log10_tau_chi"], hdi_prob=0.94, ref_val=TRUTH_LOG10_TAU,
                        figsize=(6.5, 3.6), textsize=10)
 grid = np.linspace(TRUTH_LOG10_TAU - 0.2, TRUTH_LOG10_TAU + 0.2, 200)
@@ -154,8 +166,23 @@ show(ax.figure)
 
 
 # %% [markdown]
+# ## The single-rate law on the same data
+#
+# `stzjax calibrate FOLDER --single-rate` fixes $W = 0$. Each step then relaxes within ~1.3 decades of time, and
+# the log-like series is out of its reach: the verdict says so.
+
+
+# %%
+single = run_calibration(ds, model="closed", rate_spread=False, out_dir=Path(tempfile.mkdtemp(prefix="stzjax_single_")),
+                         seed=0, progress=False, verbose=False, **settings)
+print("with the spread:", res.fit.verdict())
+print("single rate:    ", single.fit.verdict())
+print(f"MAP log density: {res.map.log_density:.1f} (spread) against {single.map.log_density:.1f} (single rate)")
+
+
+# %% [markdown]
 # ## Your own series
 #
 # Put `compaction_time.csv` (wave, p_MPa, t_s, f_hat, dV_rel[, sigma]) next to the steady curves; a row at each
 # change of drive (f_hat is the drive in force at t_s, 0 = off), the pack at rest at the first row. Format and
-# conventions: `data/README.md`; the law and where it goes beyond the paper: `docs/MODEL.md` section 8.
+# conventions: `data/README.md`; the law and where it goes beyond the paper: `docs/MODEL.md` sections 8 and 8b.

@@ -42,14 +42,15 @@ def build_spec(dataset, config: CalibrationConfig | str | None = None, *, refere
             raise ValueError("likelihood 'sweeps' needs the raw resonance sweeps: stzjax calibrate --sweeps SWEEPS "
                              "--likelihood sweeps (or build_spec(..., sweeps=load_sweeps(SWEEPS)))")
         return ModelSpec(data, make_forward(cfg.model, cfg.element, use_nonlinear, cfg.solver, drive=data.drive),
-                         cfg.priors, cfg.alpha_law, sweep_data(sweeps, data, rising_loss=cfg.rising_loss))
+                         cfg.priors, cfg.alpha_law, sweep_data(sweeps, data, rising_loss=cfg.rising_loss),
+                         rate_spread=cfg.rate_spread)
     if cfg.model == "auto" and use_nonlinear is None:
         if reference is None:
             raise ValueError("model 'auto' needs its mask: pass reference= (the values of a closed-form MAP of these "
                              "data, e.g. calibration.auto_reference(dataset, config)) or use_nonlinear= (a mask)")
         use_nonlinear = auto_mask_at(data, reference)
     return ModelSpec(data, make_forward(cfg.model, cfg.element, use_nonlinear, cfg.solver, drive=data.drive),
-                     cfg.priors, cfg.alpha_law)
+                     cfg.priors, cfg.alpha_law, rate_spread=cfg.rate_spread)
 
 
 def auto_mask_at(data: CalibrationData, reference: dict) -> np.ndarray:

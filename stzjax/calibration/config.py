@@ -153,6 +153,8 @@ class CalibrationConfig:
     or "sweeps" (every resonance curve: calibration.sweep_likelihood; the closed model only).
     rising_loss: with the sweep likelihood, a non-STZ loss that rises with drive beside the baseline, Q0^-1_c + c f_hat
     with c >= 0 (one c for the dataset; calibration.sweep_likelihood). Off by default: the baseline alone.
+    rate_spread: with a compaction time series, sample the chi law's spread of time scales over the pack's regions
+    (log10_rate_spread, MODEL.md section 8b; the default); False: the single-rate law (`--single-rate`).
     seed: the MAP's global stage, the chains and the report's predictive draws.
     map: a MapConfig (fit_map); nuts: a NutsConfig (run_nuts).
     n_curve_draws: posterior draws behind the predictive curves of the report; figures: write PNGs.
@@ -166,6 +168,7 @@ class CalibrationConfig:
     alpha_law: str = "power"
     likelihood: str = "extracted"
     rising_loss: bool = False
+    rate_spread: bool = True
     seed: int = 0
     map: MapConfig = field(default_factory=MapConfig)
     nuts: NutsConfig = field(default_factory=NutsConfig)

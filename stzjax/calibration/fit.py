@@ -114,7 +114,7 @@ class MAPResult:
                  f"{max(self.n_global, self.n_restarts)} prior draws; {self.wall_s:.1f} s"]
         for k in GLOBAL_SITES:
             lines.append(f"  {k:>12s} = {float(self.values[k]):.6g}")
-        for k in ("sigma_soft", "sigma_comp", "log10_alpha_ref", "alpha_n", "log10_tau_chi", "sigma_series",
+        for k in ("sigma_soft", "sigma_comp", "log10_alpha_ref", "alpha_n", "log10_tau_chi", "log10_rate_spread", "sigma_series",
                   "sigma_diss", "log10_f_hat_scale"):
             if k in self.values:
                 lines.append(f"  {k:>12s} = {float(self.values[k]):.6g}")
@@ -145,6 +145,8 @@ def paper_start(spec: ModelSpec) -> dict:
         d["sigma_comp"] = 0.5 * spec.priors.sigma_comp_scale
     if spec.data.n_series:
         d["log10_tau_chi"] = spec.priors.log10_tau_chi_loc
+        if spec.rate_spread:  # one decade: a spread neither at the prior's edge nor as wide as it
+            d["log10_rate_spread"] = 1.0
     if spec.fit_sigma_series:
         d["sigma_series"] = 0.5 * spec.priors.sigma_series_scale
     data = spec.data

@@ -232,10 +232,13 @@ def series_likelihood(mu, sigma, y):
         numpyro.sample("y_series", dist.Normal(mu, sigma), obs=y)
 
 
-def chi_law(priors: Priors) -> ChiLaw:
-    """The chi law's rate, tau_chi at f_ref (s), sampled in log space (the other law settings: defaults)."""
-    return ChiLaw(log10_tau_chi=numpyro.sample("log10_tau_chi",
-                                               dist.Normal(priors.log10_tau_chi_loc, priors.log10_tau_chi_scale)))
+def chi_law(priors: Priors, rate_spread: bool = True) -> ChiLaw:
+    """The chi law's rate, tau_chi at f_ref (s), sampled in log space, and (rate_spread) the spread of time scales
+    over the pack's regions, W decades ~ Uniform(0, rate_spread_max); else W = 0, one time scale (the other law
+    settings: defaults)."""
+    log10_tau = numpyro.sample("log10_tau_chi", dist.Normal(priors.log10_tau_chi_loc, priors.log10_tau_chi_scale))
+    spread = numpyro.sample("log10_rate_spread", dist.Uniform(0.0, priors.rate_spread_max)) if rate_spread else 0.0
+    return ChiLaw(log10_tau_chi=log10_tau, log10_rate_spread=spread)
 
 
 def drive_scale(data: CalibrationData):
@@ -262,7 +265,7 @@ def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
                              resonance=data.resonance_softening)
     ok = pred.ok
     if data.n_series:
-        series, ok_series = series_predictions(params, cond, chi_law(priors), data)
+        series, ok_series = series_predictions(params, cond, chi_law(priors, spec.rate_spread), data)
         ok = jnp.concatenate([ok, ok_series])
     n_failed = numpyro.deterministic("n_failed", jnp.sum(~ok))
     # A failed solve is a rejected proposal, not a data point.

@@ -207,6 +207,36 @@ def dense_series_times(t_s, f_hat, n_per_level: int = 40) -> tuple[np.ndarray, n
     return t, np.asarray(drive_at(drive, t))
 
 
+def step_log_slopes(t_rows, f_rows, y_rows, t_grid, f_grid, values) -> list[dict]:
+    """Per step of a series' drive (one condition): the least-squares slope of dV/V against log10 of the time since
+    the step, per decade, over the step's own rows after its start (window: the first to the last such row's
+    elapsed time, s), for the data (y_rows) and for every draw of `values` ((n_draws, n_grid) on t_grid): median
+    and 94 % interval. Steps with fewer than 3 rows after their start are left out."""
+    drive = series_drive(t_rows, f_rows)
+    starts = np.asarray(drive.times)
+    ends = np.append(starts[1:], np.inf)
+    out = []
+    for k, (t0, t1) in enumerate(zip(starts, ends)):
+        el = t_rows - t0
+        rows = (el > 0) & (t_rows < t1)
+        if rows.sum() < 3:
+            continue
+        lo, hi = el[rows].min(), el[rows].max()
+        eg = t_grid - t0
+        grid = (eg >= lo * (1 - 1e-12)) & (eg <= hi * (1 + 1e-12)) & (t_grid < t1)
+        x = np.log10(eg[grid])
+        xc = x - x.mean()
+        slopes = (values[:, grid] - values[:, grid].mean(axis=1, keepdims=True)) @ xc / (xc @ xc)
+        slopes = slopes[np.isfinite(slopes)]
+        data_slope = float(np.polyfit(np.log10(el[rows]), y_rows[rows], 1)[0])
+        out.append({"step": k + 1, "f_hat": float(np.asarray(drive.levels)[k]), "t_start_s": float(t0),
+                    "window_s": (float(lo), float(hi)), "data": data_slope,
+                    "median": float(np.median(slopes)) if slopes.size else float("nan"),
+                    "lo": float(np.quantile(slopes, 0.03)) if slopes.size else float("nan"),
+                    "hi": float(np.quantile(slopes, 0.97)) if slopes.size else float("nan")})
+    return out
+
+
 def _series_curves(spec: ModelSpec, draws: dict, rng, n_grid: int) -> dict:
     """Posterior bands of the compaction time series on a dense time grid per condition (as predictive_curves)."""
     data = spec.data
@@ -220,9 +250,15 @@ def _series_curves(spec: ModelSpec, draws: dict, rng, n_grid: int) -> dict:
     noisy = np.where(ok, vals + sd_draw * rng.standard_normal(vals.shape), np.nan)
     vals = np.where(ok, vals, np.nan)
     q = lambda x, qq: np.nanquantile(x, qq, axis=0)  # noqa: E731
+    slopes = {}
+    for r in rows:
+        at, g = data.series_cond_idx == r, grid_data.series_cond_idx == r
+        slopes[int(r)] = step_log_slopes(data.series_t[at], data.series_f[at], data.y_series[at],
+                                         grid_data.series_t[g], grid_data.series_f[g], vals[:, g])
     return {"rows": rows, "t": grid_data.series_t, "cond_idx": grid_data.series_cond_idx, "f": grid_data.series_f,
             "median": q(vals, 0.5), "lo": q(vals, 0.03), "hi": q(vals, 0.97), "pred_lo": q(noisy, 0.03),
-            "pred_hi": q(noisy, 0.97), "n_failed": int(np.sum(~ok)), "n_evaluated": int(ok.size)}
+            "pred_hi": q(noisy, 0.97), "n_failed": int(np.sum(~ok)), "n_evaluated": int(ok.size),
+            "step_slopes": slopes}
 
 
 def element_check(spec: ModelSpec, samples: dict) -> dict:
@@ -251,5 +287,6 @@ def element_check(spec: ModelSpec, samples: dict) -> dict:
 
 
 __all__ = [
-    "element_check", "posterior_predictions", "predictive_curves", "prior_draws", "to_inference_data",
+    "element_check", "posterior_predictions", "predictive_curves", "prior_draws", "step_log_slopes",
+    "to_inference_data",
 ]

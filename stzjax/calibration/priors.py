@@ -60,6 +60,9 @@ class Priors:
     log10_tau_chi_loc: float = 3.0
     log10_tau_chi_scale: float = 1.5
     sigma_series_scale: float = 1e-5
+    #: the chi law's spread of time scales over regions (decades, ModelSpec.rate_spread): Uniform(0, this), at most
+    #: stzjax.chi_dynamics.RATE_SPREAD_MAX
+    rate_spread_max: float = 8.0
     qinv0_prior_scale: float = 0.05
     sigma_diss_scale: float = 1e-3
     #: the sweep likelihood (calibration.sweep_likelihood): relative amplitude noise where the file gives no sigma,
@@ -110,7 +113,9 @@ class Priors:
             f"narrowed to |dV/V| <= {self.packing_bound:.3g} (random loose to random close packing) predicted at "
             f"every point of the design",
             f"with compaction_time.csv: log10(tau_chi / s) ~ Normal({self.log10_tau_chi_loc}, "
-            f"{self.log10_tau_chi_scale}) (chi's relaxation time at f_ref = 1e-5, one for every condition)",
+            f"{self.log10_tau_chi_scale}) (chi's relaxation time at f_ref = 1e-5, one for every condition) and its "
+            f"spread over the pack's regions log10_rate_spread ~ Uniform(0, {self.rate_spread_max}) decades (unless "
+            "the single-rate law is asked for)",
         ]
 
 

@@ -68,14 +68,19 @@ def plot_curves(res, family: str, path: Path) -> Path:
 
 
 def plot_series(res, path: Path) -> Path:
-    """The compaction time series: data, posterior median, 94 % bands of the mean and predictive, and the drive
-    (step line, right axis), one panel per condition with a series."""
+    """The compaction time series, one row per condition with a series: left, data, posterior median, 94 % bands of
+    the mean and predictive, and the drive (step line, right axis) against time; right, every step on a log-time
+    axis (the change since the step's start against the time since it, the paper's Fig. 1(d) inset), median and
+    94 % band of the mean, with the fitted log-slope per step in the legend."""
     plt = _plt()
     d = res.spec.data
     c = res.curves["series"]
     rows = list(c["rows"])
-    fig, axes = plt.subplots(len(rows), 1, figsize=(8.5, 4.2 * len(rows)), squeeze=False)
-    for ax, r in zip(axes[:, 0], rows):
+    spread = "log10_rate_spread" in res.nuts.samples
+    law = "chi law with a spread of time scales" if spread else "single-rate chi law"
+    fig, axes = plt.subplots(len(rows), 2, figsize=(14.0, 4.6 * len(rows)), squeeze=False,
+                             gridspec_kw={"width_ratios": [1.25, 1.0]})
+    for (ax, ax_log), r in zip(axes, rows):
         g = c["cond_idx"] == r
         t = c["t"][g]
         ax.fill_between(t, c["pred_lo"][g], c["pred_hi"][g], color="C0", alpha=0.15, lw=0, label="94% predictive band")
@@ -88,13 +93,69 @@ def plot_series(res, path: Path) -> Path:
         ax.set_xlabel("time t (s)")
         ax.set_ylabel(r"$\Delta V/V$ (dimensionless)")
         ax.set_title(f"compaction under the drive, {d.cond_wave[r]} waves, {d.cond_p[r] / 1e6:.3g} MPa ({res.model} "
-                     "model; closed-form chi law)", fontsize=10)
+                     f"model; {law})", fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="lower left")
         ax2 = ax.twinx()
         ax2.step(t, c["f"][g], where="post", color="C3", lw=0.9, alpha=0.7)
         ax2.set_ylabel(r"drive $\hat f$ (dimensionless, red)", color="C3")
+        steps = c["step_slopes"][int(r)]
+        for j, st in enumerate(steps):
+            color = plt.get_cmap("viridis")(0.9 * j / max(len(steps) - 1, 1))
+            t0 = st["t_start_s"]
+            t1 = steps[j + 1]["t_start_s"] if j + 1 < len(steps) else np.inf
+            on = (t > t0) & (t < t1)
+            base = float(np.interp(t0, t, c["median"][g]))
+            ax_log.fill_between(t[on] - t0, c["lo"][g][on] - base, c["hi"][g][on] - base, color=color, alpha=0.25, lw=0)
+            ax_log.plot(t[on] - t0, c["median"][g][on] - base, color=color, lw=1.3,
+                        label=rf"step {st['step']} ($\hat f$ = {st['f_hat']:.2g}): {st['median']:.2e} "
+                              rf"[{st['lo']:.2e}, {st['hi']:.2e}] / decade (data {st['data']:.2e})")
+            rows_k = sel & (d.series_t > t0) & (d.series_t < t1)
+            ax_log.plot(d.series_t[rows_k] - t0, d.y_series[rows_k] - base, "o", ms=2.5, color=color, mfc="none")
+        ax_log.set_xscale("log")
+        ax_log.set_xlabel(r"time since the step $t - t_k$ (s)")
+        ax_log.set_ylabel(r"$\Delta V/V - \Delta V/V(t_k)$ (dimensionless)")
+        ax_log.set_title("every step on a log-time axis: median, 94% band of the mean, data (circles);\n"
+                         "log-slope per decade over the step's rows, median [94% interval]", fontsize=9)
+        ax_log.grid(alpha=0.3, which="both")
+        ax_log.legend(fontsize=6, loc="lower left")
     return _save(fig, path, dpi=120)
+
+
+def series_section(res) -> list[str]:
+    """The report's compaction-in-time section: the chi law's time scales and the fitted log-slope per step."""
+    d = res.spec.data
+    c = res.curves["series"]
+    s = res.nuts.samples
+    tau = np.asarray(s["log10_tau_chi"]).reshape(-1)
+    lines = ["## Compaction in time", ""]
+    text = (f"chi law (MODEL.md section 8): log10(tau_chi / s) = {np.median(tau):.3f} "
+            f"[{np.quantile(tau, 0.03):.3f}, {np.quantile(tau, 0.97):.3f}] (median, 94 % interval)")
+    if "log10_rate_spread" in s:
+        w = np.asarray(s["log10_rate_spread"]).reshape(-1)
+        text += (f"; the spread of time scales over the pack's regions (section 8b) log10_rate_spread = "
+                 f"{np.median(w):.2f} [{np.quantile(w, 0.03):.2f}, {np.quantile(w, 0.97):.2f}] decades of a prior "
+                 f"Uniform(0, {res.spec.priors.rate_spread_max:g})")
+        w_max = res.spec.priors.rate_spread_max
+        if np.quantile(w, 0.03) < 0.05 * w_max:
+            text += " (its interval reaches zero: the data are consistent with a single time scale)"
+        if np.quantile(w, 0.97) > 0.95 * w_max:
+            text += (" (**its interval reaches the prior's upper edge**: the data ask for time scales beyond the widest "
+                     "spread the law takes; the series' slopes below are then a compromise)")
+    else:
+        text += "; one time scale (the single-rate law, --single-rate)"
+    lines += [text + ".", "",
+              "Fitted log-slope per step: d(dV/V) / d log10(t - t_k) per decade over each step's rows after its start "
+              "(least squares), the posterior's median and 94 % interval beside the data's own.", "",
+              "| condition | step | f_hat | window (s) | posterior median | 94 % interval | data |",
+              "|---|---|---|---|---|---|---|"]
+    for r in c["rows"]:
+        for st in c["step_slopes"][int(r)]:
+            lo, hi = st["window_s"]
+            lines.append(f"| {d.cond_wave[r]} {d.cond_p[r] / 1e6:.3g} MPa | {st['step']} | {st['f_hat']:.3g} | "
+                         f"{lo:.3g} .. {hi:.3g} | {st['median']:.3e} | [{st['lo']:.3e}, {st['hi']:.3e}] | "
+                         f"{st['data']:.3e} |")
+    return lines + [""]
 
 
 def plot_alpha(res, path: Path, truth: dict | None = None) -> Path:
@@ -407,7 +468,9 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
               + (f", {d.n_diss} dissipation (Q^-1) points at {len(d.diss_rows)} condition(s), each with its baseline "
                  "Q0^-1" if d.n_diss else "")
               + (f", {d.n_series} compaction time-series rows at {len(d.series_rows)} condition(s) (chi law: the "
-                 "closed-form averaged law of MODEL.md section 8, rate log10_tau_chi)" if d.n_series else "") + "."]
+                 "closed-form averaged law of MODEL.md section 8, rate log10_tau_chi"
+                 + (" and its spread over the pack's regions log10_rate_spread" if res.spec.rate_spread else "")
+                 + ")" if d.n_series else "") + "."]
     lines += ["", likelihood_reading(res.spec)]
     if d.resonance_softening and res.spec.sweeps is None:
         lines += ["", "The data are resonances (metadata softening_observable \"resonance_frequency\"): every point is "
@@ -420,6 +483,8 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
     lines += [""]
     if getattr(res, "fit", None) is not None:
         lines += fit_section(res)
+    if d.n_series:
+        lines += series_section(res)
     lines += ["## Convergence (did the sampler explore the posterior?)", ""]
     if not diag.ok:
         lines += ["> **WARNING: the sampler diagnostics FAILED; do not trust these numbers without a longer or "
@@ -509,5 +574,6 @@ def write_report(res, out_dir, figures: bool = True, truth: dict | None = None) 
 
 __all__ = [
     "other_models_advice", "q_inverse_reading", "validity_advice",
-    "plot_alpha", "plot_curves", "plot_loo_pit", "plot_pairs", "plot_residuals", "plot_series", "write_report",
+    "plot_alpha", "plot_curves", "plot_loo_pit", "plot_pairs", "plot_residuals", "plot_series", "series_section",
+    "write_report",
 ]

@@ -27,13 +27,15 @@ class ModelSpec:
 
     sweeps: the raw resonance sweeps (calibration.sweep_likelihood.SweepData) for the sweep likelihood, which then
     replaces the points' likelihood (data: the sweeps' extracted dataset, whose conditions and points the priors,
-    the packing bound and the report use); None: the points' likelihood."""
+    the packing bound and the report use); None: the points' likelihood. rate_spread: with a compaction time
+    series, the chi law's spread of time scales over regions is sampled (model.chi_law); False: one time scale."""
 
     data: CalibrationData
     forward: Forward
     priors: Priors = Priors()
     alpha_law: str = "power"
     sweeps: SweepData | None = None
+    rate_spread: bool = True
 
     def __post_init__(self):
         check_choice("alpha law", self.alpha_law, ALPHA_LAWS)
@@ -101,7 +103,7 @@ class ModelSpec:
         if self.forward.model == "closed":
             return self
         return ModelSpec(self.data, make_forward("closed", drive=self.forward.drive), self.priors, self.alpha_law,
-                         self.sweeps)
+                         self.sweeps, self.rate_spread)
 
     @property
     def observed(self) -> dict:
@@ -200,11 +202,12 @@ def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward 
 
 def predict_series(spec: ModelSpec, values: dict, data: CalibrationData | None = None):
     """(dV_rel, ok) at the compaction time-series rows of `data` (default spec.data; e.g. a dense time grid from
-    CalibrationData.with_series) for one parameter set (values must hold log10_tau_chi)."""
+    CalibrationData.with_series) for one parameter set (values must hold log10_tau_chi; log10_rate_spread where
+    the spec samples it, else 0)."""
     data = spec.data if data is None else data
     params = stz_params_from(values)
     cond = data_conditions(data, params, values["log10_alpha"])
-    law = ChiLaw(log10_tau_chi=values["log10_tau_chi"])
+    law = ChiLaw(log10_tau_chi=values["log10_tau_chi"], log10_rate_spread=values.get("log10_rate_spread", 0.0))
     return series_predictions(params, cond, law, data)
 
 
@@ -220,6 +223,8 @@ def sampled_names(spec: ModelSpec) -> list[str]:
         names.append("sigma_comp")
     if spec.data.n_series:
         names.append("log10_tau_chi")
+        if spec.rate_spread:
+            names.append("log10_rate_spread")
     if spec.fit_sigma_series:
         names.append("sigma_series")
     if spec.data.n_diss:

@@ -40,6 +40,8 @@ from .law import (
     DEFAULT_LOG10_TAU_CHI,
     FIG1D_HOLD_S,
     FIG1D_LEVELS,
+    RATE_SPREAD_MAX,
+    SPREAD_NODES,
     ChiLaw,
     Drive,
     chi_rate,
@@ -59,7 +61,10 @@ from .factors import (ElementFactors, element_factors, factors_at)
 from .averaged import (History, averaged_history, check_history, log_slopes, observables_at, synthetic_series)
 from .resolved import (ResolvedRun, resolved_history)
 from .series import (
+    HeldLevels,
     SeriesPlan,
+    held_levels,
+    region_chi,
     relaxed_chi,
     series_dV_rel,
     series_drive,
@@ -68,8 +73,8 @@ from .series import (
 
 __all__ = [
     "ChiLaw", "DEFAULT_F_REF", "DEFAULT_LOG10_TAU_CHI", "Drive", "ElementFactors", "FIG1D_HOLD_S", "FIG1D_LEVELS",
-    "History", "ResolvedRun", "SeriesPlan", "averaged_history", "check_history", "chi_rate", "drive_at",
-    "drive_off", "element_factors", "factors_at", "fig1d_staircase", "log_slopes", "m_hat_at", "observables_at", "make_drive",
-    "plastic_power", "relaxation_time", "relaxed_chi", "resolved_history", "save_times", "series_dV_rel",
+    "RATE_SPREAD_MAX", "SPREAD_NODES", "HeldLevels", "History", "ResolvedRun", "SeriesPlan", "averaged_history", "check_history", "chi_rate", "drive_at",
+    "drive_off", "element_factors", "factors_at", "fig1d_staircase", "held_levels", "log_slopes", "m_hat_at",
+    "observables_at", "make_drive", "plastic_power", "region_chi", "relaxation_time", "relaxed_chi", "resolved_history", "save_times", "series_dV_rel",
     "series_drive", "series_plan", "staircase", "step", "synthetic_series", "volume_change",
 ]

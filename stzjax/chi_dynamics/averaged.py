@@ -7,6 +7,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 from jax import Array
 
 from .. import closed_form as cf
@@ -18,11 +19,13 @@ from ..results import Result, check_result_codes, first_failure
 from ..solve import is_concrete
 
 from .factors import ElementFactors, element_factors, factors_at
-from .law import (ChiLaw, Drive, chi_rate, level_index, m_hat_at, modulus_ratio_at, plastic_power, softening_at,
-                  volume_change)
+from .law import (ChiLaw, Drive, chi_rate, level_index, m_hat_at, modulus_ratio_at, plastic_power, region_count,
+                  region_laws, softening_at, volume_change)
 
 class History(eqx.Module):
-    """chi(t) and the observables along it, at the save times (all (n,) arrays).
+    """chi(t) and the observables along it, at the save times (all (n,) arrays). With a spread of time scales
+    (ChiLaw.log10_rate_spread > 0) every field is the regions' volume-weighted mean, each region's observables at
+    its own chi (chi: the mean compactivity; the regions share the solve's steps).
 
     t: s. f_hat: drive at t. chi: compactivity. modulus_ratio: mu/mu0 (Eq. 8 at chi(t)). softening:
     mu(t)/mu(f -> 0) - 1. m_hat: amplitude of m. V_over_V0: V/V0 of Eq. 11 (V0 the bare grain volume).
@@ -64,31 +67,42 @@ def observables_at(params: STZParams, cond: Condition, factors: ElementFactors, 
     return f, ratio, soft, m_hat, volume_change(params, cond, chi, m_hat)
 
 
-def _averaged_impl(params, cond, law, drive, t_save, chi_init, factors, rtol, atol, solver, max_steps):
+def _averaged_impl(params, cond, law, drive, t_save, chi_init, factors, rtol, atol, solver, max_steps, n_regions):
+    # the regions (law.region_laws) are independent; they are solved as one state vector chi (n_regions,) with
+    # shared steps, the error measured in the max norm (each region to the tolerance). A vmap of one solve per
+    # region took more steps than the regions alone (its implicit steps are rejected for the batch as a whole).
+    laws, weights = region_laws(law, n_regions)
+
     def rhs(t, chi, args):
         k = level_index(drive, t)
         f = drive.levels[k]
-        power = factors_at(factors, k, chi)[0] * plastic_power(params, cond, chi, f)
-        return chi_rate(params, cond, law, chi, f, power)
 
-    ctrl = dfx.PIDController(rtol=rtol, atol=atol)
+        def one(c, lw):
+            power = factors_at(factors, k, c)[0] * plastic_power(params, cond, c, f)
+            return chi_rate(params, cond, lw, c, f, power)
+
+        return jax.vmap(one)(chi, laws)
+
+    ctrl = dfx.PIDController(rtol=rtol, atol=atol, norm=optx.max_norm)
     if drive.times.shape[0] > 1:
         # step to just before and just after every change of level: no step of drive is stepped over, and the
         # right-hand side is never evaluated across a discontinuity
         ctrl = dfx.ClipStepSizeController(ctrl, jump_ts=drive.times[1:])
-    sol = dfx.diffeqsolve(dfx.ODETerm(rhs), solver, drive.times[0], t_save[-1], None, chi_init, None,
+    y0 = jnp.full((n_regions,), chi_init)
+    sol = dfx.diffeqsolve(dfx.ODETerm(rhs), solver, drive.times[0], t_save[-1], None, y0, None,
                           saveat=dfx.SaveAt(ts=t_save), stepsize_controller=ctrl, max_steps=max_steps, throw=False)
-    chi = sol.ys
     code = result_from_diffrax(sol.result)
-    finite = jnp.isfinite(chi)
+    finite = jnp.isfinite(sol.ys)
     code = jnp.where((code == Result.OK) & ~jnp.all(finite), Result.NONFINITE, code)
     code = first_failure(factors.result, code)
-    chi = jnp.where(finite & (code == Result.OK), chi, chi_init)  # unreached save slots are inf in diffrax
-    f, ratio, soft, m_hat, dv = jax.vmap(lambda t, c: observables_at(params, cond, factors, drive, t, c))(t_save, chi)
-    v_v0 = 1.0 + cf.volume_excess(params, chi, m_hat)
-    steps = (sol.stats["num_steps"]).astype(jnp.int32)
-    return History(t=t_save, f_hat=f, chi=chi, modulus_ratio=ratio, softening=soft, m_hat=m_hat, V_over_V0=v_v0, dV_rel=dv,
-                   L=jnp.asarray(cond.L, dtype=float), n_steps=steps, result=code.astype(jnp.int32))
+    chi = jnp.where(finite & (code == Result.OK), sol.ys, chi_init).T  # (n_regions, n); unreached slots are inf
+    obs = jax.vmap(jax.vmap(lambda t, c: observables_at(params, cond, factors, drive, t, c)), (None, 0))(t_save, chi)
+    f = obs[0][0]
+    ratio, soft, m_hat, dv = (jnp.einsum("r,rn->n", weights, x) for x in obs[1:])
+    v_v0 = 1.0 + jnp.einsum("r,rn->n", weights, cf.volume_excess(params, chi, obs[3]))
+    return History(t=t_save, f_hat=f, chi=jnp.einsum("r,rn->n", weights, chi), modulus_ratio=ratio, softening=soft,
+                   m_hat=m_hat, V_over_V0=v_v0, dV_rel=dv, L=jnp.asarray(cond.L, dtype=float),
+                   n_steps=sol.stats["num_steps"].astype(jnp.int32), result=code.astype(jnp.int32))
 
 
 def bucket(n: int, least: int) -> int:
@@ -143,7 +157,7 @@ def averaged_history(params: STZParams, cond: Condition, drive: Drive, t_save, l
     extra = drive_b.levels.shape[0] - n_levels
     ones = jnp.zeros((extra,) + factors.coef.shape[1:]).at[:, 0].set(1.0)
     factors_b = eqx.tree_at(lambda fa: fa.coef, factors, jnp.concatenate([factors.coef, ones]))
-    hist = compiled(_averaged_impl, solver=solver, max_steps=int(max_steps))(
+    hist = compiled(_averaged_impl, solver=solver, max_steps=int(max_steps), n_regions=region_count(law))(
         params, cond, law, drive_b, t_b, chi_init, factors_b, jnp.asarray(rtol, dtype=float),
         jnp.asarray(atol, dtype=float))
     return jax.tree.map(lambda x: x[:n] if jnp.ndim(x) else x, hist)

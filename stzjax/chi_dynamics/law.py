@@ -5,6 +5,7 @@ from __future__ import annotations
 
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -12,6 +13,7 @@ from jax import Array
 from .. import closed_form as cf
 from ..data.series_plan import checked_drive
 from ..params import Condition, STZParams
+from ..solve import is_concrete
 
 #: Default rate: tau_chi = 1e3 s at f_ref = 1e-5 (the paper's f_crit). The paper gives no number; with it the
 #: relaxation time spans ~30 s (f = 3e-5) .. ~5e4 s (f = 2e-6) on the reconstruction's S condition at 0.141 MPa.
@@ -20,7 +22,11 @@ DEFAULT_F_REF = 1e-5
 #: Fig. 1(d)-like staircase: 10 rising levels (log-spaced), each held 1e3 s.
 FIG1D_LEVELS = tuple(float(x) for x in np.geomspace(2e-6, 3e-5, 10))
 FIG1D_HOLD_S = 1.0e3
-
+#: Regions of a spread of time scales (ChiLaw.log10_rate_spread > 0): Gauss-Legendre nodes in log10 tau over the
+#: spread, 8 a decade at the widest spread RATE_SPREAD_MAX (decades) the law takes: the region-averaged dV/V of a
+#: staircase is then within 6e-5 of its span of 256 nodes' (24 nodes: 8e-3, 48: 5e-4; tests/test_rate_spread.py).
+SPREAD_NODES = 64
+RATE_SPREAD_MAX = 8.0
 
 
 
@@ -31,11 +37,15 @@ class ChiLaw(eqx.Module):
         drive f_ref, at the simulated condition and with the closed-form plastic power.
     f_ref: reference drive amplitude f_hat (dimensionless, > 0).
     recovery_rate: r (1/s) of the optional recovery term -r (chi - chi0); 0 (default) is the paper's law.
+    log10_rate_spread: W, decades (0 .. RATE_SPREAD_MAX): the pack's mesoscopic regions relax each by this law
+        with its own time scale, log10 tau uniform over log10_tau_chi +- W/2 (a log-uniform spread of rates,
+        MODEL.md section 8b); 0 (default): one time scale, the paper's law.
     """
 
     log10_tau_chi: Array | float = DEFAULT_LOG10_TAU_CHI
     f_ref: Array | float = DEFAULT_F_REF
     recovery_rate: Array | float = 0.0
+    log10_rate_spread: Array | float = 0.0
 
 
 class Drive(eqx.Module):
@@ -123,6 +133,36 @@ def rate_constant(params: STZParams, cond: Condition, law: ChiLaw) -> Array:
     return chi_ref / (10.0 ** jnp.asarray(law.log10_tau_chi) * plastic_power(params, cond, chi_ref, law.f_ref))
 
 
+def region_count(law: ChiLaw) -> int:
+    """Regions the law is evaluated on: 1 where the spread is a concrete 0 (the single-rate law, exactly),
+    SPREAD_NODES otherwise (a traced spread included: the calibration samples it)."""
+    w = law.log10_rate_spread
+    if is_concrete(w):
+        w = float(w)
+        if not (0.0 <= w <= RATE_SPREAD_MAX):
+            raise ValueError(f"ChiLaw.log10_rate_spread must lie in [0, {RATE_SPREAD_MAX:g}] decades, got {w!r}")
+        if w == 0.0:
+            return 1
+    return SPREAD_NODES
+
+
+def region_laws(law: ChiLaw, n_regions: int) -> tuple[ChiLaw, Array]:
+    """(laws, weights): the single-rate law of each region, stacked along a leading (n_regions,) axis (vmap over
+    it), and the regions' volume fractions (n_regions,), summing to 1. Region i has log10 tau_i = log10_tau_chi +
+    W u_i, u_i the Gauss-Legendre nodes on [-1/2, 1/2] and its weight the node's; n_regions = 1: the law itself
+    (spread 0)."""
+    if n_regions == 1:
+        one = eqx.tree_at(lambda lw: lw.log10_rate_spread, law, jnp.zeros(()))
+        return jax.tree.map(lambda x: jnp.asarray(x, dtype=float)[None], one), jnp.ones(1)
+    u, w = np.polynomial.legendre.leggauss(n_regions)
+    width = jnp.asarray(law.log10_rate_spread, dtype=float)
+    log10_tau = jnp.asarray(law.log10_tau_chi, dtype=float) + 0.5 * width * jnp.asarray(u)
+    n = jnp.ones(n_regions)
+    laws = ChiLaw(log10_tau_chi=log10_tau, f_ref=jnp.asarray(law.f_ref, dtype=float) * n,
+                  recovery_rate=jnp.asarray(law.recovery_rate, dtype=float) * n, log10_rate_spread=0.0 * n)
+    return laws, jnp.asarray(0.5 * w)
+
+
 def c0(params: STZParams, cond: Condition, law: ChiLaw) -> Array:
     """The law's rate as the dimensionless constant c0 = 1 / (K s0), s0 = s0_over_p p (MODEL.md section 2)."""
     return 1.0 / (rate_constant(params, cond, law) * params.s0_over_p * cond.p)
@@ -175,6 +215,6 @@ def volume_change(params: STZParams, cond: Condition, chi, m_hat) -> Array:
 __all__ = [
     "ChiLaw", "DEFAULT_F_REF", "DEFAULT_LOG10_TAU_CHI", "Drive", "FIG1D_HOLD_S", "FIG1D_LEVELS", "c0", "chi_rate",
     "drive_at", "drive_off", "fig1d_staircase", "m_hat_at", "make_drive", "modulus_ratio_at", "plastic_power",
-    "level_stress",
+    "level_stress", "region_count", "region_laws", "RATE_SPREAD_MAX", "SPREAD_NODES",
     "rate_constant", "relaxation_time", "save_times", "softening_at", "staircase", "step", "volume_change",
 ]

@@ -4,6 +4,7 @@ per-condition plans (SeriesPlan, stzjax.data.series_plan: the rows as levels and
 from __future__ import annotations
 
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,7 +15,8 @@ from ..data.series_plan import SeriesPlan, level_starts, series_plan, stack_plan
 from ..params import Condition, STZParams
 from ..solve import is_concrete
 
-from .law import ChiLaw, Drive, m_hat_at, make_drive, plastic_power, rate_constant, volume_change
+from .law import (ChiLaw, Drive, m_hat_at, make_drive, plastic_power, rate_constant, region_count, region_laws,
+                  softening_at, volume_change)
 
 #: Gauss-Legendre nodes of the quadrature in `relaxed_chi` and the most Newton iterations (relaxed_chi against
 #: averaged_history at rtol 1e-12: <= 2.2e-11 in chi, the reference's own error, for tau_chi = 0.1 s .. 1e5 s;
@@ -93,8 +95,12 @@ def _relax(delta0, tau, a):
         x_new = jnp.exp(jnp.minimum(delta, 700.0)) + r * (1.0 + ca * delta) ** 2 * delta  # dT/dx = -1/((1+ad)^2 d)
         s_x = jnp.log(jnp.log(jnp.where(x_new > 1.0, x_new, jnp.e)))
         cand = jnp.where(big, jnp.where(x_new > 1.0, s_x, lo - 1.0), s_newton)
-        s = jnp.where((cand >= lo) & (cand <= hi), cand, 0.5 * (lo + hi))
-        return i + 1, s, residual(s, c0, ct, ca), lo, hi
+        s_new = jnp.where((cand >= lo) & (cand <= hi), cand, 0.5 * (lo + hi))
+        # a root that has converged stays where it is while the batch's others iterate (a further step can leave
+        # the tolerance: the bracket's bisection moves it)
+        fixed = done(r)
+        s = jnp.where(fixed, s, s_new)
+        return i + 1, s, jnp.where(fixed, r, residual(s, c0, ct, ca)), lo, hi
 
     # iterate until every root has converged (or NEWTON_STEPS): typically 4-8 steps
     s = jnp.where(c0 > 0, hi, lo)
@@ -111,17 +117,8 @@ def _check_paper_law(law: ChiLaw) -> None:
                          f"averaged_history (got recovery_rate = {float(law.recovery_rate)!r} 1/s)")
 
 
-def relaxed_chi(params: STZParams, cond: Condition, law: ChiLaw, plan: SeriesPlan) -> tuple[Array, Array]:
-    """(chi, ok) at the plan's observations, each (n_obs,), from the closed-form averaged law (averaged_history,
-    model "closed") solved exactly per level: with P ~ e^{-1/chi} / chi, delta = 1/chi - 1/chi_ss(f) obeys
-    d delta/dt = -lambda_ss (1 + chi_ss delta)^2 e^-delta delta, lambda_ss = 1 / relaxation_time(f), whose time
-    integral is ln(delta0 / delta) + a smooth integral (Gauss-Legendre, QUAD_NODES), inverted by a safeguarded
-    Newton iteration (NEWTON_STEPS, `_relax`). A lax.scan over the levels carries chi from one to the next; the
-    observations are then independent. ok is False where the root was not found to its tolerance (at that
-    observation or in a level before it): far from the paper's values, |delta0| >~ 10. Traceable and
-    differentiable in every input (the calibration's path). The paper's law only (recovery_rate 0: ValueError
-    when concrete and nonzero). chi0 at the first row."""
-    _check_paper_law(law)
+def _relaxed_single(params: STZParams, cond: Condition, law: ChiLaw, plan: SeriesPlan) -> tuple[Array, Array]:
+    """relaxed_chi of one region (one time scale: law's spread ignored)."""
     k_rate = rate_constant(params, cond, law)
     f_lv = jnp.asarray(plan.level_f)
     chi_ss = cf.chi(params, cond, f_lv)
@@ -141,11 +138,85 @@ def relaxed_chi(params: STZParams, cond: Condition, law: ChiLaw, plan: SeriesPla
     return 1.0 / (1.0 / ss + delta), conv & ok_start[k]
 
 
+def region_chi(params: STZParams, cond: Condition, law: ChiLaw, plan: SeriesPlan) -> tuple[Array, Array, Array]:
+    """(chi, weights, ok): chi (n_regions, n_obs) of every region of the law's spread of time scales
+    (law.region_laws; n_regions = law.region_count: 1 at a concrete zero spread), each solved exactly as
+    relaxed_chi's single-rate law; weights (n_regions,) the regions' volume fractions; ok (n_obs,) False where
+    the root failed in any region."""
+    _check_paper_law(law)
+    laws, weights = region_laws(law, region_count(law))
+    chi, ok = jax.vmap(lambda lw: _relaxed_single(params, cond, lw, plan))(laws)
+    return chi, weights, jnp.all(ok, axis=0)
+
+
+def relaxed_chi(params: STZParams, cond: Condition, law: ChiLaw, plan: SeriesPlan) -> tuple[Array, Array]:
+    """(chi, ok) at the plan's observations, each (n_obs,), from the closed-form averaged law (averaged_history,
+    model "closed") solved exactly per level: with P ~ e^{-1/chi} / chi, delta = 1/chi - 1/chi_ss(f) obeys
+    d delta/dt = -lambda_ss (1 + chi_ss delta)^2 e^-delta delta, lambda_ss = 1 / relaxation_time(f), whose time
+    integral is ln(delta0 / delta) + a smooth integral (Gauss-Legendre, QUAD_NODES), inverted by a safeguarded
+    Newton iteration (NEWTON_STEPS, `_relax`). A lax.scan over the levels carries chi from one to the next; the
+    observations are then independent. ok is False where the root was not found to its tolerance (at that
+    observation or in a level before it): far from the paper's values, |delta0| >~ 10. Traceable and
+    differentiable in every input (the calibration's path). The paper's law only (recovery_rate 0: ValueError
+    when concrete and nonzero). chi0 at the first row. With a spread of time scales (law.log10_rate_spread > 0)
+    chi is the regions' volume-weighted mean (region_chi has each region; the observables average over regions,
+    series_dV_rel, not Eq. 11 at this mean)."""
+    chi, weights, ok = region_chi(params, cond, law, plan)
+    return jnp.einsum("r,ro->o", weights, chi), ok
+
+
 def series_dV_rel(params: STZParams, cond: Condition, law: ChiLaw, plan: SeriesPlan) -> tuple[Array, Array]:
-    """(dV/V, ok) at the plan's observations, each (n_obs,): dV/V = V(t)/V(f -> 0) - 1 with chi from relaxed_chi
-    (ok: its convergence flag) and m_hat linear at (chi(t), f_hat(t)) (the closed form; MODEL.md section 8)."""
-    chi, ok = relaxed_chi(params, cond, law, plan)
-    return volume_change(params, cond, chi, m_hat_at(params, cond, chi, jnp.asarray(plan.obs_f))), ok
+    """(dV/V, ok) at the plan's observations, each (n_obs,): dV/V = V(t)/V(f -> 0) - 1 averaged over the regions
+    of the law's spread (region_chi; one region without a spread), each region's at its own chi(t) with m_hat
+    linear at (chi(t), f_hat(t)) (the closed form; MODEL.md section 8); ok: the roots' convergence flag."""
+    chi, weights, ok = region_chi(params, cond, law, plan)
+    f = jnp.asarray(plan.obs_f)
+    dv = jax.vmap(lambda c: volume_change(params, cond, c, m_hat_at(params, cond, c, f)))(chi)
+    return jnp.einsum("r,ro->o", weights, dv), ok
 
 
-__all__ = ["relaxed_chi", "series_dV_rel", "series_drive"]
+class HeldLevels(eqx.Module):
+    """Drive levels held one after another from rest, each for hold_s, at the end of each hold ((n,) arrays):
+    f_hat; chi (the regions' mean); fraction: of the level's chi change reached, (chi_end - chi_start) /
+    (chi_ss(f) - chi_start) of the mean chi (1 where the level does not move chi); softening: mu / mu(f -> 0) - 1
+    and dV_rel: V / V(f -> 0) - 1, each region's at its own chi, averaged (closed form); steady_softening,
+    steady_dV_rel: the same at chi = chi(f) (Eqs. 8, 10, 11); ok: the roots converged."""
+
+    f_hat: Array
+    chi: Array
+    fraction: Array
+    softening: Array
+    dV_rel: Array
+    steady_softening: Array
+    steady_dV_rel: Array
+    ok: Array
+
+
+def held_levels(params: STZParams, cond: Condition, law: ChiLaw, f_levels, hold_s) -> HeldLevels:
+    """The observables at the end of a hold: f_levels ((n,) strain amplitudes, in the order they are applied, e.g. an
+    amplitude sweep) held hold_s (s, scalar or (n,)) each, from the pack at rest (chi0), by the closed-form law with
+    the law's spread of time scales (region_chi). Says how far a steady measurement taken after hold_s is from the
+    steady state chi(f) that Eqs. 8-11 assume. Traceable in params, cond, law and hold_s."""
+    f = jnp.atleast_1d(jnp.asarray(f_levels, dtype=float))
+    n = f.shape[0]
+    hold = jnp.broadcast_to(jnp.asarray(hold_s, dtype=float), (n,))
+    idx = np.arange(n)
+
+    def plan(elapsed):
+        return SeriesPlan(level_f=f, level_hold=hold, obs_level=idx, obs_elapsed=elapsed, obs_f=f)
+
+    chi_end, weights, ok = region_chi(params, cond, law, plan(hold))
+    chi_start, _, ok0 = region_chi(params, cond, law, plan(jnp.zeros(n)))
+    mean_end, mean_start = weights @ chi_end, weights @ chi_start
+    ss = cf.chi(params, cond, f)
+    change = ss - mean_start
+    moving = jnp.abs(change) > 1e-14 * ss
+    fraction = jnp.where(moving, (mean_end - mean_start) / jnp.where(moving, change, 1.0), 1.0)
+    soft = weights @ jax.vmap(lambda c: softening_at(params, cond, c))(chi_end)
+    dv = weights @ jax.vmap(lambda c: volume_change(params, cond, c, m_hat_at(params, cond, c, f)))(chi_end)
+    return HeldLevels(f_hat=f, chi=mean_end, fraction=fraction, softening=soft, dV_rel=dv,
+                      steady_softening=softening_at(params, cond, ss),
+                      steady_dV_rel=volume_change(params, cond, ss, m_hat_at(params, cond, ss, f)), ok=ok & ok0)
+
+
+__all__ = ["HeldLevels", "held_levels", "region_chi", "relaxed_chi", "series_dV_rel", "series_drive"]

@@ -2,7 +2,8 @@
 against time, from the averaged compactivity law (stzjax.chi_dynamics; MODEL.md section 8, beyond the paper).
 
 Each step of drive changes the thickness at once (m_hat follows the drive within a cycle) and then slowly, as
-chi relaxes toward chi(f_hat) (Eq. 10) at the rate the plastic work sets. The inset shows the relaxation after
+chi relaxes toward chi(f_hat) (Eq. 10) at the rate the plastic work sets, in every region of the pack at its own
+time scale (a log-uniform spread of SCENE_RATE_SPREAD decades, MODEL.md section 8b: log-like relaxation). The inset shows the relaxation after
 each step on a log-time axis; the caption states the fitted log-slope per step. The dotted plateaus are the
 model's stationary values at chi = chi(f_hat): for the closed form the paper's Fig. 3 / Fig. 2 values, which the
 paper's data points (taken near the end of each step) sample. Default model "auto": the nonlinear element at the
@@ -26,6 +27,10 @@ P_DEFAULT = 0.141e6  # Pa
 #: The log-slope window after each step, s (from 1 s to the next step).
 SLOPE_WINDOW = (1.0, None)
 FIRST_S = 1e-3  # first save time after a step, s
+#: The scene's law: the default rate with a spread of time scales over SCENE_RATE_SPREAD decades across the pack's
+#: regions (MODEL.md section 8b), which relaxes log-like as the paper's inset does. The paper gives neither number:
+#: an illustration, not a fit (`stzjax calibrate` fits both to a measured series).
+SCENE_RATE_SPREAD = 4.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,11 +56,12 @@ class CompactionStepsScene:
 def compute(params: STZParams | None = None, law: cd.ChiLaw | None = None, drive: cd.Drive | None = None,
             p: float = P_DEFAULT, model: str = "auto", t_end: float | None = None,
             n_per_step: int = 64) -> CompactionStepsScene:
-    """The scene's arrays: S waves at p (Pa, the reconstruction's condition), drive default the Fig. 1(d)-like
+    """The scene's arrays: S waves at p (Pa, the reconstruction's condition), law default the default rate with a
+    spread of SCENE_RATE_SPREAD decades (ChiLaw(log10_rate_spread=...); ChiLaw() is the single-rate law), drive default the Fig. 1(d)-like
     staircase (chi_dynamics.fig1d_staircase), model "auto" (the fidelity rule per level) or any chi_dynamics
     model. Raises SolveError if the solve fails."""
     params = params if params is not None else STZParams()
-    law = law if law is not None else cd.ChiLaw()
+    law = law if law is not None else cd.ChiLaw(log10_rate_spread=SCENE_RATE_SPREAD)
     drive = drive if drive is not None else cd.fig1d_staircase()
     cond = reconstructed_condition("S", p)
     times = np.asarray(drive.times)
@@ -85,7 +91,10 @@ def _caption(scene: CompactionStepsScene) -> str:
     tau = 10.0 ** float(scene.law.log10_tau_chi)
     head = (rf"Averaged law $c_0 s_0\,\dot\chi = \langle s\dot\gamma^{{pl}}\rangle(1-\chi/\chi(\hat f))$ (MODEL.md "
             rf"section 8, beyond the paper), $\tau_\chi$ = {tau:.3g} s at $\hat f_{{ref}}$ = "
-            f"{float(scene.law.f_ref):.0e}; S waves, p = {scene.p / 1e6:g} MPa, L = "
+            f"{float(scene.law.f_ref):.0e}, "
+            + (f"spread over the regions {float(scene.law.log10_rate_spread):g} decades (section 8b)"
+               if float(scene.law.log10_rate_spread) > 0 else "one time scale")
+            + f"; S waves, p = {scene.p / 1e6:g} MPa, L = "
             f"{1e3 * float(scene.history.L):.1f} mm; model {scene.model}")
     if scene.model == "auto":
         ks = [str(k + 1) for k in np.flatnonzero(scene.element_levels)]
@@ -95,8 +104,9 @@ def _caption(scene: CompactionStepsScene) -> str:
     parts = [f"{k + 1}: {1e9 * s:.3g}" if np.isfinite(s) else f"{k + 1}: n/a" for k, s in enumerate(scene.slopes)]
     half = (len(parts) + 1) // 2
     taus = np.asarray(scene.relaxation_s)
-    head += (f".\nRelaxation time of $\\chi$ near $\\chi(\\hat f_k)$ (law linearized): {taus[0]:.2g} s at step 1 .. "
-             f"{taus[-1]:.2g} s at step {taus.size};\nsteps held much shorter than it creep (slope 1 in the log-log inset)")
+    centre = "; the centre of the regions' spread" if float(scene.law.log10_rate_spread) > 0 else ""
+    head += (f".\nRelaxation time of $\\chi$ near $\\chi(\\hat f_k)$ (law linearized{centre}): "
+             f"{taus[0]:.2g} s at step 1 .. {taus[-1]:.2g} s at step {taus.size};\nsteps held much shorter than it creep (slope 1 in the log-log inset)")
     return (head + ".\nFitted log-slope $d(\\Delta h)/d\\log_{10}(t-t_k)$ per step k, " + win + " (nm/decade): "
             + "; ".join(parts[:half]) + ";\n" + "; ".join(parts[half:]) + ".")
 
@@ -175,4 +185,4 @@ def render(out_path, params: STZParams | None = None, **kw):
     return save(plot(compute(params, **kw)), out_path)
 
 
-__all__ = ["FIRST_S", "P_DEFAULT", "SLOPE_WINDOW", "CompactionStepsScene", "compute", "plot", "render"]
+__all__ = ["FIRST_S", "P_DEFAULT", "SCENE_RATE_SPREAD", "SLOPE_WINDOW", "CompactionStepsScene", "compute", "plot", "render"]
