@@ -132,6 +132,7 @@ def staircase_data():
                                  p_Pa=0.141e6, points_per_level=8, seed=12)
 
 
+@pytest.mark.xdist_group("test_compaction_time")  # the module-scoped staircase is computed on one worker
 def test_series_file_round_trips_and_regenerates(staircase_data, tmp_path):
     ds = staircase_data
     ts = ds.compaction_time
@@ -245,3 +246,30 @@ def test_calibration_recovers_the_rate_and_reports_the_series(calibrated):
     c = jax.tree.map(lambda x: x[int(res.spec.data.series_rows[0])], cond)
     steady = float(cf.compaction(stz_params_from(med), c, res.spec.data.series_f[-1]))
     assert float(mu[-1]) == pytest.approx(steady, rel=1e-11)
+
+
+@pytest.mark.xdist_group("test_compaction_time")
+def test_hold_shares_are_the_held_levels_of_each_conditions_sweep(staircase_data):
+    """posterior.hold_shares (the report's nominal-hold check of the steady points) at the truth: per condition, the
+    held levels of its distinct f_hat in ascending order (chi_dynamics.held_levels on the same condition); a hold far
+    beyond every time scale reaches every point's chi change, the nominal one leaves the lowest drive far short."""
+    from stzjax.calibration import build_spec
+    from stzjax.calibration.posterior import NOMINAL_HOLD_S, hold_shares
+
+    from helpers import recovery_truth
+
+    spec = build_spec(staircase_data, "closed")
+    values = {**recovery_truth(staircase_data.pressures, spec.data.p_ref), "log10_tau_chi": TRUTH_LOG10_TAU,
+              "log10_rate_spread": 2.0}
+    shares = hold_shares(spec, values)
+    assert len(shares) == len(staircase_data.conditions) and all(s["ok"] for s in shares)
+    d = spec.data
+    first = shares[0]
+    cond = jax.tree.map(lambda x: x[first["row"]], d.conditions(10.0 ** jnp.asarray(values["log10_alpha"])))
+    f = np.unique(d.f[d.cond_idx == first["row"]])
+    held = cd.held_levels(stz_params_from(values), cond, cd.ChiLaw(log10_tau_chi=TRUTH_LOG10_TAU,
+                                                                   log10_rate_spread=2.0), f, NOMINAL_HOLD_S)
+    np.testing.assert_allclose(first["share"], np.asarray(held.fraction), rtol=1e-12)
+    assert first["share"][0] < 0.5 < first["share"][-1]
+    long = hold_shares(spec, values, hold_s=1e12)
+    assert min(min(s["share"]) for s in long) > 1 - 1e-9

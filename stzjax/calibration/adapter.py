@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import closed_form as cf
-from ..chi_dynamics import ChiLaw, series_dV_rel
+from ..chi_dynamics import ChiLaw, held_levels, series_dV_rel
 from ..forward import Forward, at_own_resonance, make_forward, resonance_q_inverse
 from ..params import STZParams, take_rows
 from .points import CalibrationData
@@ -183,6 +183,27 @@ def series_predictions(params: STZParams, cond, law: ChiLaw, data: CalibrationDa
     dv, ok = jax.vmap(lambda c, plan: series_dV_rel(params, c, law, plan))(rows, data.series_plan)
     take = jnp.asarray(data.series_take)
     return dv.reshape(-1)[take], ok.reshape(-1)[take]
+
+
+def held_predictions(pred: PointPredictions, params: STZParams, cond, law: ChiLaw,
+                     data: CalibrationData) -> PointPredictions:
+    """pred with the steady points of every condition with a hold (conditions.csv hold_s) replaced by their value at
+    the end of the hold: each such condition's distinct f_hat held hold_s each in ascending order from rest, the
+    closed-form chi law with its spread (stzjax.chi_dynamics.held_levels), softening mu / mu(f -> 0) - 1 and dV/V
+    averaged over the regions. pred covers the data's points in data order; ok False where a root failed there."""
+    if not data.n_held:
+        return pred
+    rows = take_rows(cond, data.hold_rows)
+    held = jax.vmap(lambda c, f, h: held_levels(params, c, law, f, h))(rows, jnp.asarray(data.hold_levels),
+                                                                        jnp.asarray(data.hold_s))
+    at = data.hold_take >= 0
+    take = jnp.asarray(np.where(at, data.hold_take, 0))
+    mask = jnp.asarray(at)
+    ok_h = held.ok.reshape(-1)[take]
+    soft = jnp.where(mask, held.softening.reshape(-1)[take], pred.softening)
+    comp = jnp.where(mask, held.dV_rel.reshape(-1)[take], pred.compaction)
+    ok = pred.ok & jnp.where(mask, ok_h, True)
+    return PointPredictions(jnp.where(ok, soft, 0.0), jnp.where(ok, comp, 0.0), pred.q_inverse, ok)
 
 
 def auto_tolerances(data: CalibrationData, sigma_soft=None, sigma_comp=None) -> np.ndarray:

@@ -143,7 +143,7 @@ def paper_start(spec: ModelSpec) -> dict:
         d["sigma_soft"] = 0.5 * spec.priors.sigma_soft_scale
     if spec.fit_sigma_comp:
         d["sigma_comp"] = 0.5 * spec.priors.sigma_comp_scale
-    if spec.data.n_series:
+    if spec.data.has_chi_law:
         d["log10_tau_chi"] = spec.priors.log10_tau_chi_loc
         if spec.rate_spread:  # one decade: a spread neither at the prior's edge nor as wide as it
             d["log10_rate_spread"] = 1.0

@@ -116,7 +116,8 @@ import numpyro.distributions as dist
 
 from ..chi_dynamics import ChiLaw
 from ..params import STZParams
-from .adapter import data_conditions, point_predictions, qinv_baseline, series_predictions, stz_params_from
+from .adapter import (data_conditions, held_predictions, point_predictions, qinv_baseline, series_predictions,
+                      stz_params_from)
 from .points import CalibrationData
 from .priors import Priors
 
@@ -263,9 +264,11 @@ def stz_model(spec, y_soft=None, y_comp=None, y_series=None, y_diss=None):
                              f_ref=data.softening_reference(scale), storage=data.storage_softening,
                              width_at=data.family_slice("diss") if data.width_q_inverse else None,
                              resonance=data.resonance_softening)
+    law = chi_law(priors, spec.rate_spread) if data.has_chi_law else None
+    pred = held_predictions(pred, params, cond, law, data)
     ok = pred.ok
     if data.n_series:
-        series, ok_series = series_predictions(params, cond, chi_law(priors, spec.rate_spread), data)
+        series, ok_series = series_predictions(params, cond, law, data)
         ok = jnp.concatenate([ok, ok_series])
     n_failed = numpyro.deterministic("n_failed", jnp.sum(~ok))
     # A failed solve is a rejected proposal, not a data point.

@@ -49,6 +49,12 @@ class CalibrationData:
     series_f: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))  # (n_series,) drive in force
     y_series: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))  # (n_series,) dV_rel
     sigma_series: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))  # NaN where none
+    # steady points measured at the end of a hold (conditions.csv hold_s): h conditions, each an amplitude sweep of its
+    # distinct f_hat (ascending, padded with f = 0) from rest
+    hold_rows: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))  # (h,) condition rows
+    hold_levels: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 1)))  # (h, n_lv) f_hat
+    hold_s: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))  # (h,) s
+    hold_take: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))  # (n,) into (h*n_lv), -1: steady
 
     @property
     def n_pressures(self) -> int:
@@ -65,6 +71,16 @@ class CalibrationData:
     @property
     def n_series(self) -> int:
         return len(self.y_series)
+
+    @property
+    def n_held(self) -> int:
+        """Steady points predicted at the end of their hold (conditions.csv hold_s)."""
+        return int(np.sum(self.hold_take >= 0)) if self.hold_take.size else 0
+
+    @property
+    def has_chi_law(self) -> bool:
+        """The chi law's rate (and spread) are sampled: a compaction time series, or points measured after a hold."""
+        return self.n_series > 0 or self.n_held > 0
 
     @property
     def families(self) -> tuple[str, ...]:
@@ -215,6 +231,7 @@ class CalibrationData:
             sigma_comp=col["comp"]("sigma", float),
             sigma_diss=col["diss"]("sigma", float),
             **_series_fields(ds),
+            **_hold_fields(ds, POINT_FAMILIES, curves),
         )
 
 
@@ -228,6 +245,34 @@ def series_arrays(rows, times, levels) -> dict:
             "series_take": np.concatenate([j * n_max + np.arange(len(x)) for j, x in enumerate(t)]),
             "series_cond_idx": np.concatenate([np.full(len(x), r) for r, x in zip(rows, t)]),
             "series_t": np.concatenate(t), "series_f": np.concatenate(f)}
+
+
+def _hold_fields(ds, families, curves) -> dict:
+    """The hold fields of CalibrationData from conditions.csv hold_s (none given: the empty defaults). The steady
+    points (softening, compaction) of a condition with a hold are its levels; dissipation points stay steady."""
+    hold = np.asarray(ds.conditions.hold_s, float)
+    rows = np.flatnonzero(np.isfinite(hold))
+    if rows.size == 0:
+        return {}
+    cidx = [np.asarray(curves[fam].cond_idx, int) if curves[fam] is not None and len(curves[fam]) else np.zeros(0, int)
+            for fam in families]
+    fs = [np.asarray(curves[fam].f_hat, float) if curves[fam] is not None and len(curves[fam]) else np.zeros(0)
+          for fam in families]
+    held = [fam in ("soft", "comp") for fam in families]
+    levels = []
+    for r in rows:
+        f = np.concatenate([x[c == r] for x, c, h in zip(fs, cidx, held) if h])
+        levels.append(np.unique(f))
+    n_lv = max(len(x) for x in levels)
+    grid = np.zeros((rows.size, n_lv))
+    for j, x in enumerate(levels):
+        grid[j, :len(x)] = x
+    take = []
+    for x, c, h in zip(fs, cidx, held):
+        for fi, ci in zip(x, c):
+            j = np.flatnonzero(rows == ci)
+            take.append(int(j[0] * n_lv + np.searchsorted(levels[j[0]], fi)) if h and j.size else -1)
+    return {"hold_rows": rows, "hold_levels": grid, "hold_s": hold[rows], "hold_take": np.asarray(take, int)}
 
 
 def _series_fields(ds) -> dict:

@@ -11,9 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 from numpyro.infer import Predictive
 
-from ..chi_dynamics import drive_at, series_drive
+from ..chi_dynamics import ChiLaw, drive_at, held_levels, series_drive
 from ..forward import make_forward
-from .adapter import AUTO_TOL_FRACTION, auto_mask, stz_params_from
+from .adapter import AUTO_TOL_FRACTION, auto_mask, data_conditions, stz_params_from
 from .fit import MAPResult
 from .nuts import NutsResult
 from .points import FAMILY_ATTR
@@ -207,6 +207,37 @@ def dense_series_times(t_s, f_hat, n_per_level: int = 40) -> tuple[np.ndarray, n
     return t, np.asarray(drive_at(drive, t))
 
 
+#: The hold the report assumes for steady points that give none (s; the Fig. 1(d) staircase's), and the share of a
+#: point's chi change below which it is flagged as not steady.
+NOMINAL_HOLD_S = 1.0e3
+STEADY_SHARE = 0.9
+
+
+def hold_shares(spec: ModelSpec, values: dict, hold_s: float = NOMINAL_HOLD_S) -> list[dict]:
+    """Per condition with steady points: the share of each point's chi change reached after a hold of hold_s at
+    every one of the condition's distinct f_hat in ascending order from rest (an amplitude sweep; the closed-form
+    chi law at `values`, its spread included: chi_dynamics.held_levels), at one parameter set (e.g. the posterior
+    median). Says whether the steady points could have been at chi(f) when measured."""
+    d = spec.data
+    params = stz_params_from(values)
+    cond = data_conditions(d, params, values["log10_alpha"])
+    law = ChiLaw(log10_tau_chi=values["log10_tau_chi"], log10_rate_spread=values.get("log10_rate_spread", 0.0))
+    out = []
+    steady = np.concatenate([np.arange(d.family_slice(fam).start, d.family_slice(fam).stop)
+                             for fam in ("soft", "comp") if fam in d.families])
+    for r in np.unique(d.cond_idx[steady]):
+        f = np.unique(d.f[steady][d.cond_idx[steady] == r])
+        f = f[f > 0]
+        if not f.size:
+            continue
+        c = jax.tree.map(lambda x: x[int(r)], cond)
+        held = held_levels(params, c, law, jnp.asarray(f), hold_s)
+        out.append({"row": int(r), "wave": str(d.cond_wave[r]), "p_MPa": float(d.cond_p[r] / 1e6),
+                    "f_hat": f.tolist(), "share": np.asarray(held.fraction).tolist(),
+                    "ok": bool(np.all(np.asarray(held.ok)))})
+    return out
+
+
 def step_log_slopes(t_rows, f_rows, y_rows, t_grid, f_grid, values) -> list[dict]:
     """Per step of a series' drive (one condition): the least-squares slope of dV/V against log10 of the time since
     the step, per decade, over the step's own rows after its start (window: the first to the last such row's
@@ -287,6 +318,7 @@ def element_check(spec: ModelSpec, samples: dict) -> dict:
 
 
 __all__ = [
-    "element_check", "posterior_predictions", "predictive_curves", "prior_draws", "step_log_slopes",
+    "NOMINAL_HOLD_S", "STEADY_SHARE", "element_check", "hold_shares", "posterior_predictions", "predictive_curves",
+    "prior_draws", "step_log_slopes",
     "to_inference_data",
 ]

@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from .diagnostics import ALPHA_OVER_W_BOUNDED, ESS_MIN, RHAT_MAX, hdi as hdi_of
+from .posterior import NOMINAL_HOLD_S, STEADY_SHARE, hold_shares
+from .spec import sampled_names
 from .points import FAMILY_ATTR
 from .priors import GLOBAL_SITES, LABELS
 
@@ -125,7 +127,7 @@ def plot_series(res, path: Path) -> Path:
 def series_section(res) -> list[str]:
     """The report's compaction-in-time section: the chi law's time scales and the fitted log-slope per step."""
     d = res.spec.data
-    c = res.curves["series"]
+    c = res.curves.get("series")
     s = res.nuts.samples
     tau = np.asarray(s["log10_tau_chi"]).reshape(-1)
     lines = ["## Compaction in time", ""]
@@ -144,8 +146,16 @@ def series_section(res) -> list[str]:
                      "spread the law takes; the series' slopes below are then a compromise)")
     else:
         text += "; one time scale (the single-rate law, --single-rate)"
-    lines += [text + ".", "",
-              "Fitted log-slope per step: d(dV/V) / d log10(t - t_k) per decade over each step's rows after its start "
+    lines += [text + ".", ""]
+    if d.n_held:
+        lines += [f"{d.n_held} steady points at {len(d.hold_rows)} condition(s) were measured at the end of a hold "
+                  "(conditions.csv hold_s: " + ", ".join(f"{d.cond_wave[r]} {d.cond_p[r] / 1e6:.3g} MPa {h:g} s"
+                                                         for r, h in zip(d.hold_rows, d.hold_s))
+                  + "): each is predicted there, its condition's f_hat held in ascending order from rest by the chi "
+                  "law (stzjax.chi_dynamics.held_levels), not at chi(f).", ""]
+    if c is None:
+        return lines + hold_lines(res) + [""]
+    lines += ["Fitted log-slope per step: d(dV/V) / d log10(t - t_k) per decade over each step's rows after its start "
               "(least squares), the posterior's median and 94 % interval beside the data's own.", "",
               "| condition | step | f_hat | window (s) | posterior median | 94 % interval | data |",
               "|---|---|---|---|---|---|---|"]
@@ -155,7 +165,36 @@ def series_section(res) -> list[str]:
             lines.append(f"| {d.cond_wave[r]} {d.cond_p[r] / 1e6:.3g} MPa | {st['step']} | {st['f_hat']:.3g} | "
                          f"{lo:.3g} .. {hi:.3g} | {st['median']:.3e} | [{st['lo']:.3e}, {st['hi']:.3e}] | "
                          f"{st['data']:.3e} |")
+    lines += [""] + hold_lines(res)
     return lines + [""]
+
+
+def hold_lines(res) -> list[str]:
+    """The steady points against a nominal hold: the share of each point's chi change reached at the posterior
+    median (posterior.hold_shares), points below STEADY_SHARE flagged."""
+    names = [k for k in sampled_names(res.spec) if k in res.nuts.samples]
+    med = {k: np.median(np.asarray(res.nuts.samples[k]).reshape((-1,) + np.shape(res.nuts.samples[k])[2:]), axis=0)
+           for k in names}
+    shares = [s for s in hold_shares(res.spec, med) if s["row"] not in set(res.spec.data.hold_rows.tolist())]
+    if not shares:
+        return []
+    lines = [f"Were the steady points steady? The steady curves are fitted at chi = chi(f) (Eq. 10). If each condition's "
+             f"points were measured in an amplitude sweep from rest, each f_hat held {NOMINAL_HOLD_S:g} s (a nominal "
+             f"hold: these conditions give no hold_s), the chi law at the posterior median reaches this share of each point's chi "
+             f"change (points below {STEADY_SHARE:g} flagged **):", ""]
+    low = 0
+    for s in shares:
+        parts = []
+        for f, q in zip(s["f_hat"], s["share"]):
+            flag = q < STEADY_SHARE
+            low += flag
+            parts.append(f"{f:.2g}: {q:.2f}" + ("**" if flag else ""))
+        lines.append(f"- {s['wave']} {s['p_MPa']:.3g} MPa: " + ", ".join(parts))
+    if low:
+        lines += ["", f"> **{low} steady point(s) would be below {STEADY_SHARE:g} of their chi change after the nominal "
+                  "hold**: measured so, they sit between the pack at rest and chi(f), and the steady fit reads them as "
+                  "chi(f). Hold them longer, or check the hold against `stzjax predict --hold-s H`."]
+    return lines
 
 
 def plot_alpha(res, path: Path, truth: dict | None = None) -> Path:
@@ -483,7 +522,7 @@ def write_markdown(res, path: Path, figs: dict, truth: dict | None = None) -> Pa
     lines += [""]
     if getattr(res, "fit", None) is not None:
         lines += fit_section(res)
-    if d.n_series:
+    if d.has_chi_law:
         lines += series_section(res)
     lines += ["## Convergence (did the sampler explore the posterior?)", ""]
     if not diag.ok:

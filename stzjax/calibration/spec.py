@@ -14,7 +14,8 @@ import numpyro
 from ..choices import check_choice
 from ..forward import Forward, make_forward
 from ..chi_dynamics import ChiLaw
-from .adapter import data_conditions, f_scale_of, point_predictions, qinv_baseline, series_predictions, stz_params_from
+from .adapter import (data_conditions, f_scale_of, held_predictions, point_predictions, qinv_baseline,
+                      series_predictions, stz_params_from)
 from .model import stz_model
 from .points import CalibrationData
 from .priors import ALPHA_LAWS, GLOBAL_SITES, Priors
@@ -46,6 +47,13 @@ class ModelSpec:
         if self.sweeps is not None and self.data.n_series:
             raise ValueError("the sweep likelihood does not take a compaction time series: use likelihood "
                              "'extracted'")
+        if self.data.n_held and (self.sweeps is not None or self.data.storage_softening or self.data.resonance_softening
+                                 or np.any(np.asarray(self.data.dataset.conditions.f_ref) > 0)
+                                 or self.data.f_hat_scale_sd > 0):
+            raise ValueError("conditions.csv hold_s (steady points measured at the end of a hold) is modelled for the "
+                             "plain observables only: softening mu(f)/mu(f -> 0) - 1 at the drive frequency and dV/V "
+                             "(metadata softening_observable 'modulus', no f_hat_ref, an exact f_hat, likelihood "
+                             "'extracted'); remove the hold_s column to fit the points as steady")
         if self.data.f_hat_scale_sd > 0 and self.data.n_series:
             raise ValueError("a drive known up to a factor (metadata f_hat_scale_sd_dex) is not supported with a "
                              "compaction time series (compaction_time.csv): give its f_hat exactly")
@@ -195,9 +203,17 @@ def predict_points(spec: ModelSpec, values: dict, cond_idx, f, forward: Forward 
             raise ValueError(f"predict_points: {len(np.asarray(f))} points are not the data's {len(spec.data.f)}: say "
                              "which family they are (family='soft', 'comp' or 'diss')")
         width_at = spec.data.family_slice("diss") if family is None else (slice(None) if family == "diss" else None)
-    return point_predictions(forward or spec.forward, params, cond, jnp.asarray(f) * scale, group=np.asarray(cond_idx),
+    pred = point_predictions(forward or spec.forward, params, cond, jnp.asarray(f) * scale, group=np.asarray(cond_idx),
                              qinv0=qinv0, f_ref=spec.data.softening_reference(scale), storage=spec.data.storage_softening,
                              width_at=width_at, resonance=spec.data.resonance_softening)
+    if spec.data.n_held and family is None:  # the data's own points: those measured after a hold, at its end
+        pred = held_predictions(pred, params, cond, chi_law_of(values), spec.data)
+    return pred
+
+
+def chi_law_of(values: dict) -> ChiLaw:
+    """The chi law of a set of site values (log10_tau_chi; log10_rate_spread where sampled, else 0)."""
+    return ChiLaw(log10_tau_chi=values["log10_tau_chi"], log10_rate_spread=values.get("log10_rate_spread", 0.0))
 
 
 def predict_series(spec: ModelSpec, values: dict, data: CalibrationData | None = None):
@@ -207,8 +223,7 @@ def predict_series(spec: ModelSpec, values: dict, data: CalibrationData | None =
     data = spec.data if data is None else data
     params = stz_params_from(values)
     cond = data_conditions(data, params, values["log10_alpha"])
-    law = ChiLaw(log10_tau_chi=values["log10_tau_chi"], log10_rate_spread=values.get("log10_rate_spread", 0.0))
-    return series_predictions(params, cond, law, data)
+    return series_predictions(params, cond, chi_law_of(values), data)
 
 
 def sampled_names(spec: ModelSpec) -> list[str]:
@@ -221,7 +236,7 @@ def sampled_names(spec: ModelSpec) -> list[str]:
         names.append("sigma_soft")
     if spec.fit_sigma_comp:
         names.append("sigma_comp")
-    if spec.data.n_series:
+    if spec.data.has_chi_law:
         names.append("log10_tau_chi")
         if spec.rate_spread:
             names.append("log10_rate_spread")

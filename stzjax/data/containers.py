@@ -166,6 +166,9 @@ class ConditionTable:
     pressure_idx: (k,) int, index into `Dataset.pressures` (alpha is per pressure, shared by S, P).
     f_ref: (k,) float, the drive of the softening's reference state, dmod_rel = mu(f)/mu(f_ref) - 1 (conditions.csv
         f_hat_ref, e.g. the lowest drive of extracted sweeps); 0.0 for the usual f -> 0.
+    hold_s: (k,) float, s: how long each drive level of the condition's steady points was held before it was
+        measured (conditions.csv hold_s; the points in an amplitude sweep from rest, ascending f_hat); NaN where the
+        file gives none (the points are read as steady, chi = chi(f)).
     """
 
     wave: np.ndarray
@@ -174,10 +177,13 @@ class ConditionTable:
     omega: np.ndarray
     pressure_idx: np.ndarray
     f_ref: np.ndarray = dataclasses.field(default_factory=lambda: frozen([], float))
+    hold_s: np.ndarray = dataclasses.field(default_factory=lambda: frozen([], float))
 
     def __post_init__(self):
         if len(self.f_ref) != len(self.p):  # absent: f -> 0 everywhere
             object.__setattr__(self, "f_ref", frozen(np.zeros(len(self.p))))
+        if len(self.hold_s) != len(self.p):  # absent: every point steady
+            object.__setattr__(self, "hold_s", frozen(np.full(len(self.p), np.nan)))
 
     def __len__(self) -> int:
         return len(self.p)

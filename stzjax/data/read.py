@@ -50,7 +50,9 @@ SERIES_COLUMNS = ("wave", "p_MPa", "t_s", "f_hat", "dV_rel")
 T_S_MAX = 1e9
 
 CONDITION_COLUMNS = ("wave", "p_MPa", "v0_m_per_s")
-CONDITION_OPTIONAL = ("f_drive_Hz", "f_hat_ref")
+CONDITION_OPTIONAL = ("f_drive_Hz", "f_hat_ref", "hold_s")
+#: hold_s (s) above this is read as a unit error (1e8 s is three years)
+HOLD_S_MAX = 1.0e8
 # (file, value column) per observable family; the families share the other columns.
 FAMILIES = {"softening": (SOFTENING_FILE, "dmod_rel"), "compaction": (COMPACTION_FILE, "dV_rel"),
             "dissipation": (DISSIPATION_FILE, "Qinv")}
@@ -229,7 +231,7 @@ def _wave_order(wave: str) -> int:
 def parse_conditions(table: Table, L: float) -> tuple[ConditionTable, np.ndarray]:
     """conditions.csv -> (ConditionTable sorted by (wave, p), pressures (n_p,) Pa)."""
     file, problems = table.file, Problems()
-    parsed = []  # (row, wave, p, v0, f_drive_Hz or nan, f_hat_ref or 0, p text)
+    parsed = []  # (row, wave, p, v0, f_drive_Hz or nan, f_hat_ref or 0, hold_s or nan, p text)
     for row, cells in table.rows:
         wave = parse_wave(cells["wave"], file, row, problems)
         p = parse_pressure(cells["p_MPa"], file, row, problems)
@@ -249,8 +251,14 @@ def parse_conditions(table: Table, L: float) -> tuple[ConditionTable, np.ndarray
             problems.add(file, "f_hat_ref", row, "the softening's reference drive (empty: f -> 0): "
                          + f_hat_problem(fr, cells["f_hat_ref"]))
             fr = None
-        if None not in (wave, p, v0, fd, fr):
-            parsed.append((row, wave, p, v0, fd, 0.0 if math.isnan(fr) else fr, cells["p_MPa"]))
+        hold = parse_number(cells.get("hold_s", ""), file, "hold_s", row, problems, required=False)
+        if hold is not None and not math.isnan(hold) and not (0.0 < hold <= HOLD_S_MAX):
+            problems.add(file, "hold_s", row, f"hold_s = {cells['hold_s']} must be a time > 0 in seconds (how long each "
+                         "drive level was held before its steady point was measured; empty: steady)"
+                         + (f": over {HOLD_S_MAX:g} s, wrong units?" if hold > HOLD_S_MAX else ""))
+            hold = None
+        if None not in (wave, p, v0, fd, fr, hold):
+            parsed.append((row, wave, p, v0, fd, 0.0 if math.isnan(fr) else fr, hold, cells["p_MPa"]))
     problems.raise_if_any()
 
     # Pressures within PRESSURE_RTOL are one pressure (alpha is shared by S and P at a pressure);
@@ -280,7 +288,8 @@ def parse_conditions(table: Table, L: float) -> tuple[ConditionTable, np.ndarray
     pressures = np.unique(p)
     idx = np.searchsorted(pressures, p)
     table_out = ConditionTable(frozen(wave), frozen(p), frozen(v0), frozen(omega),
-                               frozen(idx, np.int64), frozen([r[5] for r in parsed], float))
+                               frozen(idx, np.int64), frozen([r[5] for r in parsed], float),
+                               frozen([r[6] for r in parsed], float))
     return table_out, frozen(pressures)
 
 

@@ -22,7 +22,6 @@ from .read import (
     COMPACTION_FILE,
     CONDITION_COLUMNS,
     DISSIPATION_FILE,
-    CONDITION_OPTIONAL,
     CONDITIONS_FILE,
     FAMILIES,
     METADATA_FILE,
@@ -60,10 +59,11 @@ def dataset_tables(ds: Dataset) -> dict[str, Table]:
         fd = "" if c.omega[i] == fundamental[i] else hz_text(float(c.omega[i]))
         rows.append((i + 1, {"wave": str(c.wave[i]), "p_MPa": mpa_text(c.p[i]),
                              "v0_m_per_s": fmt_float(c.v0[i]), "f_drive_Hz": fd,
-                             "f_hat_ref": fmt_float(c.f_ref[i]) if c.f_ref[i] > 0 else ""}))
-    # the reference column only where some condition has one (the f -> 0 files stay as they were)
-    header = list(CONDITION_COLUMNS + CONDITION_OPTIONAL) if np.any(c.f_ref > 0) else list(
-        CONDITION_COLUMNS) + ["f_drive_Hz"]
+                             "f_hat_ref": fmt_float(c.f_ref[i]) if c.f_ref[i] > 0 else "",
+                             "hold_s": fmt_float(c.hold_s[i]) if np.isfinite(c.hold_s[i]) else ""}))
+    # the reference and hold columns only where some condition has one (the f -> 0, steady files stay as they were)
+    header = list(CONDITION_COLUMNS) + ["f_drive_Hz"] + (["f_hat_ref"] if np.any(c.f_ref > 0) else []) + (
+        ["hold_s"] if np.any(np.isfinite(c.hold_s)) else [])
     tables = {"conditions": Table(CONDITIONS_FILE, header, rows)}
     for fam, (fname, col) in FAMILIES.items():
         cv: Curves = getattr(ds, fam)
