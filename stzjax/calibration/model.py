@@ -7,7 +7,8 @@ The model is composed of short functions, one per block (numpyro-examples style)
     forward model      -> (softening, compaction, Q^-1, ok) at every observed point, one batched call
     qinv_baselines     -> with dissipation data: the non-STZ loss Q0^-1 of every condition with dissipation points
     softening_likelihood / compaction_likelihood / dissipation_likelihood -> one Normal per observed point
-    chi_law            -> with a compaction time series: its rate log10_tau_chi, and series_likelihood
+    chi_law            -> with a compaction time series or held points: its rate log10_tau_chi and spread
+                          log10_rate_spread; series_likelihood; held points predicted at the end of their hold
 
 Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Priors`):
 
@@ -53,7 +54,11 @@ Priors (MODEL.md section 4 and the paper's Supplementary; every number is in `Pr
   for every condition; sampled in log space (it spans decades). The paper gives no number; Fig. 1(d)'s
   relaxation runs over ~1e2..1e4 s, and the prior's 95 % range 1 s .. 1e6 s covers any plausible lab rate.
   The series is always predicted by the closed-form averaged law, solved exactly per drive level
-  (chi_dynamics.relaxed_chi), whatever the forward model of the steady curves.
+  (chi_dynamics.relaxed_chi), whatever the forward model of the steady curves. Also with conditions.csv hold_s:
+  the steady points of those conditions are predicted at the end of their hold (adapter.held_predictions).
+* log10_rate_spread ~ Uniform(0, 8) decades with log10_tau_chi (unless ModelSpec.rate_spread is False: 0): the
+  width of the log-uniform spread of chi's time scales over the pack's regions (MODEL.md section 8b); 0 is the
+  single-rate law, 8 is the widest the law takes (a series that asks for more is flagged in the report).
 * Q0^-1 ~ HalfNormal(0.05) per condition with dissipation points, only with dissipation.csv: the measured
   internal friction is Q^-1 = Q0^-1 + Q_STZ^-1(f), the baseline the loss that is not STZ (radiation into the
   cell, viscous and frictional losses at the transducers, the electronics), constant in drive. Q0 >= 10 with 95 %

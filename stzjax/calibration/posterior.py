@@ -11,13 +11,13 @@ import jax.numpy as jnp
 import numpy as np
 from numpyro.infer import Predictive
 
-from ..chi_dynamics import ChiLaw, drive_at, held_levels, series_drive
+from ..chi_dynamics import drive_at, held_levels, series_drive
 from ..forward import make_forward
 from .adapter import AUTO_TOL_FRACTION, auto_mask, data_conditions, stz_params_from
 from .fit import MAPResult
 from .nuts import NutsResult
 from .points import FAMILY_ATTR
-from .spec import (ModelSpec, latent_sites, narrowed_prior_mask, parameter_sites, predict_points, predict_series,
+from .spec import (ModelSpec, chi_law_of, latent_sites, narrowed_prior_mask, parameter_sites, predict_points, predict_series,
                    sampled_names)
 
 
@@ -221,7 +221,7 @@ def hold_shares(spec: ModelSpec, values: dict, hold_s: float = NOMINAL_HOLD_S) -
     d = spec.data
     params = stz_params_from(values)
     cond = data_conditions(d, params, values["log10_alpha"])
-    law = ChiLaw(log10_tau_chi=values["log10_tau_chi"], log10_rate_spread=values.get("log10_rate_spread", 0.0))
+    law = chi_law_of(values)
     out = []
     steady = np.concatenate([np.arange(d.family_slice(fam).start, d.family_slice(fam).stop)
                              for fam in ("soft", "comp") if fam in d.families])

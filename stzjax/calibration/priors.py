@@ -112,7 +112,7 @@ class Priors:
             f"condition (the non-STZ loss), sigma_diss ~ HalfNormal({self.sigma_diss_scale}) where the file gives none",
             f"narrowed to |dV/V| <= {self.packing_bound:.3g} (random loose to random close packing) predicted at "
             f"every point of the design",
-            f"with compaction_time.csv: log10(tau_chi / s) ~ Normal({self.log10_tau_chi_loc}, "
+            f"with compaction_time.csv or conditions.csv hold_s: log10(tau_chi / s) ~ Normal({self.log10_tau_chi_loc}, "
             f"{self.log10_tau_chi_scale}) (chi's relaxation time at f_ref = 1e-5, one for every condition) and its "
             f"spread over the pack's regions log10_rate_spread ~ Uniform(0, {self.rate_spread_max}) decades (unless "
             "the single-rate law is asked for)",

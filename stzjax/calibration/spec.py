@@ -257,5 +257,5 @@ def sampled_names(spec: ModelSpec) -> list[str]:
     return names
 
 
-__all__ = ["ModelSpec", "latent_sites", "model_trace", "narrowed_prior_mask", "packing_log_weights", "parameter_sites",
+__all__ = ["ModelSpec", "chi_law_of", "latent_sites", "model_trace", "narrowed_prior_mask", "packing_log_weights", "parameter_sites",
            "predict_points", "predict_series", "sampled_names"]
