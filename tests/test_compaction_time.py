@@ -248,6 +248,7 @@ def test_calibration_recovers_the_rate_and_reports_the_series(calibrated):
     assert float(mu[-1]) == pytest.approx(steady, rel=1e-11)
 
 
+@pytest.mark.long  # ~40 s of held-level compiles: `make examples` (CI)
 @pytest.mark.xdist_group("test_compaction_time")
 def test_hold_shares_are_the_held_levels_of_each_conditions_sweep(staircase_data):
     """posterior.hold_shares (the report's nominal-hold check of the steady points) at the truth: per condition, the

@@ -28,6 +28,7 @@ def _staircase(per_level=20):
     return t, np.asarray(cd.drive_at(cd.staircase(LEVELS, HOLD), jnp.asarray(t)))
 
 
+@pytest.mark.long  # two compiles of the 64-region paths (~30 s): `make examples` (CI)
 def test_zero_spread_is_the_single_rate_law():
     """A traced spread of 0 runs the SPREAD_NODES-region path: every region then has tau_chi, and the result is
     the single-rate law's (one region) to rounding, on both the exact path and the diffrax path."""
@@ -49,7 +50,8 @@ def test_zero_spread_is_the_single_rate_law():
     np.testing.assert_allclose(np.asarray(h24.dV_rel), np.asarray(h1.dV_rel), rtol=0, atol=1e-10 * scale)
 
 
-@pytest.mark.parametrize("spread", [2.0, 6.0])
+#: 6.0 is make examples' (a second diffrax compile and solve, ~28 s)
+@pytest.mark.parametrize("spread", [2.0, pytest.param(6.0, marks=pytest.mark.long)])
 def test_exact_path_matches_diffrax_with_a_spread(spread):
     """series_dV_rel (each region's exact per-level solution, region-averaged) against averaged_history (each
     region's Kvaerno5 solve at rtol 1e-11) on a staircase that rises, falls, stops and restarts."""
@@ -67,6 +69,7 @@ def test_exact_path_matches_diffrax_with_a_spread(spread):
     assert float(np.max(np.abs(np.asarray(dv) - np.asarray(ref.dV_rel)))) < 2e-7 * span
 
 
+@pytest.mark.long  # 64 and 256 regions compiled (~24 s): `make examples` (CI)
 def test_region_quadrature_is_converged_at_the_widest_spread():
     """SPREAD_NODES Gauss-Legendre regions against 4x as many at RATE_SPREAD_MAX: the region-averaged dV/V of a
     staircase."""
@@ -126,6 +129,7 @@ def test_spread_outside_its_range_is_refused(spread):
         cd.series_dV_rel(PARAMS, COND, cd.ChiLaw(log10_rate_spread=spread), cd.series_plan(t, f))
 
 
+@pytest.mark.long  # a diffrax solve of 64 regions at rtol 1e-11 (~25 s): `make examples` (CI)
 def test_held_levels_match_the_diffrax_history_at_the_end_of_each_hold():
     """held_levels (the exact per-level path) against averaged_history (diffrax) on the same staircase: the regions'
     mean chi at the end of every hold (chi is continuous at a change of drive: the history's value at the next

@@ -211,6 +211,7 @@ def dense_series_times(t_s, f_hat, n_per_level: int = 40) -> tuple[np.ndarray, n
 #: point's chi change below which it is flagged as not steady.
 NOMINAL_HOLD_S = 1.0e3
 STEADY_SHARE = 0.9
+_held_levels = jax.jit(held_levels)  # one compile per number of levels, shared by the conditions
 
 
 def hold_shares(spec: ModelSpec, values: dict, hold_s: float = NOMINAL_HOLD_S) -> list[dict]:
@@ -231,7 +232,7 @@ def hold_shares(spec: ModelSpec, values: dict, hold_s: float = NOMINAL_HOLD_S) -
         if not f.size:
             continue
         c = jax.tree.map(lambda x: x[int(r)], cond)
-        held = held_levels(params, c, law, jnp.asarray(f), hold_s)
+        held = _held_levels(params, c, law, jnp.asarray(f), hold_s)
         out.append({"row": int(r), "wave": str(d.cond_wave[r]), "p_MPa": float(d.cond_p[r] / 1e6),
                     "f_hat": f.tolist(), "share": np.asarray(held.fraction).tolist(),
                     "ok": bool(np.all(np.asarray(held.ok)))})
