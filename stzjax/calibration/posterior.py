@@ -293,11 +293,16 @@ def _series_curves(spec: ModelSpec, draws: dict, rng, n_grid: int) -> dict:
             "step_slopes": slopes}
 
 
+def posterior_median(spec: ModelSpec, samples: dict) -> dict:
+    """The median over chains and draws of every sampled parameter (samples: (chains, draws, ...) arrays)."""
+    return {k: np.median(np.asarray(samples[k]).reshape((-1,) + np.shape(samples[k])[2:]), axis=0)
+            for k in sampled_names(spec) if k in samples}
+
+
 def element_check(spec: ModelSpec, samples: dict) -> dict:
     """Table against direct diffrax solves of the element at every observed point, at the posterior median
     of every parameter: the largest differences, also in units of the noise sd. One batched direct solve."""
-    names = [k for k in sampled_names(spec) if k in samples]
-    med = {k: np.median(np.asarray(samples[k]).reshape((-1,) + np.shape(samples[k])[2:]), axis=0) for k in names}
+    med = posterior_median(spec, samples)
     d = spec.data
     fw = spec.forward
     direct = fw.with_element("ode")
@@ -319,7 +324,7 @@ def element_check(spec: ModelSpec, samples: dict) -> dict:
 
 
 __all__ = [
-    "NOMINAL_HOLD_S", "STEADY_SHARE", "element_check", "hold_shares", "posterior_predictions", "predictive_curves",
+    "NOMINAL_HOLD_S", "STEADY_SHARE", "element_check", "hold_shares", "posterior_median", "posterior_predictions", "predictive_curves",
     "prior_draws", "step_log_slopes",
     "to_inference_data",
 ]

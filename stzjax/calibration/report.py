@@ -7,8 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .diagnostics import ALPHA_OVER_W_BOUNDED, ESS_MIN, RHAT_MAX, hdi as hdi_of
-from .posterior import NOMINAL_HOLD_S, STEADY_SHARE, hold_shares
-from .spec import sampled_names
+from .posterior import NOMINAL_HOLD_S, STEADY_SHARE, hold_shares, posterior_median
 from .points import FAMILY_ATTR
 from .priors import GLOBAL_SITES, LABELS
 
@@ -172,10 +171,7 @@ def series_section(res) -> list[str]:
 def hold_lines(res) -> list[str]:
     """The steady points against a nominal hold: the share of each point's chi change reached at the posterior
     median (posterior.hold_shares), points below STEADY_SHARE flagged."""
-    names = [k for k in sampled_names(res.spec) if k in res.nuts.samples]
-    med = {k: np.median(np.asarray(res.nuts.samples[k]).reshape((-1,) + np.shape(res.nuts.samples[k])[2:]), axis=0)
-           for k in names}
-    shares = [s for s in hold_shares(res.spec, med) if s["row"] not in set(res.spec.data.hold_rows.tolist())]
+    shares = [s for s in hold_shares(res.spec, posterior_median(res.spec, res.nuts.samples)) if s["row"] not in set(res.spec.data.hold_rows.tolist())]
     if not shares:
         return []
     lines = [f"Were the steady points steady? The steady curves are fitted at chi = chi(f) (Eq. 10). If each condition's "

@@ -206,7 +206,8 @@ def held_levels(params: STZParams, cond: Condition, law: ChiLaw, f_levels, hold_
         return SeriesPlan(level_f=f, level_hold=hold, obs_level=idx, obs_elapsed=elapsed, obs_f=f)
 
     chi_end, weights, ok = region_chi(params, cond, law, plan(hold))
-    chi_start, _, ok0 = region_chi(params, cond, law, plan(jnp.zeros(n)))
+    # each level starts where the one before ended (the first at rest): one solve, not a second at elapsed 0
+    chi_start = jnp.concatenate([jnp.full_like(chi_end[:, :1], cf.chi(params, cond, 0.0)), chi_end[:, :-1]], axis=1)
     mean_end, mean_start = weights @ chi_end, weights @ chi_start
     ss = cf.chi(params, cond, f)
     change = ss - mean_start
@@ -216,7 +217,7 @@ def held_levels(params: STZParams, cond: Condition, law: ChiLaw, f_levels, hold_
     dv = weights @ jax.vmap(lambda c: volume_change(params, cond, c, m_hat_at(params, cond, c, f)))(chi_end)
     return HeldLevels(f_hat=f, chi=mean_end, fraction=fraction, softening=soft, dV_rel=dv,
                       steady_softening=softening_at(params, cond, ss),
-                      steady_dV_rel=volume_change(params, cond, ss, m_hat_at(params, cond, ss, f)), ok=ok & ok0)
+                      steady_dV_rel=volume_change(params, cond, ss, m_hat_at(params, cond, ss, f)), ok=ok)
 
 
 __all__ = ["HeldLevels", "held_levels", "region_chi", "relaxed_chi", "series_dV_rel", "series_drive"]
