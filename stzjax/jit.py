@@ -19,11 +19,16 @@ static), so a new array value does not recompile either.
 from __future__ import annotations
 
 import functools
+import logging
 
 import equinox as eqx
 import jax
 
 _COMPILED: dict = {}
+log = logging.getLogger("stzjax")
+
+#: release_compiled_code's default: clear JAX's caches once this share of the process's map cap is in use.
+MAP_SHARE_RELEASE = 0.5
 
 
 def compiled(impl, **static):
@@ -43,4 +48,31 @@ def _filter_compiled(impl):
     return eqx.filter_jit(lambda *args, static: impl(*args, **static))
 
 
-__all__ = ["compiled"]
+def map_share() -> float | None:
+    """The share of the process's memory-map cap in use (Linux: lines of /proc/self/maps over
+    /proc/sys/vm/max_map_count); None where the system has no such cap or does not say."""
+    try:
+        with open("/proc/sys/vm/max_map_count") as f:
+            cap = int(f.read())
+        with open("/proc/self/maps", "rb") as f:
+            n = sum(1 for _ in f)
+    except (OSError, ValueError):
+        return None
+    return n / cap if cap > 0 else None
+
+
+def release_compiled_code(threshold: float = MAP_SHARE_RELEASE) -> bool:
+    """Clear JAX's caches (jax.clear_caches) when more than `threshold` of the process's memory-map cap is in use
+    (map_share); returns whether it cleared them. Compiled code that is still needed is compiled again on its next
+    call (from the persistent cache where enabled), so this changes timings, never results."""
+    share = map_share()
+    if share is None or share <= threshold:
+        return False
+    jax.clear_caches()
+    after = map_share()
+    log.info("compiled code: %.0f %% of the process's memory-map cap was in use; JAX's caches cleared (%s now)",
+             100 * share, "unknown" if after is None else f"{100 * after:.0f} %")
+    return True
+
+
+__all__ = ["compiled", "map_share", "release_compiled_code"]

@@ -287,3 +287,41 @@ def test_importing_stzjax_changes_no_process_setting():
     before, after = out.stdout.split("\n")[:2]
     assert before.split()[:2] == ["False", "None"], before
     assert after == "True float64", after
+
+
+
+_RELEASE_CHECK = """
+import jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)
+from stzjax.jit import map_share, release_compiled_code
+def n_maps():
+    with open("/proc/self/maps", "rb") as f:
+        return sum(1 for _ in f)
+if map_share() is None:
+    print("no cap"); raise SystemExit
+fns = [jax.jit(lambda x, k=k: (jnp.sin(x) * k).sum()) for k in range(20)]
+first = [float(f(jnp.ones(3))) for f in fns]
+kept = release_compiled_code(threshold=1.0)
+before = n_maps()
+released = release_compiled_code(threshold=0.0)
+print(kept, released, before - n_maps(), [float(f(jnp.ones(3))) for f in fns] == first)
+"""
+
+
+def test_release_compiled_code_frees_the_maps_of_compiled_code():
+    """The guard against the kernel's memory-map cap (stzjax.jit.release_compiled_code, called by every
+    run_calibration): below its threshold it does nothing; above it, JAX's caches are cleared, so the memory maps
+    that 20 small executables hold (about 6 each here) are returned, and the functions still give the same values
+    when called again. Unfreed, one calibration's maps (~2800) made the 23rd calibration in a process die. In a
+    fresh process: clearing this one's caches would make the tests after it recompile."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _RELEASE_CHECK], capture_output=True, text=True, timeout=120,
+                         env={**__import__("os").environ, "STZJAX_CACHE_DIR": "off"})
+    assert out.returncode == 0, out.stderr[-2000:]
+    if out.stdout.strip() == "no cap":
+        pytest.skip("this system has no per-process memory-map cap to guard")
+    kept, released, freed, same = out.stdout.split()
+    assert (kept, released, same) == ("False", "True", "True"), out.stdout
+    assert int(freed) >= 20, out.stdout

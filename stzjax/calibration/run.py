@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data import as_dataset, reconstructed_path
+from ..jit import release_compiled_code
 from . import diagnostics as dg
 from .checks import FitCheck, fit_checks, sweep_fit_checks
 from .build import auto_reference, build_spec
@@ -87,6 +88,7 @@ def run_calibration(dataset=None, config: CalibrationConfig | None = None, *, ou
     resonance sweeps `dataset` was extracted from (stzjax.data.Sweeps), fitted when config.likelihood is "sweeps".
     """
     cfg = (config or CalibrationConfig()).replace(**options)
+    release_compiled_code()  # the closures of earlier calibrations in this process (stzjax.jit)
     out_dir = cfg.out_dir if out_dir is None else out_dir
     say = log.info if verbose else log.debug
     timings = {}
