@@ -13,7 +13,19 @@ unless --out is given.
 
 Per pressure and run: alpha / w, the posterior median and 94 % HDI of log10 alpha and its width (dex), the report's
 identifiability verdict (two-sided, or "bounded below only"), whether the HDI covers the truth; per run: the
-sampler's diagnostics and wall time. Writes identifiability.json and identifiability.png (alpha(p) both ways).
+sampler's diagnostics and wall time.
+
+Then alpha as raw resonance sweeps measure it (issue 28 item 4): sweeps made by
+`stzjax.synthetic.generate_dispersive_sweeps` (numpy code apart from the likelihood: the resonator with the
+closed-form modulus at every swept frequency, the shipped parameters and laws, Q0^-1 = 5e-3 inside the modulus, 9
+levels from 1e-6 to 1e-4 at 0.071, 0.141 and 0.566 MPa, S and P), calibrated as a user with sweeps would,
+`stzjax calibrate --sweeps DIR --likelihood sweeps --alpha-law free`:
+- at relative amplitude noise 0.3 %, 1 % and 3 % (SWEEP_NOISE; the Q^-1 sigma that the two-step extraction
+  propagates from that noise is recorded beside it, against the fixed 3e-4 above);
+- with a non-STZ loss that rises with drive, Q0^-1 + c f_hat (c = RISING_SLOPE: 20 % of the baseline at the strongest
+  drive), in the sweeps but not in the model (`--rising-loss` off), then modelled (`--rising-loss`).
+Per run the same rows, the fit verdict and whether alpha stays two-sided at the focus pressures. Writes
+identifiability.json and identifiability.png (alpha(p) from the shipped data both ways; the HDI width of every run).
 """
 
 from __future__ import annotations
@@ -31,6 +43,14 @@ from _common import CALIBRATION_SETTINGS, calibration_study_mode, calibration_st
 
 #: The pressures the README calls "bounded below only" from the softening alone (alpha/w ~ 5 and 3.4).
 FOCUS_MPA = (0.071, 0.141)
+#: Relative amplitude noise of the sweep runs (per point, 1 sd), from a quiet to a noisy resonance.
+SWEEP_NOISE = (0.003, 0.01, 0.03)
+#: The rising-loss runs: their amplitude noise, and the slope c of the non-STZ loss Q0^-1 + c f_hat (at f_hat = 1e-4
+#: it adds 1e-3, 20 % of the baseline 5e-3; the STZ loss itself rises by ~1e-3 there).
+RISING_NOISE = 0.01
+RISING_SLOPE = 10.0
+SWEEP_PRESSURES_PA = (0.071e6, 0.141e6, 0.566e6)
+SWEEP_SEED = 2804
 
 
 def datasets():
@@ -45,6 +65,27 @@ def datasets():
     base = load_dataset(reconstructed_path())
     alpha = np.asarray(reconstructed_alpha(base.pressures))
     return base, add_dissipation(base, STZParams(), alpha), np.log10(alpha), RECON_QINV0
+
+
+def sweep_runs():
+    """[(key, label, sweeps, the extracted dataset, rising_loss modelled, the extraction's Q^-1 sigma / Q^-1)]."""
+    from stzjax.extract import fit_sweeps, sweeps_to_dataset
+    from stzjax.synthetic import generate_dispersive_sweeps
+
+    made = []
+    cases = [(f"sweeps_noise_{100 * n:g}%", f"sweeps, noise {100 * n:g} %", n, 0.0, False) for n in SWEEP_NOISE]
+    cases += [("rising_loss_unmodelled", f"sweeps with a rising loss ({100 * RISING_NOISE:g} %), not modelled",
+               RISING_NOISE, RISING_SLOPE, False),
+              ("rising_loss_modelled", f"sweeps with a rising loss ({100 * RISING_NOISE:g} %), modelled",
+               RISING_NOISE, RISING_SLOPE, True)]
+    for i, (key, label, noise, slope, modelled) in enumerate(cases):
+        # the two rising-loss runs fit one set of sweeps; every other run has noise of its own
+        sw = generate_dispersive_sweeps(pressures_Pa=SWEEP_PRESSURES_PA, noise_rel=noise, qinv_slope=slope,
+                                        seed=SWEEP_SEED + min(i, len(SWEEP_NOISE)))
+        ds, _ = sweeps_to_dataset(sw, fit_sweeps(sw))
+        rel = np.asarray(ds.dissipation.sigma) / np.asarray(ds.dissipation.value)
+        made.append((key, label, sw, ds, modelled, rel))
+    return made
 
 
 def summarize(res, truth_log10_alpha) -> dict:
@@ -76,7 +117,7 @@ def plot(doc: dict, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.0, 4.8))
+    fig, (ax, aw) = plt.subplots(1, 2, figsize=(12.5, 4.8))
     truth = doc["runs"]["softening"]["alpha"]
     p = np.array([r["p_MPa"] for r in truth])
     ax.plot(p, 10 ** np.array([r["truth"] for r in truth]), "k-", lw=1, label="truth (shipped law)")
@@ -101,6 +142,21 @@ def plot(doc: dict, path: Path) -> Path:
                  fontsize=10)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
+    for k, (key, r) in enumerate(doc["runs"].items()):
+        rows = r["alpha"]
+        pk = np.array([x["p_MPa"] for x in rows])
+        two = np.array([x["two_sided"] for x in rows])
+        width = np.array([x["hdi_width_dex"] for x in rows])
+        line, = aw.plot(pk, width, "-", color=f"C{k}", lw=1, label=r.get("label", key))
+        aw.plot(pk[two], width[two], "o", color=line.get_color())
+        aw.plot(pk[~two], width[~two], "^", mfc="none", color=line.get_color())
+    aw.set_xscale("log")
+    aw.set_yscale("log")
+    aw.set_xlabel("confining pressure p (MPa)")
+    aw.set_ylabel(r"94 % HDI width of log$_{10}$ $\alpha$ (dex)")
+    aw.set_title("width of alpha's interval, every run (o two-sided, ^ one-sided)", fontsize=10)
+    aw.grid(alpha=0.3, which="both")
+    aw.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -120,18 +176,45 @@ def main(argv=None) -> int:
     base, with_diss, truth, qinv0 = datasets()
     t0 = time.perf_counter()
     runs = {}
-    for key, ds in (("softening", base), ("dissipation", with_diss)):
-        res = run_calibration(ds, model="closed", alpha_law="free", seed=a.seed, figures=False, progress=False,
-                              verbose=False, **st)
-        runs[key] = summarize(res, truth)
+    from stzjax.params import reconstructed_alpha
+
+    def report(key):
         focus = [r for r in runs[key]["alpha"] if round(r["p_MPa"], 3) in FOCUS_MPA]
         print(f"{key}: " + "; ".join(f"{r['p_MPa']:.3f} MPa {r['verdict'].split(':')[0]} (94 % HDI width "
                                      f"{r['hdi_width_dex']:.3f} dex)" for r in focus)
-              + f"; divergences {runs[key]['diagnostics']['divergences']}, {runs[key]['wall_s']:.0f} s", flush=True)
+              + f"; fit {'passes' if runs[key]['fit_ok'] else 'fails'}; divergences "
+                f"{runs[key]['diagnostics']['divergences']}, {runs[key]['wall_s']:.0f} s", flush=True)
+
+    for key, label, ds in (("softening", "softening + compaction", base),
+                           ("dissipation", "+ Q^-1, noise sd 3e-4", with_diss)):
+        res = run_calibration(ds, model="closed", alpha_law="free", seed=a.seed, figures=False, progress=False,
+                              verbose=False, **st)
+        runs[key] = {"label": label, **summarize(res, truth)}
+        report(key)
+    for key, label, sw, ds, modelled, rel in sweep_runs():
+        res = run_calibration(ds, model="closed", alpha_law="free", likelihood="sweeps", rising_loss=modelled,
+                              seed=a.seed, figures=False, progress=False, verbose=False, sweeps=sw, **st)
+        gen = sw.metadata["generator"]
+        runs[key] = {"label": label, "likelihood": "sweeps", "rising_loss_modelled": modelled,
+                     "noise_rel": gen["noise_rel"], "qinv_slope": gen["qinv_slope"], "n_rows": int(len(sw.f_hz)),
+                     "extracted_qinv_rel_sigma": {"median": float(np.median(rel)), "min": float(rel.min()),
+                                                  "max": float(rel.max())},
+                     "extracted_qinv_sigma_median": float(np.median(np.asarray(ds.dissipation.sigma))),
+                     **summarize(res, np.log10(np.asarray(reconstructed_alpha(res.spec.data.pressures))))}
+        if modelled:
+            q = np.asarray(res.nuts.samples["qinv_rise"]).ravel()
+            # the model's rise is the loss added at the strongest fitted peak strain f_max: c f_max in truth
+            runs[key]["qinv_rise"] = {"truth": RISING_SLOPE * res.spec.sweeps.f_max, "median": float(np.median(q)),
+                                      "q03": float(np.quantile(q, 0.03)), "q97": float(np.quantile(q, 0.97))}
+        report(key)
     doc = {"mode": mode, "machine": machine(), "settings": {**st, "model": "closed", "alpha_law": "free",
                                                           "seed": a.seed},
            "data": {"softening": "the shipped reconstruction (stzjax/data/reconstructed)",
-                    "dissipation": f"add_dissipation(closed form, Q0^-1 = {qinv0}, noise sd 3e-4, seed default)"},
+                    "dissipation": f"add_dissipation(closed form, Q0^-1 = {qinv0}, noise sd 3e-4, seed default)",
+                    "sweeps": f"generate_dispersive_sweeps(pressures {[p / 1e6 for p in SWEEP_PRESSURES_PA]} MPa, "
+                              f"the shipped parameters and laws, Q0^-1 5e-3, 9 levels 1e-6..1e-4, seeds from "
+                              f"{SWEEP_SEED}); noise {list(SWEEP_NOISE)}, rising loss c = {RISING_SLOPE} at noise "
+                              f"{RISING_NOISE}"},
            "focus_MPa": list(FOCUS_MPA), "runs": runs, "total_s": time.perf_counter() - t0}
     for r_soft, r_diss in zip(runs["softening"]["alpha"], runs["dissipation"]["alpha"]):
         r_diss["width_ratio"] = r_diss["hdi_width_dex"] / r_soft["hdi_width_dex"]
@@ -139,6 +222,8 @@ def main(argv=None) -> int:
         r["two_sided"] for r in runs["dissipation"]["alpha"] if round(r["p_MPa"], 3) in FOCUS_MPA)
     doc["focus_bounded_below_from_softening"] = all(
         not r["two_sided"] for r in runs["softening"]["alpha"] if round(r["p_MPa"], 3) in FOCUS_MPA)
+    doc["focus_two_sided"] = {k: all(r["two_sided"] for r in v["alpha"] if round(r["p_MPa"], 3) in FOCUS_MPA)
+                              for k, v in runs.items()}
     out.mkdir(parents=True, exist_ok=True)
     (out / "identifiability.json").write_text(json.dumps(doc, indent=2) + "\n")
     plot(doc, out / "identifiability.png")

@@ -355,9 +355,31 @@ def identifiability_block(results: Path) -> str:
     st = d["settings"]
     run = lambda r: (f"{r['n_points']} points, {r['diagnostics']['divergences']} divergences, R-hat max "  # noqa: E731
                      f"{r['diagnostics']['max_rhat']:.3f}, ESS bulk min {r['diagnostics']['min_ess_bulk']:.0f}")
-    return "\n".join(rows + ["", f"Closed form, free alpha law, NUTS {st['num_chains']} x ({st['num_warmup']} + "
-                                 f"{st['num_samples']}), seed {st['seed']}. Without dissipation: {run(soft)}; with: "
-                                 f"{run(diss)}.", "", _source(name, d)])
+    lines = rows + ["", f"Closed form, free alpha law, NUTS {st['num_chains']} x ({st['num_warmup']} + "
+                        f"{st['num_samples']}), seed {st['seed']}. Without dissipation: {run(soft)}; with: "
+                        f"{run(diss)}."]
+    sweep_runs = {k: r for k, r in d["runs"].items() if r.get("likelihood") == "sweeps"}
+    if sweep_runs:
+        focus = [round(x, 3) for x in d["focus_MPa"]]
+        head = " | ".join(f"{x:g} MPa: verdict, HDI width (dex), covers" for x in focus)
+        lines += ["", "From raw sweeps (sweep likelihood; the extraction's Q^-1 sd is what the two-step route would "
+                  "propagate from the same sweeps, beside the 3e-4 above):", "",
+                  f"| run | amplitude noise | extracted Q^-1 sd (median) | {head} | fit verdict | divergences, R-hat max |",
+                  "|---|---|---|" + "---|" * len(focus) + "---|---|"]
+        for r in sweep_runs.values():
+            cells = []
+            for x in focus:
+                a = next(a for a in r["alpha"] if round(a["p_MPa"], 3) == x)
+                cells.append(f"{a['verdict'].split(':')[0]}, {a['hdi_width_dex']:.4f}, "
+                             f"{'yes' if a['covers_truth'] else '**no**'}")
+            lines.append(f"| {r['label']} | {100 * r['noise_rel']:g} % | {r['extracted_qinv_sigma_median']:.2g} | "
+                         + " | ".join(cells) + f" | {'passes' if r['fit_ok'] else '**fails**'} | "
+                         f"{r['diagnostics']['divergences']}, {r['diagnostics']['max_rhat']:.3f} |")
+        rise = next((r["qinv_rise"] for r in sweep_runs.values() if "qinv_rise" in r), None)
+        if rise is not None:
+            lines += ["", f"The modelled rising loss at the strongest drive: truth {rise['truth']:.3g}, posterior "
+                          f"median {rise['median']:.3g}, 94 % interval [{rise['q03']:.3g}, {rise['q97']:.3g}]."]
+    return "\n".join(lines + ["", _source(name, d)])
 
 
 def sweep_workflow_block(results: Path) -> str:

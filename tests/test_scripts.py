@@ -203,6 +203,12 @@ def test_benchmark_scripts_outside_stzjax_bench_run_tiny(script, tmp_path):
     if script == "identifiability.py":
         doc = json.loads((tmp_path / "identifiability.json").read_text())
         assert doc["mode"] == "tiny" and doc["runs"]["dissipation"]["n_dissipation"] > 0
+        # the sweep runs: the extraction's Q^-1 sd grows with the amplitude noise (3 % against 0.3 %: ~10x), and the
+        # modelled rising loss has a posterior of its own
+        sd = [doc["runs"][f"sweeps_noise_{n}%"]["extracted_qinv_sigma_median"] for n in ("0.3", "1", "3")]
+        assert sd[0] < sd[1] < sd[2] and 5 < sd[2] / sd[0] < 20, sd
+        assert doc["runs"]["rising_loss_modelled"]["qinv_rise"]["median"] > 0
+        assert "qinv_rise" not in doc["runs"]["rising_loss_unmodelled"]
         assert (tmp_path / "identifiability.png").stat().st_size > 10_000
     if script == "strain_table_axes.py":  # every node solved; kappa -> 0 meets the stress table
         doc = json.loads((tmp_path / "strain_table_axes.json").read_text())
