@@ -17,7 +17,8 @@ calibrated with the closed form at the defaults of `stzjax calibrate` (MAP, NUTS
 
 Per size and family: the detection rate (the verdict fails) over the replications (noise seeds) with its
 Clopper-Pearson 95 % interval, and the smallest size whose rate reaches 90 %. Replications are appended to
-verdict_power_runs.jsonl as they finish (a killed run started again resumes; each records its commit).
+verdict_power_runs.jsonl as they finish, every size's replication r before any size's r + 1 (a killed run started
+again resumes; each records its commit; a run with a smaller --reps summarizes the replications already made).
 """
 
 from __future__ import annotations
@@ -171,8 +172,9 @@ def main(argv=None) -> int:
     rows = [json.loads(x) for x in log.read_text().splitlines() if x.strip()] if log.exists() else []
     done = {(r["family"], r["size"], r["rep"]) for r in rows}
     t0 = time.perf_counter()
-    for fam, size in plan:
-        for rep in range(reps):
+    # replication-major: a run stopped early has the same number of replications at every size
+    for rep in range(reps):
+        for fam, size in plan:
             if (fam, size, rep) in done:
                 continue
             seed = a.seed + 1000 * rep + (0 if fam == "distortion" else 500)
@@ -189,7 +191,8 @@ def main(argv=None) -> int:
             print(f"{fam} size {size:g} rep {rep}: misfit {size_sd:.2f} sd, verdict "
                   f"{'passes' if row['passes'] else 'FAILS'} ({row['seconds']:.0f} s)", flush=True)
     doc = {"study": "verdict_power", "mode": "tiny" if a.tiny else "full", "rule": VERDICT_RULE,
-           "material": {k: v for k, v in m.items() if not isinstance(v, np.ndarray)}, "reps": reps,
+           "material": {k: v for k, v in m.items() if not isinstance(v, np.ndarray)}, "reps_planned": reps,
+           "reps": min((t["n"] for f in summarize(rows).values() for t in f["sizes"]), default=0),
            "settings": kw or "the defaults of stzjax calibrate", "summary": summarize(rows),
            "commits": sorted({r["commit"] for r in rows}), "wall_s": time.perf_counter() - t0, "machine": machine()}
     (out / f"{stem}.json").write_text(json.dumps(doc, indent=1))
