@@ -12,7 +12,8 @@ of every code path, its numbers not the README's): 1 x (20 + 20), 2 restarts, wr
 unless --out is given.
 
 Per pressure and run: alpha / w, the posterior median and 94 % HDI of log10 alpha and its width (dex), the report's
-identifiability verdict (two-sided, or "bounded below only"), whether the HDI covers the truth; per run: the
+identifiability verdict (two-sided: "identified" or "weakly identified", the one-sidedness test finding both ends
+bounded by the data; or "bounded below only"), whether the HDI covers the truth; per run: the
 sampler's diagnostics and wall time.
 
 Then alpha as raw resonance sweeps measure it (issue 28 item 4): sweeps made by
@@ -103,7 +104,8 @@ def summarize(res, truth_log10_alpha) -> dict:
                      "truth": float(truth_log10_alpha[i]), "median": float(np.median(la[:, i])),
                      "hdi_low": float(band[i, 0]), "hdi_high": float(band[i, 1]),
                      "hdi_width_dex": float(band[i, 1] - band[i, 0]), "q03": float(np.quantile(la[:, i], 0.03)),
-                     "verdict": v, "two_sided": not v.startswith("bounded") and v.startswith("identified"),
+                     "q97": float(np.quantile(la[:, i], 0.97)),
+                     "verdict": v, "two_sided": v.startswith(("identified", "weakly identified")),
                      "covers_truth": bool(band[i, 0] <= truth_log10_alpha[i] <= band[i, 1])})
     dg = res.diagnostics
     return {"n_points": int(d.f.shape[0]), "n_dissipation": int(d.n_diss), "alpha": rows,
@@ -130,10 +132,16 @@ def plot(doc: dict, path: Path) -> Path:
         if np.any(two):
             ax.errorbar(p[two] * dx, med[two], yerr=[med[two] - lo[two], hi[two] - med[two]], fmt="o", color=col,
                         capsize=3, label=f"{label}: median, 94 % HDI")
-        if np.any(~two):
-            q03 = 10 ** np.array([r["q03"] for r in rows])[~two]
-            ax.errorbar(p[~two] * dx, q03, yerr=[np.zeros((~two).sum()), q03 * 2], lolims=True, fmt="^", color=col,
+        below = np.array([r["verdict"].startswith("bounded below") for r in rows])
+        above = np.array([r["verdict"].startswith("bounded above") for r in rows])
+        if np.any(below):
+            q03 = 10 ** np.array([r["q03"] for r in rows])[below]
+            ax.errorbar(p[below] * dx, q03, yerr=[np.zeros(below.sum()), q03 * 2], lolims=True, fmt="^", color=col,
                         capsize=3, label=f"{label}: bounded below only (97 % lower bound)")
+        if np.any(above):
+            q97 = 10 ** np.array([r["q97"] for r in rows])[above]
+            ax.errorbar(p[above] * dx, q97, yerr=[q97 * 0.67, np.zeros(above.sum())], uplims=True, fmt="v",
+                        color=col, capsize=3, label=f"{label}: bounded above only (97 % upper bound)")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("confining pressure p (MPa)")
