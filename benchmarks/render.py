@@ -361,7 +361,7 @@ def identifiability_block(results: Path) -> str:
     sweep_runs = {k: r for k, r in d["runs"].items() if r.get("likelihood") == "sweeps"}
     if sweep_runs:
         focus = [round(x, 3) for x in d["focus_MPa"]]
-        head = " | ".join(f"{x:g} MPa: verdict, HDI width (dex), covers" for x in focus)
+        head = " | ".join(f"{x:g} MPa: verdict, HDI width, median - truth (dex), covers" for x in focus)
         lines += ["", "From raw sweeps (sweep likelihood; the extraction's Q^-1 sd is what the two-step route would "
                   "propagate from the same sweeps, beside the 3e-4 above):", "",
                   f"| run | amplitude noise | extracted Q^-1 sd (median) | {head} | fit verdict | divergences, R-hat max |",
@@ -370,7 +370,7 @@ def identifiability_block(results: Path) -> str:
             cells = []
             for x in focus:
                 a = next(a for a in r["alpha"] if round(a["p_MPa"], 3) == x)
-                cells.append(f"{a['verdict'].split(':')[0]}, {a['hdi_width_dex']:.4f}, "
+                cells.append(f"{a['verdict'].split(':')[0]}, {a['hdi_width_dex']:.4f}, {a['median'] - a['truth']:+.4f}, "
                              f"{'yes' if a['covers_truth'] else '**no**'}")
             lines.append(f"| {r['label']} | {100 * r['noise_rel']:g} % | {r['extracted_qinv_sigma_median']:.2g} | "
                          + " | ".join(cells) + f" | {'passes' if r['fit_ok'] else '**fails**'} | "
