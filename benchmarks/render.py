@@ -414,6 +414,32 @@ def sweep_workflow_block(results: Path) -> str:
                              f"{d['wall_ratio_sweeps_over_extracted']:.2f}.", "", _source(name, d)])
 
 
+def false_alarm_block(results: Path) -> str:
+    """How often each model's own verdict fails on data drawn from its posterior predictive
+    (benchmarks/fit_check_false_alarm.py), one row per model's file; a missing file is a row that says so."""
+    from fit_check_false_alarm import clopper_pearson
+
+    rows = ["| model | replications | verdict passes | pass rate [Clopper-Pearson 95 %] | the rule's nominal rate inside | "
+            "settings | made at |", "|---|---|---|---|---|---|---|"]
+    for model in ("closed", "nonlinear", "auto"):
+        name = f"fit_check_false_alarm_{model}.json"
+        if not (results / name).is_file():
+            rows.append(f"| {model} | not run | | | | | |")
+            continue
+        d = _load(results, name)
+        n, k = d["n_reps"], d["n_pass"]
+        lo, hi = d.get("pass_rate_ci95") or clopper_pearson(k, n)
+        commit = d.get("machine", {}).get("commit")
+        nominal = d.get("nominal_pass_rate")
+        inside = "-" if nominal is None else f"{'yes' if lo <= nominal <= hi else '**no**'} ({100 * nominal:.0f} %)"
+        settings = d["settings"] if isinstance(d.get("settings"), str) else ("2 x (300 + 300), 8 restarts"
+                                                                            if "settings" not in d else "short")
+        rows.append(f"| {model} | {n} | {k} | {100 * k / n:.1f} % [{100 * lo:.1f} %, {100 * hi:.1f} %] | {inside} | "
+                    f"{settings} | {'`' + commit[:12] + '`' if commit else 'no commit recorded (predates the current code)'} |")
+    return "\n".join(rows + ["", "_Source: `benchmarks/results/fit_check_false_alarm_*.json` (one file per model; "
+                                  "`make check-results` says which are current)._"])
+
+
 def sweep_coverage_block(results: Path) -> str:
     """The sweep likelihood's coverage over independent raw-sweep sets, and the two-step route's z on the same sets
     (benchmarks/sweep_coverage.py)."""
@@ -446,7 +472,7 @@ PAGES = ("README.md", "docs/cli.md", "docs/calibration.md", "docs/models.md", "d
 BLOCKS = {"speed": speed_block, "calibration": calibration_block, "main-job": main_job_block,
           "work-precision": work_precision_block, "chi-dynamics": chi_dynamics_block, "sbc": sbc_block, "materials": materials_block,
           "identifiability": identifiability_block, "sweep-workflow": sweep_workflow_block,
-          "sweep-coverage": sweep_coverage_block,
+          "sweep-coverage": sweep_coverage_block, "false-alarm": false_alarm_block,
           "wall-time": wall_time_block}
 
 
