@@ -289,7 +289,6 @@ def test_importing_stzjax_changes_no_process_setting():
     assert after == "True float64", after
 
 
-
 _RELEASE_CHECK = """
 import jax, jax.numpy as jnp
 jax.config.update("jax_enable_x64", True)
