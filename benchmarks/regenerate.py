@@ -110,7 +110,7 @@ PLAN = (
 )
 #: Committed results this plan keeps as they are: dated side-by-side timings of a remedy (docs/performance.md, "Only
 #: runs side by side compare"), each made at the commits it compares; a rerun today would not be that comparison.
-NOT_REGENERATED = ("wall_time_52460dd_rerun", "wall_time_870bd37", "wall_time_e3a19a5")
+NOT_REGENERATED = ("wall_time_52460dd_rerun", "wall_time_870bd37", "wall_time_9a4dc9b", "wall_time_e3a19a5")
 #: Seconds per unit where a log records it (a batch of replications, a run).
 _UNIT_TIME = ("batch_s", "wall_s", "seconds")
 
