@@ -182,6 +182,17 @@ def referred(name: str, texts: dict[str, str]) -> bool:
     return any(name in t for t in texts.values())
 
 
+def last_code_change(script: str) -> str:
+    """The last commit that touched the code `script`'s results depend on (dependencies)."""
+    return git("log", "-1", "--format=%H", "--", *dependencies(script))
+
+
+def made_after(last: str, commit: str) -> bool:
+    """Is `commit` a descendant of `last` (or `last` itself): made at code that includes that change?"""
+    return subprocess.run(["git", "merge-base", "--is-ancestor", last, commit], cwd=ROOT,
+                          capture_output=True).returncode == 0
+
+
 def check(results: Path = RESULTS) -> list[dict]:
     """One row per results entry in `results`: entry, files, producer, commits, last_code_change, ok, problems."""
     texts = {}
@@ -209,10 +220,8 @@ def check(results: Path = RESULTS) -> list[dict]:
         if script is None:
             problems.append("no producing script is declared (check_results.PRODUCERS)")
         else:
-            deps = dependencies(script)
-            last = git("log", "-1", "--format=%H", "--", *deps)
-            stale = [c for c in clean if c in history and subprocess.run(
-                ["git", "merge-base", "--is-ancestor", last, c], cwd=ROOT).returncode != 0]
+            last = last_code_change(script)
+            stale = [c for c in clean if c in history and not made_after(last, c)]
             if stale:
                 problems.append(f"made at {', '.join(c[:9] for c in stale)}, before {last[:9]}, the last change to "
                                 f"its code ({git('log', '-1', '--format=%s', last)[:60]}...)")

@@ -189,7 +189,7 @@ def set_aside_stale(study: Study) -> list[str]:
     """Move a resumable study's logs made at older code aside (name.stale), so it starts over at this commit: a log
     stays where every replication's commit is a descendant of the last change to the study's code (check_results'
     rule), so that commits touching other files do not restart it."""
-    last = check_results.git("log", "-1", "--format=%H", "--", *check_results.dependencies(study.script))
+    last = check_results.last_code_change(study.script)
     moved = []
     for name in study.logs:
         p = RESULTS / name
@@ -197,9 +197,7 @@ def set_aside_stale(study: Study) -> list[str]:
             continue
         recs = _records(dataclasses.replace(study, logs=(name,)))
         commits = {r.get("commit", "") for r in recs}
-        current = all(c and not c.endswith("+dirty") and subprocess.run(
-            ["git", "merge-base", "--is-ancestor", last, c], cwd=BENCH.parent, capture_output=True).returncode == 0
-            for c in commits)
+        current = all(c and not c.endswith("+dirty") and check_results.made_after(last, c) for c in commits)
         if not current:
             p.rename(p.with_name(p.name + ".stale"))
             moved.append(name)

@@ -190,10 +190,11 @@ def main(argv=None) -> int:
                 fh.write(json.dumps(row) + "\n")
             print(f"{fam} size {size:g} rep {rep}: misfit {size_sd:.2f} sd, verdict "
                   f"{'passes' if row['passes'] else 'FAILS'} ({row['seconds']:.0f} s)", flush=True)
+    summary = summarize(rows)
     doc = {"study": "verdict_power", "mode": "tiny" if a.tiny else "full", "rule": VERDICT_RULE,
            "material": {k: v for k, v in m.items() if not isinstance(v, np.ndarray)}, "reps_planned": reps,
-           "reps": min((t["n"] for f in summarize(rows).values() for t in f["sizes"]), default=0),
-           "settings": kw or "the defaults of stzjax calibrate", "summary": summarize(rows),
+           "reps": min((t["n"] for f in summary.values() for t in f["sizes"]), default=0),
+           "settings": kw or "the defaults of stzjax calibrate", "summary": summary,
            "commits": sorted({r["commit"] for r in rows}), "wall_s": time.perf_counter() - t0, "machine": machine()}
     (out / f"{stem}.json").write_text(json.dumps(doc, indent=1))
     for fam, s in doc["summary"].items():
